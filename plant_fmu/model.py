@@ -49,6 +49,7 @@ class PlantModel:
         self.initial.check(self.params)
         self.prm = self.params.vector()
         self.x = np.empty(core.N_STATE)
+        self._x_before = np.empty(core.N_STATE)
         self.hist_t, self.hist_v, self.hist_n = core.new_history()
         self.work, self.iwork = core.new_workspace()
         self.aux = np.zeros(core.N_AUX)
@@ -70,21 +71,25 @@ class PlantModel:
     def step(self, t: float, dt: float, valves: Sequence[float], f_ext: float = 0.0) -> None:
         """Apply ``valves`` (4 values, nonzero = energized) at ``t`` and advance by ``dt``.
 
-        Raises :class:`PlantStepError` (state unchanged) if the core fails.
+        Raises :class:`PlantStepError` if the core fails; the state ``x`` is then
+        left as it was before the call (the command history keeps ``valves``).
         """
         cmd = self.cmd
-        for i in range(core.N_VALVES):
-            cmd[i] = 1.0 if valves[i] else 0.0
-        saved = self.snapshot_arrays()
+        cmd[0] = 1.0 if valves[0] else 0.0
+        cmd[1] = 1.0 if valves[1] else 0.0
+        cmd[2] = 1.0 if valves[2] else 0.0
+        cmd[3] = 1.0 if valves[3] else 0.0
+        self._x_before[:] = self.x
         status = core.step_with_commands(self.x, self.hist_t, self.hist_v, self.hist_n,
                                          float(t), float(dt), cmd, float(f_ext), self.prm,
                                          self.aux, self.work, self.iwork)
         if status != core.OK:
-            self.restore_arrays(saved)
+            # the core fails before touching x, or (non-finite) after: put x back
+            self.x[:] = self._x_before
             raise PlantStepError(
                 f"step at t = {t!r} s with dt = {dt!r} s failed: {STATUS_TEXT[status]}"
             )
-        self.time = float(t) + float(dt)
+        self.time = t + dt
 
     # -- exact state, for FMU get/set/serialize ------------------------------
     def snapshot_arrays(self) -> tuple:

@@ -1,0 +1,51 @@
+"""``pneumatic-plant``: build the plant FMU and run an open-loop demo through fmpy."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _cmd_build(args: argparse.Namespace) -> int:
+    from .build import build_fmu
+
+    path = build_fmu(args.out)
+    print(f"built {path}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    run_demo(Path(args.fmu), Path(args.out))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="pneumatic-plant",
+        description="The pneumatic cylinder plant as an FMI 2.0 co-simulation FMU.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="build the FMU",
+                       description="Build PneumaticCylinder.fmu with pythonfmu.")
+    b.add_argument("--out", default="dist/PneumaticCylinder.fmu",
+                   help="FMU path or folder (default: %(default)s)")
+    b.set_defaults(func=_cmd_build)
+    d = sub.add_parser("demo", help="open-loop demo through fmpy",
+                       description="Build the FMU if needed, drive it open loop through "
+                       "fmpy with a fixed valve sequence, print figures and save a plot.")
+    d.add_argument("--fmu", default="dist/PneumaticCylinder.fmu", help="FMU to run "
+                   "(built if missing; default: %(default)s)")
+    d.add_argument("--out", default="out/demo", help="output folder (default: %(default)s)")
+    d.set_defaults(func=_cmd_demo)
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (OSError, ValueError, RuntimeError) as exc:
+        print(f"pneumatic-plant: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
