@@ -521,6 +521,7 @@ def _substep(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.ndarray, h:
     theta = 2.0
     kind = -1  # 0..3 valve branch, 4 velocity zero, 5 breakaway, 6 end stop
     exit_above = False
+    kind_to = REGIME_MID  # for a branch crossing: the branch at the end of the step
     for i in range(N_VALVES):
         if open_[i] == 0.0:
             continue
@@ -549,6 +550,7 @@ def _substep(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.ndarray, h:
             if th < theta:
                 theta = th
                 kind = i
+                kind_to = r_end
     v0 = x0[X_YDOT]
     v1 = x[X_YDOT]
     if direction != 0 and (v1 == 0.0 or (v1 > 0.0) != (direction > 0)):
@@ -596,8 +598,7 @@ def _substep(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.ndarray, h:
             else:
                 reg[kind] = REGIME_LOW if side < 0 else REGIME_MID
         else:
-            p_end = x[X_PA] if kind < 2 else x[X_PB]
-            r_to = _plain_regime(kind, p_end, prm)
+            r_to = kind_to
             r_from = reg[kind]
             # put the pressure exactly on the boundary and let _regimes decide
             # between crossing and sliding
@@ -608,7 +609,7 @@ def _substep(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.ndarray, h:
                 if i // 2 == kind // 2:
                     reg[i] = reg_end[i]
             if reg[kind] == r_from:  # numerically ambiguous: take the far side
-                reg[kind] = r_to if r_to != r_from else r_from
+                reg[kind] = r_to
         new_direction = motion_direction(x, f_ext, prm) if x[X_YDOT] == 0.0 else direction
     elif kind == 4:
         f_applied = _f_applied(x, f_ext, prm)

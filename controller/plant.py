@@ -1,0 +1,376 @@
+"""One Plant protocol for every backend, and the FMU and in-process backends.
+
+A :class:`Plant` is sampled at ``ts`` (1 ms, Table 1): :meth:`Plant.reset` returns the
+first :class:`Measurement`, each :meth:`Plant.step` applies a :class:`ValveCommand`
+for one sample period and returns the measurement at the end of it. Experiments
+depend only on this protocol; :func:`controller.conformance.check_plant` checks a
+backend against it.
+
+Backends
+--------
+:class:`FmuPlant`
+    The ``PneumaticCylinder.fmu`` through fmpy's ``FMU2Slave`` (default for
+    experiments).
+:class:`InProcessPlant`
+    :class:`plant_fmu.model.PlantModel` in this process (the fast path). Both run
+    :func:`plant_fmu.core.step_with_commands` on the same numbers, so they agree
+    bit for bit.
+
+Time is counted as ``n * ts`` (no accumulated drift). Units: s, m, Pa absolute.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import tempfile
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Protocol, Sequence, runtime_checkable
+
+from plant_fmu.model import PlantModel, PlantStepError
+from plant_fmu.params import InitialState, ParameterError, PlantParams
+
+from .modes import ValveCommand
+
+TS_DEFAULT = 1.0e-3  # s, sampling period T_s (Table 1)
+
+
+class PlantError(RuntimeError):
+    """A plant backend failed (names the backend, the time and the cause)."""
+
+
+class PlantClosedError(PlantError):
+    """The plant was used after :meth:`Plant.close`."""
+
+
+@dataclass(frozen=True, slots=True)
+class Measurement:
+    """What the rig's sensors give at one sample.
+
+    Attributes
+    ----------
+    t : float
+        Time of the sample (s).
+    y : float
+        Piston position (m), encoder.
+    pa, pb : float
+        Chamber pressures (Pa absolute).
+    p_supply : float
+        Supply pressure (Pa absolute), the third pressure sensor.
+    """
+
+    t: float
+    y: float
+    pa: float
+    pb: float
+    p_supply: float
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """The protocol every plant backend implements."""
+
+    ts: float
+
+    def reset(self, initial: InitialState | None = None) -> Measurement:
+        """Back to ``initial`` (or the construction-time state) at t = 0."""
+        ...
+
+    def step(self, command: Sequence[bool]) -> Measurement:
+        """Apply ``command`` (v1..v4) at the current time for one period ``ts``."""
+        ...
+
+    def close(self) -> None:
+        """Release resources; further use raises :class:`PlantClosedError`."""
+        ...
+
+    def __enter__(self) -> Plant: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+
+def _check_command(command: Sequence[bool], backend: str) -> tuple[bool, bool, bool, bool]:
+    try:
+        n = len(command)
+    except TypeError:
+        raise ValueError(f"{backend}: command = {command!r}, expected 4 valve states") from None
+    if n != 4:
+        raise ValueError(f"{backend}: command = {command!r}, expected 4 valve states (v1..v4)")
+    out = []
+    for i, v in enumerate(command):
+        if v not in (0, 1, True, False):
+            raise ValueError(f"{backend}: command v{i + 1} = {v!r}, expected a bool or 0/1")
+        out.append(bool(v))
+    return out[0], out[1], out[2], out[3]
+
+
+def _check_ts(ts: float) -> float:
+    if not (isinstance(ts, (int, float)) and math.isfinite(ts) and ts > 0.0):
+        raise ParameterError(f"ts = {ts!r}: expected a finite sampling period > 0 (s)")
+    return float(ts)
+
+
+class _Base:
+    ts: float
+    _closed: bool = False
+
+    def __enter__(self) -> _Base:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise PlantClosedError(f"{type(self).__name__} is closed")
+
+
+class InProcessPlant(_Base):
+    """The plant core in this process (:class:`plant_fmu.model.PlantModel`).
+
+    Parameters
+    ----------
+    params : PlantParams, optional
+        Plant parameters (Table 1 by default).
+    initial : InitialState, optional
+        Initial state used by :meth:`reset` without argument.
+    ts : float
+        Sampling period (s).
+    """
+
+    def __init__(self, params: PlantParams | None = None, initial: InitialState | None = None,
+                 ts: float = TS_DEFAULT) -> None:
+        self.params = params if params is not None else PlantParams()
+        self.initial = initial if initial is not None else InitialState()
+        self.ts = _check_ts(ts)
+        self._model = PlantModel(self.params, self.initial)
+        self._n = 0
+        self._closed = False
+
+    def _measure(self) -> Measurement:
+        x = self._model.x
+        return Measurement(self._n * self.ts, float(x[0]), float(x[2]), float(x[3]),
+                           self.params.supply.p_supply)
+
+    def reset(self, initial: InitialState | None = None) -> Measurement:
+        """Back to ``initial`` (or the construction-time state) at t = 0."""
+        self._check_open()
+        if initial is not None:
+            initial.check(self.params)
+            self.initial = initial
+        self._model.reset(self.initial, 0.0)
+        self._n = 0
+        return self._measure()
+
+    def step(self, command: Sequence[bool]) -> Measurement:
+        """Apply ``command`` for one sample period and return the next measurement."""
+        self._check_open()
+        cmd = _check_command(command, "InProcessPlant")
+        t = self._n * self.ts
+        try:
+            self._model.step(t, self.ts, cmd, 0.0)
+        except PlantStepError as exc:
+            raise PlantError(f"InProcessPlant: step at t = {t:.6f} s failed: {exc}") from exc
+        self._n += 1
+        return self._measure()
+
+    @property
+    def true_state(self) -> tuple[float, float, float, float]:
+        """The exact plant state ``(y, ydot, pa, pb)`` (m, m/s, Pa, Pa), for logging."""
+        x = self._model.x
+        return float(x[0]), float(x[1]), float(x[2]), float(x[3])
+
+    def close(self) -> None:
+        """Release the model (idempotent)."""
+        self._closed = True
+
+
+# ---------------------------------------------------------------------------
+# FMU backend
+# ---------------------------------------------------------------------------
+_FMU_LOCK = threading.Lock()
+_EXTRACTED: dict[str, str] = {}
+
+
+def _plant_sources_digest() -> str:
+    import plant_fmu
+
+    root = Path(plant_fmu.__file__).parent
+    h = hashlib.sha256()
+    for p in sorted(root.glob("*.py")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def default_fmu_path() -> Path:
+    """Path of a ``PneumaticCylinder.fmu`` built from the current plant sources.
+
+    ``$PNEUMATIC_SERVO_FMU`` overrides it. Otherwise the FMU is built once with
+    :func:`plant_fmu.build.build_fmu` into a cache directory keyed by a hash of
+    ``plant_fmu/*.py`` (so a changed plant is rebuilt).
+    """
+    env = os.environ.get("PNEUMATIC_SERVO_FMU")
+    if env:
+        p = Path(env)
+        if not p.is_file():
+            raise PlantError(f"PNEUMATIC_SERVO_FMU = {env!r}: no such FMU file")
+        return p
+    try:
+        from plant_fmu.build import build_fmu
+    except ImportError as exc:  # the FMU build is not available yet
+        raise PlantError(f"cannot build the plant FMU: {exc}") from exc
+    cache = Path(tempfile.gettempdir()) / f"pneumatic-servo-fmu-{_plant_sources_digest()}"
+    target = cache / "PneumaticCylinder.fmu"
+    with _FMU_LOCK:
+        if not target.is_file():
+            cache.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(dir=cache))
+            built = Path(build_fmu(tmp))
+            os.replace(built, target)
+    return target
+
+
+class FmuPlant(_Base):
+    """The plant FMU (FMI 2.0 co-simulation) through fmpy's ``FMU2Slave``.
+
+    Parameters
+    ----------
+    fmu_path : path, optional
+        The ``PneumaticCylinder.fmu``; built by :func:`default_fmu_path` if omitted.
+    params : PlantParams, optional
+        Set on the FMU's parameters (every flat name of :meth:`PlantParams.flat`).
+    initial : InitialState, optional
+        Set on ``y0, ydot0, pa0, pb0``.
+    ts : float
+        Communication step = sampling period (s).
+    """
+
+    def __init__(self, fmu_path: str | Path | None = None, params: PlantParams | None = None,
+                 initial: InitialState | None = None, ts: float = TS_DEFAULT) -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        self.params = params if params is not None else PlantParams()
+        self.initial = initial if initial is not None else InitialState()
+        self.initial.check(self.params)
+        self.ts = _check_ts(ts)
+        path = Path(fmu_path) if fmu_path is not None else default_fmu_path()
+        if not path.is_file():
+            raise PlantError(f"FmuPlant: fmu_path = {str(path)!r}: no such file")
+        key = str(path.resolve())
+        md = read_model_description(key, validate=False)
+        with _FMU_LOCK:
+            if key not in _EXTRACTED or not Path(_EXTRACTED[key]).is_dir():
+                _EXTRACTED[key] = extract(key)
+        self._vr = {v.name: v.valueReference for v in md.modelVariables}
+        missing = [n for n in ("v1", "v2", "v3", "v4", "y", "pa", "pb", "ydot")
+                   if n not in self._vr]
+        if missing:
+            raise PlantError(f"FmuPlant: {path.name} lacks the variables {missing}")
+        self._vr_in = [self._vr[f"v{i}"] for i in range(1, 5)]
+        self._vr_out = [self._vr["y"], self._vr["pa"], self._vr["pb"], self._vr["ydot"]]
+        self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=_EXTRACTED[key],
+                              modelIdentifier=md.coSimulation.modelIdentifier,
+                              instanceName="plant")
+        self._closed = False
+        self._instantiated = False
+        self._n = 0
+        self._last = (self.initial.y0, self.initial.pa0, self.initial.pb0, self.initial.ydot0)
+        try:
+            self._fmu.instantiate()
+        except Exception as exc:  # fmpy raises plain Exception subclasses
+            raise PlantError(f"FmuPlant: instantiate failed: {exc}") from exc
+        self._instantiated = True
+
+    def _call(self, what: str, fn, *args):  # noqa: ANN001, ANN202
+        try:
+            return fn(*args)
+        except Exception as exc:
+            t = self._n * self.ts
+            raise PlantError(f"FmuPlant: {what} at t = {t:.6f} s failed: {exc}") from exc
+
+    def _initialise(self) -> None:
+        values = dict(self.params.flat())
+        values.update(y0=self.initial.y0, ydot0=self.initial.ydot0, pa0=self.initial.pa0,
+                      pb0=self.initial.pb0)
+        unknown = [n for n in values if n not in self._vr]
+        if unknown:
+            raise PlantError(f"FmuPlant: the FMU has no parameters {unknown}")
+        self._call("setupExperiment", self._fmu.setupExperiment, None, 0.0)
+        self._call("enterInitializationMode", self._fmu.enterInitializationMode)
+        self._call("setReal(parameters)", self._fmu.setReal,
+                   [self._vr[n] for n in values], [float(v) for v in values.values()])
+        self._call("exitInitializationMode", self._fmu.exitInitializationMode)
+
+    def _measure(self) -> Measurement:
+        y, pa, pb, ydot = self._call("getReal", self._fmu.getReal, self._vr_out)
+        self._last = (y, pa, pb, ydot)
+        return Measurement(self._n * self.ts, y, pa, pb, self.params.supply.p_supply)
+
+    def reset(self, initial: InitialState | None = None) -> Measurement:
+        """Reset the FMU (``fmi2Reset``) and initialise it at t = 0."""
+        self._check_open()
+        if initial is not None:
+            initial.check(self.params)
+            self.initial = initial
+        if self._n > 0 or getattr(self, "_initialised", False):
+            self._call("reset", self._fmu.reset)
+        self._n = 0
+        self._initialise()
+        self._initialised = True
+        return self._measure()
+
+    def step(self, command: Sequence[bool]) -> Measurement:
+        """Set v1..v4, ``doStep`` one period, read y, pa, pb."""
+        self._check_open()
+        if not getattr(self, "_initialised", False):
+            raise PlantError("FmuPlant: call reset() before step()")
+        cmd = _check_command(command, "FmuPlant")
+        self._call("setBoolean", self._fmu.setBoolean, self._vr_in, list(cmd))
+        self._call("doStep", self._fmu.doStep, self._n * self.ts, self.ts)
+        self._n += 1
+        return self._measure()
+
+    @property
+    def true_state(self) -> tuple[float, float, float, float]:
+        """The FMU's ``(y, ydot, pa, pb)`` at the last sample (m, m/s, Pa, Pa)."""
+        y, pa, pb, ydot = self._last
+        return y, ydot, pa, pb
+
+    def close(self) -> None:
+        """Terminate and free the FMU instance (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._instantiated:
+            try:
+                if getattr(self, "_initialised", False):
+                    self._fmu.terminate()
+            finally:
+                self._fmu.freeInstance()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - never raise from a finaliser
+            pass
+
+
+BACKENDS = ("fmu", "inprocess")
+
+
+def make_plant(backend: str, params: PlantParams | None = None,
+               initial: InitialState | None = None, ts: float = TS_DEFAULT,
+               fmu_path: str | Path | None = None) -> Plant:
+    """Construct a plant by backend name (``"fmu"`` or ``"inprocess"``)."""
+    if backend == "fmu":
+        return FmuPlant(fmu_path, params, initial, ts)
+    if backend == "inprocess":
+        return InProcessPlant(params, initial, ts)
+    raise ValueError(f"backend = {backend!r}: expected one of {BACKENDS}")
