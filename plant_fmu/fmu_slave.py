@@ -87,10 +87,6 @@ _OUTPUT_INDEX = {
 _INITIAL_NAMES = ("y0", "ydot0", "pa0", "pb0")
 
 
-class FmuUsageError(ValueError):
-    """A call the FMU refuses: bad value, or a call in the wrong FMI state."""
-
-
 class PneumaticCylinder(Fmi2Slave):
     """Double-acting cylinder with four on/off valves (Table 1 defaults)."""
 
@@ -104,6 +100,7 @@ class PneumaticCylinder(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._phase = "instantiated"
+        self._error = ""
         self._values: dict[str, Any] = {}
         for var in _interface.VARIABLES:
             if var.start is not None:
@@ -137,20 +134,36 @@ class PneumaticCylinder(Fmi2Slave):
                                    setter=setter))
 
     def _fail(self, message: str) -> None:
+        """Refuse: log at error level and make the FMU unusable until reset.
+
+        Never raise here: pythonfmu 0.7.0 answers a Python exception by releasing
+        the slave object while keeping its pointer, so the next FMI call (even
+        fmi2FreeInstance) would use freed memory. Refused calls therefore return
+        normally; the next fmi2DoStep returns fmi2Discard with the reason.
+        """
+        self._error = message
+        self._phase = "error"
         self.log(message, Fmi2Status.error)
-        raise FmuUsageError(message)
 
     def _set_value(self, var: Any, value: Any) -> None:
         if self._phase in ("terminated", "error"):
-            self._fail(f"set {var.name} = {value!r} refused: the FMU is {self._phase}")
+            self.log(f"set {var.name} = {value!r} ignored: the FMU is {self._phase}",
+                     Fmi2Status.error)
+            return
         if var.causality == "parameter" and self._phase == "stepping":
             self._fail(f"set {var.name} = {value!r} refused: parameters are fixed after "
                        "initialization (reset the FMU first)")
+            return
         if var.type == "Real":
-            number = float(value)
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                number = math.nan
             if not math.isfinite(number):
                 self._fail(f"set {var.name} = {value!r} refused: expected a finite number "
-                           f"[{var.unit or '1'}]")
+                           f"[{var.unit or '1'}]; {var.name} keeps "
+                           f"{self._values[var.name]!r}")
+                return
             self._values[var.name] = number
         else:
             self._values[var.name] = bool(value)
@@ -159,11 +172,13 @@ class PneumaticCylinder(Fmi2Slave):
     def enter_initialization_mode(self) -> None:
         if self._phase != "instantiated":
             self._fail(f"enterInitializationMode called while {self._phase}")
+            return
         self._phase = "initialization"
 
     def exit_initialization_mode(self) -> None:
         if self._phase != "initialization":
             self._fail(f"exitInitializationMode called while {self._phase}")
+            return
         flat = {n: self._values[n] for n in _params.PARAMETER_INFO}
         init = {n: self._values[n] for n in _INITIAL_NAMES}
         try:
@@ -171,21 +186,24 @@ class PneumaticCylinder(Fmi2Slave):
             initial = _params.InitialState(**init)
             initial.check(params)
         except _params.ParameterError as exc:
-            self._phase = "error"
             self._fail(f"invalid parameter: {exc}")
+            return
         self._plant = _model.PlantModel(params, initial)
         self._phase = "stepping"
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._phase != "stepping":
-            self._fail(f"doStep called while {self._phase}; expected after "
-                       "exitInitializationMode")
+            reason = f": {self._error}" if self._error else ""
+            self.log(f"doStep(t = {current_time!r}) refused: the FMU is {self._phase}"
+                     f"{reason}", Fmi2Status.error)
+            return False
         v = self._values
         try:
             self._plant.step(current_time, step_size, (v["v1"], v["v2"], v["v3"], v["v4"]),
                              v["f_ext"])
-        except _model.PlantStepError as exc:
+        except (_model.PlantStepError, ValueError, TypeError) as exc:
             self._fail(f"doStep(t = {current_time!r}, h = {step_size!r}) failed: {exc}")
+            return False
         return True
 
     def terminate(self) -> None:
@@ -206,8 +224,9 @@ class PneumaticCylinder(Fmi2Slave):
             plant.load_state_dict(state["plant"])
             values = dict(state["values"])
             phase = str(state["phase"])
-        except (KeyError, TypeError, _params.ParameterError) as exc:
+        except (KeyError, TypeError, ValueError, _params.ParameterError) as exc:
             self._fail(f"setFMUstate: malformed state ({exc})")
+            return
         self._plant = plant
         self._values = values
         self._phase = phase

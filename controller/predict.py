@@ -1,0 +1,430 @@
+"""Compiled prediction (Algorithm 1) and mode-sequence search for DVMPC1/DVMPC2.
+
+The predictor is Algorithm 1 of the paper: explicit Euler at ``Ts`` from the sensed
+position and pressures and a backward-difference velocity, with the physics taken
+from :mod:`plant_fmu.core` (the very functions the plant FMU integrates):
+:func:`~plant_fmu.core.valve_mass_flows` for (12)-(17),
+:func:`~plant_fmu.core.pressure_rates` for (8)-(11) and
+:func:`~plant_fmu.core.acceleration` (which calls
+:func:`~plant_fmu.core.friction_force`) for (18)-(19). ``prm`` is the plant core's
+parameter vector with the controller's *nominal* mass (2.14 kg).
+
+Two additions to Algorithm 1, both needed because Euler steps a discontinuous
+friction law (docs/controllers.md):
+
+* stiction: when an Euler step would carry the velocity through zero while the
+  pneumatic force lies inside the static band ``(-F_s,n, F_s,p)`` of (19), the
+  velocity is set to exactly 0 (then (19)'s static branches hold the piston);
+  otherwise Euler chatters around v = 0 with +-M^-1 F_c Ts;
+* end stops: the predicted position is clipped to ``[0, L]``.
+
+Valve delays, (12)-(15) discretised at Ts: with ``n_open = tau_open / Ts`` and
+``n_close = tau_close / Ts`` (rounded), valve i flows during prediction step p
+(from ``t_k + p Ts`` to ``t_k + (p+1) Ts``) iff it was commanded on both at step
+``p - n_open`` and at step ``p - n_close``. Negative steps are the commands
+already sent (``past``), so during the first ``n_open`` steps the valves follow
+what was sent before ``t_k``; this is the same rule the plant core applies.
+
+Search over mode sequences with move blocking, (29)-(38): ``Nm`` blocks of
+``Nd`` samples, one mode per block, cost (30)-(32) with errors in mm and time in
+s, terminal constraint (38). :func:`sdfs_solve` is the sorted depth-first search
+(children ordered by partial cost, branches cut when their partial cost reaches
+the best feasible cost found); :func:`exhaustive_solve` enumerates every sequence
+from scratch and is the reference the tests compare against.
+
+Infeasibility of (38): if no sequence satisfies (38), both searches return the
+unconstrained optimum and report ``feasible = False`` (the controller counts
+these solves). Because nothing can be cut before a feasible leaf has been found,
+the SDFS then visits every node, so its unconstrained optimum is exact too.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from plant_fmu import core
+
+_jit = njit(cache=True, error_model="numpy")
+
+_P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
+
+
+@_jit
+def euler_step(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o3: float,
+               o4: float, prm: np.ndarray, ts: float) -> tuple:
+    """One step of Algorithm 1 (steps 3-8): Euler at ``ts`` with valves ``o1..o4``.
+
+    Returns the predicted ``(y, ydot, pa, pb)`` one sample later (m, m/s, Pa, Pa).
+    """
+    m1, m2, m3, m4 = core.valve_mass_flows(pa, pb, o1, o2, o3, o4, prm)  # (12)-(17)
+    dpa, dpb = core.pressure_rates(y, v, pa, pb, m1 - m2, m3 - m4, prm)  # (8)-(11)
+    a = core.acceleration(y, v, pa, pb, 0.0, prm)  # (18)-(19)
+    y1 = y + ts * v
+    v1 = v + ts * a
+    if v != 0.0 and (v1 == 0.0 or (v1 > 0.0) != (v > 0.0)):
+        f_p = pa * prm[core.P_AREA_A] - pb * prm[core.P_AREA_B]
+        lo, hi = core.static_band(y, prm)
+        if lo < f_p < hi:
+            v1 = 0.0
+    stroke = prm[core.P_STROKE]
+    if y1 <= 0.0:
+        y1 = 0.0
+        if v1 < 0.0:
+            v1 = 0.0
+    elif y1 >= stroke:
+        y1 = stroke
+        if v1 > 0.0:
+            v1 = 0.0
+    pa1 = pa + ts * dpa
+    pb1 = pb + ts * dpb
+    if pa1 < _P_FLOOR:
+        pa1 = _P_FLOOR
+    if pb1 < _P_FLOOR:
+        pb1 = _P_FLOOR
+    return y1, v1, pa1, pb1
+
+
+@_jit
+def _flowing(cmdbuf: np.ndarray, h: int, p: int, i: int, n_open: int, n_close: int) -> float:
+    if cmdbuf[h + p - n_open, i] != 0.0 and cmdbuf[h + p - n_close, i] != 0.0:
+        return 1.0
+    return 0.0
+
+
+@_jit
+def lyapunov(y: float, v: float, yd: float, vd: float, d: float) -> float:
+    """V = (y_d - y)^2 + d (dy_d - dy)^2 of (38), in mm^2 (d in s^2)."""
+    e = (yd - y) * 1000.0
+    ed = (vd - v) * 1000.0
+    return e * e + d * ed * ed
+
+
+@_jit
+def _fill(cmdbuf: np.ndarray, h: int, p0: int, nd: int, modes: np.ndarray, c: int) -> None:
+    for s in range(nd):
+        for i in range(4):
+            cmdbuf[h + p0 + s, i] = modes[c, i]
+
+
+@_jit
+def _valve(cmdbuf: np.ndarray, h: int, q: int, p0: int, modes: np.ndarray, c: int,
+           i: int) -> float:
+    """Command of valve ``i`` at prediction step ``q``: child ``c``'s mode inside the
+    block that starts at ``p0``, the parent chain / sent commands before it."""
+    if q >= p0:
+        return modes[c, i]
+    return cmdbuf[h + q, i]
+
+
+@_jit
+def _flow(cmdbuf: np.ndarray, h: int, qo: int, qc: int, p0: int, modes: np.ndarray, c: int,
+          i: int) -> float:
+    """1.0 if valve ``i`` of child ``c`` flows: commanded on at ``qo`` and ``qc``."""
+    if _valve(cmdbuf, h, qo, p0, modes, c, i) != 0.0 and _valve(cmdbuf, h, qc, p0, modes, c,
+                                                                  i) != 0.0:
+        return 1.0
+    return 0.0
+
+
+@_jit
+def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_open: int,
+            n_close: int, modes: np.ndarray, base: np.ndarray, bound: float, lam1: float,
+            yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
+            states: np.ndarray) -> int:
+    """Predict the block ``p0 .. p0+nd-1`` for every child mode at once.
+
+    The children's Euler chains are independent, so stepping them in one loop lets
+    the CPU overlap them. Child ``c`` starts from ``start`` with cost ``base[c]`` and
+    stops once its partial cost reaches ``bound``. Returns the Euler steps done.
+    """
+    m_count = modes.shape[0]
+    for c in range(m_count):
+        costs[c] = base[c]
+        for i in range(4):
+            states[c, i] = start[i]
+    active = np.empty(m_count, dtype=np.bool_)
+    n_active = 0
+    for c in range(m_count):
+        active[c] = base[c] < bound
+        if active[c]:
+            n_active += 1
+    steps = 0
+    for s in range(nd):
+        if n_active == 0:
+            break
+        p = p0 + s
+        qo = p - n_open
+        qc = p - n_close
+        j = p + 1
+        tj = j * ts
+        for c in range(m_count):
+            if not active[c]:
+                continue
+            y, v, pa, pb = euler_step(
+                states[c, 0], states[c, 1], states[c, 2], states[c, 3],
+                _flow(cmdbuf, h, qo, qc, p0, modes, c, 0), _flow(cmdbuf, h, qo, qc, p0, modes, c, 1),
+                _flow(cmdbuf, h, qo, qc, p0, modes, c, 2), _flow(cmdbuf, h, qo, qc, p0, modes, c, 3),
+                prm, ts)
+            states[c, 0] = y
+            states[c, 1] = v
+            states[c, 2] = pa
+            states[c, 3] = pb
+            e = (yd[j] - y) * 1000.0  # mm
+            cst = costs[c] + e * e + lam1 * tj * abs(e)  # (30), PITAE with time in s
+            costs[c] = cst
+            steps += 1
+            if cst >= bound:
+                active[c] = False
+                n_active -= 1
+    return steps
+
+
+@_jit
+def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarray,
+               switches: np.ndarray, yd: np.ndarray, vd: np.ndarray, nm: int, nd: int,
+               n_open: int, n_close: int, lam1: float, lam2: float, constrained: bool,
+               v_threshold: float, d: float, prm: np.ndarray, ts: float,
+               seq_out: np.ndarray, stats: np.ndarray) -> float:
+    """Sorted depth-first search for (33)-(38); exact (same optimum as exhaustive).
+
+    Parameters
+    ----------
+    x0 : ndarray (4,)
+        ``[y, ydot, pa, pb]`` at ``t_k`` (m, m/s, Pa, Pa): sensed position and
+        pressures, backward-difference velocity.
+    past : ndarray (H, 4)
+        Valve commands already sent, oldest first; row ``H-1`` is the one applied at
+        ``t_{k-1}``. ``H >= max(n_open, n_close)``.
+    prev_mode : int
+        0-based mode of the command applied at ``t_{k-1}`` (for the first switch of
+        (32)); -1 if it is not a mode of the set (counts as no switch).
+    modes : ndarray (M, 4)
+        Valve states of each mode (0/1).
+    switches : ndarray (M, M)
+        Valve switches between modes (``ModeSet.switch_matrix``), eq. (32).
+    yd, vd : ndarray (Np + 1,)
+        y_d(t_j) (m) and dy_d/dt (m/s) for ``j = 0..Np``.
+    nm, nd : int
+        Number of moves N_m and samples per move N_delta; ``Np = nm * nd`` (29).
+    lam1, lam2 : float
+        Weights of the PITAE and PSPS terms of (30).
+    constrained : bool
+        Impose (38) with ``v_threshold`` (mm^2) and ``d`` (s^2).
+    seq_out : ndarray (nm,) int
+        In: a warm-start sequence (e.g. the previous optimum shifted), tried first
+        as the incumbent if its entries are valid modes; out: the optimum (0-based).
+    stats : ndarray (4,) int
+        Receives ``[nodes expanded, Euler steps, feasible (1/0), leaves reached]``.
+        A node is one block prediction of one child.
+
+    Returns
+    -------
+    float
+        The optimal cost J.
+    """
+    m_count = modes.shape[0]
+    h = past.shape[0]
+    np_ = nm * nd
+    psps = lam2 / (4.0 * np_ * ts)  # lam2 * N_psps per valve switch, (31)
+    cmdbuf = np.empty((h + np_, 4))
+    for r in range(h):
+        for i in range(4):
+            cmdbuf[r, i] = past[r, i]
+    states = np.empty((nm, m_count, 4))
+    costs = np.empty((nm, m_count))
+    base = np.empty(m_count)
+    order = np.empty((nm, m_count), dtype=np.int64)
+    pos = np.zeros(nm, dtype=np.int64)
+    path = np.zeros(nm, dtype=np.int64)
+    start = np.empty(4)
+    v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
+    best = math.inf
+    best_unc = math.inf
+    best_seq = np.zeros(nm, dtype=np.int64)
+    unc_seq = np.zeros(nm, dtype=np.int64)
+    nodes = 0
+    steps = 0
+    leaves = 0
+
+    # incumbent from the warm start (any feasible sequence is a valid bound)
+    warm_ok = True
+    for q in range(nm):
+        if seq_out[q] < 0 or seq_out[q] >= m_count:
+            warm_ok = False
+    if warm_ok:
+        cost, vn, _ = sequence_cost(x0, past, prev_mode, modes, switches, yd, vd, seq_out, nd,
+                                    n_open, n_close, lam1, lam2, d, prm, ts)
+        steps += np_
+        if (not constrained) or vn < v0 or vn < v_threshold:
+            best = cost
+            for q in range(nm):
+                best_seq[q] = seq_out[q]
+
+    for i in range(4):
+        start[i] = x0[i]
+    m = 0
+    parent = prev_mode
+    cost_here = 0.0
+    while True:
+        # --- expand depth m: all children of the current node
+        for c in range(m_count):
+            sw = switches[parent, c] if parent >= 0 else 0.0
+            base[c] = cost_here + psps * sw
+        steps += _expand(start, cmdbuf, h, m * nd, nd, n_open, n_close, modes, base, best,
+                         lam1, yd, prm, ts, costs[m], states[m])
+        nodes += m_count
+        for c in range(m_count):
+            order[m, c] = c
+        for a in range(1, m_count):  # insertion sort by partial cost (M is small)
+            key = order[m, a]
+            b = a - 1
+            while b >= 0 and costs[m, order[m, b]] > costs[m, key]:
+                order[m, b + 1] = order[m, b]
+                b -= 1
+            order[m, b + 1] = key
+        pos[m] = 0
+        # --- walk to the next child worth descending into
+        descended = False
+        while m >= 0 and not descended:
+            if pos[m] >= m_count:
+                m -= 1
+                continue
+            c = order[m, pos[m]]
+            pos[m] += 1
+            cost = costs[m, c]
+            if cost >= best:
+                pos[m] = m_count  # sorted: every later sibling costs at least as much
+                continue
+            path[m] = c
+            if m == nm - 1:
+                leaves += 1
+                if cost < best_unc:
+                    best_unc = cost
+                    for q in range(nm):
+                        unc_seq[q] = path[q]
+                ok = True
+                if constrained:
+                    vn = lyapunov(states[m, c, 0], states[m, c, 1], yd[np_], vd[np_], d)
+                    ok = vn < v0 or vn < v_threshold  # (38)
+                if ok:
+                    best = cost
+                    for q in range(nm):
+                        best_seq[q] = path[q]
+                continue
+            _fill(cmdbuf, h, m * nd, nd, modes, c)
+            for i in range(4):
+                start[i] = states[m, c, i]
+            cost_here = cost
+            parent = c
+            m += 1
+            descended = True
+        if not descended:
+            break
+    stats[0] = nodes
+    stats[1] = steps
+    stats[3] = leaves
+    if best < math.inf:
+        stats[2] = 1
+        for q in range(nm):
+            seq_out[q] = best_seq[q]
+        return best
+    stats[2] = 0
+    for q in range(nm):
+        seq_out[q] = unc_seq[q]
+    return best_unc
+
+
+@_jit
+def sequence_cost(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarray,
+                  switches: np.ndarray, yd: np.ndarray, vd: np.ndarray, seq: np.ndarray,
+                  nd: int, n_open: int, n_close: int, lam1: float, lam2: float,
+                  d: float, prm: np.ndarray, ts: float) -> tuple:
+    """Cost (30) of one mode sequence, predicted from scratch over the whole horizon.
+
+    Returns ``(J, V(t_k + Np Ts), V(t_k))`` (V in mm^2).
+    """
+    nm = seq.shape[0]
+    h = past.shape[0]
+    np_ = nm * nd
+    cmdbuf = np.empty((h + np_, 4))
+    for r in range(h):
+        for i in range(4):
+            cmdbuf[r, i] = past[r, i]
+    nsw = 0.0
+    prev = prev_mode
+    for q in range(nm):
+        _fill(cmdbuf, h, q * nd, nd, modes, seq[q])
+        if prev >= 0:
+            nsw += switches[prev, seq[q]]
+        prev = seq[q]
+    y = x0[0]
+    v = x0[1]
+    pa = x0[2]
+    pb = x0[3]
+    j_err = 0.0
+    j_itae = 0.0
+    for p in range(np_):
+        y, v, pa, pb = euler_step(
+            y, v, pa, pb,
+            _flowing(cmdbuf, h, p, 0, n_open, n_close), _flowing(cmdbuf, h, p, 1, n_open, n_close),
+            _flowing(cmdbuf, h, p, 2, n_open, n_close), _flowing(cmdbuf, h, p, 3, n_open, n_close),
+            prm, ts)
+        j = p + 1
+        e = (yd[j] - y) * 1000.0
+        j_err += e * e
+        j_itae += (j * ts) * abs(e)
+    n_psps = nsw / (4.0 * np_ * ts)  # (31)
+    cost = j_err + lam1 * j_itae + lam2 * n_psps  # (30)
+    vn = lyapunov(y, v, yd[np_], vd[np_], d)
+    v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
+    return cost, vn, v0
+
+
+@_jit
+def exhaustive_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarray,
+                     switches: np.ndarray, yd: np.ndarray, vd: np.ndarray, nm: int, nd: int,
+                     n_open: int, n_close: int, lam1: float, lam2: float, constrained: bool,
+                     v_threshold: float, d: float, prm: np.ndarray, ts: float,
+                     seq_out: np.ndarray, stats: np.ndarray) -> float:
+    """Exhaustive search over all ``M^nm`` sequences (same arguments as :func:`sdfs_solve`).
+
+    Each sequence is predicted from scratch over the whole horizon (no shared
+    prefixes), so this is an independent reference for the SDFS. Ties go to the
+    first sequence in lexicographic order. ``stats`` = ``[sequences, Euler steps,
+    feasible, sequences]``.
+    """
+    m_count = modes.shape[0]
+    total = 1
+    for _ in range(nm):
+        total *= m_count
+    seq = np.zeros(nm, dtype=np.int64)
+    best = math.inf
+    best_unc = math.inf
+    best_seq = np.zeros(nm, dtype=np.int64)
+    unc_seq = np.zeros(nm, dtype=np.int64)
+    for idx in range(total):
+        r = idx
+        for q in range(nm - 1, -1, -1):
+            seq[q] = r % m_count
+            r //= m_count
+        cost, vn, v0 = sequence_cost(x0, past, prev_mode, modes, switches, yd, vd, seq, nd,
+                                     n_open, n_close, lam1, lam2, d, prm, ts)
+        if cost < best_unc:
+            best_unc = cost
+            unc_seq[:] = seq
+        if (not constrained or vn < v0 or vn < v_threshold) and cost < best:
+            best = cost
+            best_seq[:] = seq
+    stats[0] = total
+    stats[1] = total * nm * nd
+    stats[3] = total
+    if best < math.inf:
+        stats[2] = 1
+        seq_out[:] = best_seq
+        return best
+    stats[2] = 0
+    seq_out[:] = unc_seq
+    return best_unc
