@@ -74,6 +74,6 @@ def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
             raise BuildError(f"pythonfmu could not build the FMU: {exc}") from exc
         finally:
             sys.path.remove(str(tmpdir))
-            for mod in [m for m in sys.modules if m.startswith(("pneumatic_cylinder_"))]:
+            for mod in [m for m in sys.modules if m.startswith("pneumatic_cylinder_")]:
                 del sys.modules[mod]
     return Path(out)

@@ -10,7 +10,8 @@ code on the same numbers. It depends only on numpy, numba and this package's
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 

@@ -12,8 +12,9 @@ critical pressure ratio's name (0.53 is the paper's), the sub-step, gamma and R.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 

@@ -2,8 +2,16 @@ import math
 
 import pytest
 
-from plant_fmu.params import (PARAMETER_INFO, CylinderParams, FrictionParams, InitialState,
-                              ParameterError, PlantParams, SupplyParams, ValveParams)
+from plant_fmu.params import (
+    PARAMETER_INFO,
+    CylinderParams,
+    FrictionParams,
+    InitialState,
+    ParameterError,
+    PlantParams,
+    SupplyParams,
+    ValveParams,
+)
 
 
 def test_table1_defaults_and_vector_roundtrip():

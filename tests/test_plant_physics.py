@@ -13,7 +13,8 @@ PRM = P.vector()
 MODE1 = (1.0, 0.0, 0.0, 1.0)
 
 
-def run(commands, initial=InitialState(), params=P, step=1e-3, f_ext=None):
+def run(commands, initial=None, params=P, step=1e-3, f_ext=None):
+    initial = InitialState() if initial is None else initial
     return simulate(params, initial, np.asarray(commands, float), step, f_ext)
 
 
