@@ -133,7 +133,7 @@ def _flow(cmdbuf: np.ndarray, h: int, qo: int, qc: int, p0: int, modes: np.ndarr
 def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_open: int,
             n_close: int, modes: np.ndarray, base: np.ndarray, bound: float, lam1: float,
             yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
-            states: np.ndarray) -> int:
+            states: np.ndarray, lagbuf: np.ndarray, active: np.ndarray) -> int:
     """Predict the block ``p0 .. p0+nd-1`` for every child mode at once.
 
     The children's Euler chains are independent, so stepping them in one loop lets
@@ -145,29 +145,43 @@ def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_o
         costs[c] = base[c]
         for i in range(4):
             states[c, i] = start[i]
-    active = np.empty(m_count, dtype=np.bool_)
     n_active = 0
     for c in range(m_count):
         active[c] = base[c] < bound
         if active[c]:
             n_active += 1
+    # valve flowing states while the delays still reach back before the block;
+    # afterwards every valve follows the child's own mode
+    lag = max(n_open, n_close)
+    if lag > nd:
+        lag = nd
+    for c in range(m_count):
+        for s in range(lag):
+            for i in range(4):
+                lagbuf[c, s, i] = _flow(cmdbuf, h, p0 + s - n_open, p0 + s - n_close, p0,
+                                        modes, c, i)
     steps = 0
     for s in range(nd):
         if n_active == 0:
             break
         p = p0 + s
-        qo = p - n_open
-        qc = p - n_close
         j = p + 1
         tj = j * ts
         for c in range(m_count):
             if not active[c]:
                 continue
-            y, v, pa, pb = euler_step(
-                states[c, 0], states[c, 1], states[c, 2], states[c, 3],
-                _flow(cmdbuf, h, qo, qc, p0, modes, c, 0), _flow(cmdbuf, h, qo, qc, p0, modes, c, 1),
-                _flow(cmdbuf, h, qo, qc, p0, modes, c, 2), _flow(cmdbuf, h, qo, qc, p0, modes, c, 3),
-                prm, ts)
+            if s < lag:
+                o0 = lagbuf[c, s, 0]
+                o1 = lagbuf[c, s, 1]
+                o2 = lagbuf[c, s, 2]
+                o3 = lagbuf[c, s, 3]
+            else:
+                o0 = modes[c, 0]
+                o1 = modes[c, 1]
+                o2 = modes[c, 2]
+                o3 = modes[c, 3]
+            y, v, pa, pb = euler_step(states[c, 0], states[c, 1], states[c, 2], states[c, 3],
+                                      o0, o1, o2, o3, prm, ts)
             states[c, 0] = y
             states[c, 1] = v
             states[c, 2] = pa
@@ -240,6 +254,8 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
     pos = np.zeros(nm, dtype=np.int64)
     path = np.zeros(nm, dtype=np.int64)
     start = np.empty(4)
+    lagbuf = np.empty((m_count, max(n_open, n_close, 1), 4))
+    active = np.empty(m_count, dtype=np.bool_)
     v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
     best = math.inf
     best_unc = math.inf
@@ -274,7 +290,7 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
             sw = switches[parent, c] if parent >= 0 else 0.0
             base[c] = cost_here + psps * sw
         steps += _expand(start, cmdbuf, h, m * nd, nd, n_open, n_close, modes, base, best,
-                         lam1, yd, prm, ts, costs[m], states[m])
+                         lam1, yd, prm, ts, costs[m], states[m], lagbuf, active)
         nodes += m_count
         for c in range(m_count):
             order[m, c] = c

@@ -1,0 +1,266 @@
+"""DVMPC1 (23)-(28) and DVMPC2 (29)-(38): discrete-valued model predictive control.
+
+One class, :class:`Dvmpc`, covers both: DVMPC1 is one move (``n_moves = 1``) over
+``Np = 61`` samples with cost (23) and exhaustive search; DVMPC2 is ``N_m = 4``
+moves of ``N_delta = 32`` samples with cost (30)-(32), constraint (38) and the
+sorted depth-first search. The prediction is Algorithm 1
+(:func:`controller.predict.euler_step`) on the plant core's physics with the
+nominal mass (2.14 kg), started from the sensed position and pressures and the
+backward-difference velocity ``(y[k] - y[k-1]) / Ts``.
+
+Zero-order hold: a new mode is chosen every ``hold_samples`` samples
+(``round(max(tau_open, tau_close) / Ts) = 4`` by default) and held in between.
+The valve delays enter the prediction through the commands already sent
+(:mod:`controller.predict`).
+
+Preview: with ``preview=True`` the cost uses the known future reference
+``y_d(t_j)`` as (23) and (30) are written; with ``preview=False`` it uses
+``y_d(t_k)`` over the whole horizon.
+
+Infeasible (38): the unconstrained optimum is applied and the solve is counted
+in ``stats()["infeasible"]``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant_fmu.params import PlantParams
+
+from . import predict
+from .base import check_int, check_positive
+from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
+from .plant import Measurement
+from .references import Reference
+
+SEARCHES = ("sdfs", "exhaustive")
+
+
+@dataclass(frozen=True)
+class DvmpcConfig:
+    """DVMPC parameters.
+
+    Parameters
+    ----------
+    n_moves : int
+        N_m, number of moves (1 for DVMPC1).
+    n_delta : int
+        N_delta, samples per move; ``Np = n_moves * n_delta`` (29).
+    lambda1 : float
+        PITAE weight of (30) (cost in mm^2, PITAE in s mm).
+    lambda2 : float
+        PSPS weight of (30) (PSPS in 1/s).
+    constrained : bool
+        Impose (38).
+    v_threshold_mm2 : float
+        V_threshold of (38) (mm^2).
+    d_s2 : float
+        Weight d of V in (38) (s^2).
+    preview : bool
+        Use the future reference y_d(t_j) in the cost.
+    search : {"sdfs", "exhaustive"}
+        Search algorithm (both return the same optimum).
+    hold_samples : int or None
+        Zero-order hold (samples); None = ``round(max(tau_open, tau_close) / Ts)``.
+    nominal_mass : float
+        Mass of the prediction model (kg), 2.14 in the paper.
+    warm_start : bool
+        Seed the SDFS with the previous optimum shifted by one hold (exactness is kept).
+    """
+
+    n_moves: int = 4
+    n_delta: int = 32
+    lambda1: float = 0.0269
+    lambda2: float = 2.50
+    constrained: bool = True
+    v_threshold_mm2: float = 93.3
+    d_s2: float = 1.94e-5
+    preview: bool = True
+    search: str = "sdfs"
+    hold_samples: int | None = None
+    nominal_mass: float = 2.14
+    warm_start: bool = True
+
+    def __post_init__(self) -> None:
+        check_int("DvmpcConfig", "n_moves", self.n_moves)
+        check_int("DvmpcConfig", "n_delta", self.n_delta)
+        for name in ("lambda1", "lambda2"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+                raise ValueError(f"DvmpcConfig.{name} = {v!r}: expected a finite number >= 0")
+        check_positive("DvmpcConfig", "v_threshold_mm2", self.v_threshold_mm2, "mm^2")
+        check_positive("DvmpcConfig", "d_s2", self.d_s2, "s^2")
+        check_positive("DvmpcConfig", "nominal_mass", self.nominal_mass, "kg")
+        if self.search not in SEARCHES:
+            raise ValueError(f"DvmpcConfig.search = {self.search!r}: expected one of {SEARCHES}")
+        if self.hold_samples is not None:
+            check_int("DvmpcConfig", "hold_samples", self.hold_samples)
+
+    @property
+    def horizon(self) -> int:
+        """Np = N_m N_delta, eq. (29)."""
+        return self.n_moves * self.n_delta
+
+
+#: Section 4: Np = 61, one move, cost (23), exhaustive search.
+DVMPC1_DEFAULT = DvmpcConfig(n_moves=1, n_delta=61, lambda1=0.0, lambda2=0.0,
+                             constrained=False, search="exhaustive", warm_start=False)
+#: Section 4: N_m = 4, N_delta = 32, lambda1 = 0.0269, lambda2 = 2.50,
+#: V_threshold = 93.3 mm^2, d = 1.94e-5 s^2.
+DVMPC2_DEFAULT = DvmpcConfig()
+
+
+@dataclass
+class SolveRecord:
+    """Per-run solve statistics."""
+
+    times_ns: list[int] = field(default_factory=list)
+    nodes: list[int] = field(default_factory=list)
+    steps: list[int] = field(default_factory=list)
+    infeasible: int = 0
+
+
+class Dvmpc:
+    """DVMPC1 / DVMPC2 controller.
+
+    Parameters
+    ----------
+    config : DvmpcConfig
+        Horizon, weights, constraint and search.
+    mode_set : ModeSet
+        Modes searched over (any number of rows).
+    model : PlantParams, optional
+        Prediction model; Table 1 with ``config.nominal_mass`` by default.
+    ts : float
+        Sampling period (s).
+    name : str
+        Label (``"dvmpc1"`` or ``"dvmpc2"``).
+    """
+
+    def __init__(self, config: DvmpcConfig | None = None,
+                 mode_set: ModeSet = PAPER_THREE_MODES, model: PlantParams | None = None,
+                 ts: float = 1.0e-3, name: str = "dvmpc2") -> None:
+        self.config = config if config is not None else DvmpcConfig()
+        self.mode_set = mode_set
+        self.name = name
+        self.ts = check_positive("Dvmpc", "ts", ts, "s")
+        base = model if model is not None else PlantParams()
+        self.model = base.with_values(mass=self.config.nominal_mass)
+        self.prm = self.model.vector()
+        v = self.model.valves
+        self.n_open = int(round(v.tau_open / self.ts))
+        self.n_close = int(round(v.tau_close / self.ts))
+        self.hold = (self.config.hold_samples if self.config.hold_samples is not None
+                     else max(1, int(round(max(v.tau_open, v.tau_close) / self.ts))))
+        self.modes = mode_set.table()
+        self.switches = mode_set.switch_matrix()
+        self._h = max(self.n_open, self.n_close, 1)
+        self._solver = (predict.sdfs_solve if self.config.search == "sdfs"
+                        else predict.exhaustive_solve)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the sent commands, the hold and the statistics."""
+        self._past = np.zeros((self._h, 4))
+        self._y_prev: float | None = None
+        self._count = 0
+        self._seq = np.full(self.config.n_moves, -1, dtype=np.int64)
+        self._stats = np.zeros(4, dtype=np.int64)
+        self._x0 = np.empty(4)
+        self.mode = self.mode_set.mode_of((0, 0, 0, 0)) or self.mode_set.hold
+        self.solved = False
+        self.cost = 0.0
+        self.feasible = True
+        self.record = SolveRecord()
+        np_ = self.config.horizon
+        self._yd = np.empty(np_ + 1)
+        self._vd = np.empty(np_ + 1)
+
+    def solve(self, x0: np.ndarray, yd: np.ndarray, vd: np.ndarray,
+              prev_mode: int) -> tuple[int, float, bool]:
+        """One optimisation from state ``x0 = [y, ydot, pa, pb]`` (SI units).
+
+        ``yd``/``vd`` hold y_d(t_j) (m) and dy_d/dt (m/s) for ``j = 0..Np``;
+        ``prev_mode`` is the 1-based mode in force (0 if none). Returns the 1-based
+        mode to apply, the optimal cost and whether (38) was satisfiable.
+        """
+        c = self.config
+        if not (c.warm_start and c.search == "sdfs"):
+            self._seq[:] = -1
+        cost = self._solver(x0, self._past, prev_mode - 1, self.modes, self.switches, yd, vd,
+                            c.n_moves, c.n_delta, self.n_open, self.n_close, c.lambda1,
+                            c.lambda2, c.constrained, c.v_threshold_mm2, c.d_s2, self.prm,
+                            self.ts, self._seq, self._stats)
+        feasible = bool(self._stats[2])
+        return int(self._seq[0]) + 1, float(cost), feasible
+
+    def step(self, measurement: Measurement, reference: Reference) -> ValveCommand:
+        """Every ``hold`` samples solve (24)/(33); otherwise hold the mode."""
+        y = measurement.y
+        if self._y_prev is None:
+            self._y_prev = y
+        v_est = (y - self._y_prev) / self.ts  # Algorithm 1, step 1
+        self._y_prev = y
+        self.solved = self._count % self.hold == 0
+        if self.solved:
+            c = self.config
+            np_ = c.horizon
+            pos, vel = reference.preview(measurement.t, np_)
+            if c.preview:
+                self._yd[:] = pos
+                self._vd[:] = vel
+            else:
+                self._yd[:] = pos[0]
+                self._vd[:] = vel[0]
+            x0 = self._x0
+            x0[0] = y
+            x0[1] = v_est
+            x0[2] = measurement.pa
+            x0[3] = measurement.pb
+            if c.warm_start and self._seq[0] >= 0:
+                # previous optimum shifted by one hold: a candidate incumbent
+                shift = self.hold // c.n_delta
+                if shift > 0:
+                    self._seq[:-shift] = self._seq[shift:].copy()
+            t0 = time.perf_counter_ns()
+            mode, cost, feasible = self.solve(x0, self._yd, self._vd, self.mode)
+            dt = time.perf_counter_ns() - t0
+            self.record.times_ns.append(dt)
+            self.record.nodes.append(int(self._stats[0]))
+            self.record.steps.append(int(self._stats[1]))
+            if not feasible:
+                self.record.infeasible += 1
+            self.mode = mode
+            self.cost = cost
+            self.feasible = feasible
+        self._count += 1
+        cmd = self.mode_set.command(self.mode)
+        self._past[:-1] = self._past[1:]
+        self._past[-1] = cmd
+        return cmd
+
+    def stats(self) -> dict[str, float]:
+        """Solve counts and time figures so far (times in us)."""
+        t = np.asarray(self.record.times_ns, dtype=float) / 1e3
+        out = {"solves": float(t.size), "infeasible": float(self.record.infeasible)}
+        if t.size:
+            out.update(solve_p50_us=float(np.median(t)), solve_p99_us=float(np.percentile(t, 99)),
+                       solve_max_us=float(t.max()),
+                       nodes_mean=float(np.mean(self.record.nodes)),
+                       euler_steps_mean=float(np.mean(self.record.steps)))
+        return out
+
+
+def make_dvmpc1(config: DvmpcConfig | None = None, mode_set: ModeSet = PAPER_THREE_MODES,
+                model: PlantParams | None = None, ts: float = 1.0e-3) -> Dvmpc:
+    """DVMPC1 with the Section 4 parameters (Np = 61)."""
+    return Dvmpc(config or DVMPC1_DEFAULT, mode_set, model, ts, name="dvmpc1")
+
+
+def make_dvmpc2(config: DvmpcConfig | None = None, mode_set: ModeSet = PAPER_THREE_MODES,
+                model: PlantParams | None = None, ts: float = 1.0e-3) -> Dvmpc:
+    """DVMPC2 with the Section 4 parameters (N_m = 4, N_delta = 32)."""
+    return Dvmpc(config or DVMPC2_DEFAULT, mode_set, model, ts, name="dvmpc2")
