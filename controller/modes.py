@@ -11,8 +11,9 @@ Valve roles (Figure 1): V1 fills chamber A, V2 exhausts A, V3 fills B, V4 exhaus
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 

@@ -26,15 +26,14 @@ import math
 import os
 import tempfile
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 from plant_fmu.model import PlantModel, PlantStepError
 from plant_fmu.params import InitialState, ParameterError, PlantParams
-
-from .modes import ValveCommand
 
 TS_DEFAULT = 1.0e-3  # s, sampling period T_s (Table 1)
 

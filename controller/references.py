@@ -38,6 +38,8 @@ class Reference:
     step_times : tuple of float
         Times (s) of the reference steps (segments for ITAE, OS and SSE); ``(0.0,)``
         for a trajectory without steps.
+    y_start : float
+        Position (m) the piston starts from (before a step at t = 0).
     """
 
     name: str
@@ -46,6 +48,7 @@ class Reference:
     pos: np.ndarray
     vel: np.ndarray
     step_times: tuple[float, ...]
+    y_start: float
 
     @property
     def duration(self) -> float:
@@ -100,7 +103,7 @@ def multistep(y_start: float = 0.2, steps_mm: tuple[float, ...] = (200.0, -200.0
     seg = np.minimum((t / step_period + 1e-9).astype(int), len(steps_mm) - 1)
     pos = levels[seg]
     times = tuple(i * step_period for i in range(len(steps_mm)))
-    return Reference("multistep", ts, n, pos, np.zeros_like(pos), times)
+    return Reference("multistep", ts, n, pos, np.zeros_like(pos), times, float(y_start))
 
 
 def sinusoid(offset: float = 0.3, amplitude: float = 0.1, frequency_hz: float = 0.5,
@@ -113,7 +116,7 @@ def sinusoid(offset: float = 0.3, amplitude: float = 0.1, frequency_hz: float = 
     tt = np.minimum(t, n * ts)
     pos = offset + amplitude * np.sin(w * tt)
     vel = np.where(t <= n * ts, amplitude * w * np.cos(w * tt), 0.0)
-    return Reference(f"sine-{frequency_hz:g}Hz", ts, n, pos, vel, (0.0,))
+    return Reference(f"sine-{frequency_hz:g}Hz", ts, n, pos, vel, (0.0,), float(pos[0]))
 
 
 def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
@@ -146,4 +149,4 @@ def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
     vel[n:] = 0.0
     jumps = np.nonzero(np.abs(np.diff(pos[: n + 1])) > 1e-3)[0]
     steps = (0.0,) + tuple(float((j + 1) * ts) for j in jumps)
-    return Reference(p.stem, ts, n, pos, vel, steps)
+    return Reference(p.stem, ts, n, pos, vel, steps, float(pos[0]))

@@ -1,0 +1,148 @@
+"""Closed-loop runs: plant -> sensors -> controller -> plant, one sample at a time.
+
+Depends only on the :class:`~controller.plant.Plant` and
+:class:`~controller.base.Controller` protocols.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from plant_fmu.params import InitialState
+
+from .base import Controller
+from .metrics import Metrics, compute_metrics
+from .plant import Plant
+from .references import Reference
+from .sensors import SensorLayer
+
+TIMESERIES_COLUMNS = ("t", "y_ref", "y", "y_true", "ydot_true", "pa", "pb", "mode",
+                      "v1", "v2", "v3", "v4")
+
+
+@dataclass
+class RunResult:
+    """One closed-loop run; arrays have one row per sample ``t_k = k Ts``.
+
+    ``y``, ``pa``, ``pb`` are what the controller saw (sensed); ``y_true`` and
+    ``ydot_true`` the plant's state. ``valves`` are the commands applied over
+    ``[t_k, t_k + Ts)``, ``mode`` their 1-based mode.
+    """
+
+    controller: str
+    mass: float
+    t: np.ndarray
+    y_ref: np.ndarray
+    y: np.ndarray
+    y_true: np.ndarray
+    ydot_true: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    mode: np.ndarray
+    valves: np.ndarray
+    metrics: Metrics
+    stats: dict[str, float]
+    solve_times_us: np.ndarray
+    wall_s: float
+
+    def write_csv(self, path: str | Path) -> None:
+        """Write the time series (SI units: s, m, m/s, Pa) to ``path``."""
+        with Path(path).open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(TIMESERIES_COLUMNS)
+            for k in range(self.t.size):
+                w.writerow([f"{self.t[k]:.6f}", repr(float(self.y_ref[k])),
+                            repr(float(self.y[k])), repr(float(self.y_true[k])),
+                            repr(float(self.ydot_true[k])), repr(float(self.pa[k])),
+                            repr(float(self.pb[k])), int(self.mode[k]),
+                            *(int(v) for v in self.valves[k])])
+
+    def summary(self) -> dict[str, object]:
+        """metrics.json content: the five metrics (paper units) plus solve figures."""
+        out: dict[str, object] = dict(self.metrics.table())
+        out["itae_t0"] = self.metrics.itae_t0_s_mm
+        out["units"] = {"itae": "s mm", "itae_t0": "s mm", "rmse": "mm", "os": "mm",
+                        "sse": "mm", "sps": "1/s", "solve_time": "us"}
+        st = self.solve_times_us
+        out["solve_time_p50_us"] = float(np.median(st)) if st.size else None
+        out["solve_time_p99_us"] = float(np.percentile(st, 99)) if st.size else None
+        out["solve_time_max_us"] = float(st.max()) if st.size else None
+        out["solves"] = int(self.stats.get("solves", 0))
+        out["infeasible_solves"] = int(self.stats.get("infeasible", 0))
+        out["controller"] = self.controller
+        out["mass_kg"] = self.mass
+        out["segments"] = {"os_mm": list(self.metrics.os_segments_mm),
+                           "sse_mm": list(self.metrics.sse_segments_mm)}
+        out["wall_s"] = self.wall_s
+        return out
+
+
+def run_closed_loop(plant: Plant, controller: Controller, reference: Reference,
+                    sensors: SensorLayer | None = None, initial: InitialState | None = None,
+                    mass: float = float("nan")) -> RunResult:
+    """Run ``reference.n`` samples from ``initial`` and compute the metrics.
+
+    Parameters
+    ----------
+    plant : Plant
+        Any backend; it is reset here.
+    controller : Controller
+        Reset here.
+    reference : Reference
+        Desired trajectory (its ``ts`` must equal ``plant.ts``).
+    sensors : SensorLayer, optional
+        Sensor model (encoder quantisation only by default); reset here.
+    initial : InitialState, optional
+        Plant initial state; defaults to at rest at ``reference.y_start`` with
+        atmospheric chambers.
+    mass : float
+        The plant's total mass (kg), recorded in the result.
+    """
+    if abs(reference.ts - plant.ts) > 1e-15:
+        raise ValueError(f"reference.ts = {reference.ts!r} s differs from plant.ts = "
+                         f"{plant.ts!r} s")
+    sensors = sensors if sensors is not None else SensorLayer(ts=plant.ts)
+    n = reference.n
+    t = np.arange(n) * plant.ts
+    y_ref = reference.pos[:n].copy()
+    y = np.empty(n)
+    y_true = np.empty(n)
+    yd_true = np.empty(n)
+    pa = np.empty(n)
+    pb = np.empty(n)
+    mode = np.empty(n, dtype=np.int64)
+    valves = np.empty((n, 4), dtype=np.int64)
+    if initial is None:
+        initial = InitialState(y0=reference.y_start)
+    controller.reset()
+    sensors.reset()
+    t_wall = time.perf_counter()
+    meas = plant.reset(initial)
+    for k in range(n):
+        true_state = getattr(plant, "true_state", None)
+        sensed = sensors.measure(meas)
+        cmd = controller.step(sensed, reference)
+        y[k] = sensed.y
+        pa[k] = sensed.pa
+        pb[k] = sensed.pb
+        if true_state is not None:
+            y_true[k] = true_state[0]
+            yd_true[k] = true_state[1]
+        else:
+            y_true[k] = meas.y
+            yd_true[k] = np.nan
+        mode[k] = controller.mode
+        valves[k] = cmd
+        meas = plant.step(cmd)
+    wall = time.perf_counter() - t_wall
+    metrics = compute_metrics(t, y_ref, y, valves, plant.ts, reference.step_times)
+    rec = getattr(controller, "record", None)
+    times = (np.asarray(rec.times_ns, dtype=float) / 1e3 if rec is not None
+             else np.zeros(0))
+    return RunResult(controller.name, mass, t, y_ref, y, y_true, yd_true, pa, pb, mode, valves,
+                     metrics, controller.stats(), times, wall)
