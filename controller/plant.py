@@ -21,7 +21,6 @@ Time is counted as ``n * ts`` (no accumulated drift). Units: s, m, Pa absolute.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import tempfile
@@ -196,23 +195,12 @@ _FMU_LOCK = threading.Lock()
 _EXTRACTED: dict[str, str] = {}
 
 
-def _plant_sources_digest() -> str:
-    import plant_fmu
-
-    root = Path(plant_fmu.__file__).parent
-    h = hashlib.sha256()
-    for p in sorted(root.glob("*.py")):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()[:16]
-
-
 def default_fmu_path() -> Path:
     """Path of a ``PneumaticCylinder.fmu`` built from the current plant sources.
 
     ``$PNEUMATIC_SERVO_FMU`` overrides it. Otherwise the FMU is built once with
-    :func:`plant_fmu.build.build_fmu` into a cache directory keyed by a hash of
-    ``plant_fmu/*.py`` (so a changed plant is rebuilt).
+    :func:`plant_fmu.build.build_fmu` into a temporary cache directory keyed by
+    :func:`plant_fmu.build.source_digest` (so a changed plant is rebuilt).
     """
     env = os.environ.get("PNEUMATIC_SERVO_FMU")
     if env:
@@ -221,10 +209,10 @@ def default_fmu_path() -> Path:
             raise PlantError(f"PNEUMATIC_SERVO_FMU = {env!r}: no such FMU file")
         return p
     try:
-        from plant_fmu.build import build_fmu
+        from plant_fmu.build import build_fmu, source_digest
     except ImportError as exc:  # the FMU build is not available yet
         raise PlantError(f"cannot build the plant FMU: {exc}") from exc
-    cache = Path(tempfile.gettempdir()) / f"pneumatic-servo-fmu-{_plant_sources_digest()}"
+    cache = Path(tempfile.gettempdir()) / f"pneumatic-servo-fmu-{source_digest()}"
     target = cache / "PneumaticCylinder.fmu"
     with _FMU_LOCK:
         if not target.is_file():

@@ -110,26 +110,6 @@ def _fill(cmdbuf: np.ndarray, h: int, p0: int, nd: int, modes: np.ndarray, c: in
 
 
 @_jit
-def _valve(cmdbuf: np.ndarray, h: int, q: int, p0: int, modes: np.ndarray, c: int,
-           i: int) -> float:
-    """Command of valve ``i`` at prediction step ``q``: child ``c``'s mode inside the
-    block that starts at ``p0``, the parent chain / sent commands before it."""
-    if q >= p0:
-        return modes[c, i]
-    return cmdbuf[h + q, i]
-
-
-@_jit
-def _flow(cmdbuf: np.ndarray, h: int, qo: int, qc: int, p0: int, modes: np.ndarray, c: int,
-          i: int) -> float:
-    """1.0 if valve ``i`` of child ``c`` flows: commanded on at ``qo`` and ``qc``."""
-    if _valve(cmdbuf, h, qo, p0, modes, c, i) != 0.0 and _valve(cmdbuf, h, qc, p0, modes, c,
-                                                                  i) != 0.0:
-        return 1.0
-    return 0.0
-
-
-@_jit
 def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_open: int,
             n_close: int, modes: np.ndarray, base: np.ndarray, bound: float, lam1: float,
             yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
@@ -155,11 +135,17 @@ def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_o
     lag = max(n_open, n_close)
     if lag > nd:
         lag = nd
-    for c in range(m_count):
-        for s in range(lag):
-            for i in range(4):
-                lagbuf[c, s, i] = _flow(cmdbuf, h, p0 + s - n_open, p0 + s - n_close, p0,
-                                        modes, c, i)
+    for s in range(lag):
+        qo = p0 + s - n_open
+        qc = p0 + s - n_close
+        for i in range(4):
+            # before the block: the parent chain or the commands already sent
+            po = cmdbuf[h + qo, i] if qo < p0 else -1.0
+            pc = cmdbuf[h + qc, i] if qc < p0 else -1.0
+            for c in range(m_count):
+                a = po if po >= 0.0 else modes[c, i]
+                b = pc if pc >= 0.0 else modes[c, i]
+                lagbuf[c, s, i] = 1.0 if (a != 0.0 and b != 0.0) else 0.0
     steps = 0
     for s in range(nd):
         if n_active == 0:

@@ -11,9 +11,14 @@ name). ``resources/requirements.txt`` lists the runtime requirements for
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
+import subprocess
 import sys
+import sysconfig
 import tempfile
+import warnings
+import zipfile
 from pathlib import Path
 
 import numba
@@ -26,6 +31,52 @@ DEFAULT_FMU = Path("dist") / "PneumaticCylinder.fmu"
 
 class BuildError(RuntimeError):
     """The FMU could not be built."""
+
+
+class ShimWarning(UserWarning):
+    """The status shim could not be compiled; the FMU uses pythonfmu's binary as is."""
+
+
+def compile_shim(out: Path) -> bool:
+    """Compile the FMI status shim to ``out``; False (with a warning) if impossible."""
+    import fmpy
+
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if sys.platform != "linux" or cc is None:
+        warnings.warn("no C compiler (or not Linux): the FMU keeps pythonfmu's binary, "
+                      "refused calls return fmi2OK/fmi2Discard instead of fmi2Error",
+                      ShimWarning, stacklevel=3)
+        return False
+    headers = Path(fmpy.__file__).parent / "c-code"
+    libpython = sysconfig.get_config_var("INSTSONAME") or "libpython3.so"
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", f"-I{headers}",
+           f'-DLIBPYTHON="{libpython}"', "-o", str(out),
+           str(HERE / "native" / "fmi2_status_shim.c"), "-ldl"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        warnings.warn(f"could not compile the FMI status shim ({r.stderr.strip()[:300]}); "
+                      "the FMU keeps pythonfmu's binary", ShimWarning, stacklevel=3)
+        return False
+    return True
+
+
+def _install_shim(fmu: Path, model_identifier: str, workdir: Path) -> None:
+    """Put the shim in front of pythonfmu's linux64 binary inside ``fmu``."""
+    shim = workdir / "shim.so"
+    if not compile_shim(shim):
+        return
+    inner_name = f"binaries/linux64/{model_identifier}.so"
+    rebuilt = workdir / "rebuilt.fmu"
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(rebuilt, "w",
+                                                      zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == inner_name:
+                dst.writestr("binaries/linux64/pythonfmu-export.so", data)
+            else:
+                dst.writestr(item, data)
+        dst.write(shim, inner_name)
+    shutil.move(rebuilt, fmu)
 
 
 def source_digest() -> str:
@@ -76,4 +127,5 @@ def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
             sys.path.remove(str(tmpdir))
             for mod in [m for m in sys.modules if m.startswith("pneumatic_cylinder_")]:
                 del sys.modules[mod]
+        _install_shim(Path(out), "PneumaticCylinder", tmpdir)
     return Path(out)

@@ -151,11 +151,16 @@ def test_reset_starts_over(slave):
     assert np.array_equal(slave.run(valves), first)
 
 
-def _refused(slave_obj):
-    """The next doStep is refused (fmi2Discard) and the slave logged why."""
+def _error(fn, *args, **kwargs):
+    """``fn`` returns fmi2Error (fmpy raises FMICallException for it)."""
     with pytest.raises(Exception) as err:
-        slave_obj.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
-    assert "fmi2DoStep" in str(err.value) and "discard" in str(err.value).lower()
+        fn(*args, **kwargs)
+    assert "status 3 (error)" in str(err.value), str(err.value)
+
+
+def _refused(slave_obj):
+    """The next doStep is refused with fmi2Error."""
+    _error(slave_obj.doStep, currentCommunicationPoint=0.0, communicationStepSize=1e-3)
 
 
 class Logged:
@@ -197,7 +202,7 @@ def test_bad_parameters_are_refused_with_a_message(fmu_path, name, value):
         f.s.setupExperiment(startTime=0.0)
         f.s.enterInitializationMode()
         f.s.setReal([f.vr[name]], [value])
-        f.s.exitInitializationMode()
+        _error(f.s.exitInitializationMode)
         _refused(f.s)
         assert any(name in m and repr(value) in m for m in f.errors()), f.messages
         # the instance survives: it can still be read, reset and used
@@ -220,7 +225,7 @@ def test_non_finite_input_is_refused_and_the_old_value_kept(fmu_path, value):
         f.s.exitInitializationMode()
         f.s.setReal([f.vr["f_ext"]], [10.0])
         f.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
-        f.s.setReal([f.vr["f_ext"]], [value])
+        _error(f.s.setReal, [f.vr["f_ext"]], [value])
         assert f.s.getReal([f.vr["f_ext"]]) == [10.0]
         _refused(f.s)
         assert any("f_ext" in m and repr(value) in m for m in f.errors()), f.messages
@@ -233,5 +238,7 @@ def test_calls_in_the_wrong_state_are_refused(fmu_path):
     try:
         _refused(f.s)
         assert any("doStep" in m for m in f.errors()), f.messages
+        f.s.reset()
+        _error(f.s.exitInitializationMode)  # before enterInitializationMode
     finally:
         f.close()

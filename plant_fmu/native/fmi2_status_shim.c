@@ -1,0 +1,241 @@
+/*
+ * FMI 2.0 co-simulation shim around pythonfmu's native library.
+ *
+ * Written for this project. It forwards every FMI call to pythonfmu's library,
+ * which the FMU ships next to this one as "pythonfmu-export.so", and adds two
+ * things pythonfmu 0.7.0 lacks:
+ *
+ *  1. Status: the Python slave never raises (pythonfmu would free the slave on a
+ *     Python exception and then use it again); it logs refusals at status
+ *     fmi2Error instead. The shim watches the log messages emitted during a call
+ *     and returns fmi2Error for any call that logged one.
+ *  2. libpython: a non-Python host has no Python symbols loaded; the shim loads
+ *     libpython (RTLD_GLOBAL) before pythonfmu's library unless Python's symbols
+ *     are already present (a Python host). Its name is set at build time
+ *     (LIBPYTHON) and can be overridden with $PNEUMATIC_FMU_LIBPYTHON.
+ *
+ * Logging: the inner instance always logs; the shim passes error-level messages
+ * to the host's logger always, and the others only while the host has logging on.
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+#ifndef LIBPYTHON
+#define LIBPYTHON "libpython3.so"
+#endif
+
+typedef struct {
+    fmi2Component inner;
+    fmi2CallbackFunctions host;
+    fmi2CallbackFunctions mine;
+    int host_logging;
+    int error_logged;
+    char name[256];
+} Shim;
+
+static void *inner_lib = NULL;
+
+#define INNER(fn) static fn##TYPE *p_##fn = NULL;
+INNER(fmi2GetTypesPlatform) INNER(fmi2GetVersion) INNER(fmi2SetDebugLogging)
+INNER(fmi2Instantiate) INNER(fmi2FreeInstance) INNER(fmi2SetupExperiment)
+INNER(fmi2EnterInitializationMode) INNER(fmi2ExitInitializationMode) INNER(fmi2Terminate)
+INNER(fmi2Reset) INNER(fmi2GetReal) INNER(fmi2GetInteger) INNER(fmi2GetBoolean)
+INNER(fmi2GetString) INNER(fmi2SetReal) INNER(fmi2SetInteger) INNER(fmi2SetBoolean)
+INNER(fmi2SetString) INNER(fmi2GetFMUstate) INNER(fmi2SetFMUstate) INNER(fmi2FreeFMUstate)
+INNER(fmi2SerializedFMUstateSize) INNER(fmi2SerializeFMUstate) INNER(fmi2DeSerializeFMUstate)
+INNER(fmi2GetDirectionalDerivative) INNER(fmi2SetRealInputDerivatives)
+INNER(fmi2GetRealOutputDerivatives) INNER(fmi2DoStep) INNER(fmi2CancelStep)
+INNER(fmi2GetStatus) INNER(fmi2GetRealStatus) INNER(fmi2GetIntegerStatus)
+INNER(fmi2GetBooleanStatus) INNER(fmi2GetStringStatus)
+
+static int load_inner(void) {
+    Dl_info info;
+    char path[4096];
+    char *slash;
+    const char *libpy;
+    if (inner_lib) return 1;
+    if (!dlsym(RTLD_DEFAULT, "Py_IsInitialized")) {
+        libpy = getenv("PNEUMATIC_FMU_LIBPYTHON");
+        if (!libpy || !*libpy) libpy = LIBPYTHON;
+        if (!dlopen(libpy, RTLD_NOW | RTLD_GLOBAL)) return 0;
+    }
+    if (!dladdr((void *)&load_inner, &info) || !info.dli_fname) return 0;
+    if (strlen(info.dli_fname) >= sizeof(path) - 32) return 0;
+    strcpy(path, info.dli_fname);
+    slash = strrchr(path, '/');
+    if (!slash) return 0;
+    strcpy(slash + 1, "pythonfmu-export.so");
+    inner_lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!inner_lib) return 0;
+#define LOAD(fn) p_##fn = (fn##TYPE *)dlsym(inner_lib, #fn); if (!p_##fn) return 0;
+    LOAD(fmi2GetTypesPlatform) LOAD(fmi2GetVersion) LOAD(fmi2SetDebugLogging)
+    LOAD(fmi2Instantiate) LOAD(fmi2FreeInstance) LOAD(fmi2SetupExperiment)
+    LOAD(fmi2EnterInitializationMode) LOAD(fmi2ExitInitializationMode) LOAD(fmi2Terminate)
+    LOAD(fmi2Reset) LOAD(fmi2GetReal) LOAD(fmi2GetInteger) LOAD(fmi2GetBoolean)
+    LOAD(fmi2GetString) LOAD(fmi2SetReal) LOAD(fmi2SetInteger) LOAD(fmi2SetBoolean)
+    LOAD(fmi2SetString) LOAD(fmi2GetFMUstate) LOAD(fmi2SetFMUstate) LOAD(fmi2FreeFMUstate)
+    LOAD(fmi2SerializedFMUstateSize) LOAD(fmi2SerializeFMUstate)
+    LOAD(fmi2DeSerializeFMUstate) LOAD(fmi2GetDirectionalDerivative)
+    LOAD(fmi2SetRealInputDerivatives) LOAD(fmi2GetRealOutputDerivatives) LOAD(fmi2DoStep)
+    LOAD(fmi2CancelStep) LOAD(fmi2GetStatus) LOAD(fmi2GetRealStatus)
+    LOAD(fmi2GetIntegerStatus) LOAD(fmi2GetBooleanStatus) LOAD(fmi2GetStringStatus)
+    return 1;
+}
+
+static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
+                        fmi2String category, fmi2String message, ...) {
+    Shim *s = (Shim *)env;
+    if (!s) return;
+    if (status >= fmi2Error) s->error_logged = 1;
+    if (s->host.logger && (status >= fmi2Error || s->host_logging)) {
+        /* the message goes out as the format string (hosts such as fmpy print it
+           without formatting), so any '%' in it is doubled */
+        char buf[4096];
+        size_t j = 0;
+        const char *m = message ? message : "";
+        for (; *m && j + 2 < sizeof(buf); ++m) {
+            if (*m == '%') buf[j++] = '%';
+            buf[j++] = *m;
+        }
+        buf[j] = 0;
+        s->host.logger(s->host.componentEnvironment, instance, status, category, buf);
+    }
+}
+
+static fmi2Status finish(Shim *s, fmi2Status status) {
+    if (s->error_logged && status < fmi2Error) status = fmi2Error;
+    s->error_logged = 0;
+    return status;
+}
+
+#define S(c) ((Shim *)(c))
+#define FORWARD(call) do { Shim *s_ = S(c); if (!s_) return fmi2Error; \
+    s_->error_logged = 0; return finish(s_, call); } while (0)
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String guid,
+                              fmi2String resources, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn) {
+    Shim *s;
+    if (!load_inner()) {
+        if (functions && functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Fatal,
+                              "logStatusFatal", "cannot load libpython or pythonfmu's "
+                              "library: %s (set PNEUMATIC_FMU_LIBPYTHON)", dlerror());
+        return NULL;
+    }
+    s = (Shim *)calloc(1, sizeof(Shim));
+    if (!s) return NULL;
+    if (functions) s->host = *functions;
+    s->mine = s->host;
+    s->mine.logger = shim_logger;
+    s->mine.componentEnvironment = s;
+    s->host_logging = loggingOn ? 1 : 0;
+    snprintf(s->name, sizeof(s->name), "%s", instanceName ? instanceName : "");
+    s->inner = p_fmi2Instantiate(instanceName, fmuType, guid, resources, &s->mine, visible,
+                                 fmi2True);
+    if (!s->inner) { free(s); return NULL; }
+    return s;
+}
+
+void fmi2FreeInstance(fmi2Component c) {
+    if (!c) return;
+    p_fmi2FreeInstance(S(c)->inner);
+    free(c);
+}
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
+                               const fmi2String categories[]) {
+    (void)n; (void)categories;
+    if (!c) return fmi2Error;
+    S(c)->host_logging = on ? 1 : 0;  /* the inner instance keeps logging */
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol,
+                               fmi2Real start, fmi2Boolean stopDef, fmi2Real stop) {
+    FORWARD(p_fmi2SetupExperiment(s_->inner, tolDef, tol, start, stopDef, stop));
+}
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    FORWARD(p_fmi2EnterInitializationMode(s_->inner));
+}
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    FORWARD(p_fmi2ExitInitializationMode(s_->inner));
+}
+fmi2Status fmi2Terminate(fmi2Component c) { FORWARD(p_fmi2Terminate(s_->inner)); }
+fmi2Status fmi2Reset(fmi2Component c) { FORWARD(p_fmi2Reset(s_->inner)); }
+
+#define GETSET(T, NAME, Q) \
+fmi2Status NAME(fmi2Component c, const fmi2ValueReference vr[], size_t n, Q T value[]) { \
+    FORWARD(p_##NAME(s_->inner, vr, n, value)); }
+GETSET(fmi2Real, fmi2GetReal, )
+GETSET(fmi2Integer, fmi2GetInteger, )
+GETSET(fmi2Boolean, fmi2GetBoolean, )
+GETSET(fmi2String, fmi2GetString, )
+GETSET(fmi2Real, fmi2SetReal, const)
+GETSET(fmi2Integer, fmi2SetInteger, const)
+GETSET(fmi2Boolean, fmi2SetBoolean, const)
+GETSET(fmi2String, fmi2SetString, const)
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *st) {
+    FORWARD(p_fmi2GetFMUstate(s_->inner, st));
+}
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) {
+    FORWARD(p_fmi2SetFMUstate(s_->inner, st));
+}
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *st) {
+    FORWARD(p_fmi2FreeFMUstate(s_->inner, st));
+}
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t *size) {
+    FORWARD(p_fmi2SerializedFMUstateSize(s_->inner, st, size));
+}
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte bytes[],
+                                 size_t size) {
+    FORWARD(p_fmi2SerializeFMUstate(s_->inner, st, bytes, size));
+}
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
+                                   fmi2FMUstate *st) {
+    FORWARD(p_fmi2DeSerializeFMUstate(s_->inner, bytes, size, st));
+}
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[],
+                                        size_t nu, const fmi2ValueReference z[], size_t nz,
+                                        const fmi2Real dv[], fmi2Real dz[]) {
+    FORWARD(p_fmi2GetDirectionalDerivative(s_->inner, u, nu, z, nz, dv, dz));
+}
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                       size_t n, const fmi2Integer order[],
+                                       const fmi2Real value[]) {
+    FORWARD(p_fmi2SetRealInputDerivatives(s_->inner, vr, n, order, value));
+}
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                        size_t n, const fmi2Integer order[],
+                                        fmi2Real value[]) {
+    FORWARD(p_fmi2GetRealOutputDerivatives(s_->inner, vr, n, order, value));
+}
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
+    FORWARD(p_fmi2DoStep(s_->inner, t, h, noSetPrior));
+}
+fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD(p_fmi2CancelStep(s_->inner)); }
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status *v) {
+    FORWARD(p_fmi2GetStatus(s_->inner, k, v));
+}
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v) {
+    FORWARD(p_fmi2GetRealStatus(s_->inner, k, v));
+}
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer *v) {
+    FORWARD(p_fmi2GetIntegerStatus(s_->inner, k, v));
+}
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v) {
+    FORWARD(p_fmi2GetBooleanStatus(s_->inner, k, v));
+}
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String *v) {
+    FORWARD(p_fmi2GetStringStatus(s_->inner, k, v));
+}
