@@ -68,7 +68,8 @@ class DvmpcConfig:
     nominal_mass : float
         Mass of the prediction model (kg), 2.14 in the paper.
     warm_start : bool
-        Seed the SDFS with the previous optimum shifted by one hold (exactness is kept).
+        Seed the SDFS with the previous optimum as a first incumbent (exactness is
+        kept). Off by default: on the Section 4 run it did not reduce the work.
     """
 
     n_moves: int = 4
@@ -82,7 +83,7 @@ class DvmpcConfig:
     search: str = "sdfs"
     hold_samples: int | None = None
     nominal_mass: float = 2.14
-    warm_start: bool = True
+    warm_start: bool = False
 
     def __post_init__(self) -> None:
         check_int("DvmpcConfig", "n_moves", self.n_moves)

@@ -52,14 +52,20 @@ _jit = njit(cache=True, error_model="numpy")
 _P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
 
 
-@_jit
+@njit(cache=True, error_model="numpy", inline="always")
 def euler_step(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o3: float,
                o4: float, prm: np.ndarray, ts: float) -> tuple:
     """One step of Algorithm 1 (steps 3-8): Euler at ``ts`` with valves ``o1..o4``.
 
     Returns the predicted ``(y, ydot, pa, pb)`` one sample later (m, m/s, Pa, Pa).
     """
-    m1, m2, m3, m4 = core.valve_mass_flows(pa, pb, o1, o2, o3, o4, prm)  # (12)-(17)
+    # (12)-(17): flows of all four valves as if open, then gated by the flowing flags;
+    # same values as passing the flags, but without flag-dependent branches
+    f1, f2, f3, f4 = core.valve_mass_flows(pa, pb, 1.0, 1.0, 1.0, 1.0, prm)
+    m1 = o1 * f1
+    m2 = o2 * f2
+    m3 = o3 * f3
+    m4 = o4 * f4
     dpa, dpb = core.pressure_rates(y, v, pa, pb, m1 - m2, m3 - m4, prm)  # (8)-(11)
     a = core.acceleration(y, v, pa, pb, 0.0, prm)  # (18)-(19)
     y1 = y + ts * v
@@ -110,75 +116,135 @@ def _fill(cmdbuf: np.ndarray, h: int, p0: int, nd: int, modes: np.ndarray, c: in
 
 
 @_jit
-def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_open: int,
-            n_close: int, modes: np.ndarray, base: np.ndarray, bound: float, lam1: float,
-            yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
-            states: np.ndarray, lagbuf: np.ndarray, active: np.ndarray) -> int:
-    """Predict the block ``p0 .. p0+nd-1`` for every child mode at once.
+def _lag_flows(cmdbuf: np.ndarray, h: int, p0: int, lag: int, n_open: int, n_close: int,
+               modes: np.ndarray, lagbuf: np.ndarray) -> None:
+    """Valve flowing states of every child for the first ``lag`` steps of a block.
 
-    The children's Euler chains are independent, so stepping them in one loop lets
-    the CPU overlap them. Child ``c`` starts from ``start`` with cost ``base[c]`` and
-    stops once its partial cost reaches ``bound``. Returns the Euler steps done.
+    While ``p - n_open`` or ``p - n_close`` reaches back before the block, the valves
+    follow the parent chain or the commands already sent; afterwards a child's valves
+    follow its own mode.
     """
     m_count = modes.shape[0]
-    for c in range(m_count):
-        costs[c] = base[c]
-        for i in range(4):
-            states[c, i] = start[i]
-    n_active = 0
-    for c in range(m_count):
-        active[c] = base[c] < bound
-        if active[c]:
-            n_active += 1
-    # valve flowing states while the delays still reach back before the block;
-    # afterwards every valve follows the child's own mode
-    lag = max(n_open, n_close)
-    if lag > nd:
-        lag = nd
     for s in range(lag):
         qo = p0 + s - n_open
         qc = p0 + s - n_close
         for i in range(4):
-            # before the block: the parent chain or the commands already sent
             po = cmdbuf[h + qo, i] if qo < p0 else -1.0
             pc = cmdbuf[h + qc, i] if qc < p0 else -1.0
             for c in range(m_count):
                 a = po if po >= 0.0 else modes[c, i]
                 b = pc if pc >= 0.0 else modes[c, i]
                 lagbuf[c, s, i] = 1.0 if (a != 0.0 and b != 0.0) else 0.0
+
+
+@_jit
+def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: int,
+                  modes: np.ndarray, lagbuf: np.ndarray, base: np.ndarray, bound: float,
+                  lam1: float, yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
+                  states: np.ndarray) -> int:
+    """Predict one block for up to three children ``c0 .. c0+nc-1`` side by side.
+
+    The children's Euler chains are independent; keeping them in registers and
+    stepping them in one loop lets the CPU overlap their latencies. Child ``c``
+    starts from ``start`` with cost ``base[c]`` and stops once its partial cost
+    reaches ``bound``. Returns the number of Euler steps done.
+    """
+    y0 = start[0]
+    v0 = start[1]
+    a0 = start[2]
+    b0 = start[3]
+    y1, v1, a1, b1 = y0, v0, a0, b0
+    y2, v2, a2, b2 = y0, v0, a0, b0
+    k0 = c0
+    k1 = c0 + 1 if nc > 1 else c0
+    k2 = c0 + 2 if nc > 2 else c0
+    j0 = base[k0]
+    j1 = base[k1]
+    j2 = base[k2]
+    act0 = j0 < bound
+    act1 = nc > 1 and j1 < bound
+    act2 = nc > 2 and j2 < bound
     steps = 0
     for s in range(nd):
-        if n_active == 0:
+        if not (act0 or act1 or act2):
             break
-        p = p0 + s
-        j = p + 1
+        j = p0 + s + 1
         tj = j * ts
-        for c in range(m_count):
-            if not active[c]:
-                continue
-            if s < lag:
-                o0 = lagbuf[c, s, 0]
-                o1 = lagbuf[c, s, 1]
-                o2 = lagbuf[c, s, 2]
-                o3 = lagbuf[c, s, 3]
+        ydj = yd[j]
+        lagged = s < lag
+        if act0:
+            if lagged:
+                o0, o1 = lagbuf[k0, s, 0], lagbuf[k0, s, 1]
+                o2, o3 = lagbuf[k0, s, 2], lagbuf[k0, s, 3]
             else:
-                o0 = modes[c, 0]
-                o1 = modes[c, 1]
-                o2 = modes[c, 2]
-                o3 = modes[c, 3]
-            y, v, pa, pb = euler_step(states[c, 0], states[c, 1], states[c, 2], states[c, 3],
-                                      o0, o1, o2, o3, prm, ts)
-            states[c, 0] = y
-            states[c, 1] = v
-            states[c, 2] = pa
-            states[c, 3] = pb
-            e = (yd[j] - y) * 1000.0  # mm
-            cst = costs[c] + e * e + lam1 * tj * abs(e)  # (30), PITAE with time in s
-            costs[c] = cst
+                o0, o1, o2, o3 = modes[k0, 0], modes[k0, 1], modes[k0, 2], modes[k0, 3]
+            y0, v0, a0, b0 = euler_step(y0, v0, a0, b0, o0, o1, o2, o3, prm, ts)
+            e = (ydj - y0) * 1000.0  # mm
+            j0 += e * e + lam1 * tj * abs(e)  # (30), PITAE with time in s
             steps += 1
-            if cst >= bound:
-                active[c] = False
-                n_active -= 1
+            act0 = j0 < bound
+        if act1:
+            if lagged:
+                o0, o1 = lagbuf[k1, s, 0], lagbuf[k1, s, 1]
+                o2, o3 = lagbuf[k1, s, 2], lagbuf[k1, s, 3]
+            else:
+                o0, o1, o2, o3 = modes[k1, 0], modes[k1, 1], modes[k1, 2], modes[k1, 3]
+            y1, v1, a1, b1 = euler_step(y1, v1, a1, b1, o0, o1, o2, o3, prm, ts)
+            e = (ydj - y1) * 1000.0
+            j1 += e * e + lam1 * tj * abs(e)
+            steps += 1
+            act1 = j1 < bound
+        if act2:
+            if lagged:
+                o0, o1 = lagbuf[k2, s, 0], lagbuf[k2, s, 1]
+                o2, o3 = lagbuf[k2, s, 2], lagbuf[k2, s, 3]
+            else:
+                o0, o1, o2, o3 = modes[k2, 0], modes[k2, 1], modes[k2, 2], modes[k2, 3]
+            y2, v2, a2, b2 = euler_step(y2, v2, a2, b2, o0, o1, o2, o3, prm, ts)
+            e = (ydj - y2) * 1000.0
+            j2 += e * e + lam1 * tj * abs(e)
+            steps += 1
+            act2 = j2 < bound
+    costs[k0] = j0
+    states[k0, 0] = y0
+    states[k0, 1] = v0
+    states[k0, 2] = a0
+    states[k0, 3] = b0
+    if nc > 1:
+        costs[k1] = j1
+        states[k1, 0] = y1
+        states[k1, 1] = v1
+        states[k1, 2] = a1
+        states[k1, 3] = b1
+    if nc > 2:
+        costs[k2] = j2
+        states[k2, 0] = y2
+        states[k2, 1] = v2
+        states[k2, 2] = a2
+        states[k2, 3] = b2
+    return steps
+
+
+@_jit
+def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_open: int,
+            n_close: int, modes: np.ndarray, base: np.ndarray, bound: float, lam1: float,
+            yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
+            states: np.ndarray, lagbuf: np.ndarray) -> int:
+    """Predict the block ``p0 .. p0+nd-1`` for every child mode (in groups of three).
+
+    Writes each child's partial cost to ``costs`` and end state to ``states``;
+    returns the Euler steps done.
+    """
+    m_count = modes.shape[0]
+    lag = max(n_open, n_close)
+    if lag > nd:
+        lag = nd
+    _lag_flows(cmdbuf, h, p0, lag, n_open, n_close, modes, lagbuf)
+    steps = 0
+    for c0 in range(0, m_count, 3):
+        nc = min(3, m_count - c0)
+        steps += _expand_group(start, c0, nc, p0, nd, lag, modes, lagbuf, base, bound, lam1,
+                               yd, prm, ts, costs, states)
     return steps
 
 
@@ -241,7 +307,6 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
     path = np.zeros(nm, dtype=np.int64)
     start = np.empty(4)
     lagbuf = np.empty((m_count, max(n_open, n_close, 1), 4))
-    active = np.empty(m_count, dtype=np.bool_)
     v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
     best = math.inf
     best_unc = math.inf
@@ -276,7 +341,7 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
             sw = switches[parent, c] if parent >= 0 else 0.0
             base[c] = cost_here + psps * sw
         steps += _expand(start, cmdbuf, h, m * nd, nd, n_open, n_close, modes, base, best,
-                         lam1, yd, prm, ts, costs[m], states[m], lagbuf, active)
+                         lam1, yd, prm, ts, costs[m], states[m], lagbuf)
         nodes += m_count
         for c in range(m_count):
             order[m, c] = c
