@@ -648,12 +648,8 @@ def _substep(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.ndarray, h:
 
 
 @_jit
-def flows_and_forces(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.ndarray,
-                     aux: np.ndarray) -> None:
-    """Fill ``aux`` (``AUX_*``) at state ``x``: valve states, flows (sliding modes
-    included), friction and pneumatic force."""
-    reg = np.empty(N_VALVES, dtype=np.int64)
-    q = np.empty(N_VALVES)
+def _flows_and_forces(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.ndarray,
+                      aux: np.ndarray, reg: np.ndarray, q: np.ndarray) -> None:
     _regimes(x, open_, prm, reg)
     _chamber_inflows(x, open_, reg, prm, q)
     for i in range(N_VALVES):
@@ -665,6 +661,15 @@ def flows_and_forces(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.nda
     f_p = x[X_PA] * prm[P_AREA_A] - x[X_PB] * prm[P_AREA_B]
     aux[AUX_F_PNEUMATIC] = f_p
     aux[AUX_F_FRICTION] = friction_force(x[X_YDOT], f_p + f_ext, prm)
+
+
+@_jit
+def flows_and_forces(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.ndarray,
+                     aux: np.ndarray) -> None:
+    """Fill ``aux`` (``AUX_*``) at state ``x``: valve states, flows (sliding modes
+    included), friction and pneumatic force."""
+    _flows_and_forces(x, open_, f_ext, prm, aux, np.empty(N_VALVES, dtype=np.int64),
+                      np.empty(N_VALVES))
 
 
 # ============================================================================
@@ -816,7 +821,7 @@ def advance(x: np.ndarray, hist_t: np.ndarray, hist_v: np.ndarray, hist_n: np.nd
             return ERR_NONFINITE
 
     # outputs at the end of the step, with the valve states of the last piece
-    flows_and_forces(x, open_, f_ext, prm, aux)
+    _flows_and_forces(x, open_, f_ext, prm, aux, reg_end, q)
     return OK
 
 

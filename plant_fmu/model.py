@@ -93,19 +93,6 @@ class PlantModel:
         self.time = t + dt
 
     # -- exact state, for FMU get/set/serialize ------------------------------
-    def snapshot_arrays(self) -> tuple:
-        return (self.x.copy(), self.hist_t.copy(), self.hist_v.copy(), self.hist_n.copy(),
-                self.aux.copy(), self.time)
-
-    def restore_arrays(self, saved: tuple) -> None:
-        x, ht, hv, hn, aux, t = saved
-        self.x[:] = x
-        self.hist_t[:] = ht
-        self.hist_v[:] = hv
-        self.hist_n[:] = hn
-        self.aux[:] = aux
-        self.time = t
-
     def state_dict(self) -> dict[str, Any]:
         """The whole internal state as JSON-able data (floats round-trip exactly)."""
         n = [int(v) for v in self.hist_n]
