@@ -1,0 +1,224 @@
+"""``pneumatic-servo``: run one controller or the paper's comparison grid.
+
+Commands
+--------
+``run``
+    One closed-loop run through the plant FMU; writes ``timeseries.csv``,
+    ``metrics.json`` and ``figure.png`` to ``--out`` and prints the metrics.
+``compare``
+    The Table 2 grid (3 controllers x 3 masses); prints Table 2 side by side with
+    the paper's experimental values and writes ``results.json`` and the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from plant_fmu.params import ParameterError
+
+from .compare import CONTROLLERS, MASSES, METRICS, format_table, run_grid, run_one
+from .config import ConfigError, ExperimentConfig, TrajectorySpec, load_config
+from .plant import BACKENDS, PlantError
+from .references import ReferenceError
+from .sensors import SensorConfig
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
+    return v
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", metavar="FILE", type=Path,
+                   help="TOML parameters file (tables plant, model, initial, sensors, smc3, "
+                        "dvmpc1, dvmpc2, trajectory; see docs/controllers.md)")
+    p.add_argument("--backend", choices=BACKENDS, default="fmu",
+                   help="plant backend (default: the FMU through fmpy)")
+    p.add_argument("--fmu", metavar="PATH", type=Path,
+                   help="use this PneumaticCylinder.fmu instead of building one")
+    p.add_argument("--preview", choices=("on", "off"),
+                   help="DVMPC cost with the future reference y_d(t_j) (on, as written) or "
+                        "y_d(t_k) held over the horizon (off); default from the parameters")
+    p.add_argument("--noise", choices=("on", "off"),
+                   help="pressure noise (1 kPa std) and the 95 Hz filter; default from the "
+                        "parameters (off)")
+    p.add_argument("--seed", type=int, help="sensor noise seed")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="pneumatic-servo",
+        description="SMC3, DVMPC1 and DVMPC2 position control of a pneumatic cylinder "
+                    "with on/off valves, in simulation (the plant FMU).")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    r = sub.add_parser("run", help="one closed-loop run",
+                       description="Run one controller through the plant and write "
+                                   "timeseries.csv, metrics.json and figure.png.")
+    r.add_argument("--controller", required=True, choices=CONTROLLERS)
+    r.add_argument("--mass", type=_positive_float, metavar="KG",
+                   help="total moving mass of the plant in kg (the controllers' model stays "
+                        "at its nominal mass, 2.14 kg)")
+    r.add_argument("--trajectory", default=None, metavar="SPEC",
+                   help="'multistep' (Section 4, default), 'sine[:AMPLITUDE_M:FREQ_HZ]' or a "
+                        "CSV file with columns t (s), y_ref (m)")
+    r.add_argument("--y-start", type=float, metavar="M",
+                   help="start position of the multi-step trajectory (m, default 0.2)")
+    r.add_argument("--out", type=Path, default=Path("out/run"), metavar="DIR",
+                   help="output directory (default out/run)")
+    _add_common(r)
+    c = sub.add_parser("compare", help="the paper's Table 2 grid",
+                       description="Run SMC3, DVMPC1 and DVMPC2 at total masses 2.14, 3.36 "
+                                   "and 0.95 kg (controller model at 2.14 kg) and print Table "
+                                   "2 next to the paper's experimental values.")
+    c.add_argument("--out", type=Path, default=Path("out/compare"), metavar="DIR",
+                   help="output directory (default out/compare)")
+    c.add_argument("--seeds", type=int, default=5,
+                   help="runs averaged per cell when the noise is on (default 5)")
+    _add_common(c)
+    return ap
+
+
+def _trajectory(spec: str | None, y_start: float | None, base: TrajectorySpec) -> TrajectorySpec:
+    if spec is None and y_start is None:
+        return base
+    t = base
+    if spec is None or spec == "multistep":
+        t = dataclasses.replace(t, kind="multistep")
+    elif spec.startswith("sine"):
+        parts = spec.split(":")
+        values: dict[str, float] = {}
+        try:
+            if len(parts) > 1:
+                values["amplitude"] = float(parts[1])
+            if len(parts) > 2:
+                values["frequency_hz"] = float(parts[2])
+        except ValueError:
+            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ "
+                              "with numbers") from None
+        if len(parts) > 3:
+            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ")
+        t = dataclasses.replace(t, kind="sine", **values)
+    else:
+        p = Path(spec)
+        if not p.is_file():
+            raise ConfigError(f"--trajectory {spec!r}: expected 'multistep', 'sine[:A:F]' or "
+                              "an existing CSV file")
+        t = dataclasses.replace(t, kind="csv", file=str(p))
+    if y_start is not None:
+        t = dataclasses.replace(t, y_start=y_start)
+    return t
+
+
+def _apply_common(args: argparse.Namespace, cfg: ExperimentConfig) -> ExperimentConfig:
+    sensors = cfg.sensors
+    if args.noise == "on":
+        sensors = dataclasses.replace(SensorConfig.testbed(), seed=sensors.seed)
+    elif args.noise == "off":
+        sensors = dataclasses.replace(sensors, pressure_noise_pa=0.0, filter_pressures=False)
+    if args.seed is not None:
+        sensors = dataclasses.replace(sensors, seed=args.seed)
+    return dataclasses.replace(cfg, sensors=sensors)
+
+
+def _preview(args: argparse.Namespace) -> bool | None:
+    return None if args.preview is None else args.preview == "on"
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    cfg = _apply_common(args, load_config(args.params))
+    cfg = dataclasses.replace(cfg, trajectory=_trajectory(args.trajectory, args.y_start,
+                                                          cfg.trajectory))
+    result = run_one(args.controller, cfg, args.mass, args.backend, preview=_preview(args),
+                     fmu_path=args.fmu)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    result.write_csv(out / "timeseries.csv")
+    summary = result.summary()
+    (out / "metrics.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    from .figures import plot_run
+
+    plot_run(result, out / "figure.png")
+    m = result.metrics
+    print(f"{args.controller} on the {args.backend} plant, M = {result.mass:g} kg, "
+          f"{result.t.size} samples")
+    print(f"  ITAE {m.itae_s_mm:.3f} s mm (from t = 0: {m.itae_t0_s_mm:.3f})  "
+          f"RMSE {m.rmse_mm:.2f} mm  OS {m.os_mm:.3f} mm  SSE {m.sse_mm:.3f} mm  "
+          f"SPS {m.sps_per_s:.2f} 1/s")
+    if summary["solve_time_p50_us"] is not None:
+        print(f"  solve time p50 {summary['solve_time_p50_us']:.1f} us, p99 "
+              f"{summary['solve_time_p99_us']:.1f} us, max {summary['solve_time_max_us']:.1f}"
+              f" us; {summary['solves']} solves, {summary['infeasible_solves']} infeasible")
+    print(f"  wrote {out / 'timeseries.csv'}, {out / 'metrics.json'}, {out / 'figure.png'}")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds {args.seeds}: expected an integer >= 1")
+    cfg = _apply_common(args, load_config(args.params))
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    records, first = run_grid(cfg, CONTROLLERS, MASSES, args.seeds, args.backend,
+                              _preview(args), args.fmu,
+                              progress=lambda s: print("  " + s, flush=True))
+    wall = time.perf_counter() - t0
+    print()
+    print(format_table(records))
+    print(f"\ngrid wall time {wall:.1f} s ({len(records)} cells)")
+    from .compare import PAPER_TABLE2, relative_changes
+
+    sim = {(str(r["controller"]), float(r["mass_kg"])): {k: float(r[k]) for k in METRICS}
+           for r in records}
+    doc = {"records": records, "wall_s": wall, "backend": args.backend,
+           "noise": cfg.sensors.pressure_noise_pa > 0, "units": {
+               "itae": "s mm", "itae_t0": "s mm", "rmse": "mm", "os": "mm", "sse": "mm",
+               "sps": "1/s", "solve": "us"},
+           "relative_changes_sim": relative_changes(sim),
+           "relative_changes_paper": relative_changes(PAPER_TABLE2)}
+    (out / "results.json").write_text(json.dumps(doc, indent=2, default=_json_default))
+    from .figures import plot_run
+
+    for fig, name in (("fig5", "smc3"), ("fig6", "dvmpc1"), ("fig7", "dvmpc2")):
+        if (name, 2.14) in first:
+            plot_run(first[(name, 2.14)], out / f"{fig}_{name}.png")
+    print(f"wrote {out / 'results.json'} and fig5_smc3.png, fig6_dvmpc1.png, "
+          f"fig7_dvmpc2.png in {out}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pneumatic-servo`` console script."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return _cmd_run(args)
+        return _cmd_compare(args)
+    except (ConfigError, ReferenceError, ParameterError, PlantError) as exc:
+        print(f"pneumatic-servo {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"pneumatic-servo {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

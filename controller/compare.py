@@ -1,0 +1,184 @@
+"""The paper's experiment grid (Section 5, Table 2) in simulation.
+
+Three controllers x total masses 2.14, 3.36 and 0.95 kg, the controllers' model
+kept at the nominal 2.14 kg, Section 4 parameters. With sensor noise on, each cell
+is the mean over several seeds (the paper averaged five experiments).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .base import Controller
+from .config import ExperimentConfig
+from .dvmpc import make_dvmpc1, make_dvmpc2
+from .experiment import RunResult, run_closed_loop
+from .plant import Plant, make_plant
+from .sensors import SensorLayer
+
+CONTROLLERS = ("smc3", "dvmpc1", "dvmpc2")
+MASSES = (2.14, 3.36, 0.95)
+METRICS = ("sps", "rmse", "itae", "sse", "os")
+METRIC_UNITS = {"sps": "1/s", "rmse": "mm", "itae": "s mm", "sse": "mm", "os": "mm"}
+
+#: Table 2 of the paper (experimental means of five runs).
+PAPER_TABLE2: dict[tuple[str, float], dict[str, float]] = {
+    ("smc3", 2.14): dict(sps=7.75, rmse=64.7, itae=15.81, sse=0.876, os=8.02),
+    ("dvmpc1", 2.14): dict(sps=22.08, rmse=51.3, itae=7.98, sse=1.145, os=4.16),
+    ("dvmpc2", 2.14): dict(sps=5.70, rmse=32.2, itae=2.95, sse=0.578, os=3.78),
+    ("smc3", 3.36): dict(sps=7.80, rmse=63.3, itae=16.99, sse=1.637, os=12.56),
+    ("dvmpc1", 3.36): dict(sps=25.43, rmse=51.0, itae=9.07, sse=1.778, os=8.71),
+    ("dvmpc2", 3.36): dict(sps=7.25, rmse=32.3, itae=3.81, sse=1.172, os=8.11),
+    ("smc3", 0.95): dict(sps=7.20, rmse=60.9, itae=11.71, sse=0.326, os=1.92),
+    ("dvmpc1", 0.95): dict(sps=36.23, rmse=48.5, itae=6.78, sse=0.968, os=0.67),
+    ("dvmpc2", 0.95): dict(sps=5.15, rmse=26.7, itae=2.34, sse=0.782, os=1.03),
+}
+
+
+def make_controller(name: str, cfg: ExperimentConfig, ts: float = 1.0e-3,
+                    preview: bool | None = None) -> Controller:
+    """``"smc3"``, ``"dvmpc1"`` or ``"dvmpc2"`` from the configuration.
+
+    ``preview`` overrides the DVMPC configs' ``preview`` flag when given.
+    """
+    from .smc import Smc3
+
+    if name == "smc3":
+        return Smc3(cfg.smc3, ts=ts)
+    if name in ("dvmpc1", "dvmpc2"):
+        dc = getattr(cfg, name)
+        if preview is not None:
+            dc = dataclasses.replace(dc, preview=preview)
+        model = cfg.model
+        dc = dataclasses.replace(dc, nominal_mass=model.mass)
+        make = make_dvmpc1 if name == "dvmpc1" else make_dvmpc2
+        return make(dc, model=model, ts=ts)
+    raise ValueError(f"controller = {name!r}: expected one of {CONTROLLERS}")
+
+
+def run_one(name: str, cfg: ExperimentConfig, mass: float | None = None, backend: str = "fmu",
+            seed: int | None = None, preview: bool | None = None,
+            fmu_path: str | Path | None = None,
+            plant_factory: Callable[..., Plant] | None = None) -> RunResult:
+    """One closed-loop run of controller ``name`` on a plant of total mass ``mass`` (kg)."""
+    ts = 1.0e-3
+    plant_params = cfg.plant if mass is None else cfg.plant.with_values(mass=mass)
+    reference = cfg.trajectory.build(ts, plant_params.cylinder.stroke)
+    sensors_cfg = cfg.sensors if seed is None else cfg.sensors.with_seed(seed)
+    controller = make_controller(name, cfg, ts, preview)
+    factory = plant_factory or (lambda p: make_plant(backend, p, None, ts, fmu_path))
+    with factory(plant_params) as plant:
+        return run_closed_loop(plant, controller, reference, SensorLayer(sensors_cfg, ts),
+                               cfg.initial, mass=plant_params.mass)
+
+
+def _noisy(cfg: ExperimentConfig) -> bool:
+    return cfg.sensors.pressure_noise_pa > 0.0
+
+
+def run_grid(cfg: ExperimentConfig, controllers: Sequence[str] = CONTROLLERS,
+             masses: Sequence[float] = MASSES, seeds: int = 5, backend: str = "fmu",
+             preview: bool | None = None, fmu_path: str | Path | None = None,
+             progress: Callable[[str], None] | None = None
+             ) -> tuple[list[dict[str, object]], dict[tuple[str, float], RunResult]]:
+    """Run the grid. Returns one record per (controller, mass) and the first run of each.
+
+    Seeds ``0 .. seeds-1`` are averaged when the sensor noise is on; otherwise every
+    run would be identical and one seed is used.
+    """
+    n_seeds = seeds if _noisy(cfg) else 1
+    records: list[dict[str, object]] = []
+    first: dict[tuple[str, float], RunResult] = {}
+    for name in controllers:
+        for mass in masses:
+            runs = [run_one(name, cfg, mass, backend, seed=cfg.sensors.seed + s,
+                            preview=preview, fmu_path=fmu_path) for s in range(n_seeds)]
+            first[(name, mass)] = runs[0]
+            rec: dict[str, object] = {"controller": name, "mass_kg": mass,
+                                      "seeds": n_seeds}
+            for key in METRICS:
+                rec[key] = float(np.mean([r.metrics.table()[key] for r in runs]))
+            rec["itae_t0"] = float(np.mean([r.metrics.itae_t0_s_mm for r in runs]))
+            times = np.concatenate([r.solve_times_us for r in runs])
+            rec["solve_p50_us"] = float(np.median(times)) if times.size else None
+            rec["solve_p99_us"] = float(np.percentile(times, 99)) if times.size else None
+            rec["solve_max_us"] = float(times.max()) if times.size else None
+            rec["solves"] = int(sum(r.stats.get("solves", 0) for r in runs))
+            rec["infeasible_solves"] = int(sum(r.stats.get("infeasible", 0) for r in runs))
+            rec["preview"] = (None if name == "smc3" else
+                              bool(getattr(cfg, name).preview if preview is None else preview))
+            rec["paper"] = PAPER_TABLE2.get((name, mass))
+            records.append(rec)
+            if progress is not None:
+                progress(f"{name:7s} M = {mass:4.2f} kg: ITAE {rec['itae']:.2f} s mm, "
+                         f"RMSE {rec['rmse']:.1f} mm ({n_seeds} seed(s))")
+    return records, first
+
+
+def _mean_over_masses(records: list[dict[str, object]], name: str, key: str) -> float:
+    vals = [float(r[key]) for r in records if r["controller"] == name]  # type: ignore[arg-type]
+    return float(np.mean(vals))
+
+
+def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> dict[str, object]:
+    """The abstract's figures for a table keyed by (controller, mass).
+
+    ``dvmpc2_vs_smc3``: ``1 - mean_M(DVMPC2) / mean_M(SMC3)`` per metric, in %
+    (positive = DVMPC2 lower; the paper: ITAE 80, RMSE 52, OS 43, SPS 20).
+    ``itae_mass_effect``: ITAE change from 2.14 kg to 3.36 and 0.95 kg per controller,
+    in % (the paper: +7/+14/+29 and -26/-15/-21).
+    """
+    out: dict[str, object] = {}
+    red = {}
+    for key in METRICS:
+        a = np.mean([table[("dvmpc2", m)][key] for m in MASSES if ("dvmpc2", m) in table])
+        b = np.mean([table[("smc3", m)][key] for m in MASSES if ("smc3", m) in table])
+        red[key] = float(100.0 * (1.0 - a / b)) if b != 0 else float("nan")
+    out["dvmpc2_vs_smc3_reduction_pct"] = red
+    eff: dict[str, dict[str, float]] = {}
+    for name in CONTROLLERS:
+        if (name, 2.14) not in table:
+            continue
+        nom = table[(name, 2.14)]["itae"]
+        eff[name] = {f"{m:g}": float(100.0 * (table[(name, m)]["itae"] / nom - 1.0))
+                     for m in (3.36, 0.95) if (name, m) in table}
+    out["itae_mass_effect_pct"] = eff
+    return out
+
+
+def format_table(records: list[dict[str, object]]) -> str:
+    """Table 2 side by side: simulation | paper (experiment), plus the relative changes."""
+    head = (f"{'controller':10s} {'M/kg':>5s} | " + " ".join(f"{k.upper() + ' sim':>9s}"
+                                                             for k in METRICS)
+            + " | " + " ".join(f"{k.upper() + ' exp':>9s}" for k in METRICS))
+    units = (f"{'':10s} {'':>5s} | " + " ".join(f"{METRIC_UNITS[k]:>9s}" for k in METRICS)
+             + " | " + " ".join(f"{METRIC_UNITS[k]:>9s}" for k in METRICS))
+    lines = [head, units, "-" * len(head)]
+    sim: dict[tuple[str, float], dict[str, float]] = {}
+    for r in records:
+        key = (str(r["controller"]), float(r["mass_kg"]))  # type: ignore[arg-type]
+        sim[key] = {k: float(r[k]) for k in METRICS}  # type: ignore[arg-type]
+        paper = PAPER_TABLE2.get(key, {})
+        lines.append(f"{key[0]:10s} {key[1]:5.2f} | "
+                     + " ".join(f"{sim[key][k]:9.3f}" for k in METRICS) + " | "
+                     + " ".join(f"{paper.get(k, float('nan')):9.3f}" for k in METRICS))
+    rs = relative_changes(sim)
+    rp = relative_changes(PAPER_TABLE2)
+    lines.append("")
+    lines.append("DVMPC2 vs SMC3, reduction of the mean over the three masses (%):")
+    for k in METRICS:
+        lines.append(f"  {k.upper():5s} sim {rs['dvmpc2_vs_smc3_reduction_pct'][k]:7.1f}   "  # type: ignore[index]
+                     f"paper {rp['dvmpc2_vs_smc3_reduction_pct'][k]:7.1f}")  # type: ignore[index]
+    lines.append("Effect of mass on ITAE relative to 2.14 kg (%):")
+    for name in CONTROLLERS:
+        es = rs["itae_mass_effect_pct"].get(name, {})  # type: ignore[union-attr]
+        ep = rp["itae_mass_effect_pct"].get(name, {})  # type: ignore[union-attr]
+        lines.append(f"  {name:7s} 3.36 kg: sim {es.get('3.36', float('nan')):+7.1f} paper "
+                     f"{ep.get('3.36', float('nan')):+7.1f} | 0.95 kg: sim "
+                     f"{es.get('0.95', float('nan')):+7.1f} paper "
+                     f"{ep.get('0.95', float('nan')):+7.1f}")
+    return "\n".join(lines)
