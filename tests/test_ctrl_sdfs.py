@@ -1,0 +1,98 @@
+"""The sorted depth-first search returns exactly the exhaustive optimum."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller import predict
+from controller.modes import PAPER_THREE_MODES, SEVEN_MODES, ModeSet
+from plant_fmu.params import PlantParams
+
+PRM = PlantParams().vector()
+TS = 1.0e-3
+
+
+def _random_problem(rng: np.random.Generator, ms: ModeSet, nm: int, nd: int) -> dict:
+    np_ = nm * nd
+    y0 = rng.uniform(0.02, 0.58)
+    v0 = 0.0 if rng.random() < 0.2 else rng.uniform(-0.8, 0.8)
+    x0 = np.array([y0, v0, rng.uniform(1.0e5, 6.0e5), rng.uniform(1.0e5, 6.0e5)])
+    target = np.clip(y0 + rng.uniform(-0.2, 0.2), 0.0, 0.6)
+    kind = rng.integers(0, 3)
+    if kind == 0:  # constant reference
+        yd = np.full(np_ + 1, target)
+    elif kind == 1:  # a step inside the horizon (preview)
+        yd = np.full(np_ + 1, y0 + rng.uniform(-0.005, 0.005))
+        yd[rng.integers(1, np_):] = target
+    else:  # ramp
+        yd = np.linspace(y0, target, np_ + 1)
+    vd = np.gradient(yd, TS) if kind == 2 else np.zeros(np_ + 1)
+    past = ms.table()[rng.integers(0, ms.n_modes, 4)]
+    return dict(
+        x0=x0, past=past, prev_mode=int(rng.integers(-1, ms.n_modes)), modes=ms.table(),
+        switches=ms.switch_matrix(), yd=yd, vd=vd, nm=nm, nd=nd, n_open=4, n_close=1,
+        lam1=float(rng.choice([0.0, 0.0269, rng.uniform(0, 1)])),
+        lam2=float(rng.choice([0.0, 2.5, rng.uniform(0, 50)])),
+        constrained=bool(rng.random() < 0.8),
+        v_threshold=float(10 ** rng.uniform(-1, 3)), d=1.94e-5, prm=PRM, ts=TS)
+
+
+def _solve(fn, p: dict) -> tuple[float, np.ndarray, np.ndarray]:
+    seq = np.full(p["nm"], -1, dtype=np.int64)
+    stats = np.zeros(4, dtype=np.int64)
+    cost = fn(p["x0"], p["past"], p["prev_mode"], p["modes"], p["switches"], p["yd"], p["vd"],
+              p["nm"], p["nd"], p["n_open"], p["n_close"], p["lam1"], p["lam2"],
+              p["constrained"], p["v_threshold"], p["d"], p["prm"], p["ts"], seq, stats)
+    return cost, seq, stats
+
+
+def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int) -> dict[str, float]:
+    rng = np.random.default_rng(seed)
+    nodes = steps = feasible = 0
+    for _ in range(n):
+        p = _random_problem(rng, ms, nm, nd)
+        c_s, seq_s, st_s = _solve(predict.sdfs_solve, p)
+        c_e, seq_e, st_e = _solve(predict.exhaustive_solve, p)
+        assert st_s[2] == st_e[2], "feasibility differs"
+        assert c_s == pytest.approx(c_e, rel=1e-10, abs=1e-9)
+        # the sequence the SDFS returns really has that cost (and is feasible if flagged)
+        c_check, vn, v0 = predict.sequence_cost(
+            p["x0"], p["past"], p["prev_mode"], p["modes"], p["switches"], p["yd"], p["vd"],
+            seq_s, nd, 4, 1, p["lam1"], p["lam2"], p["d"], PRM, TS)
+        assert c_check == pytest.approx(c_e, rel=1e-10, abs=1e-9)
+        if st_s[2] and p["constrained"]:
+            assert vn < v0 or vn < p["v_threshold"]
+        nodes += st_s[0]
+        steps += st_s[1]
+        feasible += st_s[2]
+    return {"nodes": nodes / n, "steps": steps / n, "feasible": feasible / n}
+
+
+def test_sdfs_equals_exhaustive_paper_modes() -> None:
+    nm, nd = 4, 32
+    r = _check_many(PAPER_THREE_MODES, nm, nd, 1000, seed=2024)
+    tree_nodes = sum(3 ** m for m in range(1, nm + 1))  # 120: exhaustive with shared prefixes
+    print(f"\nSDFS over 1000 random states (Nm=4, N_delta=32): {r['nodes']:.1f} nodes of "
+          f"{tree_nodes}, {r['steps']:.0f} Euler steps vs {tree_nodes * nd} (shared prefixes) "
+          f"and {3 ** nm * nm * nd} (from scratch); feasible {100 * r['feasible']:.0f}%")
+    # both branches of (38) were exercised, and the search saved work on average
+    assert 0.05 < r["feasible"] < 0.999
+    assert r["steps"] < tree_nodes * nd
+
+
+def test_sdfs_equals_exhaustive_seven_modes() -> None:
+    r = _check_many(SEVEN_MODES, 3, 12, 150, seed=11)
+    assert r["nodes"] <= sum(7 ** m for m in range(1, 4))
+
+
+def test_sdfs_prunes_without_losing_the_optimum_at_rest() -> None:
+    # at rest on the target the hold mode is optimal and almost everything is cut
+    p = _random_problem(np.random.default_rng(0), PAPER_THREE_MODES, 4, 32)
+    p.update(x0=np.array([0.3, 0.0, 2.0e5, 2.0e5]), yd=np.full(129, 0.3), vd=np.zeros(129),
+             past=np.zeros((4, 4)), prev_mode=2, lam1=0.0269, lam2=2.5, constrained=True,
+             v_threshold=93.3)
+    c, seq, st = _solve(predict.sdfs_solve, p)
+    assert list(seq) == [2, 2, 2, 2]
+    assert c == 0.0
+    assert st[1] < 3840 // 4
