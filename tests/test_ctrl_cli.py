@@ -1,0 +1,112 @@
+"""The pneumatic-servo command line: run writes its files, errors are clear."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from controller.cli import main
+from controller.config import ConfigError, load_config
+
+
+def _run(args: list[str]) -> int:
+    return main(args)
+
+
+def test_run_writes_the_files(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "run"
+    assert _run(["run", "--controller", "smc3", "--backend", "inprocess", "--out",
+                 str(out)]) == 0
+    with (out / "timeseries.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4000
+    for col in ("t", "y_ref", "y", "pa", "pb", "mode", "v1", "v2", "v3", "v4"):
+        assert col in rows[0]
+    assert float(rows[-1]["t"]) == pytest.approx(3.999)
+    assert float(rows[0]["y"]) == pytest.approx(0.2)  # the stated start position
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("itae", "rmse", "os", "sse", "sps"):
+        assert isinstance(metrics[key], float)
+    assert metrics["rmse"] > 10.0  # 200 mm steps: tens of mm RMSE
+    assert (out / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    printed = capsys.readouterr().out
+    assert "ITAE" in printed and f"{metrics['itae']:.3f}" in printed
+
+
+def test_run_dvmpc2_through_the_fmu(tmp_path: Path, fmu_path: Path) -> None:
+    out = tmp_path / "fmu"
+    assert _run(["run", "--controller", "dvmpc2", "--fmu", str(fmu_path), "--mass", "3.36",
+                 "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["mass_kg"] == 3.36
+    assert m["solves"] == 1000  # a solve every max(tau) = 4 samples
+    assert m["solve_time_p50_us"] > 0
+
+
+def test_sine_and_csv_trajectories(tmp_path: Path) -> None:
+    traj = tmp_path / "traj.csv"
+    traj.write_text("t,y_ref\n0,0.3\n0.5,0.35\n1.0,0.35\n")
+    out = tmp_path / "csv"
+    assert _run(["run", "--controller", "dvmpc1", "--backend", "inprocess", "--trajectory",
+                 str(traj), "--out", str(out)]) == 0
+    with (out / "timeseries.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 1000
+    assert float(rows[250]["y_ref"]) == pytest.approx(0.325)
+    out2 = tmp_path / "sine"
+    assert _run(["run", "--controller", "smc3", "--backend", "inprocess", "--trajectory",
+                 "sine:0.05:1", "--out", str(out2)]) == 0
+
+
+@pytest.mark.parametrize("cmd", [[], ["run"], ["compare"]])
+def test_help(cmd: list[str], capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([*cmd, "--help"])
+    assert exc.value.code == 0
+    assert "usage" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("[smc3]\nomega = -1.0\n", "omega"),
+    ("[dvmpc2]\nn_moves = 0\n", "n_moves"),
+    ("[dvmpc2]\nsearch = 'magic'\n", "search"),
+    ("[plant]\nmass = 'heavy'\n", "mass"),
+    ("[plant]\nmasss = 2.0\n", "masss"),
+    ("[nonsense]\na = 1\n", "nonsense"),
+    ("[smc3\nomega = 1\n", "TOML"),
+])
+def test_bad_parameter_files(tmp_path: Path, capsys: pytest.CaptureFixture, text: str,
+                             match: str) -> None:
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_config(p)
+    assert _run(["run", "--controller", "smc3", "--backend", "inprocess", "--params", str(p),
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "error" in err and str(p) in err
+
+
+def test_good_parameter_file(tmp_path: Path) -> None:
+    p = tmp_path / "ok.toml"
+    p.write_text("[plant]\nmass = 3.36\n[smc3]\nomega = 50.0\n[trajectory]\n"
+                 "kind = 'multistep'\ny_start = 0.25\nsteps_mm = [50.0]\nstep_period = 0.5\n")
+    cfg = load_config(p)
+    assert cfg.plant.mass == 3.36 and cfg.model.mass == 2.14
+    assert cfg.smc3.omega == 50.0
+    assert cfg.trajectory.steps_mm == (50.0,)
+
+
+def test_missing_parameter_file(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert _run(["run", "--controller", "smc3", "--params", str(tmp_path / "no.toml")]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_bad_mass_value(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--controller", "smc3", "--mass", "-2"])
+    assert exc.value.code == 2
+    assert "-2" in capsys.readouterr().err
