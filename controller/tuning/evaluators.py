@@ -1,0 +1,194 @@
+"""Where evaluations run: this process, a pool of worker processes, or a Dask cluster.
+
+Every evaluator takes a list of JSON-able tasks (:mod:`controller.tuning.objective`)
+and yields ``(index, result)`` as each one finishes, so the caller can write it to
+its history at once. A worker that dies never takes the finished evaluations with
+it: its task gets ``ok = False`` and an ``error`` saying so, the rest continue.
+
+* :class:`InlineEvaluator`: in this process, one at a time (no isolation; for tests,
+  benchmarks and debugging).
+* :class:`PoolEvaluator`: :class:`concurrent.futures.ProcessPoolExecutor` with the
+  ``spawn`` start method (the work is CPU-bound numba code, so processes, not threads).
+* :class:`DaskEvaluator`: :class:`dask.distributed.Client` to ``--dask ADDRESS``
+  (or a given client, e.g. on a ``LocalCluster``).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from .objective import evaluate
+
+Task = Mapping[str, Any]
+
+
+class EvaluatorError(RuntimeError):
+    """The evaluation back end itself failed (not one point): cluster gone, etc."""
+
+
+def _died(message: str) -> dict[str, Any]:
+    return {"ok": False, "error": message, "worker_died": True, "eval_s": float("nan")}
+
+
+class InlineEvaluator:
+    """Evaluate in the calling process, one task at a time."""
+
+    label = "inline"
+    n_workers = 1
+
+    def map_unordered(self, tasks: Sequence[Task]) -> Iterator[tuple[int, dict[str, Any]]]:
+        """Yield ``(i, evaluate(tasks[i]))`` in order."""
+        for i, t in enumerate(tasks):
+            yield i, evaluate(t)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class PoolEvaluator:
+    """A pool of ``n_workers`` spawned worker processes.
+
+    If a worker dies (segfault, ``os._exit``, OOM kill) the pool breaks; the finished
+    results are kept, a fresh pool is started and the unfinished tasks are retried
+    one at a time, so the task that kills its worker again is identified and
+    reported as failed while every other one is evaluated.
+    """
+
+    def __init__(self, n_workers: int | None = None) -> None:
+        n = n_workers if n_workers is not None else (os.cpu_count() or 1)
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n_workers = {n_workers!r}: expected an integer >= 1")
+        self.n_workers = n
+        self.label = f"pool({n})"
+        self._ctx = mp.get_context("spawn")
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _executor(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.n_workers, mp_context=self._ctx)
+        return self._pool
+
+    def _reset(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = None
+
+    def warm_up(self) -> None:
+        """Start every worker and import the project there (numba caches loaded)."""
+        ex = self._executor()
+        list(ex.map(_warm, range(self.n_workers)))
+
+    def map_unordered(self, tasks: Sequence[Task]) -> Iterator[tuple[int, dict[str, Any]]]:
+        """Yield ``(i, result)`` as tasks finish (any order)."""
+        ex = self._executor()
+        futures: dict[Future, int] = {ex.submit(evaluate, dict(t)): i for i, t in enumerate(tasks)}
+        lost: list[int] = []
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                try:
+                    yield futures[f], f.result()
+                except BrokenProcessPool:
+                    lost.append(futures[f])
+        if not lost:
+            return
+        # The pool broke: every unfinished task failed with it. Retry them one by one.
+        self._reset()
+        for i in sorted(lost):
+            try:
+                res = self._executor().submit(evaluate, dict(tasks[i])).result()
+            except BrokenProcessPool as exc:
+                self._reset()
+                res = _died(f"worker process died while evaluating this point ({exc}); "
+                            "the point is recorded as failed")
+            yield i, res
+
+    def close(self) -> None:
+        """Shut the pool down."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+def _warm(_: int) -> int:
+    import controller.tuning.objective as obj
+
+    obj.evaluate({"controller": "smc3", "params": {}, "trajectory": "short"})
+    return os.getpid()
+
+
+class DaskEvaluator:
+    """Evaluations as Dask futures on a distributed cluster.
+
+    Parameters
+    ----------
+    address : str, optional
+        Scheduler address (``tcp://host:8786``); ignored if ``client`` is given.
+    client : distributed.Client, optional
+        An existing client (e.g. on a LocalCluster).
+
+    A task whose worker dies is re-run by the scheduler on another worker up to
+    ``distributed.scheduler.allowed-failures`` times; after that it is reported as
+    failed (``KilledWorker``) and the other tasks continue.
+    """
+
+    def __init__(self, address: str | None = None, client: Any = None) -> None:
+        try:
+            from distributed import Client
+        except ImportError as exc:
+            raise EvaluatorError("--dask needs dask.distributed: pip install "
+                                 "'pneumatic-servo[tune]'") from exc
+        self._own = client is None
+        if client is None:
+            if not address:
+                raise ValueError("DaskEvaluator: give a scheduler address or a client")
+            try:
+                client = Client(address, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise EvaluatorError(f"--dask {address!r}: cannot connect to the Dask "
+                                     f"scheduler ({exc})") from None
+        self.client = client
+        self.n_workers = max(1, sum(w.get("nthreads", 1)
+                                    for w in client.scheduler_info()["workers"].values()))
+        self.label = f"dask({client.scheduler.address}, {self.n_workers} threads)"
+
+    def map_unordered(self, tasks: Sequence[Task]) -> Iterator[tuple[int, dict[str, Any]]]:
+        """Yield ``(i, result)`` as tasks finish (any order)."""
+        from distributed import as_completed
+        from distributed.scheduler import KilledWorker
+
+        futures = [self.client.submit(evaluate, dict(t), pure=False) for t in tasks]
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for f in as_completed(futures):
+                i = index[f.key]
+                try:
+                    yield i, f.result()
+                except KilledWorker as exc:
+                    yield i, _died(f"Dask worker died while evaluating this point ({exc}); "
+                                   "the point is recorded as failed")
+        except (OSError, TimeoutError) as exc:
+            raise EvaluatorError(f"Dask cluster failed: {exc}") from exc
+        finally:
+            for f in futures:
+                f.release()
+
+    def close(self) -> None:
+        """Close the client if this evaluator opened it."""
+        if self._own:
+            self.client.close()
+
+
+def make_evaluator(workers: int | None = None, dask: str | None = None) -> Any:
+    """``--dask ADDRESS`` -> Dask; ``workers == 0`` -> inline; else a process pool."""
+    if dask:
+        return DaskEvaluator(dask)
+    if workers == 0:
+        return InlineEvaluator()
+    return PoolEvaluator(workers)

@@ -1,0 +1,77 @@
+"""The NOMAD process: runs PyNomad's MADS and asks its parent for every evaluation.
+
+The parent (:mod:`controller.tuning.tuner`) owns the evaluations, the worker pool
+and the history file; this child owns only NOMAD. Messages are JSON over a
+:class:`multiprocessing.connection.Connection` (``send_bytes``/``recv_bytes``):
+
+child -> parent
+    ``{"type": "block", "points": [[x1, ...], ...]}`` (NOMAD coordinates),
+    ``{"type": "done", "result": {...}}`` (NOMAD's result dict) or
+    ``{"type": "error", "message": "..."}``.
+parent -> child
+    ``{"type": "values", "outputs": ["ITAE C", null, ...]}`` (``null`` = failed
+    evaluation) or ``{"type": "stop"}`` (budget spent: the child exits at once).
+
+A native crash of NOMAD therefore kills only this process; everything it had
+asked for is already in the parent's history.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from multiprocessing.connection import Connection
+from typing import Any
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (bool, int, float, str)) or obj is None:
+        return obj
+    return str(obj)
+
+
+def child_main(conn: Connection, spec_json: str) -> None:
+    """Entry point of the spawned NOMAD process.
+
+    ``spec_json`` holds ``x0``, ``lb``, ``ub`` (NOMAD coordinates), ``params`` (NOMAD
+    parameter lines) and, for tests only, ``crash_at_call``: kill this process with
+    SIGSEGV when NOMAD asks for its evaluation number ``crash_at_call`` (0-based).
+    """
+    spec = json.loads(spec_json)
+    crash_at = spec.get("crash_at_call")
+    calls = [0]
+
+    def blackbox(block: Any) -> list[int]:
+        xs = [block.get_x(k) for k in range(block.size())]
+        points = [[x.get_coord(i) for i in range(x.size())] for x in xs]
+        if crash_at is not None and calls[0] <= crash_at < calls[0] + len(points):
+            os.kill(os.getpid(), signal.SIGSEGV)
+        calls[0] += len(points)
+        conn.send_bytes(json.dumps({"type": "block", "points": points}).encode())
+        reply = json.loads(conn.recv_bytes())
+        if reply["type"] == "stop":
+            conn.close()
+            os._exit(0)
+        ok = []
+        for x, out in zip(xs, reply["outputs"], strict=True):
+            if out is None:
+                ok.append(0)
+            else:
+                x.setBBO(out.encode("utf-8"))
+                ok.append(1)
+        return ok
+
+    try:
+        import PyNomad
+    except ImportError as exc:
+        conn.send_bytes(json.dumps({"type": "error", "message": f"cannot import PyNomad "
+                                    f"(pip install PyNomadBBO==4.6.0): {exc}"}).encode())
+        return
+    result = PyNomad.optimize(blackbox, spec["x0"], spec["lb"], spec["ub"], spec["params"])
+    conn.send_bytes(json.dumps({"type": "done", "result": _jsonable(result)}).encode())
+    conn.close()

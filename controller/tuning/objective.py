@@ -1,0 +1,206 @@
+"""The one adapter between tuning/sweeps and the controller package.
+
+Everything that knows how :mod:`controller.experiment`, :mod:`controller.smc`,
+:mod:`controller.dvmpc`, :mod:`controller.plant`, :mod:`controller.sensors` and
+:mod:`controller.references` are called lives here, so an API change there is fixed
+in one place.
+
+An *evaluation* is a JSON-able task dict (so it travels to a process pool or a Dask
+worker without pickling any project object)::
+
+    {"controller": "dvmpc2", "params": {"n_moves": 4, ...},
+     "plant": {"mass": 2.14, "friction_scale": 1.0, ...},
+     "trajectory": "multistep", "backend": "inprocess"}
+
+and :func:`evaluate` returns a JSON-able dict with the metrics (paper units) or
+``ok = False`` and an ``error`` message.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Mapping
+from dataclasses import fields, replace
+from typing import Any
+
+from .space import TuningInputError, get_space
+
+#: Plant-condition keys that are not flat :class:`~plant_fmu.params.PlantParams` names.
+CONDITION_KEYS: dict[str, str] = {
+    "friction_scale": "factor on every friction force and viscous coefficient of (19) (-)",
+    "valve_delay_scale": "factor on both valve delays tau_open and tau_close (-)",
+    "noise_seed": "sensor noise seed; >= 0 turns on the testbed sensors (1 kPa noise, "
+                  "95 Hz filter), < 0 = encoder quantisation only",
+    "pressure_noise_pa": "pressure noise std with noise_seed >= 0 (Pa, default 1000)",
+}
+
+_FRICTION_FORCES = ("f_static_pos", "f_static_neg", "f_coulomb_pos", "f_coulomb_neg",
+                    "c_viscous_pos", "c_viscous_neg")
+
+_REF_CACHE: dict[str, Any] = {}
+
+
+def plant_keys() -> list[str]:
+    """Every key a plant-condition dict may hold."""
+    from plant_fmu.params import PARAMETER_INFO
+
+    return sorted(set(PARAMETER_INFO) | set(CONDITION_KEYS))
+
+
+def check_conditions(cond: Mapping[str, float]) -> None:
+    """Raise TuningInputError for an unknown plant-condition key."""
+    unknown = sorted(set(cond) - set(plant_keys()))
+    if unknown:
+        raise TuningInputError(f"unknown plant condition(s) {unknown}: expected names from "
+                               f"{list(CONDITION_KEYS)} or a plant parameter "
+                               "(plant_fmu.params.PARAMETER_INFO, e.g. mass, p_supply)")
+
+
+def make_plant_params(cond: Mapping[str, float]) -> Any:
+    """The :class:`~plant_fmu.params.PlantParams` of a plant-condition dict (SI units)."""
+    from plant_fmu.params import PlantParams
+
+    check_conditions(cond)
+    base = PlantParams()
+    flat = {k: float(v) for k, v in cond.items() if k not in CONDITION_KEYS}
+    fs = float(cond.get("friction_scale", 1.0))
+    if fs != 1.0:
+        for k in _FRICTION_FORCES:
+            flat[k] = flat.get(k, getattr(base.friction, k)) * fs
+    vs = float(cond.get("valve_delay_scale", 1.0))
+    if vs != 1.0:
+        for k in ("tau_open", "tau_close"):
+            flat[k] = flat.get(k, getattr(base.valves, k)) * vs
+    return base.with_values(**flat) if flat else base
+
+
+def make_reference(spec: str) -> Any:
+    """A reference trajectory from its text spec (cached per process).
+
+    ``multistep`` (Figure 3), ``multistep:200,-200`` (custom steps in mm, 1 s each),
+    ``short`` (steps of 200 and -200 mm with 0.5 s each, for tests),
+    ``sine[:FREQ_HZ]``, or a CSV file with columns ``t, y_ref``.
+    """
+    from controller import references as refs
+
+    if spec in _REF_CACHE:
+        return _REF_CACHE[spec]
+    head, _, arg = spec.partition(":")
+    try:
+        if head == "multistep":
+            steps = tuple(float(s) for s in arg.split(",")) if arg else (200.0, -200.0, 100.0,
+                                                                          10.0)
+            ref = refs.multistep(steps_mm=steps)
+        elif head == "short":
+            ref = refs.multistep(steps_mm=(200.0, -200.0), step_period=0.5)
+        elif head == "sine":
+            ref = refs.sinusoid(frequency_hz=float(arg)) if arg else refs.sinusoid()
+        elif spec.endswith(".csv"):
+            ref = refs.from_csv(spec)
+        else:
+            raise TuningInputError(f"--trajectory {spec!r}: expected multistep[:S1,S2,...], "
+                                   "short, sine[:FREQ_HZ] or a .csv file")
+    except ValueError as exc:
+        if isinstance(exc, TuningInputError):
+            raise
+        raise TuningInputError(f"--trajectory {spec!r}: {exc}") from None
+    _REF_CACHE[spec] = ref
+    return ref
+
+
+def config_fields(controller: str) -> list[str]:
+    """Field names of the controller's config dataclass."""
+    from controller.dvmpc import DvmpcConfig
+    from controller.smc import Smc3Config
+
+    get_space(controller)
+    cls = Smc3Config if controller == "smc3" else DvmpcConfig
+    return [f.name for f in fields(cls)]
+
+
+def make_controller(controller: str, params: Mapping[str, object], ts: float = 1.0e-3) -> Any:
+    """The controller ``controller`` with ``params`` over its Section 4 defaults.
+
+    ``params`` holds config-field names (any subset); DVMPC1's one-move settings are
+    always applied. Raises TuningInputError for an unknown name or a bad value.
+    """
+    from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, make_dvmpc1, make_dvmpc2
+    from controller.smc import Smc3, Smc3Config
+
+    space = get_space(controller)
+    unknown = sorted(set(params) - set(config_fields(controller)))
+    if unknown:
+        raise TuningInputError(f"unknown parameter(s) {unknown} for {controller}: expected "
+                               f"names from {config_fields(controller)}")
+    values = dict(params)
+    values.update(dict(space.fixed))
+    try:
+        if controller == "smc3":
+            return Smc3(Smc3Config(**values), ts=ts)
+        if controller == "dvmpc1":
+            return make_dvmpc1(replace(DVMPC1_DEFAULT, **values), ts=ts)
+        return make_dvmpc2(replace(DVMPC2_DEFAULT, **values), ts=ts)
+    except ValueError as exc:
+        raise TuningInputError(f"{controller}: {exc}") from None
+
+
+def make_sensors(cond: Mapping[str, float], ts: float) -> Any:
+    """The sensor layer of a plant-condition dict."""
+    from controller.sensors import SensorConfig, SensorLayer
+
+    seed = int(cond.get("noise_seed", -1))
+    if seed < 0:
+        return SensorLayer(SensorConfig(), ts=ts)
+    noise = float(cond.get("pressure_noise_pa", 1000.0))
+    return SensorLayer(SensorConfig.testbed(seed=seed, noise_pa=noise), ts=ts)
+
+
+def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
+    """Run one closed-loop simulation; raise on any error (see :func:`evaluate`)."""
+    from controller.experiment import run_closed_loop
+    from controller.plant import make_plant
+
+    controller = str(task["controller"])
+    cond = dict(task.get("plant", {}))
+    ref = make_reference(str(task.get("trajectory", "multistep")))
+    params = make_plant_params(cond)
+    ctrl = make_controller(controller, dict(task.get("params", {})), ts=ref.ts)
+    backend = str(task.get("backend", "inprocess"))
+    from plant_fmu.params import InitialState
+
+    initial = InitialState(y0=ref.y_start)
+    plant = make_plant(backend, params=params, initial=initial, ts=ref.ts)
+    try:
+        res = run_closed_loop(plant, ctrl, ref, sensors=make_sensors(cond, ref.ts),
+                              initial=initial, mass=params.mass)
+    finally:
+        plant.close()
+    m = res.metrics
+    return {"itae_s_mm": m.itae_s_mm, "itae_t0_s_mm": m.itae_t0_s_mm, "rmse_mm": m.rmse_mm,
+            "os_mm": m.os_mm, "sse_mm": m.sse_mm, "sps_per_s": m.sps_per_s,
+            "infeasible_solves": int(res.stats.get("infeasible", 0)),
+            "solves": int(res.stats.get("solves", 0))}
+
+
+def evaluate(task: Mapping[str, Any]) -> dict[str, Any]:
+    """Evaluate one task; never raises for a bad point (``ok = False`` and ``error``).
+
+    Test-only hook: ``task["_test_exit"] = code`` ends the worker process with
+    ``os._exit(code)`` before simulating (a worker that dies).
+    """
+    if "_test_exit" in task:
+        os._exit(int(task["_test_exit"]))
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"ok": True, "error": "", "pid": os.getpid()}
+    try:
+        out.update(run_task(task))
+    except (ArithmeticError, ValueError, RuntimeError) as exc:
+        out.update(ok=False, error=f"{type(exc).__name__}: {exc}")
+    else:
+        bad = [k for k in ("itae_s_mm", "sps_per_s") if not math.isfinite(out[k])]
+        if bad:
+            out.update(ok=False, error=f"non-finite metric(s) {bad}")
+    out["eval_s"] = time.perf_counter() - t0
+    return out

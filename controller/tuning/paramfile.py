@@ -1,0 +1,129 @@
+"""Controller parameter files (TOML): what ``tune`` writes and ``run``/``compare`` read.
+
+Layout (one file may hold one, two or all three controllers)::
+
+    controller = "dvmpc2"          # optional: the controller this file is for
+
+    [dvmpc2]                       # one table per controller, keys = config fields
+    n_moves = 4
+    n_delta = 32
+    lambda1 = 0.0269
+    ...
+
+    [tuning]                       # optional, written by ``tune``: provenance only
+    sps_max_per_s = 15.0
+    ...
+
+The keys of ``[smc3]`` are the fields of :class:`controller.smc.Smc3Config`, those of
+``[dvmpc1]``/``[dvmpc2]`` the fields of :class:`controller.dvmpc.DvmpcConfig`; a
+missing key keeps the Section 4 default. :func:`load_controller_params` is the reader
+for ``--params``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from .space import CONTROLLERS, TuningInputError
+
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} ({type(v).__name__}) to TOML")
+
+
+def dumps(data: Mapping[str, Any], comment: str = "") -> str:
+    """TOML text of ``data``: top-level scalars, then one level of tables."""
+    lines = [f"# {ln}" if ln else "#" for ln in comment.splitlines()]
+    scalars = {k: v for k, v in data.items() if not isinstance(v, Mapping)}
+    tables = {k: v for k, v in data.items() if isinstance(v, Mapping)}
+    lines += [f"{k} = {_toml_value(v)}" for k, v in scalars.items()]
+    for name, table in tables.items():
+        lines += ["", f"[{name}]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write(path: str | Path, data: Mapping[str, Any], comment: str = "") -> Path:
+    """Write ``data`` as TOML to ``path`` (atomically) and return the path."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(dumps(data, comment))
+    tmp.replace(p)
+    return p
+
+
+def read(path: str | Path) -> dict[str, Any]:
+    """Parse a parameters file; TuningInputError for a missing or malformed file."""
+    p = resolve(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except OSError as exc:
+        raise TuningInputError(f"parameters file {str(p)!r}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise TuningInputError(f"parameters file {str(p)!r}: not valid TOML ({exc})") from None
+
+
+def resolve(path: str | Path) -> Path:
+    """``path`` itself, or the shipped preset of that name (``sim-sps15`` etc.)."""
+    p = Path(path)
+    if p.is_file():
+        return p
+    preset = PRESET_DIR / (p.name if p.suffix == ".toml" else p.name + ".toml")
+    if not p.parent.parts and preset.is_file():
+        return preset
+    return p
+
+
+def load_controller_params(path: str | Path, controller: str) -> dict[str, Any]:
+    """The ``[controller]`` table of a parameters file, keys checked against the config.
+
+    Raises TuningInputError if the table is missing or holds an unknown key.
+    """
+    from .objective import config_fields
+
+    if controller not in CONTROLLERS:
+        raise TuningInputError(f"unknown controller {controller!r}: expected one of "
+                               f"{list(CONTROLLERS)}")
+    data = read(path)
+    table = data.get(controller)
+    if not isinstance(table, Mapping):
+        have = [k for k in data if k in CONTROLLERS]
+        raise TuningInputError(f"parameters file {str(path)!r} has no [{controller}] table "
+                               f"(it has {have})")
+    unknown = sorted(set(table) - set(config_fields(controller)))
+    if unknown:
+        raise TuningInputError(f"parameters file {str(path)!r}, [{controller}]: unknown "
+                               f"key(s) {unknown}; expected names from "
+                               f"{config_fields(controller)}")
+    return dict(table)
+
+
+def list_presets() -> list[str]:
+    """Names of the shipped presets (``controller/presets/*.toml``)."""
+    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))

@@ -1,0 +1,263 @@
+"""The tuned parameters of each controller: names, units, bounds (X_LB, X_UB of (43)).
+
+A :class:`SearchSpace` maps the physical parameters of a controller (the field
+names of :class:`~controller.smc.Smc3Config` / :class:`~controller.dvmpc.DvmpcConfig`)
+to NOMAD's variables and back:
+
+* integer parameters (N_p, N_m, N_delta) are NOMAD integer variables (``I``);
+* parameters spanning decades (epsilon, V_threshold, d) are searched in
+  ``log10`` so that MADS's mesh is relative, not absolute;
+* the rest are searched as they are.
+
+The bounds are documented in ``docs/tuning.md`` and in :data:`SPACES`; the paper does
+not publish its own. Every bound contains the paper's optimum with room on both sides.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+
+class TuningInputError(ValueError):
+    """A tuning or sweep input is invalid (the message names the offending value)."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One tuned parameter.
+
+    Parameters
+    ----------
+    name : str
+        Field name of the controller's config dataclass (also the TOML key).
+    lower, upper : float
+        Bounds X_LB, X_UB in the parameter's own unit.
+    unit : str
+        Unit of the value (``"rad/s"``, ``"mm"``, ``"-"``...).
+    symbol : str
+        The paper's symbol.
+    integer : bool
+        NOMAD integer variable.
+    log : bool
+        Search ``log10(value)`` instead of ``value`` (needs ``lower > 0``).
+    paper : float
+        The paper's Section 4 optimum (the default starting point).
+    """
+
+    name: str
+    lower: float
+    upper: float
+    unit: str
+    symbol: str
+    paper: float
+    integer: bool = False
+    log: bool = False
+
+    def __post_init__(self) -> None:
+        for what in ("lower", "upper"):
+            v = getattr(self, what)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise TuningInputError(f"bound {self.name}.{what} = {v!r}: expected a finite "
+                                       f"number ({self.unit})")
+        if not self.lower < self.upper:
+            raise TuningInputError(
+                f"bounds of {self.name}: lower = {self.lower!r} is not below upper = "
+                f"{self.upper!r} ({self.unit}); give them as LO:HI with LO < HI")
+        if self.log and self.lower <= 0.0:
+            raise TuningInputError(f"bounds of {self.name}: lower = {self.lower!r} must be > 0 "
+                                   "(the parameter is searched in log10)")
+        if self.integer and (self.lower != round(self.lower) or self.upper != round(self.upper)):
+            raise TuningInputError(f"bounds of {self.name} = {self.lower!r}:{self.upper!r}: "
+                                   "expected integers (the parameter is an integer)")
+
+    # NOMAD coordinates -------------------------------------------------------
+    def encode(self, value: float) -> float:
+        """The NOMAD coordinate of a physical ``value``."""
+        if self.integer:
+            return float(int(round(value)))
+        return math.log10(value) if self.log else float(value)
+
+    def decode(self, coord: float) -> float | int:
+        """The physical value of a NOMAD coordinate."""
+        if self.integer:
+            return int(round(coord))
+        return 10.0 ** coord if self.log else float(coord)
+
+    @property
+    def coord_bounds(self) -> tuple[float, float]:
+        """``(lb, ub)`` in NOMAD coordinates."""
+        return self.encode(self.lower), self.encode(self.upper)
+
+    def contains(self, value: float) -> bool:
+        """True if ``lower <= value <= upper`` (with a relative tolerance of 1e-12)."""
+        tol = 1e-12 * max(abs(self.lower), abs(self.upper), 1.0)
+        return self.lower - tol <= value <= self.upper + tol
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """The tuned parameters of one controller and the fixed settings around them.
+
+    Parameters
+    ----------
+    controller : str
+        ``"smc3"``, ``"dvmpc1"`` or ``"dvmpc2"``.
+    params : tuple of ParamSpec
+        The tuned parameters, in NOMAD's variable order.
+    fixed : mapping
+        Config fields set to a constant (e.g. DVMPC1's ``n_moves = 1``).
+    """
+
+    controller: str
+    params: tuple[ParamSpec, ...]
+    fixed: tuple[tuple[str, object], ...] = ()
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.params)
+
+    @property
+    def dimension(self) -> int:
+        return len(self.params)
+
+    def spec(self, name: str) -> ParamSpec:
+        """The :class:`ParamSpec` called ``name`` (TuningInputError if unknown)."""
+        for p in self.params:
+            if p.name == name:
+                return p
+        raise TuningInputError(f"unknown parameter {name!r} for {self.controller}: expected "
+                               f"one of {list(self.names)}")
+
+    def input_type(self) -> str:
+        """NOMAD's ``BB_INPUT_TYPE`` value, e.g. ``(I I R R R R)``."""
+        return "(" + " ".join("I" if p.integer else "R" for p in self.params) + ")"
+
+    def bounds(self) -> tuple[list[float], list[float]]:
+        """``(lb, ub)`` lists in NOMAD coordinates."""
+        lb = [p.coord_bounds[0] for p in self.params]
+        ub = [p.coord_bounds[1] for p in self.params]
+        return lb, ub
+
+    def encode(self, values: Mapping[str, float]) -> list[float]:
+        """NOMAD coordinates of a full set of tuned values (checked against the bounds)."""
+        self.check(values)
+        return [p.encode(float(values[p.name])) for p in self.params]
+
+    def decode(self, coords: Sequence[float]) -> dict[str, float | int]:
+        """Physical values of NOMAD coordinates (tuned parameters only)."""
+        if len(coords) != self.dimension:
+            raise TuningInputError(f"{self.controller}: expected {self.dimension} coordinates, "
+                                   f"got {len(coords)}")
+        return {p.name: p.decode(c) for p, c in zip(self.params, coords, strict=True)}
+
+    def config_values(self, tuned: Mapping[str, float]) -> dict[str, object]:
+        """Fixed settings plus ``tuned``: the keyword arguments of the config dataclass."""
+        out: dict[str, object] = dict(self.fixed)
+        out.update(tuned)
+        return out
+
+    def check(self, values: Mapping[str, float]) -> None:
+        """Raise TuningInputError for an unknown name, a missing one or a value out of bounds."""
+        unknown = sorted(set(values) - set(self.names))
+        if unknown:
+            raise TuningInputError(f"unknown parameter(s) {unknown} for {self.controller}: "
+                                   f"expected names from {list(self.names)}")
+        missing = [n for n in self.names if n not in values]
+        if missing:
+            raise TuningInputError(f"{self.controller}: missing value(s) for {missing}")
+        for p in self.params:
+            v = values[p.name]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise TuningInputError(f"{self.controller}.{p.name} = {v!r}: expected a finite "
+                                       f"number ({p.unit})")
+            if not p.contains(float(v)):
+                raise TuningInputError(
+                    f"{self.controller}.{p.name} = {v!r} {p.unit} is outside its bounds "
+                    f"[{p.lower!r}, {p.upper!r}]")
+
+    def paper_point(self) -> dict[str, float]:
+        """The paper's Section 4 optimum for the tuned parameters."""
+        return {p.name: p.paper for p in self.params}
+
+    def with_bounds(self, overrides: Mapping[str, tuple[float, float]]) -> SearchSpace:
+        """A copy with some bounds replaced (TuningInputError names a bad one)."""
+        known = set(self.names)
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise TuningInputError(f"--bound: unknown parameter(s) {unknown} for "
+                                   f"{self.controller}: expected names from {list(self.names)}")
+        params = []
+        for p in self.params:
+            if p.name in overrides:
+                lo, hi = overrides[p.name]
+                p = replace(p, lower=lo, upper=hi)
+            params.append(p)
+        return replace(self, params=tuple(params))
+
+    def describe(self) -> list[dict[str, object]]:
+        """JSON-able description (history header, docs)."""
+        return [{"name": p.name, "symbol": p.symbol, "unit": p.unit, "lower": p.lower,
+                 "upper": p.upper, "integer": p.integer, "log": p.log, "paper": p.paper}
+                for p in self.params]
+
+
+#: Search spaces of the three controllers (bounds documented in docs/tuning.md).
+SPACES: dict[str, SearchSpace] = {
+    "smc3": SearchSpace("smc3", (
+        ParamSpec("omega", 10.0, 400.0, "rad/s", "omega", 86.9),
+        ParamSpec("xi", 0.1, 5.0, "-", "xi", 1.77),
+        ParamSpec("epsilon_mm", 0.01, 10.0, "mm", "epsilon", 0.52, log=True),
+    )),
+    "dvmpc1": SearchSpace("dvmpc1", (
+        ParamSpec("n_delta", 4, 300, "samples", "N_p", 61, integer=True),
+    ), fixed=(("n_moves", 1), ("lambda1", 0.0), ("lambda2", 0.0), ("constrained", False),
+              ("search", "exhaustive"))),
+    "dvmpc2": SearchSpace("dvmpc2", (
+        ParamSpec("n_moves", 1, 6, "-", "N_m", 4, integer=True),
+        ParamSpec("n_delta", 4, 64, "samples", "N_delta", 32, integer=True),
+        ParamSpec("lambda1", 0.0, 0.5, "mm/s", "lambda_1", 0.0269),
+        ParamSpec("lambda2", 0.0, 25.0, "mm^2 s", "lambda_2", 2.50),
+        ParamSpec("v_threshold_mm2", 1.0, 1.0e4, "mm^2", "V_threshold", 93.3, log=True),
+        ParamSpec("d_s2", 1.0e-7, 1.0e-3, "s^2", "d", 1.94e-5, log=True),
+    )),
+}
+
+CONTROLLERS = tuple(SPACES)
+
+
+def get_space(controller: str) -> SearchSpace:
+    """The search space of ``controller`` (TuningInputError names the valid ones)."""
+    try:
+        return SPACES[controller]
+    except KeyError:
+        raise TuningInputError(f"unknown controller {controller!r}: expected one of "
+                               f"{list(CONTROLLERS)}") from None
+
+
+def parse_bound(text: str) -> tuple[str, tuple[float, float]]:
+    """Parse ``NAME=LO:HI`` (a ``--bound`` argument)."""
+    name, sep, rest = text.partition("=")
+    lo_s, sep2, hi_s = rest.partition(":")
+    if not sep or not sep2 or not name.strip():
+        raise TuningInputError(f"--bound {text!r}: expected NAME=LO:HI, e.g. omega=20:200")
+    try:
+        lo, hi = float(lo_s), float(hi_s)
+    except ValueError:
+        raise TuningInputError(f"--bound {text!r}: LO and HI must be numbers") from None
+    if not lo < hi:
+        raise TuningInputError(f"--bound {text!r}: bounds in the wrong order (LO = {lo!r} is "
+                               f"not below HI = {hi!r})")
+    return name.strip(), (lo, hi)
+
+
+def parse_assignment(text: str, what: str = "--x0") -> tuple[str, float]:
+    """Parse ``NAME=VALUE`` into ``(name, float)``."""
+    name, sep, val = text.partition("=")
+    if not sep or not name.strip():
+        raise TuningInputError(f"{what} {text!r}: expected NAME=VALUE")
+    try:
+        return name.strip(), float(val)
+    except ValueError:
+        raise TuningInputError(f"{what} {text!r}: VALUE must be a number") from None

@@ -1,0 +1,441 @@
+"""Section 4's tuning, eqs. (41)-(43): minimise ITAE s.t. SPS <= SPS_max, X_LB <= X <= X_UB.
+
+NOMAD (MADS, through PyNomad) sees two outputs per point, ``OBJ = ITAE`` (s mm) and
+``PB = SPS - SPS_max`` (1/s): the SPS bound is a progressive-barrier constraint, so
+infeasible points still guide the search. A simulation that fails is reported to
+NOMAD as a failed evaluation.
+
+Crash safety
+------------
+NOMAD runs in a spawned child process (:mod:`controller.tuning.nomad_child`); this
+process evaluates the points the child asks for (inline, on a process pool or on
+Dask) and appends each finished evaluation to the history file before answering.
+If the child dies (a native segfault, ``os._exit``...), nothing finished is lost:
+NOMAD is restarted (up to ``max_restarts`` times) from the best feasible point so
+far (else the least infeasible one, else a random point), with a new seed and the
+remaining budget, and every point it asks for that is already in the history is
+answered from there without simulating. ``--resume`` does the same across
+invocations.
+
+The evaluation budget (``max_evals``) counts simulations actually run by this call,
+never answers from the history.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import signal
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import paramfile
+from .evaluators import InlineEvaluator, PoolEvaluator
+from .history import History
+from .nomad_child import child_main
+from .objective import check_conditions, evaluate, make_reference
+from .space import SearchSpace, TuningInputError, get_space
+
+
+class NoFeasiblePointError(RuntimeError):
+    """No evaluated point met SPS <= SPS_max (the history is kept)."""
+
+
+class OptimizerCrashError(RuntimeError):
+    """NOMAD kept crashing after every allowed restart (the history is kept)."""
+
+
+@dataclass
+class Attempt:
+    """One NOMAD process: where it started and how it ended."""
+
+    start: dict[str, float]
+    seed: int
+    evaluations: int = 0
+    answered_from_history: int = 0
+    exit: str = ""
+
+
+@dataclass
+class TuneResult:
+    """Outcome of :func:`tune` (metrics in the paper's units)."""
+
+    controller: str
+    tuned: dict[str, float]
+    config: dict[str, object]
+    itae_s_mm: float
+    sps_per_s: float
+    sps_max_per_s: float
+    evaluations: int
+    history_evaluations: int
+    wall_s: float
+    stop_reason: str
+    attempts: list[Attempt]
+    history_path: Path
+    fmu_itae_s_mm: float = float("nan")
+    fmu_sps_per_s: float = float("nan")
+    paper: dict[str, float] = field(default_factory=dict)
+    paper_itae_s_mm: float = float("nan")
+    paper_sps_per_s: float = float("nan")
+    paper_fmu_itae_s_mm: float = float("nan")
+    paper_fmu_sps_per_s: float = float("nan")
+    evaluator: str = ""
+    out_path: Path | None = None
+
+    def as_toml(self, trajectory: str, plant: Mapping[str, float], seed: int) -> dict[str, Any]:
+        """The result file content (see :mod:`controller.tuning.paramfile`)."""
+        tuning: dict[str, Any] = {
+            "sps_max_per_s": self.sps_max_per_s, "itae_s_mm": self.itae_s_mm,
+            "sps_per_s": self.sps_per_s, "fmu_itae_s_mm": self.fmu_itae_s_mm,
+            "fmu_sps_per_s": self.fmu_sps_per_s, "paper_itae_s_mm": self.paper_itae_s_mm,
+            "paper_sps_per_s": self.paper_sps_per_s, "evaluations": self.evaluations,
+            "history_evaluations": self.history_evaluations, "restarts": len(self.attempts) - 1,
+            "wall_s": round(self.wall_s, 3), "stop_reason": self.stop_reason,
+            "trajectory": trajectory, "seed": seed, "evaluator": self.evaluator,
+            "history": str(self.history_path), "tuned": sorted(self.tuned),
+        }
+        out: dict[str, Any] = {"controller": self.controller,
+                               self.controller: dict(self.config), "tuning": tuning}
+        if plant:
+            out["tuning_plant"] = dict(plant)
+        return out
+
+
+def _outputs(rec: Mapping[str, Any], sps_max: float) -> str | None:
+    if not rec.get("ok"):
+        return None
+    return f"{rec['itae_s_mm']!r} {rec['sps_per_s'] - sps_max!r}"
+
+
+def nomad_params(space: SearchSpace, max_bb_eval: int, seed: int, block: int,
+                 extra: Sequence[str] = ()) -> list[str]:
+    """The NOMAD parameter lines of one attempt.
+
+    The Nelder-Mead search is off: it proposes one point at a time, which would starve
+    the workers; the poll then comes in blocks of up to ``block`` points. The
+    quadratic-model search is off (5x less optimizer overhead, no loss measured).
+    The settings do not depend on the number of workers, so a seed gives the same
+    run on 1, 2 or N workers.
+    """
+    return ["BB_OUTPUT_TYPE OBJ PB", f"BB_INPUT_TYPE {space.input_type()}",
+            f"MAX_BB_EVAL {max_bb_eval}", f"SEED {seed}", "DISPLAY_DEGREE 0",
+            "QUAD_MODEL_SEARCH no", "NM_SEARCH no", f"BB_MAX_BLOCK_SIZE {block}", *extra]
+
+
+def _start_point(space: SearchSpace, history: History, x0: list[float],
+                 attempt: int, seed: int) -> list[float]:
+    if attempt == 0 and not len(history):
+        return x0
+    rec = history.best_feasible() or history.least_infeasible()
+    if rec is not None:
+        return [float(c) for c in rec["coords"]]
+    if attempt == 0:
+        return x0
+    rng = np.random.default_rng(seed + 7919 * attempt)
+    lb, ub = space.bounds()
+    pt = [float(rng.uniform(a, b)) for a, b in zip(lb, ub, strict=True)]
+    return [float(round(c)) if p.integer else c for c, p in zip(pt, space.params, strict=True)]
+
+
+def _signal_name(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+def stderr_progress(line: str) -> None:
+    """Default progress sink: one line on stderr."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: int = 0,
+         trajectory: str = "multistep", plant: Mapping[str, float] | None = None,
+         bounds: Mapping[str, tuple[float, float]] | None = None,
+         x0: Mapping[str, float] | None = None, evaluator: Any = None,
+         history_path: str | Path = "tune-history.jsonl", resume: bool = False,
+         max_restarts: int = 3, progress: Callable[[str], None] | None = stderr_progress,
+         progress_every_s: float = 2.0, fmu_check: bool = True, compare_paper: bool = True,
+         out: str | Path | None = None, extra_nomad: Sequence[str] = (),
+         block_size: int | None = None,
+         _test_crash_at: Sequence[int | None] = ()) -> TuneResult:
+    """Tune one controller with NOMAD; see the module docstring.
+
+    Parameters
+    ----------
+    controller : {"smc3", "dvmpc1", "dvmpc2"}
+        Controller to tune.
+    sps_max : float
+        SPS_max of (42) (1/s).
+    max_evals : int
+        Simulations to run (budget of this call).
+    seed : int
+        NOMAD's seed (restarts use ``seed + attempt``).
+    trajectory : str
+        Reference spec (:func:`controller.tuning.objective.make_reference`).
+    plant : mapping, optional
+        Plant conditions (e.g. ``{"mass": 2.14}``), Table 1 by default.
+    bounds : mapping, optional
+        ``name -> (lower, upper)`` overrides of :data:`~controller.tuning.space.SPACES`.
+    x0 : mapping, optional
+        Starting values (the paper's optimum by default; clipped into the bounds).
+    evaluator : optional
+        An evaluator of :mod:`controller.tuning.evaluators`; a pool on every core by
+        default (closed here if created here).
+    history_path : path
+        The JSON-lines history (see :mod:`controller.tuning.history`).
+    resume : bool
+        Continue an existing history of the same problem.
+    max_restarts : int
+        NOMAD restarts allowed after crashes.
+    progress : callable, optional
+        Receives one progress line per ``progress_every_s`` seconds.
+    fmu_check : bool
+        Re-run the best point (and the paper's point) through the FMU.
+    compare_paper : bool
+        Also evaluate the paper's parameters in this simulation.
+    out : path, optional
+        Write the result TOML there.
+    extra_nomad : sequence of str
+        More NOMAD parameter lines.
+    block_size : int, optional
+        BB_MAX_BLOCK_SIZE (default ``2 * dimension``, at least 2).
+    _test_crash_at : sequence
+        Test only: per attempt, the 0-based NOMAD call at which the child kills
+        itself with SIGSEGV (None = no crash).
+
+    Raises
+    ------
+    TuningInputError
+        Bad input (message names it); nothing is evaluated.
+    NoFeasiblePointError
+        No point met the SPS bound (history kept).
+    OptimizerCrashError
+        NOMAD crashed more than ``max_restarts`` times (history kept).
+    """
+    t_start = time.perf_counter()
+    space = get_space(controller)
+    if bounds:
+        space = space.with_bounds(bounds)
+    if isinstance(sps_max, bool) or not isinstance(sps_max, (int, float)) or not (
+            math.isfinite(sps_max) and sps_max > 0):
+        raise TuningInputError(f"--sps-max {sps_max!r}: expected a finite number > 0 (1/s); "
+                               "SPS is never negative and 0 means a controller that never "
+                               "switches")
+    if isinstance(max_evals, bool) or not isinstance(max_evals, int) or max_evals < 1:
+        raise TuningInputError(f"--max-evals {max_evals!r}: expected an integer >= 1")
+    plant = dict(plant or {})
+    check_conditions(plant)
+    make_reference(trajectory)  # fail early on a bad trajectory
+    start = space.paper_point()
+    for p in space.params:  # clip the paper's point into user bounds
+        start[p.name] = min(max(start[p.name], p.lower), p.upper)
+    if x0:
+        unknown = sorted(set(x0) - set(space.names))
+        if unknown:
+            raise TuningInputError(f"--x0: unknown parameter(s) {unknown} for {controller}: "
+                                   f"expected names from {list(space.names)}")
+        start.update(x0)
+    x0_coords = space.encode(start)
+    header = {"controller": controller, "space": space.describe(),
+              "fixed": [list(kv) for kv in space.fixed], "sps_max_per_s": float(sps_max),
+              "trajectory": trajectory, "plant": plant, "seed": seed,
+              "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    history = History(history_path, header, resume=resume)
+    own_eval = evaluator is None
+    if evaluator is None:
+        evaluator = PoolEvaluator()
+    block = block_size or max(2, 2 * space.dimension)
+    attempts: list[Attempt] = []
+    new_evals = 0
+    stop_reason = ""
+    last_print = [0.0]
+
+    def report(force: bool = False) -> None:
+        now = time.perf_counter()
+        if progress is None or (not force and now - last_print[0] < progress_every_s):
+            return
+        last_print[0] = now
+        best = history.best_feasible()
+        el = now - t_start
+        rate = new_evals / el if el > 0 else 0.0
+        if best:
+            b = (f"best feasible ITAE {best['itae_s_mm']:.4g} s mm at SPS "
+                 f"{best['sps_per_s']:.4g} 1/s")
+        else:
+            b = "no feasible point yet"
+        progress(f"[tune {controller}] {new_evals}/{max_evals} evals, {el:.1f} s "
+                 f"({rate:.2f}/s), {b}")
+
+    def task(tuned: Mapping[str, float]) -> dict[str, Any]:
+        return {"controller": controller, "params": space.config_values(tuned),
+                "plant": plant, "trajectory": trajectory, "backend": "inprocess"}
+
+    ctx = mp.get_context("spawn")
+    try:
+        while new_evals < max_evals:
+            a = len(attempts)
+            if a > max_restarts:
+                raise OptimizerCrashError(
+                    f"NOMAD crashed {a} times ({'; '.join(x.exit for x in attempts)}); "
+                    f"{len(history)} evaluations are kept in {str(history.path)!r}: rerun "
+                    "with --resume to continue from them")
+            s = seed + a
+            x_start = _start_point(space, history, x0_coords, a, seed)
+            att = Attempt(start=dict(space.decode(x_start)), seed=s)
+            attempts.append(att)
+            spec = {"x0": x_start, "lb": space.bounds()[0], "ub": space.bounds()[1],
+                    "params": nomad_params(space, max_evals - new_evals + len(history) + 1, s,
+                                           block, extra_nomad),
+                    "crash_at_call": (_test_crash_at[a] if a < len(_test_crash_at) else None)}
+            if a > 0 and progress is not None:
+                progress(f"[tune {controller}] restarting NOMAD (attempt {a + 1}) from "
+                         f"{att.start}, seed {s}")
+            parent_conn, child_conn = ctx.Pipe()
+            proc = ctx.Process(target=child_main, args=(child_conn, json.dumps(spec)),
+                               name=f"nomad-{controller}-{a}", daemon=True)
+            proc.start()
+            child_conn.close()
+            finished = False
+            try:
+                while True:
+                    try:
+                        msg = json.loads(parent_conn.recv_bytes())
+                    except (EOFError, OSError):
+                        break
+                    if msg["type"] == "done":
+                        stop_reason = str(msg["result"].get("stop_reason", "")).strip()
+                        finished = True
+                        break
+                    if msg["type"] == "error":
+                        raise OptimizerCrashError(msg["message"])
+                    points = msg["points"]
+                    outputs: list[str | None] = [None] * len(points)
+                    todo: list[int] = []
+                    for i, c in enumerate(points):
+                        rec = history.lookup(c)
+                        if rec is not None:
+                            outputs[i] = _outputs(rec, sps_max)
+                            att.answered_from_history += 1
+                        else:
+                            todo.append(i)
+                    todo = todo[: max_evals - new_evals]
+                    tuned = [space.decode(points[i]) for i in todo]
+                    for j, res in evaluator.map_unordered([task(t) for t in tuned]):
+                        i = todo[j]
+                        ok = bool(res.get("ok"))
+                        rec = {"coords": points[i], "params": tuned[j], "ok": ok,
+                               "itae_s_mm": res.get("itae_s_mm", float("nan")),
+                               "sps_per_s": res.get("sps_per_s", float("nan")),
+                               "feasible": ok and res["sps_per_s"] <= sps_max,
+                               "rmse_mm": res.get("rmse_mm"), "os_mm": res.get("os_mm"),
+                               "sse_mm": res.get("sse_mm"), "eval_s": res.get("eval_s"),
+                               "error": res.get("error", ""), "attempt": a,
+                               "t_s": round(time.perf_counter() - t_start, 4)}
+                        if res.get("worker_died"):
+                            rec["worker_died"] = True
+                            if progress is not None:
+                                progress(f"[tune {controller}] {res['error']}: {tuned[j]}")
+                        history.append(rec)
+                        outputs[i] = _outputs(rec, sps_max)
+                        new_evals += 1
+                        att.evaluations += 1
+                    report()
+                    if new_evals >= max_evals:
+                        stop_reason = f"evaluation budget spent ({max_evals})"
+                        finished = True
+                        try:
+                            parent_conn.send_bytes(b'{"type": "stop"}')
+                        except OSError:
+                            pass
+                        break
+                    try:
+                        parent_conn.send_bytes(json.dumps({"type": "values",
+                                                           "outputs": outputs}).encode())
+                    except OSError:  # the child died while we evaluated its block
+                        break
+            finally:
+                parent_conn.close()
+                proc.join(timeout=10)
+                if proc.is_alive():
+                    proc.kill()
+                    proc.join()
+            if finished:
+                att.exit = "finished"
+                break
+            att.exit = f"NOMAD process {_signal_name(proc.exitcode)}"
+            if progress is not None:
+                progress(f"[tune {controller}] {att.exit} after {att.evaluations} evaluations "
+                         f"in this attempt; {len(history)} evaluations kept in "
+                         f"{str(history.path)!r}")
+        report(force=True)
+        best = history.best_feasible()
+        if best is None:
+            close = history.least_infeasible()
+            hint = (f"; the lowest SPS seen was {close['sps_per_s']:.4g} 1/s (ITAE "
+                    f"{close['itae_s_mm']:.4g} s mm) at {close['params']}" if close else
+                    "; no simulation succeeded (see the 'error' fields)")
+            raise NoFeasiblePointError(
+                f"no evaluated point of {controller} met SPS <= {sps_max:g} 1/s in "
+                f"{len(history)} evaluations{hint}. The evaluations are kept in "
+                f"{str(history.path)!r}; raise --sps-max or widen the bounds")
+        tuned = {k: best["params"][k] for k in space.names}
+        result = TuneResult(
+            controller=controller, tuned=tuned, config=space.config_values(tuned),
+            itae_s_mm=best["itae_s_mm"], sps_per_s=best["sps_per_s"],
+            sps_max_per_s=float(sps_max), evaluations=new_evals,
+            history_evaluations=len(history), wall_s=0.0, stop_reason=stop_reason,
+            attempts=attempts, history_path=history.path, paper=space.paper_point(),
+            evaluator=getattr(evaluator, "label", type(evaluator).__name__))
+    finally:
+        history.close()
+        if own_eval:
+            evaluator.close()
+    result.wall_s = time.perf_counter() - t_start
+    if compare_paper:
+        r = evaluate(task(result.paper))
+        result.paper_itae_s_mm = r.get("itae_s_mm", float("nan"))
+        result.paper_sps_per_s = r.get("sps_per_s", float("nan"))
+    if fmu_check:
+        checks = [task(result.tuned)] + ([task(result.paper)] if compare_paper else [])
+        for t in checks:
+            t["backend"] = "fmu"
+        res = fmu_evaluate(checks)
+        result.fmu_itae_s_mm = res[0].get("itae_s_mm", float("nan"))
+        result.fmu_sps_per_s = res[0].get("sps_per_s", float("nan"))
+        if compare_paper:
+            result.paper_fmu_itae_s_mm = res[1].get("itae_s_mm", float("nan"))
+            result.paper_fmu_sps_per_s = res[1].get("sps_per_s", float("nan"))
+    if out is not None:
+        result.out_path = paramfile.write(
+            out, result.as_toml(trajectory, plant, seed),
+            comment=f"pneumatic-servo tune --controller {controller} --sps-max {sps_max:g}: "
+                    f"minimise ITAE s.t. SPS <= SPS_max (Section 4, (41)-(43)), NOMAD/MADS.\n"
+                    f"Use with: pneumatic-servo run --controller {controller} --params "
+                    f"{Path(out).name}")
+    return result
+
+
+def fmu_evaluate(tasks: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Evaluate FMU tasks in a spawned process (the FMU's native teardown stays there)."""
+    ev = PoolEvaluator(1)
+    try:
+        res = dict(ev.map_unordered(tasks))
+    finally:
+        ev.close()
+    return [res[i] for i in range(len(tasks))]
+
+
+__all__ = ["Attempt", "NoFeasiblePointError", "OptimizerCrashError", "TuneResult", "tune",
+           "fmu_evaluate", "InlineEvaluator"]
