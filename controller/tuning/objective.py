@@ -81,7 +81,7 @@ def make_reference(spec: str) -> Any:
 
     ``multistep`` (Figure 3), ``multistep:200,-200`` (custom steps in mm, 1 s each),
     ``short`` (steps of 200 and -200 mm with 0.5 s each, for tests),
-    ``sine[:FREQ_HZ]``, or a CSV file with columns ``t, y_ref``.
+    ``sine[:AMPLITUDE_M[:FREQ_HZ]]``, or a CSV file with columns ``t, y_ref``.
     """
     from controller import references as refs
 
@@ -96,12 +96,14 @@ def make_reference(spec: str) -> Any:
         elif head == "short":
             ref = refs.multistep(steps_mm=(200.0, -200.0), step_period=0.5)
         elif head == "sine":
-            ref = refs.sinusoid(frequency_hz=float(arg)) if arg else refs.sinusoid()
+            parts = [float(v) for v in arg.split(":")] if arg else []
+            kw = dict(zip(("amplitude", "frequency_hz"), parts, strict=False))
+            ref = refs.sinusoid(**kw)
         elif spec.endswith(".csv"):
             ref = refs.from_csv(spec)
         else:
             raise TuningInputError(f"--trajectory {spec!r}: expected multistep[:S1,S2,...], "
-                                   "short, sine[:FREQ_HZ] or a .csv file")
+                                   "short, sine[:AMPLITUDE_M[:FREQ_HZ]] or a .csv file")
     except ValueError as exc:
         if isinstance(exc, TuningInputError):
             raise

@@ -1,23 +1,25 @@
 """Controller parameter files (TOML): what ``tune`` writes and ``run``/``compare`` read.
 
-Layout (one file may hold one, two or all three controllers)::
+The layout is the one :func:`controller.config.load_config` reads (``--params``): one
+table per controller, keys = config fields; a missing key keeps the Section 4 default::
 
-    controller = "dvmpc2"          # optional: the controller this file is for
-
-    [dvmpc2]                       # one table per controller, keys = config fields
+    # provenance (tune command, ITAE/SPS in-process and through the FMU, evaluations...)
+    [dvmpc2]
     n_moves = 4
     n_delta = 32
     lambda1 = 0.0269
-    ...
+    lambda2 = 2.5
+    v_threshold_mm2 = 93.3
+    d_s2 = 1.94e-05
 
-    [tuning]                       # optional, written by ``tune``: provenance only
-    sps_max_per_s = 15.0
-    ...
+    [trajectory]        # only if the tune did not use the Section 4 trajectory
+    kind = "multistep"
+    steps_mm = [200.0, -200.0]
 
+A file may hold one, two or all three controller tables (``compare`` uses all).
 The keys of ``[smc3]`` are the fields of :class:`controller.smc.Smc3Config`, those of
-``[dvmpc1]``/``[dvmpc2]`` the fields of :class:`controller.dvmpc.DvmpcConfig`; a
-missing key keeps the Section 4 default. :func:`load_controller_params` is the reader
-for ``--params``.
+``[dvmpc1]``/``[dvmpc2]`` the fields of :class:`controller.dvmpc.DvmpcConfig`.
+Shipped presets live in ``controller/presets`` and :func:`resolve` finds them by name.
 """
 
 from __future__ import annotations

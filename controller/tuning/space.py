@@ -83,7 +83,8 @@ class ParamSpec:
         """The physical value of a NOMAD coordinate."""
         if self.integer:
             return int(round(coord))
-        return 10.0 ** coord if self.log else float(coord)
+        # log10 round trips lose the last digit (0.52 -> 0.520000000000001): keep 12
+        return float(f"{10.0 ** coord:.12g}") if self.log else float(coord)
 
     @property
     def coord_bounds(self) -> tuple[float, float]:

@@ -30,7 +30,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -89,23 +89,59 @@ class TuneResult:
     evaluator: str = ""
     out_path: Path | None = None
 
-    def as_toml(self, trajectory: str, plant: Mapping[str, float], seed: int) -> dict[str, Any]:
-        """The result file content (see :mod:`controller.tuning.paramfile`)."""
-        tuning: dict[str, Any] = {
-            "sps_max_per_s": self.sps_max_per_s, "itae_s_mm": self.itae_s_mm,
-            "sps_per_s": self.sps_per_s, "fmu_itae_s_mm": self.fmu_itae_s_mm,
-            "fmu_sps_per_s": self.fmu_sps_per_s, "paper_itae_s_mm": self.paper_itae_s_mm,
-            "paper_sps_per_s": self.paper_sps_per_s, "evaluations": self.evaluations,
-            "history_evaluations": self.history_evaluations, "restarts": len(self.attempts) - 1,
-            "wall_s": round(self.wall_s, 3), "stop_reason": self.stop_reason,
-            "trajectory": trajectory, "seed": seed, "evaluator": self.evaluator,
-            "history": str(self.history_path), "tuned": sorted(self.tuned),
-        }
-        out: dict[str, Any] = {"controller": self.controller,
-                               self.controller: dict(self.config), "tuning": tuning}
-        if plant:
-            out["tuning_plant"] = dict(plant)
+    def as_toml(self, trajectory: str) -> dict[str, Any]:
+        """The result file: ``[<controller>]`` (+ ``[trajectory]`` if not the default).
+
+        Only tables that ``controller.config.load_config`` accepts are written, so the
+        file works as ``run``/``compare --params``; the provenance goes in comments and
+        in the JSON sidecar (:meth:`as_json`).
+        """
+        out: dict[str, Any] = {self.controller: dict(self.config)}
+        table = trajectory_table(trajectory)
+        if table:
+            out["trajectory"] = table
         return out
+
+    def as_json(self) -> dict[str, Any]:
+        """Everything about the run, JSON-able (the ``.json`` sidecar of ``--out``)."""
+        d = asdict(self)
+        d["history_path"] = str(self.history_path)
+        d["out_path"] = str(self.out_path) if self.out_path else None
+        return d
+
+    def comment(self, trajectory: str) -> str:
+        """Provenance lines for the TOML header."""
+        return (f"pneumatic-servo tune --controller {self.controller} --sps-max "
+                f"{self.sps_max_per_s:g} --trajectory {trajectory}\n"
+                f"minimise ITAE s.t. SPS <= SPS_max (Section 4, (41)-(43)) with NOMAD (MADS)\n"
+                f"in-process: ITAE {self.itae_s_mm:.6g} s mm, SPS {self.sps_per_s:.6g} 1/s; "
+                f"FMU: ITAE {self.fmu_itae_s_mm:.6g} s mm, SPS {self.fmu_sps_per_s:.6g} 1/s\n"
+                f"paper's parameters here: ITAE {self.paper_itae_s_mm:.6g} s mm, SPS "
+                f"{self.paper_sps_per_s:.6g} 1/s\n"
+                f"{self.evaluations} evaluations ({self.history_evaluations} in the history), "
+                f"{self.wall_s:.1f} s on {self.evaluator}, {len(self.attempts) - 1} restart(s); "
+                f"stop: {self.stop_reason}\n"
+                f"history: {self.history_path}")
+
+
+def trajectory_table(spec: str) -> dict[str, Any]:
+    """The ``[trajectory]`` table of ``controller.config`` for a trajectory spec
+    (empty for the Section 4 default)."""
+    head, _, arg = spec.partition(":")
+    if head == "multistep":
+        return {} if not arg else {"kind": "multistep",
+                                   "steps_mm": [float(s) for s in arg.split(",")]}
+    if head == "short":
+        return {"kind": "multistep", "steps_mm": [200.0, -200.0], "step_period": 0.5}
+    if head == "sine":
+        parts = [float(v) for v in arg.split(":")] if arg else []
+        t: dict[str, Any] = {"kind": "sine"}
+        if parts:
+            t["amplitude"] = parts[0]
+        if len(parts) > 1:
+            t["frequency_hz"] = parts[1]
+        return t
+    return {"kind": "csv", "file": str(Path(spec).resolve())}
 
 
 def _outputs(rec: Mapping[str, Any], sps_max: float) -> str | None:
@@ -418,12 +454,12 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
             result.paper_fmu_itae_s_mm = res[1].get("itae_s_mm", float("nan"))
             result.paper_fmu_sps_per_s = res[1].get("sps_per_s", float("nan"))
     if out is not None:
-        result.out_path = paramfile.write(
-            out, result.as_toml(trajectory, plant, seed),
-            comment=f"pneumatic-servo tune --controller {controller} --sps-max {sps_max:g}: "
-                    f"minimise ITAE s.t. SPS <= SPS_max (Section 4, (41)-(43)), NOMAD/MADS.\n"
-                    f"Use with: pneumatic-servo run --controller {controller} --params "
-                    f"{Path(out).name}")
+        result.out_path = Path(out)
+        note = result.comment(trajectory)
+        if plant:
+            note += f"\ntuned on the plant conditions {plant} (not written as [plant])"
+        paramfile.write(out, result.as_toml(trajectory), comment=note)
+        Path(out).with_suffix(".json").write_text(json.dumps(result.as_json(), indent=2))
     return result
 
 

@@ -1,0 +1,265 @@
+"""Robustness sweeps: fixed controller parameters over plant conditions (``sweep``).
+
+The paper's robustness study changes the total mass (0.95, 2.14, 3.36 kg) with
+the controllers' model kept at 2.14 kg; a sweep generalises it to a grid or a
+random sample over any of
+
+* ``mass`` (kg), ``p_supply`` (Pa absolute) or any other flat plant parameter
+  (:data:`plant_fmu.params.PARAMETER_INFO`),
+* ``friction_scale`` (-): factor on every friction force and viscous coefficient,
+* ``valve_delay_scale`` (-): factor on both valve delays,
+* ``noise_seed``: sensor-noise seed (testbed sensors: 1 kPa pressure noise and the
+  95 Hz filter), crossed with the rest by ``noise_seeds``,
+
+for one or more controllers. The controllers' prediction model and parameters stay
+fixed. Every run is an evaluation task of :mod:`controller.tuning.objective`, so
+sweeps run inline, on a process pool or on Dask like tuning does. Results go to a
+CSV table (written row by row as runs finish, so an interrupted sweep keeps them)
+and to one figure per metric with one panel per swept factor.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .tuning.objective import check_conditions, make_reference
+from .tuning.space import CONTROLLERS, TuningInputError
+
+#: Metric columns of the results table (paper units) and their axis labels.
+METRICS: dict[str, str] = {"itae_s_mm": "ITAE (s mm)", "rmse_mm": "RMSE (mm)",
+                           "os_mm": "OS (mm)", "sse_mm": "SSE (mm)", "sps_per_s": "SPS (1/s)"}
+
+#: The paper's total masses (kg): nominal, +57 %, -56 %.
+PAPER_MASSES = (0.95, 2.14, 3.36)
+
+
+def parse_levels(text: str) -> tuple[str, list[float]]:
+    """``NAME=V1,V2,...`` or ``NAME=LO:HI:N`` (N levels, linear) -> ``(name, levels)``."""
+    name, sep, rest = text.partition("=")
+    name = name.strip()
+    if not sep or not name or not rest:
+        raise TuningInputError(f"--grid {text!r}: expected NAME=V1,V2,... or NAME=LO:HI:N")
+    try:
+        if ":" in rest:
+            lo_s, hi_s, n_s = rest.split(":")
+            lo, hi, n = float(lo_s), float(hi_s), int(n_s)
+            if not lo < hi:
+                raise TuningInputError(f"--grid {text!r}: bounds in the wrong order (LO = "
+                                       f"{lo!r} is not below HI = {hi!r})")
+            if n < 2:
+                raise TuningInputError(f"--grid {text!r}: N must be >= 2")
+            return name, [float(v) for v in np.linspace(lo, hi, n)]
+        return name, [float(v) for v in rest.split(",")]
+    except ValueError as exc:
+        if isinstance(exc, TuningInputError):
+            raise
+        raise TuningInputError(f"--grid {text!r}: expected numbers ({exc})") from None
+
+
+def parse_range(text: str) -> tuple[str, tuple[float, float]]:
+    """``NAME=LO:HI`` -> ``(name, (lo, hi))`` for random sampling."""
+    name, sep, rest = text.partition("=")
+    parts = rest.split(":")
+    if not sep or not name.strip() or len(parts) != 2:
+        raise TuningInputError(f"--range {text!r}: expected NAME=LO:HI")
+    try:
+        lo, hi = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise TuningInputError(f"--range {text!r}: LO and HI must be numbers") from None
+    if not lo < hi:
+        raise TuningInputError(f"--range {text!r}: bounds in the wrong order (LO = {lo!r} is "
+                               f"not below HI = {hi!r})")
+    return name.strip(), (lo, hi)
+
+
+def grid_points(levels: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
+    """Full factorial design over ``levels`` (first factor varies slowest)."""
+    check_conditions(levels)
+    names = list(levels)
+    return [dict(zip(names, combo, strict=True))
+            for combo in itertools.product(*(levels[n] for n in names))]
+
+
+def random_points(ranges: Mapping[str, tuple[float, float]], n: int,
+                  seed: int = 0) -> list[dict[str, float]]:
+    """``n`` points uniform in ``ranges`` (``noise_seed`` drawn as an integer)."""
+    check_conditions(ranges)
+    if n < 1:
+        raise TuningInputError(f"--random {n!r}: expected an integer >= 1")
+    rng = np.random.default_rng(seed)
+    pts = []
+    for _ in range(n):
+        p = {}
+        for k, (lo, hi) in ranges.items():
+            p[k] = int(rng.integers(int(lo), int(hi) + 1)) if k == "noise_seed" else float(
+                rng.uniform(lo, hi))
+        pts.append(p)
+    return pts
+
+
+def with_noise_seeds(points: Sequence[Mapping[str, float]],
+                     n_seeds: int) -> list[dict[str, float]]:
+    """Cross every point with noise seeds ``0..n_seeds-1`` (no crossing if 0)."""
+    if n_seeds <= 0:
+        return [dict(p) for p in points]
+    return [{**p, "noise_seed": s} for p in points for s in range(n_seeds)]
+
+
+def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
+          params: Mapping[str, Mapping[str, object]] | None = None,
+          trajectory: str = "multistep", evaluator: Any = None,
+          out_dir: str | Path = "out/sweep", plots: bool = True,
+          progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Run every controller at every plant condition; write the CSV and the plots.
+
+    Parameters
+    ----------
+    controllers : sequence of str
+        Subset of ``("smc3", "dvmpc1", "dvmpc2")``.
+    points : sequence of mapping
+        Plant conditions (see the module docstring).
+    params : mapping, optional
+        ``controller -> config values`` (Section 4 defaults for a missing one).
+    trajectory : str
+        Reference spec.
+    evaluator : optional
+        Evaluator of :mod:`controller.tuning.evaluators` (a process pool on every core
+        by default).
+    out_dir : path
+        Receives ``results.csv`` and ``<metric>.png``.
+    plots : bool
+        Draw the figures.
+    progress : callable, optional
+        Receives progress lines.
+
+    Returns
+    -------
+    list of dict
+        One row per run (controller, factors, metrics, ok, error), in task order.
+    """
+    from .tuning.evaluators import PoolEvaluator
+
+    bad = [c for c in controllers if c not in CONTROLLERS]
+    if bad or not controllers:
+        raise TuningInputError(f"--controller {list(controllers)!r}: expected names from "
+                               f"{list(CONTROLLERS)}")
+    if not points:
+        raise TuningInputError("sweep: no points to run")
+    for p in points:
+        check_conditions(p)
+    make_reference(trajectory)
+    params = dict(params or {})
+    factors = list(dict.fromkeys(k for p in points for k in p))
+    tasks = [{"controller": c, "params": dict(params.get(c, {})), "plant": dict(p),
+              "trajectory": trajectory, "backend": "inprocess"}
+             for c in controllers for p in points]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    columns = ["run", "controller", *factors, "ok", *METRICS, "itae_t0_s_mm", "eval_s", "error"]
+    rows: list[dict[str, Any] | None] = [None] * len(tasks)
+    own = evaluator is None
+    ev = evaluator if evaluator is not None else PoolEvaluator()
+    t0 = time.perf_counter()
+    partial = out / "results.partial.csv"
+    try:
+        with partial.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+            w.writeheader()
+            for done, (i, res) in enumerate(ev.map_unordered(tasks), start=1):
+                t = tasks[i]
+                row = {"run": i, "controller": t["controller"], **t["plant"], **res}
+                rows[i] = row
+                w.writerow(row)
+                fh.flush()
+                if progress is not None and (done % 10 == 0 or done == len(tasks)):
+                    progress(f"[sweep] {done}/{len(tasks)} runs, "
+                             f"{time.perf_counter() - t0:.1f} s")
+    finally:
+        if own:
+            ev.close()
+    final = [r for r in rows if r is not None]
+    with (out / "results.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(final)
+    partial.unlink()
+    if plots:
+        plot_sweep(final, factors, out)
+    return final
+
+
+def plot_sweep(rows: Sequence[Mapping[str, Any]], factors: Sequence[str],
+               out_dir: str | Path) -> list[Path]:
+    """One figure per metric, one panel per factor: every run as a dot, the mean over
+    the other factors as a line (per controller). Returns the written paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    paths = []
+    controllers = list(dict.fromkeys(str(r["controller"]) for r in rows))
+    ok = [r for r in rows if r.get("ok")]
+    for metric, label in METRICS.items():
+        fig, axes = plt.subplots(1, len(factors), figsize=(4.2 * len(factors), 3.4),
+                                 squeeze=False)
+        for ax, f in zip(axes[0], factors, strict=True):
+            for k, c in enumerate(controllers):
+                sel = [r for r in ok if r["controller"] == c and f in r]
+                if not sel:
+                    continue
+                x = np.array([float(r[f]) for r in sel])
+                y = np.array([float(r[metric]) for r in sel])
+                color = f"C{k}"
+                ax.plot(x, y, ".", color=color, alpha=0.35)
+                levels = np.unique(x)
+                if levels.size <= 25:
+                    means = [float(np.mean(y[x == v])) for v in levels]
+                    ax.plot(levels, means, "-o", color=color, ms=3, label=c)
+                else:
+                    ax.plot([], [], ".", color=color, label=c)
+            ax.set_xlabel(f)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        axes[0][0].legend(fontsize=8)
+        fig.tight_layout()
+        p = out / f"{metric}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def summarise(rows: Sequence[Mapping[str, Any]], factor: str) -> list[dict[str, Any]]:
+    """Mean of each metric per (controller, level of ``factor``) over the other factors."""
+    out = []
+    keys = sorted({(str(r["controller"]), float(r[factor])) for r in rows if r.get("ok")},
+                  key=lambda k: (k[0], k[1]))
+    for c, v in keys:
+        sel = [r for r in rows if r.get("ok") and r["controller"] == c and float(r[factor]) == v]
+        rec: dict[str, Any] = {"controller": c, factor: v, "runs": len(sel)}
+        for m in METRICS:
+            vals = [float(r[m]) for r in sel if math.isfinite(float(r[m]))]
+            rec[m] = float(np.mean(vals)) if vals else float("nan")
+        out.append(rec)
+    return out
+
+
+def print_summary(rows: Sequence[Mapping[str, Any]], factor: str, file: Any = None) -> None:
+    """Print :func:`summarise` as a table."""
+    file = file if file is not None else sys.stdout
+    print(f"{'controller':<10} {factor:>18} {'runs':>5} " +
+          " ".join(f"{m:>11}" for m in METRICS), file=file)
+    for rec in summarise(rows, factor):
+        print(f"{rec['controller']:<10} {rec[factor]:>18.6g} {rec['runs']:>5} " +
+              " ".join(f"{rec[m]:>11.4g}" for m in METRICS), file=file)

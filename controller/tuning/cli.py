@@ -1,0 +1,297 @@
+"""``pneumatic-servo tune`` and ``pneumatic-servo sweep``.
+
+Hook-up (in ``controller/cli.py``)::
+
+    from .tuning.cli import add_sweep_parser, add_tune_parser
+    ...
+    add_tune_parser(sub)
+    add_sweep_parser(sub)
+    ...
+    if hasattr(args, "tuning_func"):
+        return args.tuning_func(args)
+
+Each ``tuning_func`` handles and prints its own errors and returns the exit code:
+0 success, 2 bad input, 3 no feasible point, 4 the optimizer or the evaluation back
+end failed. Until then: ``python -m controller.tuning.cli tune|sweep ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .space import CONTROLLERS, SPACES, TuningInputError, parse_assignment, parse_bound
+
+EXIT_INPUT, EXIT_INFEASIBLE, EXIT_FAILED = 2, 3, 4
+
+
+def _bounds_table() -> str:
+    lines = ["controller  parameter        symbol       unit      lower      upper   paper "
+             "  search"]
+    for name, sp in SPACES.items():
+        for p in sp.params:
+            kind = "integer" if p.integer else ("log10" if p.log else "linear")
+            lines.append(f"{name:<11} {p.name:<16} {p.symbol:<12} {p.unit:<8} "
+                         f"{p.lower:>9.4g} {p.upper:>10.4g} {p.paper:>7.4g}  {kind}")
+    return "\n".join(lines)
+
+
+def _add_backend(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("where evaluations run")
+    g.add_argument("--workers", type=int, default=None, metavar="N",
+                   help=f"worker processes (default: all cores, here {os.cpu_count()}); 0 = "
+                        "in this process")
+    g.add_argument("--dask", metavar="ADDRESS",
+                   help="run evaluations on this Dask scheduler (e.g. tcp://host:8786) "
+                        "instead of local processes")
+
+
+def _add_plant(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trajectory", default="multistep", metavar="SPEC",
+                   help="'multistep' (Section 4, default), 'multistep:S1,S2,...' (steps in "
+                        "mm, 1 s each), 'short' (200, -200 mm, 0.5 s each), "
+                        "'sine[:AMPLITUDE_M[:FREQ_HZ]]' or a CSV file (t, y_ref)")
+
+
+def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``tune`` command to an ``argparse`` sub-parsers object."""
+    p = subparsers.add_parser(
+        "tune", help="tune a controller with NOMAD (Section 4)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Minimise ITAE subject to SPS <= SPS_max and the parameter bounds "
+                    "(Section 4, (41)-(43)) with NOMAD's MADS (PyNomad), SPS as a "
+                    "progressive-barrier constraint. Evaluations use the in-process plant; "
+                    "the best point is re-run through the FMU. Every evaluation is appended "
+                    "to a history file; if NOMAD crashes it is restarted from the best "
+                    "point so far, nothing is recomputed.",
+        epilog="bounds (override with --bound NAME=LO:HI):\n" + _bounds_table())
+    p.add_argument("--controller", required=True, choices=CONTROLLERS)
+    p.add_argument("--sps-max", type=float, default=15.0, metavar="PER_S",
+                   help="SPS_max of (42), valve switches per second per valve (default 15)")
+    p.add_argument("--max-evals", type=int, default=500, metavar="N",
+                   help="simulations to run (default 500)")
+    p.add_argument("--seed", type=int, default=0, help="NOMAD seed (default 0)")
+    _add_plant(p)
+    p.add_argument("--out", type=Path, metavar="FILE",
+                   help="result parameters file (TOML, for run/compare --params; default "
+                        "out/tune/<controller>.toml) and a .json sidecar")
+    p.add_argument("--history", type=Path, metavar="FILE",
+                   help="evaluation history, JSON lines (default: --out with .history.jsonl)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an existing history of the same problem")
+    p.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
+                   help="override a parameter's bounds (repeatable)")
+    p.add_argument("--x0", action="append", default=[], metavar="NAME=VALUE",
+                   help="starting value (default: the paper's optimum; repeatable)")
+    p.add_argument("--plant", action="append", default=[], metavar="NAME=VALUE",
+                   help="plant condition to tune on, e.g. mass=3.36, friction_scale=1.2 "
+                        "(repeatable; default Table 1)")
+    p.add_argument("--max-restarts", type=int, default=3,
+                   help="NOMAD restarts after crashes (default 3)")
+    p.add_argument("--no-fmu-check", action="store_true",
+                   help="skip re-running the best point through the FMU")
+    p.add_argument("--nomad", action="append", default=[], metavar="'NAME VALUE'",
+                   help="extra NOMAD parameter line (repeatable)")
+    _add_backend(p)
+    p.set_defaults(tuning_func=run_tune)
+    return p
+
+
+def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``sweep`` command to an ``argparse`` sub-parsers object."""
+    from .objective import CONDITION_KEYS
+
+    factors = "\n".join(f"  {k:<18} {v}" for k, v in CONDITION_KEYS.items())
+    p = subparsers.add_parser(
+        "sweep", help="robustness sweep over plant conditions",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run controllers with fixed parameters over a grid or a random "
+                    "sample of plant conditions; write results.csv and one figure per "
+                    "metric against each swept factor.",
+        epilog="factors: mass (kg), p_supply (Pa abs), any flat plant parameter, and\n"
+               + factors + "\nwithout --grid/--random: mass=0.95,2.14,3.36 (the paper's)")
+    p.add_argument("--controller", default=",".join(CONTROLLERS), metavar="C1,C2",
+                   help="comma-separated controllers (default all three)")
+    p.add_argument("--params", metavar="FILE",
+                   help="controller parameters (TOML with [smc3]/[dvmpc1]/[dvmpc2], or a "
+                        "preset name such as sim-sps15); default Section 4")
+    p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2|LO:HI:N",
+                   help="grid factor (repeatable; full factorial)")
+    p.add_argument("--random", type=int, metavar="N",
+                   help="N random points over the --range factors instead of a grid")
+    p.add_argument("--range", action="append", default=[], metavar="NAME=LO:HI",
+                   help="random-sampling factor range (repeatable)")
+    p.add_argument("--sample-seed", type=int, default=0, help="seed of --random (default 0)")
+    p.add_argument("--noise-seeds", type=int, default=0, metavar="N",
+                   help="cross every point with sensor-noise seeds 0..N-1 (default 0: no "
+                        "noise)")
+    _add_plant(p)
+    p.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR",
+                   help="output directory (default out/sweep)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    _add_backend(p)
+    p.set_defaults(tuning_func=run_sweep)
+    return p
+
+
+def _evaluator(args: argparse.Namespace) -> Any:
+    from .evaluators import make_evaluator
+
+    if args.workers is not None and args.workers < 0:
+        raise TuningInputError(f"--workers {args.workers}: expected an integer >= 0")
+    return make_evaluator(args.workers, args.dask)
+
+
+def _plant(items: Sequence[str]) -> dict[str, float]:
+    out = {}
+    for it in items:
+        k, v = parse_assignment(it, "--plant")
+        out[k] = v
+    return out
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def run_tune(args: argparse.Namespace) -> int:
+    """The ``tune`` command (returns the exit code)."""
+    from .evaluators import EvaluatorError
+    from .tuner import NoFeasiblePointError, OptimizerCrashError, tune
+
+    out = args.out or Path("out/tune") / f"{args.controller}.toml"
+    history = args.history or out.with_suffix(".history.jsonl")
+    try:
+        bounds = dict(parse_bound(b) for b in args.bound)
+        x0 = dict(parse_assignment(a) for a in args.x0)
+        plant = _plant(args.plant)
+        ev = _evaluator(args)
+    except (TuningInputError, EvaluatorError) as exc:
+        print(f"pneumatic-servo tune: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    try:
+        res = tune(args.controller, sps_max=args.sps_max, max_evals=args.max_evals,
+                   seed=args.seed, trajectory=args.trajectory, plant=plant, bounds=bounds,
+                   x0=x0, evaluator=ev, history_path=history, resume=args.resume,
+                   max_restarts=args.max_restarts, fmu_check=not args.no_fmu_check,
+                   out=out, extra_nomad=args.nomad)
+    except TuningInputError as exc:
+        print(f"pneumatic-servo tune: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except NoFeasiblePointError as exc:
+        print(f"pneumatic-servo tune: no feasible point: {exc}", file=sys.stderr)
+        return EXIT_INFEASIBLE
+    except (OptimizerCrashError, EvaluatorError) as exc:
+        print(f"pneumatic-servo tune: failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        ev.close()
+    sp = SPACES[args.controller]
+    print(f"\n{args.controller}: {res.evaluations} evaluations in {res.wall_s:.1f} s "
+          f"({res.evaluations / res.wall_s:.2f}/s on {res.evaluator}), "
+          f"{len(res.attempts) - 1} restart(s); stop: {res.stop_reason}")
+    print(f"{'parameter':<18}{'unit':<10}{'tuned':>12}{'paper':>12}")
+    for p in sp.params:
+        print(f"{p.name:<18}{p.unit:<10}{_fmt(res.tuned[p.name]):>12}{_fmt(p.paper):>12}")
+    print(f"{'':<18}{'':<10}{'tuned':>12}{'paper':>12}")
+    for lbl, a, b in (("ITAE in-process", res.itae_s_mm, res.paper_itae_s_mm),
+                      ("ITAE FMU", res.fmu_itae_s_mm, res.paper_fmu_itae_s_mm),
+                      ("SPS in-process", res.sps_per_s, res.paper_sps_per_s),
+                      ("SPS FMU", res.fmu_sps_per_s, res.paper_fmu_sps_per_s)):
+        unit = "s mm" if lbl.startswith("ITAE") else "1/s"
+        print(f"{lbl:<18}{unit:<10}{_fmt(a):>12}{_fmt(b):>12}")
+    feas = "meets" if res.sps_per_s <= args.sps_max else "VIOLATES"
+    print(f"SPS {res.sps_per_s:.4g} 1/s {feas} SPS_max = {args.sps_max:g} 1/s")
+    print(f"wrote {out} (use: pneumatic-servo run --controller {args.controller} --params "
+          f"{out}), {out.with_suffix('.json')} and the history {history}")
+    return 0
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    """The ``sweep`` command (returns the exit code)."""
+    from ..sweep import (
+        PAPER_MASSES,
+        grid_points,
+        parse_levels,
+        parse_range,
+        print_summary,
+        random_points,
+        sweep,
+        with_noise_seeds,
+    )
+    from .evaluators import EvaluatorError
+    from .paramfile import load_controller_params, read
+
+    try:
+        controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
+        bad = [c for c in controllers if c not in CONTROLLERS]
+        if bad or not controllers:
+            raise TuningInputError(f"--controller {args.controller!r}: unknown {bad}; expected "
+                                   f"a comma-separated subset of {list(CONTROLLERS)}")
+        params: dict[str, dict[str, Any]] = {}
+        if args.params:
+            data = read(args.params)
+            for c in controllers:
+                if c in data:
+                    params[c] = load_controller_params(args.params, c)
+        if args.random is not None:
+            if args.grid:
+                raise TuningInputError("--random and --grid exclude each other")
+            if not args.range:
+                raise TuningInputError("--random needs at least one --range NAME=LO:HI")
+            points = random_points(dict(parse_range(r) for r in args.range), args.random,
+                                   args.sample_seed)
+        else:
+            if args.range:
+                raise TuningInputError("--range needs --random N")
+            levels = dict(parse_levels(g) for g in args.grid) or {"mass": list(PAPER_MASSES)}
+            points = grid_points(levels)
+        if args.noise_seeds < 0:
+            raise TuningInputError(f"--noise-seeds {args.noise_seeds}: expected >= 0")
+        points = with_noise_seeds(points, args.noise_seeds)
+        ev = _evaluator(args)
+    except (TuningInputError, EvaluatorError) as exc:
+        print(f"pneumatic-servo sweep: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    try:
+        rows = sweep(controllers, points, params=params, trajectory=args.trajectory,
+                     evaluator=ev, out_dir=args.out, plots=not args.no_plots,
+                     progress=lambda s: print(s, file=sys.stderr, flush=True))
+    except TuningInputError as exc:
+        print(f"pneumatic-servo sweep: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except EvaluatorError as exc:
+        print(f"pneumatic-servo sweep: failed: {exc} (finished runs are in "
+              f"{args.out / 'results.partial.csv'})", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        ev.close()
+    failed = [r for r in rows if not r.get("ok")]
+    for f in list(points[0]):
+        if f != "noise_seed":
+            print_summary(rows, f)
+            print()
+    print(f"{len(rows)} runs, {len(failed)} failed; wrote {args.out / 'results.csv'}"
+          + ("" if args.no_plots else f" and the figures in {args.out}"))
+    for r in failed[:5]:
+        print(f"  failed: {r['controller']} at "
+              f"{ {k: r[k] for k in points[0]} }: {r.get('error')}", file=sys.stderr)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Stand-alone entry: ``python -m controller.tuning.cli tune|sweep ...``."""
+    ap = argparse.ArgumentParser(prog="pneumatic-servo")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    add_tune_parser(sub)
+    add_sweep_parser(sub)
+    args = ap.parse_args(argv)
+    return int(args.tuning_func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
