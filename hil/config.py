@@ -1,0 +1,546 @@
+"""Rig configuration: channel map, sensor scaling, limits and loop settings (TOML).
+
+Every value has a default taken from the paper's testbed (Section 5.1), so an empty
+file (or no file) describes that rig. ``hil/testbed.toml`` writes every default out;
+a test keeps it equal to these dataclasses. Units are SI (m, s, Pa absolute, V)
+except where the sensor datasheet's own unit is in the key's name (``range_psi``).
+
+Tables and keys (all optional; unknown tables or keys are errors)::
+
+    [device]    name, rate_hz, ai_terminal, ai_min_v, ai_max_v, read_timeout_s
+    [encoder]   counter, decoding, resolution_m, initial_position_m
+    [sensors.pa], [sensors.pb], [sensors.supply]
+                channel, range_psi, reference, v_at_zero, v_at_full, fault_low_v,
+                fault_high_v, noise_v
+    [valves]    lines, active_high, do_timing, safe_state
+    [safety]    stroke_min_m, stroke_max_m, max_speed_m_per_s, min_supply_pa,
+                max_lateness_s, max_consecutive_overruns, watchdog_timeout_s,
+                device_watchdog, device_watchdog_required, reset_tolerance_m
+    [loop]      realtime, priority, cpu, mlock, disable_gc, spin_s
+    [virtual]   plant, noise, filter_hz, seed
+    [log]       flush_interval_s
+
+The decisions behind the defaults (P51-100 scaling, X4 and the distance per
+pulse, the safe state, on-demand digital outputs) are in docs/hil.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+PSI_PA = 6894.757293168361  # Pa per psi (1 lbf/in^2)
+P_ATM_PA = 1.0e5  # Pa, atmospheric pressure P_0 of Table 1 (gauge -> absolute)
+
+
+class RigConfigError(ValueError):
+    """A rig configuration file or value is invalid (names the table, key and value)."""
+
+
+def _finite(owner: str, name: str, value: object, lo: float | None = None,
+            hi: float | None = None, strict_lo: bool = False, unit: str = "") -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise RigConfigError(f"{owner}.{name} = {value!r}: expected a finite number ({unit})")
+    v = float(value)
+    if lo is not None and (v < lo or (strict_lo and v == lo)):
+        op = ">" if strict_lo else ">="
+        raise RigConfigError(f"{owner}.{name} = {value!r}: expected a number {op} {lo} ({unit})")
+    if hi is not None and v > hi:
+        raise RigConfigError(f"{owner}.{name} = {value!r}: expected a number <= {hi} ({unit})")
+    return v
+
+
+def _choice(owner: str, name: str, value: object, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise RigConfigError(f"{owner}.{name} = {value!r}: expected one of {choices}")
+    return str(value)
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """The DAQ card.
+
+    Parameters
+    ----------
+    name : str
+        Device name as configured in NI MAX (``Dev1``).
+    rate_hz : float
+        Sample clock rate (Hz); 1 kHz in the paper (Ts = 1 ms, Table 1).
+    ai_terminal : str
+        Analog input terminal configuration: ``RSE``, ``NRSE``, ``DIFF`` or ``DEFAULT``.
+    ai_min_v, ai_max_v : float
+        Expected input range (V); selects the card's input gain (0..5 V covers the
+        sensors' 0.5..4.5 V and the fault bands around it).
+    read_timeout_s : float
+        Timeout of a blocking read (s); a card that stops clocking raises after it.
+    """
+
+    name: str = "Dev1"
+    rate_hz: float = 1000.0
+    ai_terminal: str = "RSE"
+    ai_min_v: float = 0.0
+    ai_max_v: float = 5.0
+    read_timeout_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise RigConfigError(f"device.name = {self.name!r}: expected a device name")
+        _finite("device", "rate_hz", self.rate_hz, 1.0, 1.0e5, unit="Hz")
+        _choice("device", "ai_terminal", self.ai_terminal, ("RSE", "NRSE", "DIFF", "DEFAULT"))
+        _finite("device", "ai_min_v", self.ai_min_v, -10.0, 10.0, unit="V")
+        _finite("device", "ai_max_v", self.ai_max_v, -10.0, 10.0, unit="V")
+        if self.ai_max_v <= self.ai_min_v:
+            raise RigConfigError(f"device.ai_max_v = {self.ai_max_v!r}: expected > ai_min_v = "
+                                 f"{self.ai_min_v!r} (V)")
+        _finite("device", "read_timeout_s", self.read_timeout_s, 0.0, strict_lo=True, unit="s")
+
+    @property
+    def ts(self) -> float:
+        """Sampling period (s)."""
+        return 1.0 / self.rate_hz
+
+
+ENCODER_EDGES = {"X1": 1, "X2": 2, "X4": 4}
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Linear incremental encoder on a counter input.
+
+    Parameters
+    ----------
+    counter : str
+        Counter physical channel (``Dev1/ctr0``); A/B on its default terminals.
+    decoding : str
+        ``X1``, ``X2`` or ``X4`` quadrature decoding.
+    resolution_m : float
+        Distance of one count after decoding (m): the 0.01 mm of Section 5.1. We read
+        the paper's "resolution" as the counted resolution (per edge), so with X4 one
+        A/B signal period is ``4 * resolution_m`` = 40 um (:attr:`dist_per_pulse_m`).
+    initial_position_m : float
+        Piston position (m) when the counter starts: the incremental encoder only
+        measures motion, so the rig is homed to this position before a run.
+    """
+
+    counter: str = "Dev1/ctr0"
+    decoding: str = "X4"
+    resolution_m: float = 1.0e-5
+    initial_position_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        _choice("encoder", "decoding", self.decoding, tuple(ENCODER_EDGES))
+        _finite("encoder", "resolution_m", self.resolution_m, 0.0, 1e-2, strict_lo=True, unit="m")
+        _finite("encoder", "initial_position_m", self.initial_position_m, unit="m")
+
+    @property
+    def dist_per_pulse_m(self) -> float:
+        """nidaqmx's ``dist_per_pulse``: distance per A (or B) pulse (m)."""
+        return self.resolution_m * ENCODER_EDGES[self.decoding]
+
+
+@dataclass(frozen=True)
+class PressureSensorConfig:
+    """One pressure sensor on an analog input, with a linear volts-to-pressure scale.
+
+    SSI Technologies P51-100 (defaults): 0..100 psi, 0.5 V at zero, 4.5 V at full
+    scale. The datasheet could not be consulted here; we assume the common P51
+    option (gauge reference, 0.5-4.5 V ratiometric output at 5 V supply). Change
+    ``reference``, the range and the voltages for another variant (docs/hil.md).
+
+    Parameters
+    ----------
+    channel : str
+        Analog input physical channel (``Dev1/ai0``).
+    range_psi : float
+        Full-scale pressure (psi, the datasheet's unit).
+    reference : str
+        ``gauge`` (reads 0 at atmosphere: absolute = gauge + 1e5 Pa, the plant's P_0)
+        or ``absolute``.
+    v_at_zero, v_at_full : float
+        Output at zero and at full-scale pressure (V).
+    fault_low_v, fault_high_v : float
+        A reading outside ``[fault_low_v, fault_high_v]`` is a sensor fault: a
+        disconnected input reads ~0 V (or floats to a rail), a pressure beyond the
+        range saturates the output above ``v_at_full``.
+    noise_v : float
+        Standard deviation of the noise the virtual rig adds (V); 5.8 mV is about 1 kPa.
+    """
+
+    channel: str = "Dev1/ai0"
+    range_psi: float = 100.0
+    reference: str = "gauge"
+    v_at_zero: float = 0.5
+    v_at_full: float = 4.5
+    fault_low_v: float = 0.25
+    fault_high_v: float = 4.75
+    noise_v: float = 0.0058
+
+    def __post_init__(self) -> None:
+        where = f"sensors[{self.channel}]"
+        _finite(where, "range_psi", self.range_psi, 0.0, strict_lo=True, unit="psi")
+        _choice(where, "reference", self.reference, ("gauge", "absolute"))
+        _finite(where, "v_at_zero", self.v_at_zero, -10.0, 10.0, unit="V")
+        _finite(where, "v_at_full", self.v_at_full, -10.0, 10.0, unit="V")
+        if self.v_at_full == self.v_at_zero:
+            raise RigConfigError(f"{where}.v_at_full = {self.v_at_full!r}: must differ from "
+                                 "v_at_zero (V)")
+        _finite(where, "fault_low_v", self.fault_low_v, -10.0, 10.0, unit="V")
+        _finite(where, "fault_high_v", self.fault_high_v, -10.0, 10.0, unit="V")
+        lo, hi = sorted((self.v_at_zero, self.v_at_full))
+        if not self.fault_low_v < lo or not self.fault_high_v > hi:
+            raise RigConfigError(
+                f"{where}: fault band [{self.fault_low_v!r}, {self.fault_high_v!r}] V must "
+                f"enclose the output span [{lo!r}, {hi!r}] V")
+        _finite(where, "noise_v", self.noise_v, 0.0, unit="V")
+
+    @property
+    def offset_pa(self) -> float:
+        """Absolute pressure at zero reading (Pa)."""
+        return P_ATM_PA if self.reference == "gauge" else 0.0
+
+    @property
+    def pa_per_v(self) -> float:
+        """Scale (Pa/V)."""
+        return self.range_psi * PSI_PA / (self.v_at_full - self.v_at_zero)
+
+    def to_pa(self, volts: float) -> float:
+        """Absolute pressure (Pa) of a reading (V)."""
+        return self.offset_pa + (volts - self.v_at_zero) * self.pa_per_v
+
+    def to_volts(self, p_abs: float) -> float:
+        """Ideal output (V) at absolute pressure ``p_abs`` (Pa), clipped at the rails."""
+        v = self.v_at_zero + (p_abs - self.offset_pa) / self.pa_per_v
+        return min(max(v, 0.0), 5.0)
+
+    def in_range(self, volts: float) -> bool:
+        """False for a fault reading (disconnected input or pressure beyond range)."""
+        return self.fault_low_v <= volts <= self.fault_high_v
+
+
+def _sensor(channel: str) -> Any:
+    return field(default_factory=lambda: PressureSensorConfig(channel=channel))
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    """The three pressure sensors: chamber A, chamber B, supply (Section 5.1)."""
+
+    pa: PressureSensorConfig = _sensor("Dev1/ai0")
+    pb: PressureSensorConfig = _sensor("Dev1/ai1")
+    supply: PressureSensorConfig = _sensor("Dev1/ai2")
+
+    def all(self) -> tuple[PressureSensorConfig, PressureSensorConfig, PressureSensorConfig]:
+        """``(pa, pb, supply)``, the order of :attr:`hil.daq.RawSample.volts`."""
+        return (self.pa, self.pb, self.supply)
+
+
+SAFE_STATES = {
+    # v1..v4 energized? (V1 fills A, V2 exhausts A, V3 fills B, V4 exhausts B)
+    "closed": (False, False, False, False),
+    "vent": (False, True, False, True),
+}
+
+
+@dataclass(frozen=True)
+class ValvesConfig:
+    """The four valves (MAC 34B-AAA-GDFB-1BA) on digital output lines.
+
+    Parameters
+    ----------
+    lines : list of str
+        Lines of V1..V4 (``Dev1/port0/line0`` ..). Port 0 is the X Series port that
+        also supports hardware timing and the watchdog.
+    active_high : bool
+        A high line energizes the valve (through the driver stage).
+    do_timing : str
+        ``on_demand``: a write reaches the valves immediately (microseconds after the
+        control computation), as the model assumes (command acts over [t_k, t_k+Ts)).
+        ``hw_timed``: writes are latched at the next sample clock (one extra sample
+        of delay, but jitter-free).
+    safe_state : str
+        ``closed``: all valves de-energized (default; see docs/hil.md) or ``vent``:
+        both exhaust valves energized.
+    """
+
+    lines: tuple[str, str, str, str] = ("Dev1/port0/line0", "Dev1/port0/line1",
+                                        "Dev1/port0/line2", "Dev1/port0/line3")
+    active_high: bool = True
+    do_timing: str = "on_demand"
+    safe_state: str = "closed"
+
+    def __post_init__(self) -> None:
+        lines = tuple(self.lines)
+        if len(lines) != 4 or not all(isinstance(s, str) and s for s in lines):
+            raise RigConfigError(f"valves.lines = {self.lines!r}: expected 4 line names "
+                                 "(V1..V4)")
+        if len(set(lines)) != 4:
+            raise RigConfigError(f"valves.lines = {self.lines!r}: a line is used twice")
+        object.__setattr__(self, "lines", lines)
+        if not isinstance(self.active_high, bool):
+            raise RigConfigError(f"valves.active_high = {self.active_high!r}: expected true "
+                                 "or false")
+        _choice("valves", "do_timing", self.do_timing, ("on_demand", "hw_timed"))
+        _choice("valves", "safe_state", self.safe_state, tuple(SAFE_STATES))
+
+    @property
+    def safe_command(self) -> tuple[bool, bool, bool, bool]:
+        """Valve states (True = energized) of the safe state."""
+        return SAFE_STATES[self.safe_state]
+
+    def line_levels(self, command: tuple[bool, ...]) -> tuple[bool, bool, bool, bool]:
+        """Electrical line levels (True = high) for valve states ``command``."""
+        a = self.active_high
+        return (command[0] == a, command[1] == a, command[2] == a, command[3] == a)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits that put the valves in the safe state.
+
+    Parameters
+    ----------
+    stroke_min_m, stroke_max_m : float
+        Soft stroke limits (m); the stroke is 0.6 m (Table 1).
+    max_speed_m_per_s : float
+        An encoder change faster than this (plus one count) between two samples is a
+        fault (the plant model's fastest motion is about 1 m/s).
+    min_supply_pa : float
+        Arming refuses a supply pressure below this (Pa absolute).
+    max_lateness_s : float
+        A sample taken later than this after its deadline trips (s).
+    max_consecutive_overruns : int
+        More consecutive missed deadlines than this trips.
+    watchdog_timeout_s : float
+        Software watchdog (and the card's DO watchdog) timeout (s).
+    device_watchdog : bool
+        Use the card's digital-output watchdog.
+    device_watchdog_required : bool
+        Refuse to run if the card rejects the watchdog (otherwise warn and rely on the
+        software watchdog).
+    reset_tolerance_m : float
+        ``reset(initial)`` on hardware cannot move the piston: it warns if the
+        measured position is further than this from ``initial.y0`` (m).
+    """
+
+    stroke_min_m: float = 0.01
+    stroke_max_m: float = 0.59
+    max_speed_m_per_s: float = 3.0
+    min_supply_pa: float = 4.0e5
+    max_lateness_s: float = 0.005
+    max_consecutive_overruns: int = 5
+    watchdog_timeout_s: float = 0.02
+    device_watchdog: bool = True
+    device_watchdog_required: bool = False
+    reset_tolerance_m: float = 0.005
+
+    def __post_init__(self) -> None:
+        _finite("safety", "stroke_min_m", self.stroke_min_m, unit="m")
+        _finite("safety", "stroke_max_m", self.stroke_max_m, unit="m")
+        if self.stroke_max_m <= self.stroke_min_m:
+            raise RigConfigError(f"safety.stroke_max_m = {self.stroke_max_m!r}: expected > "
+                                 f"stroke_min_m = {self.stroke_min_m!r} (m)")
+        _finite("safety", "max_speed_m_per_s", self.max_speed_m_per_s, 0.0, strict_lo=True,
+                unit="m/s")
+        _finite("safety", "min_supply_pa", self.min_supply_pa, 0.0, unit="Pa")
+        _finite("safety", "max_lateness_s", self.max_lateness_s, 0.0, strict_lo=True, unit="s")
+        n = self.max_consecutive_overruns
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise RigConfigError(f"safety.max_consecutive_overruns = {n!r}: expected an "
+                                 "integer >= 0")
+        _finite("safety", "watchdog_timeout_s", self.watchdog_timeout_s, 0.0, strict_lo=True,
+                unit="s")
+        _finite("safety", "reset_tolerance_m", self.reset_tolerance_m, 0.0, unit="m")
+        for name in ("device_watchdog", "device_watchdog_required"):
+            if not isinstance(getattr(self, name), bool):
+                raise RigConfigError(f"safety.{name} = {getattr(self, name)!r}: expected true "
+                                     "or false")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Real-time loop settings (Linux).
+
+    Parameters
+    ----------
+    realtime : bool
+        Apply the tuning below (SCHED_FIFO, mlockall, no GC); off = plain process.
+    priority : int
+        SCHED_FIFO priority (1..99).
+    cpu : int
+        Pin the loop to this CPU; -1 = no pinning.
+    mlock : bool
+        ``mlockall(MCL_CURRENT | MCL_FUTURE)`` so no page fault stalls the loop.
+    disable_gc : bool
+        No garbage collection between ``reset`` and ``close``.
+    spin_s : float
+        Sleep until this long before each deadline, then busy-wait (s). A pure
+        busy-wait under SCHED_FIFO is throttled by the kernel (RT throttling).
+    """
+
+    realtime: bool = True
+    priority: int = 80
+    cpu: int = -1
+    mlock: bool = True
+    disable_gc: bool = True
+    spin_s: float = 2.0e-4
+
+    def __post_init__(self) -> None:
+        p = self.priority
+        if isinstance(p, bool) or not isinstance(p, int) or not 1 <= p <= 99:
+            raise RigConfigError(f"loop.priority = {p!r}: expected an integer in 1..99")
+        if isinstance(self.cpu, bool) or not isinstance(self.cpu, int) or self.cpu < -1:
+            raise RigConfigError(f"loop.cpu = {self.cpu!r}: expected a CPU number or -1")
+        _finite("loop", "spin_s", self.spin_s, 0.0, 0.01, unit="s")
+        for name in ("realtime", "mlock", "disable_gc"):
+            if not isinstance(getattr(self, name), bool):
+                raise RigConfigError(f"loop.{name} = {getattr(self, name)!r}: expected true "
+                                     "or false")
+
+
+@dataclass(frozen=True)
+class VirtualConfig:
+    """The virtual rig.
+
+    Parameters
+    ----------
+    plant : str
+        ``inprocess`` (:class:`plant_fmu.model.PlantModel`, the same core as the FMU)
+        or ``fmu`` (``PneumaticCylinder.fmu`` through fmpy).
+    noise : bool
+        Add each sensor's ``noise_v`` to its output.
+    filter_hz : float
+        Cut-off of the first-order low-pass in front of each pressure input (Hz),
+        the testbed's 95 Hz anti-alias filters; 0 = none.
+    seed : int
+        Noise seed.
+    """
+
+    plant: str = "inprocess"
+    noise: bool = True
+    filter_hz: float = 95.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _choice("virtual", "plant", self.plant, ("inprocess", "fmu"))
+        _finite("virtual", "filter_hz", self.filter_hz, 0.0, unit="Hz")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise RigConfigError(f"virtual.seed = {self.seed!r}: expected an integer")
+        if not isinstance(self.noise, bool):
+            raise RigConfigError(f"virtual.noise = {self.noise!r}: expected true or false")
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """Sample log.
+
+    Parameters
+    ----------
+    flush_interval_s : float
+        Rows are handed to the kernel at least this often (s); after a SIGKILL the
+        file holds every sample up to this long before the kill.
+    """
+
+    flush_interval_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        _finite("log", "flush_interval_s", self.flush_interval_s, 0.0, 0.1, strict_lo=True,
+                unit="s")
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """The whole rig; defaults = the paper's testbed."""
+
+    device: DeviceConfig = field(default_factory=DeviceConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    valves: ValvesConfig = field(default_factory=ValvesConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    virtual: VirtualConfig = field(default_factory=VirtualConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    def replace(self, **tables: Any) -> RigConfig:
+        """A copy with some tables replaced."""
+        return dataclasses.replace(self, **tables)
+
+
+def _build(cls: type, table: dict[str, Any], where: str) -> Any:
+    if not isinstance(table, dict):
+        raise RigConfigError(f"{where}: expected a table")
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise RigConfigError(f"{where}: unknown key(s) {unknown}; expected some of "
+                             f"{sorted(names)}")
+    values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in table.items()}
+    try:
+        return cls(**values)
+    except RigConfigError as exc:
+        raise RigConfigError(f"{where}: {exc}") from None
+    except TypeError as exc:
+        raise RigConfigError(f"{where}: {exc}") from None
+
+
+def config_from_dict(data: dict[str, Any], where: str = "rig config") -> RigConfig:
+    """Build a :class:`RigConfig` from parsed TOML data (tables as in the module doc)."""
+    simple = {"device": DeviceConfig, "encoder": EncoderConfig, "valves": ValvesConfig,
+              "safety": SafetyConfig, "loop": LoopConfig, "virtual": VirtualConfig,
+              "log": LogConfig}
+    unknown = sorted(set(data) - set(simple) - {"sensors"})
+    if unknown:
+        raise RigConfigError(f"{where}: unknown table(s) {unknown}; expected some of "
+                             f"{sorted(list(simple) + ['sensors'])}")
+    changes: dict[str, Any] = {}
+    for name, cls in simple.items():
+        if name in data:
+            changes[name] = _build(cls, data[name], f"{where} [{name}]")
+    if "sensors" in data:
+        table = data["sensors"]
+        if not isinstance(table, dict):
+            raise RigConfigError(f"{where} [sensors]: expected a table")
+        bad = sorted(set(table) - {"pa", "pb", "supply"})
+        if bad:
+            raise RigConfigError(f"{where} [sensors]: unknown sensor(s) {bad}; expected some "
+                                 "of ['pa', 'pb', 'supply']")
+        base = SensorsConfig()
+        sens: dict[str, Any] = {}
+        for key in ("pa", "pb", "supply"):
+            if key in table:
+                sub = dict(table[key]) if isinstance(table[key], dict) else table[key]
+                if isinstance(sub, dict):
+                    sub.setdefault("channel", getattr(base, key).channel)
+                sens[key] = _build(PressureSensorConfig, sub, f"{where} [sensors.{key}]")
+        changes["sensors"] = dataclasses.replace(base, **sens)
+    return RigConfig(**changes)
+
+
+def load_rig_config(path: str | Path | None) -> RigConfig:
+    """Read a rig TOML file (None: the testbed defaults).
+
+    Raises
+    ------
+    RigConfigError
+        For a missing or malformed file, an unknown table or key, or a bad value.
+    """
+    if path is None:
+        return RigConfig()
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise RigConfigError(f"rig config {str(p)!r}: no such file") from None
+    except OSError as exc:
+        raise RigConfigError(f"rig config {str(p)!r}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RigConfigError(f"rig config {str(p)!r}: not valid TOML ({exc})") from None
+    return config_from_dict(data, f"rig config {str(p)!r}")
+
+
+TESTBED_TOML = Path(__file__).with_name("testbed.toml")

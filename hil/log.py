@@ -1,0 +1,123 @@
+"""The sample log: every sample appended to ``timeseries.csv`` during the run.
+
+The first columns are exactly ``pneumatic-servo run``'s
+(:data:`controller.experiment.TIMESERIES_COLUMNS`: ``t, y_ref, y, y_true,
+ydot_true, pa, pb, mode, v1..v4``), so every analysis of simulated runs reads rig
+runs too. ``v1..v4`` are the valve states actually applied (after arming and the
+safety logic); the controller's own command is in ``cmd1..cmd4``. The raw signals
+(``counts``, ``volts_*``), the supply pressure, the monotonic time of the sample
+(``t_mono_ns``), the timing (``lateness_us``, ``compute_us``, ``missed``), the arming
+state and any fault follow.
+
+Rows are formatted in the loop and handed to the kernel with one ``os.write`` at
+least every ``flush_interval_s`` (50 ms by default): a process killed with SIGKILL
+loses at most the rows of the last interval (the kernel keeps what was written; it
+reaches the disk later, which only matters on power loss).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from controller.experiment import TIMESERIES_COLUMNS
+
+from .rt import now_ns
+
+EXTRA_COLUMNS = ("k", "t_mono_ns", "p_supply", "counts", "volts_pa", "volts_pb",
+                 "volts_supply", "cmd1", "cmd2", "cmd3", "cmd4", "armed", "fault",
+                 "lateness_us", "compute_us", "missed")
+COLUMNS = tuple(TIMESERIES_COLUMNS) + EXTRA_COLUMNS
+
+
+def _f(x: float) -> str:
+    return repr(float(x)) if math.isfinite(x) else "nan"
+
+
+class SampleLog:
+    """Append-only CSV of samples.
+
+    Parameters
+    ----------
+    path : path
+        The CSV file (created, truncated).
+    flush_interval_s : float
+        Maximum time rows stay in memory (s).
+    """
+
+    def __init__(self, path: str | Path, flush_interval_s: float = 0.05) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._interval_ns = int(flush_interval_s * 1e9)
+        self._buf: list[str] = []
+        self._last_flush = now_ns()
+        self.rows = 0
+        os.write(self._fd, (",".join(COLUMNS) + "\n").encode())
+
+    def append(self, k: int, t: float, t_mono_ns: int, y_ref: float, y: float, y_true: float,
+               ydot_true: float, pa: float, pb: float, p_supply: float, mode: int,
+               valves: tuple[bool, ...], raw_counts: int, volts: tuple[float, float, float],
+               cmd: tuple[bool, ...] | None, armed: bool, fault: str, lateness_ns: int,
+               compute_ns: int, missed: int) -> None:
+        """One sample (SI units; ``cmd`` None when the controller gave none)."""
+        c = ("-1,-1,-1,-1" if cmd is None else
+             f"{int(cmd[0])},{int(cmd[1])},{int(cmd[2])},{int(cmd[3])}")
+        self._buf.append(
+            f"{t:.6f},{_f(y_ref)},{_f(y)},{_f(y_true)},{_f(ydot_true)},{_f(pa)},{_f(pb)},"
+            f"{mode},{int(valves[0])},{int(valves[1])},{int(valves[2])},{int(valves[3])},"
+            f"{k},{t_mono_ns},{_f(p_supply)},{raw_counts},{volts[0]!r},{volts[1]!r},"
+            f"{volts[2]!r},{c},{int(armed)},{fault},"
+            f"{lateness_ns / 1e3:.3f},{compute_ns / 1e3:.3f},{missed}\n")
+        self.rows += 1
+        t_now = now_ns()
+        if t_now - self._last_flush >= self._interval_ns:
+            self.flush(t_now)
+
+    def flush(self, t_now: int | None = None) -> None:
+        """Hand the buffered rows to the kernel."""
+        if self._buf and self._fd >= 0:
+            data = "".join(self._buf).encode()
+            self._buf.clear()
+            view = memoryview(data)
+            while view:
+                n = os.write(self._fd, view)
+                view = view[n:]
+        self._last_flush = now_ns() if t_now is None else t_now
+
+    def close(self) -> None:
+        """Flush, fsync and close (idempotent)."""
+        if self._fd < 0:
+            return
+        self.flush()
+        try:
+            os.fsync(self._fd)
+        finally:
+            os.close(self._fd)
+            self._fd = -1
+
+
+def read_log(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a sample log into arrays by column; a truncated last line is dropped."""
+    with Path(path).open(newline="") as fh:
+        text = fh.read()
+    lines = text.split("\n")
+    if lines and lines[-1] != "":
+        lines = lines[:-1]  # the last row was cut by a kill
+    rows = list(csv.reader([ln for ln in lines if ln]))
+    if not rows:
+        raise ValueError(f"{path}: empty log")
+    header, body = rows[0], rows[1:]
+    body = [r for r in body if len(r) == len(header)]
+    out: dict[str, np.ndarray] = {}
+    for j, name in enumerate(header):
+        col = [r[j] for r in body]
+        if name == "fault":
+            out[name] = np.array(col, dtype=object)
+        else:
+            out[name] = np.array([float(v) for v in col])
+    return out

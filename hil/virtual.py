@@ -1,0 +1,222 @@
+"""The virtual rig: the plant behind the raw signals of the real one.
+
+:class:`VirtualDaq` implements :class:`hil.daq.Daq` on a plant backend
+(:class:`controller.plant.InProcessPlant` or :class:`controller.plant.FmuPlant`):
+
+* encoder: ``counts = round((y - initial_position_m) / resolution_m)``;
+* pressure sensors: each pressure through its sensor's linear scale to volts, plus
+  optional Gaussian noise (``noise_v``), then the testbed's 95 Hz first-order
+  low-pass, discretised exactly at Ts like :mod:`controller.sensors`:
+  ``z[k] = z[k-1] + alpha (v[k] - z[k-1])``, ``alpha = 1 - exp(-2 pi f_c Ts)``;
+* digital lines: latched on :meth:`VirtualDaq.write`; the valve command held over a
+  sample period is the one latched when the period ends (zero output latency, the
+  model's convention);
+* the card's DO watchdog is emulated: if :meth:`VirtualDaq.kick` is not called for
+  ``watchdog_timeout_s``, the lines fall to the safe levels;
+* fault injection (:meth:`VirtualDaq.inject`) for the safety tests.
+
+Pacing is the bridge's (``hardware_clock = False``); :meth:`VirtualDaq.advance`
+moves the plant on by whole sample periods with the latched lines, including any
+periods the loop overran, so the virtual world never waits for a late loop.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.plant import InProcessPlant, Plant
+from plant_fmu.params import InitialState, PlantParams
+
+from .config import RigConfig
+from .daq import RawSample, RigError
+from .rt import now_ns
+
+
+@dataclass(frozen=True)
+class WriteRecord:
+    """One write to the digital lines (kept when ``record_writes``)."""
+
+    sample: int
+    t_ns: int
+    levels: tuple[bool, bool, bool, bool]
+    thread: str
+
+
+class VirtualDaq:
+    """A rig made of a plant model and sensor models.
+
+    Parameters
+    ----------
+    config : RigConfig
+        Channel map, scaling, virtual-rig options.
+    plant : Plant, optional
+        The backend; by default ``config.virtual.plant`` built with ``params``.
+    params : PlantParams, optional
+        Plant parameters for the default backend.
+    record_writes : bool
+        Keep every digital write (:attr:`writes`), for tests.
+    """
+
+    hardware_clock = False
+
+    def __init__(self, config: RigConfig | None = None, plant: Plant | None = None,
+                 params: PlantParams | None = None, record_writes: bool = False) -> None:
+        self.config = config if config is not None else RigConfig()
+        self.ts = self.config.device.ts
+        if plant is None:
+            if self.config.virtual.plant == "fmu":
+                from controller.plant import FmuPlant
+
+                plant = FmuPlant(params=params, ts=self.ts)
+            else:
+                plant = InProcessPlant(params=params, ts=self.ts)
+        if abs(plant.ts - self.ts) > 1e-15:
+            raise RigError(f"virtual rig: plant.ts = {plant.ts!r} s differs from the sample "
+                           f"period {self.ts!r} s")
+        self.plant = plant
+        v = self.config.virtual
+        fc = v.filter_hz
+        self.alpha = 1.0 - math.exp(-2.0 * math.pi * fc * self.ts) if fc > 0 else 1.0
+        self.sensors = self.config.sensors.all()
+        self.noise = np.array([s.noise_v if v.noise else 0.0 for s in self.sensors])
+        self._rng = np.random.default_rng(v.seed)
+        self._safe_levels = self.config.valves.line_levels(self.config.valves.safe_command)
+        self.levels: tuple[bool, bool, bool, bool] = self._safe_levels
+        self.record_writes = record_writes
+        self.writes: list[WriteRecord] = []
+        self.sample = 0
+        self.started = False
+        self.closed = False
+        self.watchdog_expired = False
+        self._wd_enabled = self.config.safety.device_watchdog
+        self._wd_timeout_ns = int(self.config.safety.watchdog_timeout_s * 1e9)
+        self._last_kick_ns = 0
+        self._lock = threading.RLock()
+        self._faults: dict[str, object] = {}
+        self._z = np.zeros(3)
+        self._meas = None
+        self.reset_plant(None)
+        # one step outside the loop: loads the compiled core (several ms on first use)
+        self.plant.step(self.config.valves.safe_command)
+        self.reset_plant(None)
+
+    # -- virtual-only ---------------------------------------------------------
+    def reset_plant(self, initial: InitialState | None) -> None:
+        """Put the plant at ``initial`` (the virtual rig can; a real one cannot)."""
+        self._meas = self.plant.reset(initial)
+        self.sample = 0
+        self._z[:] = self._ideal_volts()
+        self._faults.clear()
+        self.watchdog_expired = False
+
+    def inject(self, **faults: object) -> None:
+        """Inject faults into the raw signals from the next read on.
+
+        Keywords: ``encoder_jump`` (counts added to the reading), ``volts_pa``,
+        ``volts_pb``, ``volts_supply`` (a fixed reading in V, e.g. 0.0 for a
+        disconnected input or 4.9 for a pressure beyond range).
+        """
+        known = {"encoder_jump", "volts_pa", "volts_pb", "volts_supply"}
+        bad = sorted(set(faults) - known)
+        if bad:
+            raise ValueError(f"inject: unknown fault(s) {bad}; expected some of {sorted(known)}")
+        self._faults.update(faults)
+
+    @property
+    def true_state(self) -> tuple[float, float, float, float]:
+        """The plant's ``(y, ydot, pa, pb)`` (m, m/s, Pa, Pa) at the current sample."""
+        ts = getattr(self.plant, "true_state", None)
+        if ts is not None:
+            return ts
+        m = self._meas
+        return m.y, float("nan"), m.pa, m.pb
+
+    def _ideal_volts(self) -> np.ndarray:
+        m = self._meas
+        s = self.sensors
+        return np.array([s[0].to_volts(m.pa), s[1].to_volts(m.pb), s[2].to_volts(m.p_supply)])
+
+    # -- Daq --------------------------------------------------------------------
+    def start(self) -> None:
+        """Outputs to the safe levels, watchdog armed."""
+        self._check_open()
+        self.write(self._safe_levels)
+        self._last_kick_ns = now_ns()
+        self.started = True
+
+    def _valves(self) -> tuple[bool, bool, bool, bool]:
+        a = self.config.valves.active_high
+        lv = self.levels
+        return (lv[0] == a, lv[1] == a, lv[2] == a, lv[3] == a)
+
+    def advance(self, n_samples: int) -> None:
+        """Move the plant on by ``n_samples`` periods with the latched lines."""
+        self._check_open()
+        stale = now_ns() - self._last_kick_ns
+        if self._wd_enabled and self.started and stale > self._wd_timeout_ns:
+            with self._lock:
+                self.levels = self._safe_levels
+            self.watchdog_expired = True
+        a = self.alpha
+        for _ in range(n_samples):
+            self._meas = self.plant.step(self._valves())
+            v = self._ideal_volts()
+            if self.noise.any():
+                v = v + self._rng.normal(0.0, 1.0, 3) * self.noise
+            self._z += a * (v - self._z)
+            self.sample += 1
+
+    def read(self) -> RawSample:
+        """The current sample's raw signals (with any injected faults)."""
+        self._check_open()
+        enc = self.config.encoder
+        x = (self._meas.y - enc.initial_position_m) / enc.resolution_m
+        counts = int(math.floor(x + 0.5))
+        z = self._z
+        volts = [float(z[0]), float(z[1]), float(z[2])]
+        f = self._faults
+        if f:
+            counts += int(f.get("encoder_jump", 0))  # type: ignore[call-overload]
+            for i, key in enumerate(("volts_pa", "volts_pb", "volts_supply")):
+                if key in f:
+                    volts[i] = float(f[key])  # type: ignore[arg-type]
+        return RawSample(counts, (volts[0], volts[1], volts[2]))
+
+    def write(self, levels: tuple[bool, bool, bool, bool]) -> None:
+        """Latch the four line levels (thread-safe: the software watchdog writes too)."""
+        if self.closed:
+            return
+        lv = (bool(levels[0]), bool(levels[1]), bool(levels[2]), bool(levels[3]))
+        with self._lock:
+            if self.watchdog_expired:
+                lv = self._safe_levels  # an expired watchdog locks the outputs
+            self.levels = lv
+            if self.record_writes:
+                self.writes.append(WriteRecord(self.sample, now_ns(), lv,
+                                               threading.current_thread().name))
+
+    def kick(self) -> None:
+        """Reset the emulated DO watchdog."""
+        self._last_kick_ns = now_ns()
+
+    def stop(self) -> None:
+        """Outputs to the safe levels."""
+        if not self.closed:
+            self.write(self._safe_levels)
+        self.started = False
+
+    def close(self) -> None:
+        """Stop and release the plant (idempotent)."""
+        if self.closed:
+            return
+        self.stop()
+        self.closed = True
+        self.plant.close()
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise RigError("virtual rig is closed")
