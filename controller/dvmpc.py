@@ -37,6 +37,7 @@ from .plant import Measurement
 from .references import Reference
 
 SEARCHES = ("sdfs", "exhaustive")
+LYAPUNOV_REFERENCES = ("time", "terminal")
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,12 @@ class DvmpcConfig:
         Zero-order hold (samples); None = ``round(max(tau_open, tau_close) / Ts)``.
     nominal_mass : float
         Mass of the prediction model (kg), 2.14 in the paper.
+    lyapunov_reference : {"time", "terminal"}
+        Reference of V in (38). ``"time"`` (as written): ``V(t)`` uses ``y_d(t)``, so
+        ``V(t_k)`` uses ``y_d(t_k)`` and ``V(t_k + Np Ts)`` uses ``y_d(t_k + Np Ts)``.
+        ``"terminal"``: both use ``y_d(t_k + Np Ts)`` (V measures the distance to the
+        reference at the end of the horizon; with preview this removes the
+        infeasibility in the Np samples before a reference step).
     warm_start : bool
         Seed the SDFS with the previous optimum as a first incumbent (exactness is
         kept). Off by default: on the Section 4 run it did not reduce the work.
@@ -84,6 +91,7 @@ class DvmpcConfig:
     hold_samples: int | None = None
     nominal_mass: float = 2.14
     warm_start: bool = False
+    lyapunov_reference: str = "time"
 
     def __post_init__(self) -> None:
         check_int("DvmpcConfig", "n_moves", self.n_moves)
@@ -121,7 +129,12 @@ class SolveRecord:
     times_ns: list[int] = field(default_factory=list)
     nodes: list[int] = field(default_factory=list)
     steps: list[int] = field(default_factory=list)
-    infeasible: int = 0
+    infeasible_times: list[float] = field(default_factory=list)
+
+    @property
+    def infeasible(self) -> int:
+        """Number of solves in which no sequence satisfied (38)."""
+        return len(self.infeasible_times)
 
 
 class Dvmpc:
@@ -161,6 +174,11 @@ class Dvmpc:
         self._h = max(self.n_open, self.n_close, 1)
         self._solver = (predict.sdfs_solve if self.config.search == "sdfs"
                         else predict.exhaustive_solve)
+        self.reset()
+        # load (or compile) the solver now, so the first timed solve is a real one
+        np_ = self.config.horizon
+        self.solve(np.array([0.3, 0.0, 1.0e5, 1.0e5]), np.full(np_ + 1, 0.3),
+                   np.zeros(np_ + 1), 0)
         self.reset()
 
     def reset(self) -> None:
@@ -216,6 +234,9 @@ class Dvmpc:
             else:
                 self._yd[:] = pos[0]
                 self._vd[:] = vel[0]
+            if c.lyapunov_reference == "terminal":  # yd[0], vd[0] enter only V(t_k)
+                self._yd[0] = self._yd[np_]
+                self._vd[0] = self._vd[np_]
             x0 = self._x0
             x0[0] = y
             x0[1] = v_est
@@ -233,7 +254,7 @@ class Dvmpc:
             self.record.nodes.append(int(self._stats[0]))
             self.record.steps.append(int(self._stats[1]))
             if not feasible:
-                self.record.infeasible += 1
+                self.record.infeasible_times.append(measurement.t)
             self.mode = mode
             self.cost = cost
             self.feasible = feasible

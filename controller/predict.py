@@ -50,6 +50,10 @@ from plant_fmu import core
 _jit = njit(cache=True, error_model="numpy")
 
 _P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
+#: m/s; predicted speeds are clamped to this. It never binds here (the Section 4 runs
+#: peak at 1.05 m/s) but makes |y_j - y_P| <= V_CAP (j - P) Ts hold by construction,
+#: which the SDFS uses as an exact lower bound on the rest of the horizon.
+V_CAP = 3.0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -59,13 +63,7 @@ def euler_step(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o
 
     Returns the predicted ``(y, ydot, pa, pb)`` one sample later (m, m/s, Pa, Pa).
     """
-    # (12)-(17): flows of all four valves as if open, then gated by the flowing flags;
-    # same values as passing the flags, but without flag-dependent branches
-    f1, f2, f3, f4 = core.valve_mass_flows(pa, pb, 1.0, 1.0, 1.0, 1.0, prm)
-    m1 = o1 * f1
-    m2 = o2 * f2
-    m3 = o3 * f3
-    m4 = o4 * f4
+    m1, m2, m3, m4 = core.valve_mass_flows(pa, pb, o1, o2, o3, o4, prm)  # (12)-(17)
     dpa, dpb = core.pressure_rates(y, v, pa, pb, m1 - m2, m3 - m4, prm)  # (8)-(11)
     a = core.acceleration(y, v, pa, pb, 0.0, prm)  # (18)-(19)
     y1 = y + ts * v
@@ -75,6 +73,10 @@ def euler_step(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o
         lo, hi = core.static_band(y, prm)
         if lo < f_p < hi:
             v1 = 0.0
+    if v1 > V_CAP:
+        v1 = V_CAP
+    elif v1 < -V_CAP:
+        v1 = -V_CAP
     stroke = prm[core.P_STROKE]
     if y1 <= 0.0:
         y1 = 0.0
@@ -86,10 +88,15 @@ def euler_step(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o
             v1 = 0.0
     pa1 = pa + ts * dpa
     pb1 = pb + ts * dpb
+    ps = prm[core.P_SUPPLY]
     if pa1 < _P_FLOOR:
         pa1 = _P_FLOOR
+    elif pa1 > ps:  # an Euler overshoot; (16) would push it back below P_s
+        pa1 = ps
     if pb1 < _P_FLOOR:
         pb1 = _P_FLOOR
+    elif pb1 > ps:
+        pb1 = ps
     return y1, v1, pa1, pb1
 
 
@@ -164,6 +171,10 @@ def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: in
     act0 = j0 < bound
     act1 = nc > 1 and j1 < bound
     act2 = nc > 2 and j2 < bound
+    # valve flags of each slot after the delays have passed (loop invariants)
+    p00, p01, p02, p03 = modes[k0, 0], modes[k0, 1], modes[k0, 2], modes[k0, 3]
+    p10, p11, p12, p13 = modes[k1, 0], modes[k1, 1], modes[k1, 2], modes[k1, 3]
+    p20, p21, p22, p23 = modes[k2, 0], modes[k2, 1], modes[k2, 2], modes[k2, 3]
     steps = 0
     for s in range(nd):
         if not (act0 or act1 or act2):
@@ -171,36 +182,31 @@ def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: in
         j = p0 + s + 1
         tj = j * ts
         ydj = yd[j]
-        lagged = s < lag
+        if s < lag:
+            q00, q01, q02, q03 = lagbuf[k0, s, 0], lagbuf[k0, s, 1], lagbuf[k0, s, 2], \
+                lagbuf[k0, s, 3]
+            q10, q11, q12, q13 = lagbuf[k1, s, 0], lagbuf[k1, s, 1], lagbuf[k1, s, 2], \
+                lagbuf[k1, s, 3]
+            q20, q21, q22, q23 = lagbuf[k2, s, 0], lagbuf[k2, s, 1], lagbuf[k2, s, 2], \
+                lagbuf[k2, s, 3]
+        else:
+            q00, q01, q02, q03 = p00, p01, p02, p03
+            q10, q11, q12, q13 = p10, p11, p12, p13
+            q20, q21, q22, q23 = p20, p21, p22, p23
         if act0:
-            if lagged:
-                o0, o1 = lagbuf[k0, s, 0], lagbuf[k0, s, 1]
-                o2, o3 = lagbuf[k0, s, 2], lagbuf[k0, s, 3]
-            else:
-                o0, o1, o2, o3 = modes[k0, 0], modes[k0, 1], modes[k0, 2], modes[k0, 3]
-            y0, v0, a0, b0 = euler_step(y0, v0, a0, b0, o0, o1, o2, o3, prm, ts)
+            y0, v0, a0, b0 = euler_step(y0, v0, a0, b0, q00, q01, q02, q03, prm, ts)
             e = (ydj - y0) * 1000.0  # mm
             j0 += e * e + lam1 * tj * abs(e)  # (30), PITAE with time in s
             steps += 1
             act0 = j0 < bound
         if act1:
-            if lagged:
-                o0, o1 = lagbuf[k1, s, 0], lagbuf[k1, s, 1]
-                o2, o3 = lagbuf[k1, s, 2], lagbuf[k1, s, 3]
-            else:
-                o0, o1, o2, o3 = modes[k1, 0], modes[k1, 1], modes[k1, 2], modes[k1, 3]
-            y1, v1, a1, b1 = euler_step(y1, v1, a1, b1, o0, o1, o2, o3, prm, ts)
+            y1, v1, a1, b1 = euler_step(y1, v1, a1, b1, q10, q11, q12, q13, prm, ts)
             e = (ydj - y1) * 1000.0
             j1 += e * e + lam1 * tj * abs(e)
             steps += 1
             act1 = j1 < bound
         if act2:
-            if lagged:
-                o0, o1 = lagbuf[k2, s, 0], lagbuf[k2, s, 1]
-                o2, o3 = lagbuf[k2, s, 2], lagbuf[k2, s, 3]
-            else:
-                o0, o1, o2, o3 = modes[k2, 0], modes[k2, 1], modes[k2, 2], modes[k2, 3]
-            y2, v2, a2, b2 = euler_step(y2, v2, a2, b2, o0, o1, o2, o3, prm, ts)
+            y2, v2, a2, b2 = euler_step(y2, v2, a2, b2, q20, q21, q22, q23, prm, ts)
             e = (ydj - y2) * 1000.0
             j2 += e * e + lam1 * tj * abs(e)
             steps += 1
@@ -249,6 +255,65 @@ def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_o
 
 
 @_jit
+def accel_bound(prm: np.ndarray, vb: float) -> float:
+    """Largest |acceleration| (m/s^2) the predictor can produce, from (18)-(19).
+
+    Predicted pressures stay in ``[_P_FLOOR, P_s]`` and speeds within ``vb``, so
+    ``|F_p| <= P_s max(A_a, A_b)`` and ``|F_f| <= max(F_s, F_c) + max(C_v) vb``.
+    """
+    area = max(prm[core.P_AREA_A], prm[core.P_AREA_B])
+    f_fric = max(max(prm[core.P_FS_POS], prm[core.P_FC_POS]),
+                 max(prm[core.P_FS_NEG], prm[core.P_FC_NEG]))
+    cv = max(prm[core.P_CV_POS], prm[core.P_CV_NEG])
+    return (prm[core.P_SUPPLY] * area + f_fric + cv * vb) / prm[core.P_MASS]
+
+
+@_jit
+def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: float,
+               ab: float, lam1: float, ts: float, stroke: float, limit: float) -> float:
+    """Lower bound on the tracking terms of (30) after sample ``p_end``.
+
+    From ``(y, v)`` at ``p_end`` each Euler step changes the speed by at most
+    ``ab Ts`` (and speeds stay within ``vb``), so the predicted position lies
+    between the two extreme speed profiles; ``|e_j|`` is at least the distance
+    from ``y_d(t_j)`` to that interval. If an extreme profile reaches an end stop
+    (where the predictor resets the speed) only the speed bound ``vb`` is used.
+    Stops once the bound reaches ``limit``.
+    """
+    lb = 0.0
+    y_hi = y
+    y_lo = y
+    v_hi = v
+    v_lo = v
+    use_acc = True
+    for j in range(p_end + 1, np_ + 1):
+        y_hi += ts * v_hi
+        y_lo += ts * v_lo
+        v_hi = min(vb, v_hi + ts * ab)
+        v_lo = max(-vb, v_lo - ts * ab)
+        if y_hi >= stroke or y_lo <= 0.0:
+            use_acc = False
+            break
+        r = yd[j]
+        e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
+        e *= 1000.0
+        if e > 0.0:
+            lb += e * e + lam1 * (j * ts) * e
+            if lb >= limit:
+                return lb
+    if use_acc:
+        return lb
+    lb = 0.0
+    for j in range(p_end + 1, np_ + 1):
+        e = (abs(yd[j] - y) - vb * (j - p_end) * ts) * 1000.0
+        if e > 0.0:
+            lb += e * e + lam1 * (j * ts) * e
+            if lb >= limit:
+                break
+    return lb
+
+
+@_jit
 def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarray,
                switches: np.ndarray, yd: np.ndarray, vd: np.ndarray, nm: int, nd: int,
                n_open: int, n_close: int, lam1: float, lam2: float, constrained: bool,
@@ -272,7 +337,8 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
     switches : ndarray (M, M)
         Valve switches between modes (``ModeSet.switch_matrix``), eq. (32).
     yd, vd : ndarray (Np + 1,)
-        y_d(t_j) (m) and dy_d/dt (m/s) for ``j = 0..Np``.
+        y_d(t_j) (m) and dy_d/dt (m/s) for ``j = 0..Np``. The cost uses
+        ``j = 1..Np``; ``yd[0]``, ``vd[0]`` enter only V(t_k) of (38).
     nm, nd : int
         Number of moves N_m and samples per move N_delta; ``Np = nm * nd`` (29).
     lam1, lam2 : float
@@ -308,6 +374,9 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
     start = np.empty(4)
     lagbuf = np.empty((m_count, max(n_open, n_close, 1), 4))
     v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
+    vb = max(V_CAP, abs(x0[1]))  # no predicted speed exceeds this
+    ab = accel_bound(prm, vb)
+    stroke = prm[core.P_STROKE]
     best = math.inf
     best_unc = math.inf
     best_seq = np.zeros(nm, dtype=np.int64)
@@ -364,6 +433,11 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
             cost = costs[m, c]
             if cost >= best:
                 pos[m] = m_count  # sorted: every later sibling costs at least as much
+                continue
+            # exact cut: partial cost + a lower bound on the rest of the horizon
+            if m < nm - 1 and best < math.inf and cost + tail_bound(
+                    states[m, c, 0], states[m, c, 1], (m + 1) * nd, np_, yd, vb, ab, lam1, ts,
+                    stroke, best - cost) >= best:
                 continue
             path[m] = c
             if m == nm - 1:

@@ -221,7 +221,7 @@ SPACES: dict[str, SearchSpace] = {
         ParamSpec("lambda1", 0.0, 0.5, "mm/s", "lambda_1", 0.0269),
         ParamSpec("lambda2", 0.0, 25.0, "mm^2 s", "lambda_2", 2.50),
         ParamSpec("v_threshold_mm2", 1.0, 1.0e4, "mm^2", "V_threshold", 93.3, log=True),
-        ParamSpec("d_s2", 1.0e-7, 1.0e-3, "s^2", "d", 1.94e-5, log=True),
+        ParamSpec("d_s2", 1.0e-7, 1.0e-2, "s^2", "d", 1.94e-5, log=True),
     )),
 }
 
