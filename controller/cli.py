@@ -8,6 +8,8 @@ Commands
 ``compare``
     The Table 2 grid (3 controllers x 3 masses); prints Table 2 side by side with
     the paper's experimental values and writes ``results.json`` and the figures.
+``tune``, ``sweep``
+    From :mod:`controller.tuning.cli` when it is importable.
 """
 
 from __future__ import annotations
@@ -87,6 +89,13 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--seeds", type=int, default=5,
                    help="runs averaged per cell when the noise is on (default 5)")
     _add_common(c)
+    try:  # tune / sweep live in controller.tuning (optional: NOMAD and friends)
+        from .tuning.cli import add_sweep_parser, add_tune_parser
+    except ImportError:
+        pass
+    else:
+        add_tune_parser(sub)
+        add_sweep_parser(sub)
     return ap
 
 
@@ -208,6 +217,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pneumatic-servo`` console script."""
     args = _parser().parse_args(argv)
+    if hasattr(args, "tuning_func"):  # tune / sweep handle their own errors
+        return int(args.tuning_func(args))
     try:
         if args.command == "run":
             return _cmd_run(args)
