@@ -40,7 +40,8 @@ def child_main(conn: Connection, spec_json: str) -> None:
 
     ``spec_json`` holds ``x0``, ``lb``, ``ub`` (NOMAD coordinates), ``params`` (NOMAD
     parameter lines) and, for tests only, ``crash_at_call``: kill this process with
-    SIGSEGV when NOMAD asks for its evaluation number ``crash_at_call`` (0-based).
+    SIGSEGV at NOMAD's blackbox call number ``crash_at_call`` (0-based; one call is one
+    block of points), before the block reaches the parent.
     """
     spec = json.loads(spec_json)
     crash_at = spec.get("crash_at_call")
@@ -49,9 +50,9 @@ def child_main(conn: Connection, spec_json: str) -> None:
     def blackbox(block: Any) -> list[int]:
         xs = [block.get_x(k) for k in range(block.size())]
         points = [[x.get_coord(i) for i in range(x.size())] for x in xs]
-        if crash_at is not None and calls[0] <= crash_at < calls[0] + len(points):
+        if crash_at is not None and calls[0] == crash_at:
             os.kill(os.getpid(), signal.SIGSEGV)
-        calls[0] += len(points)
+        calls[0] += 1
         conn.send_bytes(json.dumps({"type": "block", "points": points}).encode())
         reply = json.loads(conn.recv_bytes())
         if reply["type"] == "stop":

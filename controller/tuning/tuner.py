@@ -248,8 +248,8 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
     block_size : int, optional
         BB_MAX_BLOCK_SIZE (default ``2 * dimension``, at least 2).
     _test_crash_at : sequence
-        Test only: per attempt, the 0-based NOMAD call at which the child kills
-        itself with SIGSEGV (None = no crash).
+        Test only: per attempt, the 0-based NOMAD blackbox call (block) at which the
+        child kills itself with SIGSEGV (None = no crash).
 
     Raises
     ------
@@ -378,6 +378,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
                                "rmse_mm": res.get("rmse_mm"), "os_mm": res.get("os_mm"),
                                "sse_mm": res.get("sse_mm"), "eval_s": res.get("eval_s"),
                                "error": res.get("error", ""), "attempt": a,
+                               "pid": res.get("pid"),
                                "t_s": round(time.perf_counter() - t_start, 4)}
                         if res.get("worker_died"):
                             rec["worker_died"] = True

@@ -1,0 +1,153 @@
+"""NOMAD tuning end to end on short runs: budget, integers, bounds, crash safety, resume.
+
+Every tune here uses the 1 s ``short`` trajectory and a few dozen evaluations.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from controller.tuning.evaluators import InlineEvaluator, PoolEvaluator
+from controller.tuning.history import read_history
+from controller.tuning.space import TuningInputError, get_space
+from controller.tuning.tuner import NoFeasiblePointError, OptimizerCrashError, tune
+
+QUICK = dict(trajectory="short", fmu_check=False, compare_paper=False, progress=None)
+
+
+def _tune(tmp_path, controller="smc3", name="h.jsonl", **kw):
+    args = {**QUICK, "evaluator": InlineEvaluator(), "history_path": tmp_path / name, **kw}
+    return tune(controller, **args)
+
+
+def test_budget_bounds_and_integers_dvmpc2(tmp_path) -> None:
+    res = _tune(tmp_path, "dvmpc2", max_evals=20, out=tmp_path / "d2.toml")
+    header, recs = read_history(tmp_path / "h.jsonl")
+    assert header["controller"] == "dvmpc2" and header["sps_max_per_s"] == 15.0
+    assert res.evaluations == len(recs) == 20
+    sp = get_space("dvmpc2")
+    keys = {json.dumps(r["coords"]) for r in recs}
+    assert len(keys) == 20  # no point simulated twice
+    for r in recs:
+        sp.check(r["params"])  # inside the bounds
+        assert type(r["params"]["n_moves"]) is int and type(r["params"]["n_delta"]) is int
+    # the first evaluation is the paper's point; the result is the best feasible one
+    assert recs[0]["params"] == sp.paper_point()
+    feas = [r for r in recs if r["feasible"]]
+    assert res.itae_s_mm == min(r["itae_s_mm"] for r in feas)
+    assert res.sps_per_s <= 15.0
+    assert all(r["feasible"] == (r["sps_per_s"] <= 15.0) for r in recs)
+
+
+def test_result_file_is_read_by_run_params(tmp_path) -> None:
+    from controller.config import load_config
+
+    res = _tune(tmp_path, "dvmpc2", max_evals=8, out=tmp_path / "d2.toml")
+    cfg = load_config(tmp_path / "d2.toml")
+    for k, v in res.tuned.items():
+        assert getattr(cfg.dvmpc2, k) == v
+    assert cfg.trajectory.steps_mm == (200.0, -200.0) and cfg.trajectory.step_period == 0.5
+    side = json.loads((tmp_path / "d2.json").read_text())
+    assert side["evaluations"] == 8 and side["tuned"] == res.tuned
+
+
+def test_fmu_rerun_of_the_best_point(tmp_path) -> None:
+    res = tune("smc3", max_evals=6, trajectory="short", evaluator=InlineEvaluator(),
+               history_path=tmp_path / "h.jsonl", progress=None)
+    # the FMU and the in-process core run the same numbers
+    assert res.fmu_itae_s_mm == pytest.approx(res.itae_s_mm, rel=1e-9)
+    assert res.fmu_sps_per_s == res.sps_per_s
+    assert res.paper_itae_s_mm > 0 and res.paper_fmu_itae_s_mm == pytest.approx(
+        res.paper_itae_s_mm, rel=1e-9)
+
+
+def test_injected_segfault_loses_nothing_and_recomputes_nothing(tmp_path) -> None:
+    lines: list[str] = []
+    res = _tune(tmp_path, max_evals=30, _test_crash_at=[3], progress=lines.append)
+    _, recs = read_history(tmp_path / "h.jsonl")
+    assert len(res.attempts) == 2
+    assert "SIGSEGV" in res.attempts[0].exit and res.attempts[1].exit == "finished"
+    n0 = res.attempts[0].evaluations  # the first 3 blocks, all kept
+    assert 3 <= n0 < 30
+    assert [r["attempt"] for r in recs] == [0] * n0 + [1] * (30 - n0)
+    assert len(recs) == res.evaluations == 30
+    assert len({json.dumps(r["coords"]) for r in recs}) == 30  # nothing simulated twice
+    # the restart began at the best feasible point so far, answered from the history
+    best_before = min((r for r in recs[:n0] if r["feasible"]), key=lambda r: r["itae_s_mm"])
+    assert res.attempts[1].start == best_before["params"]
+    assert res.attempts[1].answered_from_history >= 1
+    assert any("SIGSEGV" in s for s in lines) and any("restarting" in s for s in lines)
+
+
+def test_repeated_crashes_give_up_with_the_history_kept(tmp_path) -> None:
+    with pytest.raises(OptimizerCrashError, match="crashed 2 times.*--resume"):
+        _tune(tmp_path, max_evals=30, max_restarts=1, _test_crash_at=[2, 2])
+    _, recs = read_history(tmp_path / "h.jsonl")
+    att = [r["attempt"] for r in recs]
+    assert att.count(0) > 0 and att.count(1) > 0 and len(recs) < 30
+
+
+def test_resume_continues_without_recomputing(tmp_path) -> None:
+    _tune(tmp_path, max_evals=10)
+    res = _tune(tmp_path, max_evals=10, resume=True)
+    _, recs = read_history(tmp_path / "h.jsonl")
+    assert len(recs) == 20 and res.history_evaluations == 20
+    assert len({json.dumps(r["coords"]) for r in recs}) == 20
+    assert res.attempts[0].answered_from_history >= 1
+    with pytest.raises(TuningInputError, match="exists: pass --resume"):
+        _tune(tmp_path, max_evals=5)
+    with pytest.raises(TuningInputError, match="another problem.*sps_max"):
+        _tune(tmp_path, max_evals=5, resume=True, sps_max=10.0)
+
+
+def test_unreachable_sps_bound_is_reported_and_evaluations_kept(tmp_path) -> None:
+    with pytest.raises(NoFeasiblePointError, match=r"SPS <= 0.01 1/s.*lowest SPS seen was"):
+        _tune(tmp_path, max_evals=8, sps_max=0.01)
+    _, recs = read_history(tmp_path / "h.jsonl")
+    assert len(recs) == 8 and not any(r["feasible"] for r in recs)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(sps_max=0.0), "sps-max"),
+    (dict(sps_max=float("nan")), "sps-max"),
+    (dict(max_evals=0), "max-evals"),
+    (dict(bounds={"omega": (300.0, 100.0)}), "not below"),
+    (dict(bounds={"gain": (1.0, 2.0)}), "unknown parameter.*gain"),
+    (dict(x0={"omega": 1000.0}), "outside its bounds"),
+    (dict(plant={"colour": 1.0}), "unknown plant condition"),
+    (dict(trajectory="zigzag"), "trajectory"),
+])
+def test_bad_input_is_refused_before_evaluating(tmp_path, kw, match) -> None:
+    with pytest.raises(TuningInputError, match=match):
+        _tune(tmp_path, **{"max_evals": 5, **kw})
+    assert not (tmp_path / "h.jsonl").exists() or len(read_history(tmp_path / "h.jsonl")[1]) == 0
+
+
+def test_same_seed_same_points_on_one_or_two_worker_processes(tmp_path) -> None:
+    a = _tune(tmp_path, "dvmpc2", name="a.jsonl", max_evals=16)
+    ev = PoolEvaluator(2)
+    try:
+        b = _tune(tmp_path, "dvmpc2", name="b.jsonl", max_evals=16, evaluator=ev)
+    finally:
+        ev.close()
+    ka = sorted(json.dumps(r["coords"]) for r in read_history(tmp_path / "a.jsonl")[1])
+    kb = sorted(json.dumps(r["coords"]) for r in read_history(tmp_path / "b.jsonl")[1])
+    assert ka == kb
+    assert a.tuned == b.tuned and a.itae_s_mm == b.itae_s_mm
+
+
+def test_a_dying_worker_fails_only_its_point() -> None:
+    tasks = [{"controller": "smc3", "trajectory": "short"} for _ in range(4)]
+    tasks[2] = {**tasks[2], "_test_exit": 7}
+    ev = PoolEvaluator(2)
+    try:
+        res = dict(ev.map_unordered(tasks))
+        again = dict(ev.map_unordered(tasks[:1]))  # the pool works after the death
+    finally:
+        ev.close()
+    assert sorted(res) == [0, 1, 2, 3]
+    assert [res[i]["ok"] for i in range(4)] == [True, True, False, True]
+    assert res[2]["worker_died"] and "died" in res[2]["error"]
+    assert res[0]["itae_s_mm"] == res[1]["itae_s_mm"] == again[0]["itae_s_mm"]
