@@ -153,8 +153,9 @@ def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: in
 
     The children's Euler chains are independent; keeping them in registers and
     stepping them in one loop lets the CPU overlap their latencies. Child ``c``
-    starts from ``start`` with cost ``base[c]`` and stops once its partial cost
-    reaches ``bound``. Returns the number of Euler steps done.
+    starts from ``start`` with cost ``base[c]``; the block stops once every
+    child's partial cost has reached ``bound``. Returns the number of Euler steps
+    done (of the ``nc`` children).
     """
     y0 = start[0]
     v0 = start[1]
@@ -193,24 +194,23 @@ def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: in
             q00, q01, q02, q03 = p00, p01, p02, p03
             q10, q11, q12, q13 = p10, p11, p12, p13
             q20, q21, q22, q23 = p20, p21, p22, p23
-        if act0:
-            y0, v0, a0, b0 = euler_step(y0, v0, a0, b0, q00, q01, q02, q03, prm, ts)
-            e = (ydj - y0) * 1000.0  # mm
-            j0 += e * e + lam1 * tj * abs(e)  # (30), PITAE with time in s
-            steps += 1
-            act0 = j0 < bound
-        if act1:
-            y1, v1, a1, b1 = euler_step(y1, v1, a1, b1, q10, q11, q12, q13, prm, ts)
-            e = (ydj - y1) * 1000.0
-            j1 += e * e + lam1 * tj * abs(e)
-            steps += 1
-            act1 = j1 < bound
-        if act2:
-            y2, v2, a2, b2 = euler_step(y2, v2, a2, b2, q20, q21, q22, q23, prm, ts)
-            e = (ydj - y2) * 1000.0
-            j2 += e * e + lam1 * tj * abs(e)
-            steps += 1
-            act2 = j2 < bound
+        # all slots are stepped unconditionally: one basic block lets the compiler
+        # interleave the three chains; a slot past the bound only wastes its work
+        # (its cost only grows, so it stays cut)
+        y0, v0, a0, b0 = euler_step(y0, v0, a0, b0, q00, q01, q02, q03, prm, ts)
+        y1, v1, a1, b1 = euler_step(y1, v1, a1, b1, q10, q11, q12, q13, prm, ts)
+        y2, v2, a2, b2 = euler_step(y2, v2, a2, b2, q20, q21, q22, q23, prm, ts)
+        e0 = (ydj - y0) * 1000.0  # mm
+        e1 = (ydj - y1) * 1000.0
+        e2 = (ydj - y2) * 1000.0
+        w = lam1 * tj
+        j0 += e0 * e0 + w * abs(e0)  # (30), PITAE with time in s
+        j1 += e1 * e1 + w * abs(e1)
+        j2 += e2 * e2 + w * abs(e2)
+        steps += nc
+        act0 = j0 < bound
+        act1 = nc > 1 and j1 < bound
+        act2 = nc > 2 and j2 < bound
     costs[k0] = j0
     states[k0, 0] = y0
     states[k0, 1] = v0
