@@ -46,7 +46,15 @@ from plant_fmu.params import InitialState
 from .config import RigConfig
 from .daq import Daq, RawSample, RigError
 from .log import SampleLog
-from .rt import Pacer, TuningReport, apply_tuning, now_ns, percentiles_us, restore_tuning
+from .rt import (
+    Pacer,
+    TuningReport,
+    apply_tuning,
+    now_ns,
+    percentiles_us,
+    restore_tuning,
+    set_thread_priority,
+)
 
 
 class SafetyTrip(PlantError):  # noqa: N818 - a state, not a bug: 'trip' reads right
@@ -445,6 +453,7 @@ class RigPlant:
 
     # -- watchdog and signals ------------------------------------------------------
     def _watchdog_loop(self) -> None:
+        set_thread_priority(+1)
         period = max(self.config.safety.watchdog_timeout_s / 4.0, 5e-4)
         while not self._wd_stop.wait(period):
             if not self._running or not self.armed or self.trip_reason is not None:

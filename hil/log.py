@@ -1,4 +1,4 @@
-"""The sample log: every sample appended to ``timeseries.csv`` during the run.
+r"""The sample log: every sample appended to ``timeseries.csv`` during the run.
 
 The first columns are exactly ``pneumatic-servo run``'s
 (:data:`controller.experiment.TIMESERIES_COLUMNS`: ``t, y_ref, y, y_true,
@@ -9,10 +9,12 @@ safety logic); the controller's own command is in ``cmd1..cmd4``. The raw signal
 (``t_mono_ns``), the timing (``lateness_us``, ``compute_us``, ``missed``), the arming
 state and any fault follow.
 
-Rows are formatted in the loop and handed to the kernel with one ``os.write`` at
-least every ``flush_interval_s`` (50 ms by default): a process killed with SIGKILL
-loses at most the rows of the last interval (the kernel keeps what was written; it
-reaches the disk later, which only matters on power loss).
+Rows are formatted in the loop; every ``flush_interval_s`` (50 ms by default) the
+loop hands the batch to a writer thread, which ``os.write``\ s it at once. The loop
+itself never blocks on the file (page-cache writeback can stall a writer for
+milliseconds). A process killed with SIGKILL loses at most the rows of the last
+interval plus the writer's wake-up: the kernel keeps what was written; it reaches
+the disk later, which only matters on power loss.
 """
 
 from __future__ import annotations
@@ -20,13 +22,15 @@ from __future__ import annotations
 import csv
 import math
 import os
+import threading
+from collections import deque
 from pathlib import Path
 
 import numpy as np
 
 from controller.experiment import TIMESERIES_COLUMNS
 
-from .rt import now_ns
+from .rt import now_ns, set_thread_priority
 
 EXTRA_COLUMNS = ("k", "t_mono_ns", "p_supply", "counts", "volts_pa", "volts_pb",
                  "volts_supply", "cmd1", "cmd2", "cmd3", "cmd4", "armed", "fault",
@@ -39,14 +43,14 @@ def _f(x: float) -> str:
 
 
 class SampleLog:
-    """Append-only CSV of samples.
+    """Append-only CSV of samples, written by a background thread.
 
     Parameters
     ----------
     path : path
         The CSV file (created, truncated).
     flush_interval_s : float
-        Maximum time rows stay in memory (s).
+        Maximum time rows stay in the loop's buffer (s).
     """
 
     def __init__(self, path: str | Path, flush_interval_s: float = 0.05) -> None:
@@ -55,9 +59,15 @@ class SampleLog:
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self._interval_ns = int(flush_interval_s * 1e9)
         self._buf: list[str] = []
+        self._pending: deque[list[str]] = deque()
+        self._wake = threading.Event()
+        self._stop = False
         self._last_flush = now_ns()
         self.rows = 0
+        self.error: OSError | None = None
         os.write(self._fd, (",".join(COLUMNS) + "\n").encode())
+        self._thread = threading.Thread(target=self._writer, name="hil-log", daemon=True)
+        self._thread.start()
 
     def append(self, k: int, t: float, t_mono_ns: int, y_ref: float, y: float, y_true: float,
                ydot_true: float, pa: float, pb: float, p_supply: float, mode: int,
@@ -79,26 +89,57 @@ class SampleLog:
             self.flush(t_now)
 
     def flush(self, t_now: int | None = None) -> None:
-        """Hand the buffered rows to the kernel."""
-        if self._buf and self._fd >= 0:
-            data = "".join(self._buf).encode()
-            self._buf.clear()
-            view = memoryview(data)
+        """Hand the buffered rows to the writer thread (does not block on the file)."""
+        if self._buf:
+            self._pending.append(self._buf)
+            self._buf = []
+            self._wake.set()
+        self._last_flush = now_ns() if t_now is None else t_now
+
+    def _write_pending(self) -> None:
+        while self._pending:
+            batch = self._pending.popleft()
+            view = memoryview("".join(batch).encode())
             while view:
                 n = os.write(self._fd, view)
                 view = view[n:]
-        self._last_flush = now_ns() if t_now is None else t_now
+
+    def _writer(self) -> None:
+        set_thread_priority(-10)
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            try:
+                self._write_pending()
+            except OSError as exc:  # disk full, ...: reported by close()
+                self.error = exc
+                return
+            if self._stop:
+                return
 
     def close(self) -> None:
-        """Flush, fsync and close (idempotent)."""
+        """Write everything, fsync and close (idempotent).
+
+        Raises
+        ------
+        OSError
+            If the writer thread failed to write.
+        """
         if self._fd < 0:
             return
         self.flush()
+        self._stop = True
+        self._wake.set()
+        self._thread.join(timeout=5.0)
         try:
+            if self.error is None:
+                self._write_pending()
             os.fsync(self._fd)
         finally:
             os.close(self._fd)
             self._fd = -1
+        if self.error is not None:
+            raise self.error
 
 
 def read_log(path: str | Path) -> dict[str, np.ndarray]:

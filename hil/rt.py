@@ -56,6 +56,7 @@ class TuningReport:
     cpu: int = -1
     timer_slack_ns: int | None = None
     notes: list[str] = field(default_factory=list)
+    restored: bool = False
     _saved_policy: tuple[int, int] | None = None
     _saved_affinity: set[int] | None = None
     _gc_was_enabled: bool = True
@@ -130,30 +131,50 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
 
 
 def restore_tuning(rep: TuningReport) -> None:
-    """Undo :func:`apply_tuning` (scheduling, memory lock, GC, affinity)."""
+    """Undo :func:`apply_tuning` (scheduling, memory lock, GC, affinity); idempotent.
+
+    The report keeps saying what was applied (for the run's summary).
+    """
+    if rep.restored:
+        return
+    rep.restored = True
     if rep.sched_fifo and rep._saved_policy is not None:
         pol, prio = rep._saved_policy
         try:
             os.sched_setscheduler(0, pol, os.sched_param(prio))
         except OSError:
             pass
-        rep.sched_fifo = False
     if rep.mlock:
         libc = _libc()
         if libc is not None:
             libc.munlockall()
-        rep.mlock = False
     if rep.gc_disabled:
         gc.unfreeze()
         if rep._gc_was_enabled:
             gc.enable()
-        rep.gc_disabled = False
     if rep._saved_affinity is not None:
         try:
             os.sched_setaffinity(0, rep._saved_affinity)
         except OSError:
             pass
-        rep._saved_affinity = None
+
+
+def set_thread_priority(delta: int) -> None:
+    """Move the calling thread's SCHED_FIFO priority by ``delta`` (no-op if not FIFO).
+
+    Helper threads created by a tuned loop inherit its SCHED_FIFO priority; the log
+    writer drops below the loop (it never delays a sample), the software watchdog
+    rises above it (it must run when the loop hangs).
+    """
+    if not hasattr(os, "sched_getscheduler"):
+        return
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_FIFO:
+            return
+        prio = os.sched_getparam(0).sched_priority
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(max(prio + delta, 1), 99)))
+    except OSError:
+        pass
 
 
 class Pacer:

@@ -1,0 +1,301 @@
+"""``pneumatic-hil``: run a controller on the rig (real or virtual) at 1 kHz.
+
+``pneumatic-hil run --rig {virtual,nidaq} --controller C [--config rig.toml]
+[--params FILE] [--trajectory SPEC] [--duration S] [--out DIR]`` runs one closed-loop
+experiment through :func:`controller.experiment.run_closed_loop` on a
+:class:`hil.bridge.RigPlant`, streams ``timeseries.csv`` (the columns of
+``pneumatic-servo run`` first), writes ``metrics.json`` and prints the metrics and
+the timing figures.
+
+Exit status: 0 done; 2 bad arguments or configuration; 3 the safety logic ended the
+run in the safe state; 4 rig error (driver, card); 128 + N on signal N.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from controller.config import ConfigError, ExperimentConfig, TrajectorySpec, load_config
+from controller.metrics import compute_metrics
+from controller.plant import Measurement
+from controller.references import PAD, Reference, ReferenceError
+from controller.sensors import SensorConfig, SensorLayer
+from plant_fmu.params import InitialState, ParameterError
+
+from .config import RigConfigError, load_rig_config
+from .daq import RigError
+
+CONTROLLERS = ("smc3", "dvmpc1", "dvmpc2")
+EXIT_TRIP = 3
+EXIT_RIG = 4
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
+    return v
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="pneumatic-hil",
+        description="Hardware-in-the-loop: the pneumatic-servo controllers on the NI DAQ "
+                    "rig or on the virtual rig, at the sample rate, with the same signals "
+                    "and logs.")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    r = sub.add_parser(
+        "run", help="one closed-loop run on a rig",
+        description="Run one controller on the rig in real time; stream timeseries.csv, "
+                    "write metrics.json, print the metrics and the loop timing.")
+    r.add_argument("--rig", required=True, choices=("virtual", "nidaq"),
+                   help="virtual: the plant behind simulated raw signals; nidaq: the NI card")
+    r.add_argument("--controller", required=True, choices=CONTROLLERS)
+    r.add_argument("--config", type=Path, metavar="RIG.TOML",
+                   help="rig configuration (channels, scaling, limits, loop; default: the "
+                        "paper's testbed, hil/testbed.toml)")
+    r.add_argument("--params", type=Path, metavar="FILE",
+                   help="pneumatic-servo parameters file (controller gains, model, "
+                        "trajectory; [plant] applies to the virtual rig only)")
+    r.add_argument("--trajectory", metavar="SPEC",
+                   help="'multistep' (default), 'sine[:AMPLITUDE_M:FREQ_HZ]' or a CSV file "
+                        "with columns t (s), y_ref (m)")
+    r.add_argument("--duration", type=_positive_float, metavar="S",
+                   help="run length (s); a trajectory shorter than this holds its last value")
+    r.add_argument("--out", type=Path, default=Path("out/hil"), metavar="DIR",
+                   help="output directory (default out/hil)")
+    r.add_argument("--mass", type=_positive_float, metavar="KG",
+                   help="virtual rig: total moving mass of the plant (kg)")
+    r.add_argument("--noise", choices=("on", "off"),
+                   help="virtual rig: sensor noise (default from the rig config: on)")
+    r.add_argument("--plant", choices=("inprocess", "fmu"),
+                   help="virtual rig: plant backend (default from the rig config: inprocess)")
+    r.add_argument("--arm", action="store_true",
+                   help="nidaq rig: arm the valves after the pre-run checks (without it the "
+                        "valves stay in the safe state: a dry run). The virtual rig arms "
+                        "itself.")
+    r.add_argument("--no-realtime", action="store_true",
+                   help="skip SCHED_FIFO, mlockall and the GC freeze")
+    return ap
+
+
+def trajectory_spec(spec: str | None, base: TrajectorySpec) -> TrajectorySpec:
+    """``--trajectory`` (same syntax as ``pneumatic-servo run``) applied to ``base``."""
+    if spec is None:
+        return base
+    if spec == "multistep":
+        return dataclasses.replace(base, kind="multistep")
+    if spec.startswith("sine"):
+        parts = spec.split(":")
+        if len(parts) > 3:
+            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ")
+        values: dict[str, float] = {}
+        try:
+            if len(parts) > 1:
+                values["amplitude"] = float(parts[1])
+            if len(parts) > 2:
+                values["frequency_hz"] = float(parts[2])
+        except ValueError:
+            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ with "
+                              "numbers") from None
+        return dataclasses.replace(base, kind="sine", **values)
+    p = Path(spec)
+    if not p.is_file():
+        raise ConfigError(f"--trajectory {spec!r}: expected 'multistep', 'sine[:A:F]' or an "
+                          "existing CSV file")
+    return dataclasses.replace(base, kind="csv", file=str(p))
+
+
+def with_duration(ref: Reference, duration: float) -> Reference:
+    """``ref`` cut or extended (holding its last value) to ``duration`` (s)."""
+    n = int(round(duration / ref.ts))
+    if n < 1:
+        raise ReferenceError(f"--duration {duration!r} s: shorter than one sample")
+    total = n + 1 + PAD
+    pos = ref.pos[: min(ref.n + 1, total)]
+    vel = ref.vel[: min(ref.n + 1, total)]
+    if pos.size < total:
+        pos = np.concatenate([pos, np.full(total - pos.size, pos[-1])])
+        vel = np.concatenate([vel, np.zeros(total - vel.size)])
+    steps = tuple(s for s in ref.step_times if s < n * ref.ts) or (0.0,)
+    return Reference(ref.name, ref.ts, n, pos, vel, steps, ref.y_start)
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _clean(d: object) -> object:
+    if isinstance(d, dict):
+        return {k: _clean(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_clean(v) for v in d]
+    if isinstance(d, float) and not math.isfinite(d):
+        return None
+    return d
+
+
+def _print_timing(tm: dict[str, object]) -> None:
+    lat = tm["lateness_us"]
+    comp = tm["compute_us"]
+    assert isinstance(lat, dict) and isinstance(comp, dict)
+    cyc = int(tm["cycles"])  # type: ignore[call-overload]
+    missed = int(tm["missed_deadlines"])  # type: ignore[call-overload]
+    frac = 100.0 * missed / cyc if cyc else 0.0
+    print(f"  loop: {cyc} cycles, missed deadlines {missed} ({frac:.3f} %), "
+          f"overrun cycles {tm['overrun_cycles']}")
+    if tm.get("hardware_clock"):
+        print("  lateness: not measurable with nidaqmx 1.7 (no WaitForNextSampleClock); "
+              "late reads counted as missed deadlines")
+    else:
+        print(f"  lateness  p50 {lat['p50']:.2f} us  p99 {lat['p99']:.2f} us  "
+              f"max {lat['max']:.1f} us")
+    print(f"  compute   p50 {comp['p50']:.1f} us  p99 {comp['p99']:.1f} us  "
+          f"max {comp['max']:.1f} us  (controller + conversion + log, per sample)")
+    tun = tm.get("tuning")
+    if isinstance(tun, dict):
+        fifo = f"prio {tun['priority']}" if tun["sched_fifo"] else "no"
+        print(f"  tuning: SCHED_FIFO {fifo}, mlockall {'yes' if tun['mlock'] else 'no'}, GC "
+              f"{'off' if tun['gc_disabled'] else 'on'}")
+    else:
+        print("  tuning: off (--no-realtime or loop.realtime = false)")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from controller.compare import make_controller
+    from controller.experiment import run_closed_loop
+
+    from .bridge import ArmingError, RigPlant, SafetyTrip
+    from .log import read_log
+
+    rig_cfg = load_rig_config(args.config)
+    exp: ExperimentConfig = load_config(args.params)
+    if args.noise is not None or args.plant is not None:
+        v = rig_cfg.virtual
+        v = dataclasses.replace(v, noise=(args.noise == "on") if args.noise else v.noise,
+                                plant=args.plant or v.plant)
+        rig_cfg = rig_cfg.replace(virtual=v)
+    if args.no_realtime:
+        rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
+    plant_params = exp.plant if args.mass is None else exp.plant.with_values(mass=args.mass)
+    ts = rig_cfg.device.ts
+    spec = trajectory_spec(args.trajectory, exp.trajectory)
+    if args.duration is not None and spec.kind == "sine":
+        spec = dataclasses.replace(spec, duration=args.duration)
+    ref = spec.build(ts, plant_params.cylinder.stroke)
+    if args.duration is not None:
+        ref = with_duration(ref, args.duration)
+    controller = make_controller(args.controller, exp, ts)
+    # warm-up outside the loop (numba loads/compiles the predictor on first use)
+    warm = Measurement(0.0, ref.y_start, 1.0e5, 1.0e5, plant_params.supply.p_supply)
+    controller.reset()
+    for _ in range(3):
+        controller.step(warm, ref)
+    controller.reset()
+
+    if args.rig == "virtual":
+        from .virtual import VirtualDaq
+
+        daq = VirtualDaq(rig_cfg, params=plant_params)
+        arm = True
+    else:
+        from .nidaq import NidaqDaq
+
+        daq = NidaqDaq(rig_cfg)
+        arm = bool(args.arm)
+        if not arm:
+            print("nidaq rig NOT armed (no --arm): the valves stay in the safe state, "
+                  "sensors are logged (dry run)")
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    initial = exp.initial if exp.initial is not None else InitialState(y0=ref.y_start)
+    rig = RigPlant(daq, rig_cfg, reference=ref, mode_set=controller.mode_set,
+                   log_path=out / "timeseries.csv", arm_after_reset=arm)
+    print(f"{args.controller} on the {args.rig} rig, {ref.n} samples at "
+          f"{rig_cfg.device.rate_hz:g} Hz ({ref.duration:g} s), trajectory {ref.name}",
+          flush=True)
+    status = 0
+    result = None
+    stopped: str | None = None
+    try:
+        with rig:
+            result = run_closed_loop(rig, controller, ref,
+                                     sensors=SensorLayer(SensorConfig(quantise=False), ts=ts),
+                                     initial=initial, mass=plant_params.mass)
+    except SafetyTrip as exc:
+        stopped = exc.reason
+        status = EXIT_TRIP
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if exc.reason.startswith(sig.name):
+                status = 128 + int(sig)
+    except ArmingError as exc:
+        stopped = str(exc)
+        status = EXIT_TRIP
+    timing = rig.timing()
+    summary: dict[str, object] = {"controller": args.controller, "rig": args.rig,
+                                  "samples": ref.n, "rate_hz": rig_cfg.device.rate_hz}
+    if result is not None:
+        summary.update(result.summary())
+        m = result.metrics
+    else:
+        log = read_log(out / "timeseries.csv")
+        n = log["t"].size
+        if n:
+            m = compute_metrics(log["t"], log["y_ref"], log["y"],
+                                np.stack([log[f"v{i}"] for i in range(1, 5)], axis=1), ts,
+                                ref.step_times)
+            summary.update(m.table())
+            summary["partial_run_samples"] = n
+        else:
+            m = None
+    summary["timing"] = timing
+    summary["safe_state"] = rig_cfg.valves.safe_state
+    summary["stopped_by"] = stopped
+    summary["warnings"] = list(rig.warnings)
+    (out / "metrics.json").write_text(json.dumps(_clean(summary), indent=2,
+                                                 default=_json_default))
+    if m is not None:
+        print(f"  ITAE {m.itae_s_mm:.3f} s mm  RMSE {m.rmse_mm:.2f} mm  OS {m.os_mm:.3f} mm  "
+              f"SSE {m.sse_mm:.3f} mm  SPS {m.sps_per_s:.2f} 1/s")
+    _print_timing(timing)
+    for w in rig.warnings:
+        print(f"  warning: {w}")
+    if stopped:
+        print(f"  STOPPED in the safe state ({rig_cfg.valves.safe_state}): {stopped}")
+    print(f"  wrote {out / 'timeseries.csv'}, {out / 'metrics.json'}")
+    return status
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pneumatic-hil`` console script."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return _cmd_run(args)
+    except (ConfigError, RigConfigError, ReferenceError, ParameterError, ValueError) as exc:
+        print(f"pneumatic-hil: error: {exc}", file=sys.stderr)
+        return 2
+    except RigError as exc:
+        print(f"pneumatic-hil: rig error: {exc}", file=sys.stderr)
+        return EXIT_RIG
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
