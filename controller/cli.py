@@ -54,8 +54,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help="DVMPC cost with the future reference y_d(t_j) (on, as written) or "
                         "y_d(t_k) held over the horizon (off); default from the parameters")
     p.add_argument("--noise", choices=("on", "off"),
-                   help="pressure noise (1 kPa std) and the 95 Hz filter; default from the "
-                        "parameters (off)")
+                   help="pressure noise (1 kPa std) and the 95 Hz filter; default: off for "
+                        "run (or as the parameters file says), on for compare")
     p.add_argument("--seed", type=int, help="sensor noise seed")
 
 
@@ -182,6 +182,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         raise ConfigError(f"--seeds {args.seeds}: expected an integer >= 1")
+    if args.noise is None:  # the experiments' sensors: noise on, five seeds averaged
+        args.noise = "on"
     cfg = _apply_common(args, load_config(args.params))
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
