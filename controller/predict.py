@@ -501,6 +501,10 @@ def sequence_cost(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.nd
         if prev >= 0:
             nsw += switches[prev, seq[q]]
         prev = seq[q]
+    flows = np.empty((np_, 4))
+    for p in range(np_):
+        for i in range(4):
+            flows[p, i] = _flowing(cmdbuf, h, p, i, n_open, n_close)
     y = x0[0]
     v = x0[1]
     pa = x0[2]
@@ -508,11 +512,8 @@ def sequence_cost(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.nd
     j_err = 0.0
     j_itae = 0.0
     for p in range(np_):
-        y, v, pa, pb = euler_step(
-            y, v, pa, pb,
-            _flowing(cmdbuf, h, p, 0, n_open, n_close), _flowing(cmdbuf, h, p, 1, n_open, n_close),
-            _flowing(cmdbuf, h, p, 2, n_open, n_close), _flowing(cmdbuf, h, p, 3, n_open, n_close),
-            prm, ts)
+        y, v, pa, pb = euler_step(y, v, pa, pb, flows[p, 0], flows[p, 1], flows[p, 2],
+                                  flows[p, 3], prm, ts)
         j = p + 1
         e = (yd[j] - y) * 1000.0
         j_err += e * e
