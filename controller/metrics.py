@@ -10,11 +10,16 @@ the run into segments ``i``.
   of the most recent reference step at or before ``t_k``. ``itae_t0_s_mm`` uses
   ``t_k`` itself (time from the start of the run).
 * RMSE (mm) = ``sqrt(mean_k e_k^2)``.
+* Settled window of segment ``i``: from its step to ``lead_s`` (0.2 s) before the
+  next step; the last segment runs to the end of the run. The lead keeps the
+  DVMPC controllers' preview (they start moving up to ``Np Ts = 128 ms`` before a
+  step) out of OS and SSE.
 * OS (mm): for segment ``i`` with step direction ``sigma_i = sign(y_d,i - y_d,i-1)``
   (for the first segment, relative to the position at ``t = 0``), the overshoot is
-  ``OS_i = max(0, max_{k in i} sigma_i (y_k - y_d,i))``; OS is the mean over segments.
-* SSE (mm): ``SSE_i = |e|`` at the last sample of segment ``i`` (just before the
-  next step, or the end of the run); SSE is the mean over segments.
+  ``OS_i = max(0, max_k sigma_i (y_k - y_d,i))`` over its settled window; OS is the
+  mean over segments.
+* SSE (mm): ``SSE_i = |e|`` at the last sample of the settled window of segment
+  ``i``; SSE is the mean over segments.
 * SPS (1/s), eqs. (39)-(40): ``sum_k S_k / (4 n Ts)`` with ``S_k`` the number of valves
   whose command changes between samples ``k-1`` and ``k`` (the command before the run
   is all valves off). For the paper's three modes this is exactly (40).
@@ -65,7 +70,8 @@ def switches_per_second(valves: np.ndarray, ts: float,
 
 
 def compute_metrics(t: np.ndarray, y_ref: np.ndarray, y: np.ndarray, valves: np.ndarray,
-                    ts: float, step_times: tuple[float, ...] = (0.0,)) -> Metrics:
+                    ts: float, step_times: tuple[float, ...] = (0.0,),
+                    lead_s: float = 0.2) -> Metrics:
     """All metrics for one run.
 
     Parameters
@@ -80,6 +86,8 @@ def compute_metrics(t: np.ndarray, y_ref: np.ndarray, y: np.ndarray, valves: np.
         Sampling period (s).
     step_times : tuple of float
         Times of the reference steps (s); the first should be 0.
+    lead_s : float
+        The settled window of a segment ends this long before the next step (s).
     """
     t = np.asarray(t, dtype=float)
     y_ref = np.asarray(y_ref, dtype=float)
@@ -102,8 +110,11 @@ def compute_metrics(t: np.ndarray, y_ref: np.ndarray, y: np.ndarray, valves: np.
     os_list: list[float] = []
     sse_list: list[float] = []
     bounds = idx + [n]
+    lead = int(round(lead_s / ts))
     for j in range(len(idx)):
         a, b = bounds[j], bounds[j + 1]
+        if j + 1 < len(idx):
+            b = max(a + 1, b - lead)
         target = y_ref[a]
         before = y[0] if j == 0 else y_ref[a - 1]
         sigma = float(np.sign(target - before))

@@ -21,7 +21,7 @@ def metrics():
     t = np.arange(10) * TS
     valves = np.array([PAPER_THREE_MODES.command(m) for m in MODES], dtype=int)
     return compute_metrics(t, np.array(Y_REF_MM) * 1e-3, np.array(Y_MM) * 1e-3, valves, TS,
-                           step_times=(0.0, 0.5))
+                           step_times=(0.0, 0.5), lead_s=0.0)
 
 
 def test_itae_from_last_step(metrics) -> None:
@@ -69,3 +69,19 @@ def test_no_overshoot_when_approaching_from_below() -> None:
 def test_bad_shapes() -> None:
     with pytest.raises(ValueError, match="equal non-empty"):
         compute_metrics(np.arange(3), np.zeros(2), np.zeros(3), np.zeros((3, 4)), 1e-3)
+
+
+def test_settled_window_excludes_the_lead_before_a_step() -> None:
+    # the response leaves the first level 0.1 s before the next step (preview)
+    t = np.arange(20) * TS
+    y_ref = np.where(t < 1.0, 0.01, 0.0)
+    y = y_ref.copy()
+    y[8:10] = [0.0125, 0.015]  # moving up early: not an overshoot of the first step
+    y[0] = 0.0  # a step of +10 mm from 0 at t = 0
+    y[5] = 0.0108  # a real 0.8 mm overshoot inside the settled window
+    m = compute_metrics(t, y_ref, y, np.zeros((20, 4)), TS, (0.0, 1.0), lead_s=0.2)
+    assert m.os_segments_mm[0] == pytest.approx(0.8)
+    assert m.sse_segments_mm[0] == pytest.approx(0.0, abs=1e-12)
+    whole = compute_metrics(t, y_ref, y, np.zeros((20, 4)), TS, (0.0, 1.0), lead_s=0.0)
+    assert whole.os_segments_mm[0] == pytest.approx(5.0)
+    assert whole.sse_segments_mm[0] == pytest.approx(5.0)
