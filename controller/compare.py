@@ -137,7 +137,7 @@ def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> dict[s
     for key in METRICS:
         a = np.mean([table[("dvmpc2", m)][key] for m in MASSES if ("dvmpc2", m) in table])
         b = np.mean([table[("smc3", m)][key] for m in MASSES if ("smc3", m) in table])
-        red[key] = float(100.0 * (1.0 - a / b)) if b != 0 else float("nan")
+        red[key] = float(100.0 * (1.0 - a / b)) if b > 0 else float("nan")
     out["dvmpc2_vs_smc3_reduction_pct"] = red
     eff: dict[str, dict[str, float]] = {}
     for name in CONTROLLERS:
@@ -170,9 +170,15 @@ def format_table(records: list[dict[str, object]]) -> str:
     rp = relative_changes(PAPER_TABLE2)
     lines.append("")
     lines.append("DVMPC2 vs SMC3, reduction of the mean over the three masses (%):")
+
+    def pct(v: float) -> str:
+        return f"{v:7.1f}" if np.isfinite(v) else "    n/a"
+
     for k in METRICS:
-        lines.append(f"  {k.upper():5s} sim {rs['dvmpc2_vs_smc3_reduction_pct'][k]:7.1f}   "  # type: ignore[index]
-                     f"paper {rp['dvmpc2_vs_smc3_reduction_pct'][k]:7.1f}")  # type: ignore[index]
+        lines.append(f"  {k.upper():5s} sim {pct(rs['dvmpc2_vs_smc3_reduction_pct'][k])}   "  # type: ignore[index]
+                     f"paper {pct(rp['dvmpc2_vs_smc3_reduction_pct'][k])}"  # type: ignore[index]
+                     + ("   (SMC3's simulated mean is 0)" if not np.isfinite(
+                         rs['dvmpc2_vs_smc3_reduction_pct'][k]) else ""))  # type: ignore[index]
     lines.append("Effect of mass on ITAE relative to 2.14 kg (%):")
     for name in CONTROLLERS:
         es = rs["itae_mass_effect_pct"].get(name, {})  # type: ignore[union-attr]
