@@ -137,6 +137,7 @@ class RigPlant:
         self.tuning: TuningReport | None = None
         self.log: SampleLog | None = None
         self.k = 0
+        self._index0 = -1
         self._logged_k = -1
         self.applied: tuple[bool, bool, bool, bool] = self.safe_command
         self._pacer = Pacer(self.ts, self.config.loop.spin_s)
@@ -322,6 +323,7 @@ class RigPlant:
         self._logged_k = -1
         self._pacer.start()
         raw = self.daq.read()
+        self._index0 = raw.index
         t = now_ns()
         self._t_sample_ns = t
         self._t_prev_ret_ns = t
@@ -372,10 +374,14 @@ class RigPlant:
         if daq.hardware_clock:
             raw = daq.read()
             t = now_ns()
-            gap_ns = t - self._t_prev_ret_ns
-            skipped = max(int(round(gap_ns / self._pacer.period_ns)) - 1, 0)
+            if raw.index >= 0 and self._index0 >= 0:
+                k = raw.index - self._index0
+            else:  # estimate from the time since the previous sample
+                gap_ns = t - self._t_prev_ret_ns
+                k = self.k + max(int(round(gap_ns / self._pacer.period_ns)), 1)
+            k = max(k, self.k + 1)
+            skipped = k - self.k - 1
             overrun = raw.late or skipped > 0
-            k = self.k + 1 + skipped
             lat = math.nan  # nidaqmx 1.7 cannot tell when the clock edge was
         else:
             daq.advance(1)
@@ -410,9 +416,12 @@ class RigPlant:
             if self._consecutive > lim.max_consecutive_overruns:
                 reason = (f"overrun: {self._consecutive} consecutive missed deadlines > "
                           f"max_consecutive_overruns = {lim.max_consecutive_overruns}")
-            elif lat == lat and lat > self._max_late_ns:
-                reason = (f"overrun: sample {k} taken {lat / 1e6:.3f} ms after its deadline "
-                          f"> max_lateness_s = {lim.max_lateness_s} s")
+            else:
+                # hardware clock: lateness unknown, but skipped clocks bound it from below
+                late = lat if lat == lat else float(skipped * self._pacer.period_ns)
+                if late > self._max_late_ns:
+                    reason = (f"overrun: sample {k} taken {late / 1e6:.3f} ms after its "
+                              f"deadline > max_lateness_s = {lim.max_lateness_s} s")
         if reason is not None:
             self.trip(reason)
             self._log_row(None, 0)

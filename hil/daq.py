@@ -31,11 +31,15 @@ class RawSample:
         Pressure sensor outputs (V): chamber A, chamber B, supply.
     late : bool
         The driver reported that this read missed its sample clock.
+    index : int
+        Sample clock count since the acquisition started (0 = first sample), if the
+        DAQ knows it; -1 otherwise (the bridge then estimates it from the time).
     """
 
     counts: int
     volts: tuple[float, float, float]
     late: bool = False
+    index: int = -1
 
 
 @runtime_checkable

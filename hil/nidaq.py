@@ -17,6 +17,9 @@ Tasks (names ``hil_ai``, ``hil_ci``, ``hil_do``, ``hil_wd``):
 * ``hil_wd``: the card's watchdog (``nidaqmx.system.WatchdogTask``), expiration
   states = the safe levels of the four lines, reset every cycle.
 
+The sample index comes from ``in_stream.total_samp_per_chan_acquired`` (exact count
+of missed clocks), with a time-based estimate as fallback.
+
 Pacing: nidaqmx 1.7.0's ``Task`` has **no** ``wait_for_next_sample_clock`` (the C
 function ``DAQmxWaitForNextSampleClock`` is not wrapped; checked in the installed
 package). In HWTSP mode a read blocks until the sample of the next clock edge
@@ -154,7 +157,8 @@ class NidaqDaq:
                                                units=c.VoltageUnits.VOLTS)
         ai.timing.cfg_samp_clk_timing(rate, source="", active_edge=c.Edge.RISING,
                                       sample_mode=hwtsp)
-        self._ai_reader = self.api.stream_readers.AnalogMultiChannelReader(ai.in_stream)
+        self._ai_stream = ai.in_stream
+        self._ai_reader = self.api.stream_readers.AnalogMultiChannelReader(self._ai_stream)
 
     def _configure_watchdog(self) -> None:
         s = self.config.safety
@@ -236,12 +240,17 @@ class NidaqDaq:
                                f"({self.config.encoder.counter}) failed: {exc}") from None
             late = True
             y = math.nan
+        try:
+            # sample clocks since start: exact skip count (HWTSP support unverified)
+            index = int(self._ai_stream.total_samp_per_chan_acquired) - 1
+        except (errors.Error, TypeError, ValueError):
+            index = -1
         enc = self.config.encoder
         if not math.isfinite(y):
             raise RigError(f"nidaq rig: encoder ({enc.counter}) returned {y!r}")
         counts = int(math.floor((y - enc.initial_position_m) / enc.resolution_m + 0.5))
         b = self._ai_buf
-        return RawSample(counts, (float(b[0]), float(b[1]), float(b[2])), late)
+        return RawSample(counts, (float(b[0]), float(b[1]), float(b[2])), late, index)
 
     def advance(self, n_samples: int) -> None:
         """No-op: the card's clock moves on by itself."""

@@ -59,13 +59,21 @@ class VirtualDaq:
         Plant parameters for the default backend.
     record_writes : bool
         Keep every digital write (:attr:`writes`), for tests.
+    pacing : str
+        ``realtime`` (default): the bridge sleeps to each deadline. ``free``: no
+        pacing; each :meth:`read` after the first is the next sample at once (the
+        bridge's hardware-clock path, deterministic and fast, for tests).
     """
 
-    hardware_clock = False
-
     def __init__(self, config: RigConfig | None = None, plant: Plant | None = None,
-                 params: PlantParams | None = None, record_writes: bool = False) -> None:
+                 params: PlantParams | None = None, record_writes: bool = False,
+                 pacing: str = "realtime") -> None:
         self.config = config if config is not None else RigConfig()
+        if pacing not in ("realtime", "free"):
+            raise ValueError(f"VirtualDaq: pacing = {pacing!r}, expected 'realtime' or 'free'")
+        self.pacing = pacing
+        self.hardware_clock = pacing == "free"
+        self._fresh = True
         self.ts = self.config.device.ts
         if plant is None:
             if self.config.virtual.plant == "fmu":
@@ -109,6 +117,7 @@ class VirtualDaq:
         """Put the plant at ``initial`` (the virtual rig can; a real one cannot)."""
         self._meas = self.plant.reset(initial)
         self.sample = 0
+        self._fresh = True
         self._z[:] = self._ideal_volts()
         self._faults.clear()
         self.watchdog_expired = False
@@ -171,8 +180,16 @@ class VirtualDaq:
             self.sample += 1
 
     def read(self) -> RawSample:
-        """The current sample's raw signals (with any injected faults)."""
+        """The current sample's raw signals (with any injected faults).
+
+        With ``pacing = "free"`` every read but the first after a reset first
+        advances one sample (it stands for the card's blocking read).
+        """
         self._check_open()
+        if self.hardware_clock:
+            if not self._fresh:
+                self.advance(1)
+            self._fresh = False
         enc = self.config.encoder
         x = (self._meas.y - enc.initial_position_m) / enc.resolution_m
         counts = int(math.floor(x + 0.5))
@@ -184,7 +201,7 @@ class VirtualDaq:
             for i, key in enumerate(("volts_pa", "volts_pb", "volts_supply")):
                 if key in f:
                     volts[i] = float(f[key])  # type: ignore[arg-type]
-        return RawSample(counts, (volts[0], volts[1], volts[2]))
+        return RawSample(counts, (volts[0], volts[1], volts[2]), False, self.sample)
 
     def write(self, levels: tuple[bool, bool, bool, bool]) -> None:
         """Latch the four line levels (thread-safe: the software watchdog writes too)."""
