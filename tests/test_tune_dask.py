@@ -65,3 +65,16 @@ def test_dask_sweep(client, tmp_path) -> None:
                  evaluator=DaskEvaluator(client=client), out_dir=tmp_path, plots=False)
     assert [r["mass"] for r in rows] == [0.95, 3.36] and all(r["ok"] for r in rows)
     assert rows[0]["itae_s_mm"] != rows[1]["itae_s_mm"]
+
+
+def test_cli_dask_address(client, tmp_path, capsys) -> None:
+    from controller.tuning.cli import main
+
+    code = main(["tune", "--controller", "dvmpc1", "--max-evals", "5", "--trajectory", "short",
+                 "--no-fmu-check", "--out", str(tmp_path / "d1.toml"), "--dask",
+                 client.scheduler.address])
+    cap = capsys.readouterr()
+    assert code == 0 and "on dask(" in cap.out
+    assert main(["tune", "--controller", "smc3", "--dask", "tcp://127.0.0.1:9",
+                 "--dask-timeout", "1", "--out", str(tmp_path / "x.toml")]) == 2
+    assert "cannot connect to the Dask scheduler" in capsys.readouterr().err

@@ -151,3 +151,30 @@ def test_a_dying_worker_fails_only_its_point() -> None:
     assert [res[i]["ok"] for i in range(4)] == [True, True, False, True]
     assert res[2]["worker_died"] and "died" in res[2]["error"]
     assert res[0]["itae_s_mm"] == res[1]["itae_s_mm"] == again[0]["itae_s_mm"]
+
+
+def test_a_worker_dying_during_a_tune_is_reported_and_the_tune_goes_on(tmp_path) -> None:
+    lines: list[str] = []
+    ev = PoolEvaluator(2)
+    try:
+        res = _tune(tmp_path, max_evals=14, evaluator=ev, _test_worker_exit_at=3,
+                    progress=lines.append)
+    finally:
+        ev.close()
+    _, recs = read_history(tmp_path / "h.jsonl")
+    died = [r for r in recs if r.get("worker_died")]
+    assert len(recs) == 14 and len(died) == 1 and not died[0]["ok"]
+    assert sum(r["ok"] for r in recs) == 13  # every other evaluation finished and is kept
+    assert any("worker process died" in s for s in lines)
+    assert res.evaluations == 14
+
+
+def test_a_torn_last_history_line_is_ignored(tmp_path) -> None:
+    _tune(tmp_path, max_evals=4)
+    p = tmp_path / "h.jsonl"
+    p.write_text(p.read_text() + '{"kind": "eval", "n": 4, "coo')
+    _, recs = read_history(p)
+    assert len(recs) == 4
+    _tune(tmp_path, max_evals=3, resume=True)  # appends after the last whole line
+    _, recs = read_history(p)
+    assert len(recs) == 7 and [r["n"] for r in recs] == list(range(7))

@@ -48,6 +48,8 @@ def _add_backend(p: argparse.ArgumentParser) -> None:
     g.add_argument("--dask", metavar="ADDRESS",
                    help="run evaluations on this Dask scheduler (e.g. tcp://host:8786) "
                         "instead of local processes")
+    g.add_argument("--dask-timeout", type=float, default=10.0, metavar="S",
+                   help="seconds to try connecting to the Dask scheduler (default 10)")
 
 
 def _add_plant(p: argparse.ArgumentParser) -> None:
@@ -143,7 +145,7 @@ def _evaluator(args: argparse.Namespace) -> Any:
 
     if args.workers is not None and args.workers < 0:
         raise TuningInputError(f"--workers {args.workers}: expected an integer >= 0")
-    return make_evaluator(args.workers, args.dask)
+    return make_evaluator(args.workers, args.dask, args.dask_timeout)
 
 
 def _plant(items: Sequence[str]) -> dict[str, float]:
@@ -188,6 +190,10 @@ def run_tune(args: argparse.Namespace) -> int:
     except (OptimizerCrashError, EvaluatorError) as exc:
         print(f"pneumatic-servo tune: failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"pneumatic-servo tune: interrupted; the finished evaluations are in {history} "
+              "(add --resume to continue)", file=sys.stderr)
+        return 130
     finally:
         ev.close()
     sp = SPACES[args.controller]
@@ -204,6 +210,8 @@ def run_tune(args: argparse.Namespace) -> int:
                       ("SPS FMU", res.fmu_sps_per_s, res.paper_fmu_sps_per_s)):
         unit = "s mm" if lbl.startswith("ITAE") else "1/s"
         print(f"{lbl:<18}{unit:<10}{_fmt(a):>12}{_fmt(b):>12}")
+    if res.fmu_error:
+        print(f"FMU re-run failed: {res.fmu_error}", file=sys.stderr)
     feas = "meets" if res.sps_per_s <= args.sps_max else "VIOLATES"
     print(f"SPS {res.sps_per_s:.4g} 1/s {feas} SPS_max = {args.sps_max:g} 1/s")
     print(f"wrote {out} (use: pneumatic-servo run --controller {args.controller} --params "

@@ -132,13 +132,16 @@ class DaskEvaluator:
         Scheduler address (``tcp://host:8786``); ignored if ``client`` is given.
     client : distributed.Client, optional
         An existing client (e.g. on a LocalCluster).
+    timeout_s : float
+        How long to try to connect to ``address`` (s).
 
     A task whose worker dies is re-run by the scheduler on another worker up to
     ``distributed.scheduler.allowed-failures`` times; after that it is reported as
     failed (``KilledWorker``) and the other tasks continue.
     """
 
-    def __init__(self, address: str | None = None, client: Any = None) -> None:
+    def __init__(self, address: str | None = None, client: Any = None,
+                 timeout_s: float = 10.0) -> None:
         try:
             from distributed import Client
         except ImportError as exc:
@@ -149,7 +152,7 @@ class DaskEvaluator:
             if not address:
                 raise ValueError("DaskEvaluator: give a scheduler address or a client")
             try:
-                client = Client(address, timeout="20s")
+                client = Client(address, timeout=f"{timeout_s}s")
             except (OSError, TimeoutError) as exc:
                 raise EvaluatorError(f"--dask {address!r}: cannot connect to the Dask "
                                      f"scheduler ({exc})") from None
@@ -185,10 +188,11 @@ class DaskEvaluator:
             self.client.close()
 
 
-def make_evaluator(workers: int | None = None, dask: str | None = None) -> Any:
+def make_evaluator(workers: int | None = None, dask: str | None = None,
+                   dask_timeout_s: float = 10.0) -> Any:
     """``--dask ADDRESS`` -> Dask; ``workers == 0`` -> inline; else a process pool."""
     if dask:
-        return DaskEvaluator(dask)
+        return DaskEvaluator(dask, timeout_s=dask_timeout_s)
     if workers == 0:
         return InlineEvaluator()
     return PoolEvaluator(workers)

@@ -65,6 +65,10 @@ class History:
                                        f"problem (differs in {diff}); cannot resume it")
             for r in records:
                 self._add(r)
+            raw = self.path.read_bytes()
+            if not raw.endswith(b"\n"):  # drop a line torn by a crash before appending
+                with self.path.open("r+b") as fh:
+                    fh.truncate(raw.rfind(b"\n") + 1)
             self._fh = self.path.open("a")
         else:
             self._fh = self.path.open("w")

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -44,6 +45,10 @@ def child_main(conn: Connection, spec_json: str) -> None:
     block of points), before the block reaches the parent.
     """
     spec = json.loads(spec_json)
+    # NOMAD's native messages ("All variables are granular...") go to stderr, keeping
+    # the tuner's stdout for its results
+    sys.stdout.flush()
+    os.dup2(2, 1)
     crash_at = spec.get("crash_at_call")
     calls = [0]
 

@@ -207,7 +207,7 @@ class SearchSpace:
 #: Search spaces of the three controllers (bounds documented in docs/tuning.md).
 SPACES: dict[str, SearchSpace] = {
     "smc3": SearchSpace("smc3", (
-        ParamSpec("omega", 10.0, 400.0, "rad/s", "omega", 86.9),
+        ParamSpec("omega", 10.0, 1000.0, "rad/s", "omega", 86.9),
         ParamSpec("xi", 0.1, 5.0, "-", "xi", 1.77),
         ParamSpec("epsilon_mm", 0.01, 10.0, "mm", "epsilon", 0.52, log=True),
     )),

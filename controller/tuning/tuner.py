@@ -86,6 +86,7 @@ class TuneResult:
     paper_sps_per_s: float = float("nan")
     paper_fmu_itae_s_mm: float = float("nan")
     paper_fmu_sps_per_s: float = float("nan")
+    fmu_error: str = ""
     evaluator: str = ""
     out_path: Path | None = None
 
@@ -205,7 +206,8 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
          progress_every_s: float = 2.0, fmu_check: bool = True, compare_paper: bool = True,
          out: str | Path | None = None, extra_nomad: Sequence[str] = (),
          block_size: int | None = None,
-         _test_crash_at: Sequence[int | None] = ()) -> TuneResult:
+         _test_crash_at: Sequence[int | None] = (),
+         _test_worker_exit_at: int | None = None) -> TuneResult:
     """Tune one controller with NOMAD; see the module docstring.
 
     Parameters
@@ -250,6 +252,9 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
     _test_crash_at : sequence
         Test only: per attempt, the 0-based NOMAD blackbox call (block) at which the
         child kills itself with SIGSEGV (None = no crash).
+    _test_worker_exit_at : int, optional
+        Test only: the worker evaluating this run's evaluation number
+        ``_test_worker_exit_at`` (0-based) dies with ``os._exit(3)``.
 
     Raises
     ------
@@ -368,7 +373,11 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
                             todo.append(i)
                     todo = todo[: max_evals - new_evals]
                     tuned = [space.decode(points[i]) for i in todo]
-                    for j, res in evaluator.map_unordered([task(t) for t in tuned]):
+                    tasks = [task(t) for t in tuned]
+                    if _test_worker_exit_at is not None and 0 <= (
+                            _test_worker_exit_at - new_evals) < len(tasks):
+                        tasks[_test_worker_exit_at - new_evals]["_test_exit"] = 3
+                    for j, res in evaluator.map_unordered(tasks):
                         i = todo[j]
                         ok = bool(res.get("ok"))
                         rec = {"coords": points[i], "params": tuned[j], "ok": ok,
@@ -449,6 +458,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
         for t in checks:
             t["backend"] = "fmu"
         res = fmu_evaluate(checks)
+        result.fmu_error = "; ".join(r["error"] for r in res if not r.get("ok"))
         result.fmu_itae_s_mm = res[0].get("itae_s_mm", float("nan"))
         result.fmu_sps_per_s = res[0].get("sps_per_s", float("nan"))
         if compare_paper:
