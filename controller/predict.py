@@ -50,10 +50,12 @@ from plant_fmu import core
 _jit = njit(cache=True, error_model="numpy")
 
 _P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
-#: m/s; predicted speeds are clamped to this. It never binds here (the Section 4 runs
-#: peak at 1.05 m/s) but makes |y_j - y_P| <= V_CAP (j - P) Ts hold by construction,
-#: which the SDFS uses as an exact lower bound on the rest of the horizon.
-V_CAP = 3.0
+#: m/s; predicted speeds are clamped to this. It does not bind for the Table 1 plant
+#: (the Section 4 runs peak at 1.05 m/s; mode 1 over the whole stroke reaches 1.23 m/s
+#: at 2.14 kg and 1.55 m/s at 0.95 kg) but makes |y_j - y_P| <= V_CAP (j - P) Ts hold
+#: by construction, which the SDFS uses as an exact lower bound on the rest of the
+#: horizon.
+V_CAP = 2.0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
