@@ -23,6 +23,7 @@ in ``stats()["infeasible"]``.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -98,13 +99,21 @@ class DvmpcConfig:
         check_int("DvmpcConfig", "n_delta", self.n_delta)
         for name in ("lambda1", "lambda2"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    math.isfinite(v) and v >= 0):
                 raise ValueError(f"DvmpcConfig.{name} = {v!r}: expected a finite number >= 0")
         check_positive("DvmpcConfig", "v_threshold_mm2", self.v_threshold_mm2, "mm^2")
         check_positive("DvmpcConfig", "d_s2", self.d_s2, "s^2")
         check_positive("DvmpcConfig", "nominal_mass", self.nominal_mass, "kg")
         if self.search not in SEARCHES:
             raise ValueError(f"DvmpcConfig.search = {self.search!r}: expected one of {SEARCHES}")
+        if self.lyapunov_reference not in LYAPUNOV_REFERENCES:
+            raise ValueError(f"DvmpcConfig.lyapunov_reference = {self.lyapunov_reference!r}: "
+                             f"expected one of {LYAPUNOV_REFERENCES}")
+        for name in ("constrained", "preview", "warm_start"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"DvmpcConfig.{name} = {getattr(self, name)!r}: expected "
+                                 "true or false")
         if self.hold_samples is not None:
             check_int("DvmpcConfig", "hold_samples", self.hold_samples)
 

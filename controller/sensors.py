@@ -60,6 +60,10 @@ class SensorConfig:
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ValueError(f"SensorConfig.pressure_noise_pa = {v!r}: expected a finite "
                              "number >= 0 (Pa)")
+        for name in ("quantise", "filter_pressures"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"SensorConfig.{name} = {getattr(self, name)!r}: expected "
+                                 "true or false")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             raise ValueError(f"SensorConfig.seed = {self.seed!r}: expected an integer")
 

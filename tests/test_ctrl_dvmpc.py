@@ -1,0 +1,86 @@
+"""DVMPC1/DVMPC2 closed-loop behaviour: hold, preview, (38) infeasibility, mass."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, DvmpcConfig, make_dvmpc1, make_dvmpc2
+from controller.experiment import run_closed_loop
+from controller.plant import InProcessPlant
+from controller.references import multistep
+from plant_fmu.params import PlantParams
+
+REF = multistep(0.25, (150.0, -150.0), 0.6)  # steps at 0 and 0.6 s, 1.2 s in all
+
+
+def _run(ctl, mass: float = 2.14):
+    with InProcessPlant(PlantParams(mass=mass)) as plant:
+        return run_closed_loop(plant, ctl, REF, mass=mass)
+
+
+def test_zero_order_hold_of_max_tau() -> None:
+    ctl = make_dvmpc2()
+    r = _run(ctl)
+    assert ctl.hold == 4
+    assert r.stats["solves"] == REF.n // 4
+    # the mode can only change at multiples of 4 samples
+    changes = np.nonzero(np.diff(r.mode))[0] + 1
+    assert changes.size > 0 and np.all(changes % 4 == 0)
+
+
+def test_preview_starts_moving_before_the_step() -> None:
+    k_step = REF.index(0.6)
+    on = _run(make_dvmpc2(dataclasses.replace(DVMPC2_DEFAULT, preview=True)))
+    off = _run(make_dvmpc2(dataclasses.replace(DVMPC2_DEFAULT, preview=False)))
+    level = on.y[k_step - 200]
+    assert on.y[k_step] < level - 0.002  # already on its way down at the step
+    assert off.y[k_step] == pytest.approx(off.y[k_step - 200], abs=2e-5)
+    assert on.metrics.rmse_mm < off.metrics.rmse_mm
+
+
+def test_infeasible_solves_are_counted_and_terminal_reference_removes_them() -> None:
+    t_step = 0.6
+    ctl = make_dvmpc2()
+    r = _run(ctl)
+    times = np.asarray(ctl.record.infeasible_times)
+    assert r.stats["infeasible"] == times.size > 0
+    # only while the horizon already sees the next level
+    assert np.all((times >= t_step - 0.128 - 1e-9) & (times < t_step))
+    ctl_t = make_dvmpc2(dataclasses.replace(DVMPC2_DEFAULT, lyapunov_reference="terminal"))
+    _run(ctl_t)
+    assert ctl_t.stats()["infeasible"] == 0
+
+
+def test_dvmpc1_single_move_exhaustive() -> None:
+    ctl = make_dvmpc1()
+    assert ctl.config.horizon == 61 and ctl.config.search == "exhaustive"
+    r = _run(ctl)
+    assert np.mean(ctl.record.nodes) == 3  # one mode over the horizon: three candidates
+    assert abs(r.y[-1] - 0.25) < 3e-3
+
+
+def test_sdfs_and_exhaustive_controllers_agree_in_closed_loop() -> None:
+    cfg = dataclasses.replace(DVMPC2_DEFAULT, n_moves=3, n_delta=20)
+    a = _run(make_dvmpc2(cfg))
+    b = _run(make_dvmpc2(dataclasses.replace(cfg, search="exhaustive")))
+    assert np.array_equal(a.mode, b.mode)
+
+
+def test_heavier_plant_is_slower_with_the_nominal_model() -> None:
+    nominal = _run(make_dvmpc2())
+    heavy = _run(make_dvmpc2(), mass=3.36)
+    assert heavy.metrics.itae_s_mm > nominal.metrics.itae_s_mm
+
+
+def test_config_errors() -> None:
+    with pytest.raises(ValueError, match="lyapunov_reference"):
+        DvmpcConfig(lyapunov_reference="later")
+    with pytest.raises(ValueError, match="n_delta"):
+        dataclasses.replace(DVMPC1_DEFAULT, n_delta=0)
+    with pytest.raises(ValueError, match="preview"):
+        DvmpcConfig(preview="yes")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="lambda1"):
+        DvmpcConfig(lambda1=float("inf"))
