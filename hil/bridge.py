@@ -163,6 +163,8 @@ class RigPlant:
         self.overruns = 0
         self._sample_lat_ns = 0
         self._sample_missed = 0
+        self._sample_overrun = False
+        self._sample_skipped = 0
         enc = self.config.encoder
         self._y0 = enc.initial_position_m
         self._res = enc.resolution_m
@@ -330,6 +332,8 @@ class RigPlant:
         self._heartbeat_ns = t
         self._sample_lat_ns = 0
         self._sample_missed = 0
+        self._sample_overrun = False
+        self._sample_skipped = 0
         meas = self.to_measurement(raw, 0)
         self._raw, self._meas = raw, meas
         if (initial is not None and not hasattr(self.daq, "reset_plant")
@@ -397,6 +401,8 @@ class RigPlant:
         self.k = k
         self._sample_lat_ns = lat
         self._sample_missed = skipped + (1 if overrun and not skipped else 0)
+        self._sample_overrun = bool(overrun)
+        self._sample_skipped = skipped
         meas = self.to_measurement(raw, k)
         self._raw, self._meas = raw, meas
         # -- safety
@@ -458,7 +464,8 @@ class RigPlant:
                         m.pb, m.p_supply, self.mode_set.mode_of(self.applied), self.applied,
                         raw.counts, raw.volts, cmd, self.armed,
                         (self.trip_reason or "").replace(",", ";"),
-                        int(lat) if lat == lat else -1, compute_ns, self._sample_missed)
+                        int(lat) if lat == lat else -1, compute_ns, self._sample_overrun,
+                        self._sample_skipped)
 
     # -- watchdog and signals ------------------------------------------------------
     def _watchdog_loop(self) -> None:

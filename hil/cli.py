@@ -182,7 +182,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from controller.experiment import run_closed_loop
 
     from .bridge import ArmingError, RigPlant, SafetyTrip
-    from .log import read_log
+    from .log import on_sample_grid, read_log
 
     rig_cfg = load_rig_config(args.config)
     exp: ExperimentConfig = load_config(args.params)
@@ -251,19 +251,24 @@ def _cmd_run(args: argparse.Namespace) -> int:
     summary: dict[str, object] = {"controller": args.controller, "rig": args.rig,
                                   "samples": ref.n, "rate_hz": rig_cfg.device.rate_hz}
     if result is not None:
-        summary.update(result.summary())
-        m = result.metrics
-    else:
-        log = read_log(out / "timeseries.csv")
-        n = log["t"].size
-        if n:
-            m = compute_metrics(log["t"], log["y_ref"], log["y"],
-                                np.stack([log[f"v{i}"] for i in range(1, 5)], axis=1), ts,
-                                ref.step_times)
-            summary.update(m.table())
-            summary["partial_run_samples"] = n
-        else:
-            m = None
+        summary.update(result.summary())  # solve times and counters
+    # metrics from the log on the sample grid: run_closed_loop's own arrays are per
+    # iteration and shift after a skipped sample; the log has the true sample times
+    m = None
+    try:
+        grid = on_sample_grid(read_log(out / "timeseries.csv"), commanded_only=result is not None,
+                              n=ref.n)
+    except ValueError:
+        grid = None
+    if grid is not None and grid["t"].size:
+        m = compute_metrics(grid["k"] * ts, grid["y_ref"], grid["y"],
+                            np.stack([grid[f"v{i}"] for i in range(1, 5)], axis=1), ts,
+                            ref.step_times)
+        summary.update(m.table())
+        summary["itae_t0"] = m.itae_t0_s_mm
+        summary["segments"] = {"os_mm": list(m.os_segments_mm),
+                               "sse_mm": list(m.sse_segments_mm)}
+        summary["metric_samples"] = int(grid["t"].size)
     summary["timing"] = timing
     summary["safe_state"] = rig_cfg.valves.safe_state
     summary["stopped_by"] = stopped

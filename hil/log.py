@@ -6,8 +6,10 @@ ydot_true, pa, pb, mode, v1..v4``), so every analysis of simulated runs reads ri
 runs too. ``v1..v4`` are the valve states actually applied (after arming and the
 safety logic); the controller's own command is in ``cmd1..cmd4``. The raw signals
 (``counts``, ``volts_*``), the supply pressure, the monotonic time of the sample
-(``t_mono_ns``), the timing (``lateness_us``, ``compute_us``, ``missed``), the arming
-state and any fault follow.
+(``t_mono_ns``, CLOCK_MONOTONIC), the timing (``lateness_us`` after the deadline,
+``compute_us`` from the sample to the command, ``overrun`` = the loop reached the
+deadline late, ``skipped`` = sample clocks passed without a sample, so consecutive
+``k`` differ by ``1 + skipped``), the arming state and any fault follow.
 
 Rows are formatted in the loop; every ``flush_interval_s`` (50 ms by default) the
 loop hands the batch to a writer thread, which ``os.write``\ s it at once. The loop
@@ -34,7 +36,7 @@ from .rt import now_ns, set_thread_priority
 
 EXTRA_COLUMNS = ("k", "t_mono_ns", "p_supply", "counts", "volts_pa", "volts_pb",
                  "volts_supply", "cmd1", "cmd2", "cmd3", "cmd4", "armed", "fault",
-                 "lateness_us", "compute_us", "missed")
+                 "lateness_us", "compute_us", "overrun", "skipped")
 COLUMNS = tuple(TIMESERIES_COLUMNS) + EXTRA_COLUMNS
 
 
@@ -73,7 +75,7 @@ class SampleLog:
                ydot_true: float, pa: float, pb: float, p_supply: float, mode: int,
                valves: tuple[bool, ...], raw_counts: int, volts: tuple[float, float, float],
                cmd: tuple[bool, ...] | None, armed: bool, fault: str, lateness_ns: int,
-               compute_ns: int, missed: int) -> None:
+               compute_ns: int, overrun: bool, skipped: int) -> None:
         """One sample (SI units; ``cmd`` None when the controller gave none)."""
         c = ("-1,-1,-1,-1" if cmd is None else
              f"{int(cmd[0])},{int(cmd[1])},{int(cmd[2])},{int(cmd[3])}")
@@ -82,7 +84,7 @@ class SampleLog:
             f"{mode},{int(valves[0])},{int(valves[1])},{int(valves[2])},{int(valves[3])},"
             f"{k},{t_mono_ns},{_f(p_supply)},{raw_counts},{volts[0]!r},{volts[1]!r},"
             f"{volts[2]!r},{c},{int(armed)},{fault},"
-            f"{lateness_ns / 1e3:.3f},{compute_ns / 1e3:.3f},{missed}\n")
+            f"{lateness_ns / 1e3:.3f},{compute_ns / 1e3:.3f},{int(overrun)},{skipped}\n")
         self.rows += 1
         t_now = now_ns()
         if t_now - self._last_flush >= self._interval_ns:
@@ -161,4 +163,33 @@ def read_log(path: str | Path) -> dict[str, np.ndarray]:
             out[name] = np.array(col, dtype=object)
         else:
             out[name] = np.array([float(v) for v in col])
+    return out
+
+
+def on_sample_grid(log: dict[str, np.ndarray], commanded_only: bool = True,
+                   n: int | None = None) -> dict[str, np.ndarray]:
+    """The log on the full sample grid ``t_k = k Ts``, skipped samples held.
+
+    A sample clock the loop skipped (an overrun) has no row; this fills it with the
+    previous row (zero-order hold: the controller saw nothing new and the valves
+    kept their state), so :func:`controller.metrics.compute_metrics`, which indexes
+    by sample, applies. ``commanded_only`` drops the trailing rows without a
+    controller command (the sample logged at close or at a trip); ``n`` keeps the
+    samples ``k < n`` only (a loop that skipped samples ran past the trajectory).
+    """
+    k = log["k"].astype(np.int64)
+    keep = np.ones(k.size, dtype=bool)
+    if commanded_only and k.size:
+        has_cmd = log["cmd1"] >= 0
+        last = int(np.nonzero(has_cmd)[0][-1]) if has_cmd.any() else -1
+        keep[last + 1:] = False
+    if n is not None:
+        keep &= k < n
+    k = k[keep]
+    if k.size == 0:
+        raise ValueError("on_sample_grid: no rows")
+    grid = np.arange(int(k[0]), int(k[-1]) + 1)
+    row = np.searchsorted(k, grid, side="right") - 1
+    out = {name: col[keep][row] for name, col in log.items()}
+    out["k"] = grid.astype(float)
     return out
