@@ -480,11 +480,18 @@ class RigPlant:
                           f"watchdog_timeout_s = {self.config.safety.watchdog_timeout_s} s")
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        """Safe state at once; the run ends at the next sample (a second signal: now).
+
+        Not raising on the first signal lets the current sample finish, so the log
+        gets the next sample's row with the valves in the safe state.
+        """
         name = signal.Signals(signum).name
         reason = f"{name} received"
+        again = self._pending_signal is not None
         self.trip(reason)
         self._pending_signal = reason
-        raise SafetyTrip(reason, self.k)
+        if again:
+            raise SafetyTrip(f"{reason} (again)", self.k)
 
     # -- figures and shutdown ------------------------------------------------------
     def timing(self) -> dict[str, object]:
