@@ -110,10 +110,10 @@ class TuneResult:
         d["out_path"] = str(self.out_path) if self.out_path else None
         return d
 
-    def comment(self, trajectory: str) -> str:
+    def comment(self, trajectory: str, seed: int = 0) -> str:
         """Provenance lines for the TOML header."""
         return (f"pneumatic-servo tune --controller {self.controller} --sps-max "
-                f"{self.sps_max_per_s:g} --trajectory {trajectory}\n"
+                f"{self.sps_max_per_s:g} --trajectory {trajectory} --seed {seed}\n"
                 f"minimise ITAE s.t. SPS <= SPS_max (Section 4, (41)-(43)) with NOMAD (MADS)\n"
                 f"in-process: ITAE {self.itae_s_mm:.6g} s mm, SPS {self.sps_per_s:.6g} 1/s; "
                 f"FMU: ITAE {self.fmu_itae_s_mm:.6g} s mm, SPS {self.fmu_sps_per_s:.6g} 1/s\n"
@@ -337,8 +337,10 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
             att = Attempt(start=dict(space.decode(x_start)), seed=s)
             attempts.append(att)
             spec = {"x0": x_start, "lb": space.bounds()[0], "ub": space.bounds()[1],
-                    "params": nomad_params(space, max_evals - new_evals + len(history) + 1, s,
-                                           block, extra_nomad),
+                    # NOMAD may resend a point it has seen (answered from the
+                    # history, not counted): give it slack, this loop enforces the budget
+                    "params": nomad_params(space, 2 * (max_evals - new_evals) + len(history),
+                                           s, block, extra_nomad),
                     "crash_at_call": (_test_crash_at[a] if a < len(_test_crash_at) else None)}
             if a > 0 and progress is not None:
                 progress(f"[tune {controller}] restarting NOMAD (attempt {a + 1}) from "
@@ -466,7 +468,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
             result.paper_fmu_sps_per_s = res[1].get("sps_per_s", float("nan"))
     if out is not None:
         result.out_path = Path(out)
-        note = result.comment(trajectory)
+        note = result.comment(trajectory, seed)
         if plant:
             note += f"\ntuned on the plant conditions {plant} (not written as [plant])"
         paramfile.write(out, result.as_toml(trajectory), comment=note)
