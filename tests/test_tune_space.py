@@ -57,7 +57,7 @@ def test_unknown_parameter_names_are_refused() -> None:
     with pytest.raises(TuningInputError, match="unknown controller"):
         get_space("pid")
     with pytest.raises(TuningInputError, match="outside its bounds"):
-        get_space("smc3").check({"omega": 1000.0, "xi": 1.0, "epsilon_mm": 0.5})
+        get_space("smc3").check({"omega": 2000.0, "xi": 1.0, "epsilon_mm": 0.5})
 
 
 def test_parse_helpers() -> None:
