@@ -1,0 +1,114 @@
+"""The 1 kHz loop on the virtual rig: lateness and missed deadlines over 10 s.
+
+    python benchmarks/bench_hil_loop.py [--controller smc3] [--duration 10] [--runs 1]
+                                        [--plant inprocess|fmu] [--no-realtime] [--cpu N]
+
+Runs the whole bridge (virtual rig with noise and the 95 Hz filters, raw-to-SI
+conversion, arming, safety checks, the streamed log) under a controller through
+:func:`controller.experiment.run_closed_loop`, paced in real time, with the Linux
+tuning of the rig config (SCHED_FIFO, mlockall, no GC) as far as permitted. Prints
+the median, p99 and max of the lateness (sample taken after its deadline) and of
+the compute time (sample to command), and the missed deadlines.
+
+The trip limits on timing are loosened (max_lateness 1 s): this measures the loop
+on this machine, a stall should be counted, not end the run. Targets of issue 5:
+missed deadlines <= 0.1 %, lateness p99 <= 200 us.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from controller.compare import make_controller
+from controller.config import ExperimentConfig
+from controller.experiment import run_closed_loop
+from controller.plant import Measurement
+from controller.references import sinusoid
+from controller.sensors import SensorConfig, SensorLayer
+from hil.bridge import RigPlant
+from hil.config import RigConfig
+from hil.virtual import VirtualDaq
+from plant_fmu.params import InitialState
+
+
+def one_run(controller: str, duration: float, plant: str, realtime: bool,
+            out: Path, cpu: int = -1) -> dict[str, object]:
+    cfg = RigConfig()
+    cfg = cfg.replace(
+        virtual=dataclasses.replace(cfg.virtual, plant=plant),
+        loop=dataclasses.replace(cfg.loop, realtime=realtime, cpu=cpu),
+        safety=dataclasses.replace(cfg.safety, max_lateness_s=1.0,
+                                   max_consecutive_overruns=100_000))
+    ref = sinusoid(offset=0.3, amplitude=0.1, frequency_hz=0.5, duration=duration)
+    ctrl = make_controller(controller, ExperimentConfig())
+    ctrl.reset()
+    for _ in range(3):  # numba loads the predictor on first use
+        ctrl.step(Measurement(0.0, ref.y_start, 1e5, 1e5, 6e5), ref)
+    daq = VirtualDaq(cfg)
+    rig = RigPlant(daq, cfg, reference=ref, mode_set=ctrl.mode_set,
+                   log_path=out / "timeseries.csv", arm_after_reset=True)
+    t0 = time.perf_counter()
+    with rig:
+        res = run_closed_loop(rig, ctrl, ref, SensorLayer(SensorConfig(quantise=False)),
+                              InitialState(y0=ref.y_start))
+    wall = time.perf_counter() - t0
+    tm = rig.timing()
+    tm["wall_s"] = wall
+    tm["rmse_mm"] = res.metrics.rmse_mm
+    tm["lateness_ns"] = rig.lateness_ns()
+    return tm
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--controller", default="smc3", choices=("smc3", "dvmpc1", "dvmpc2"))
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--plant", default="inprocess", choices=("inprocess", "fmu"))
+    ap.add_argument("--no-realtime", action="store_true")
+    ap.add_argument("--cpu", type=int, default=-1, help="pin the loop to this CPU")
+    args = ap.parse_args()
+    out = Path(tempfile.mkdtemp(prefix="bench_hil_"))
+    with open("/proc/loadavg") as fh:
+        load = fh.read().split()[0]
+    print(f"virtual rig, {args.controller}, {args.duration:g} s at 1 kHz, plant "
+          f"{args.plant}, realtime tuning {'off' if args.no_realtime else 'on'}, "
+          f"load average {load} on {len(os.sched_getaffinity(0))} CPUs")
+    ok_all = True
+    for r in range(args.runs):
+        tm = one_run(args.controller, args.duration, args.plant, not args.no_realtime, out,
+                     args.cpu)
+        lat = tm["lateness_us"]
+        comp = tm["compute_us"]
+        cyc = int(tm["cycles"])
+        missed = int(tm["missed_deadlines"])
+        frac = 100.0 * missed / cyc
+        tun = tm.get("tuning", {})
+        late = np.asarray(tm["lateness_ns"])
+        ok = frac <= 0.1 and lat["p99"] <= 200.0
+        ok_all &= ok
+        print(f"run {r + 1}: {cyc} cycles in {tm['wall_s']:.2f} s wall")
+        print(f"  lateness  median {lat['p50']:8.2f} us   p99 {lat['p99']:8.2f} us   "
+              f"max {lat['max']:9.1f} us   (> 100 us: {int((late > 1e5).sum())} cycles)")
+        print(f"  compute   median {comp['p50']:8.2f} us   p99 {comp['p99']:8.2f} us   "
+              f"max {comp['max']:9.1f} us")
+        print(f"  missed deadlines {missed} of {cyc} = {frac:.3f} %   overrun cycles "
+              f"{tm['overrun_cycles']}   RMSE {tm['rmse_mm']:.2f} mm")
+        if isinstance(tun, dict) and tun:
+            print(f"  tuning: SCHED_FIFO {tun.get('sched_fifo')} (prio {tun.get('priority')}), "
+                  f"mlockall {tun.get('mlock')}, GC disabled {tun.get('gc_disabled')}"
+                  + (f"; {'; '.join(tun['notes'])}" if tun.get("notes") else ""))
+        print(f"  targets (missed <= 0.1 %, p99 <= 200 us): {'met' if ok else 'NOT met'}")
+    if args.runs > 1:
+        print(f"all runs met the targets: {ok_all}")
+
+
+if __name__ == "__main__":
+    main()
