@@ -3,8 +3,10 @@
 The problems are the solves of the Section 4 experiment (multi-step trajectory,
 nominal mass, in-process plant), recorded once and then replayed through
 :func:`controller.predict.sdfs_solve` several times each; every call is timed
-alone with ``perf_counter_ns`` (the garbage collector off). Random states are
-timed as a second, harsher distribution.
+alone with ``perf_counter_ns`` (the garbage collector off). All calls give the
+median / p99 / max; the best of the repeats per solve gives the same figures
+without the preemptions of a shared machine. Random states are timed as a second,
+harsher distribution.
 
 Run: ``python benchmarks/bench_ctrl_dvmpc.py [--repeats 5] [--preview on|off|both]``
 """
@@ -75,8 +77,13 @@ def time_problems(ctl: Dvmpc, problems: list[tuple], repeats: int) -> dict[str, 
     finally:
         gc.enable()
     t = np.asarray(times, dtype=float) / 1e3
+    # per problem, the fastest of the repeats: the solve's own cost without the
+    # preemptions of a shared machine
+    tmin = t.reshape(repeats, len(problems)).min(axis=0)
     return {"n": t.size, "median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
-            "max_us": float(t.max()), "nodes_mean": float(np.mean(nodes)),
+            "max_us": float(t.max()), "best_median_us": float(np.median(tmin)),
+            "best_p99_us": float(np.percentile(tmin, 99)), "best_max_us": float(tmin.max()),
+            "nodes_mean": float(np.mean(nodes)),
             "steps_mean": float(np.mean(steps)), "infeasible": infeasible,
             "solves": len(problems)}
 
@@ -112,11 +119,15 @@ def main() -> None:
               f"p99 {r['p99_us']:.1f} us, max {r['max_us']:.1f} us; nodes {r['nodes_mean']:.1f}"
               f"/{tree}, Euler steps {r['steps_mean']:.0f}/{tree * 32}; infeasible (38): "
               f"{r['infeasible']}")
+        print(f"    best of {args.repeats} per solve: median {r['best_median_us']:.1f} us, "
+              f"p99 {r['best_p99_us']:.1f} us, max {r['best_max_us']:.1f} us")
     ctl = make_dvmpc2()
     r = time_problems(ctl, random_problems(1000), args.repeats)
     print(f"random states (y, v, pa, pb uniform, constant y_d): median {r['median_us']:.1f} us, "
           f"p99 {r['p99_us']:.1f} us, max {r['max_us']:.1f} us; nodes {r['nodes_mean']:.1f}/"
           f"{tree}, Euler steps {r['steps_mean']:.0f}/{tree * 32}")
+    print(f"    best of {args.repeats} per solve: median {r['best_median_us']:.1f} us, "
+          f"p99 {r['best_p99_us']:.1f} us, max {r['best_max_us']:.1f} us")
 
 
 if __name__ == "__main__":
