@@ -197,6 +197,15 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     return final
 
 
+def factor_label(name: str) -> str:
+    """Axis label of a factor with its unit."""
+    from plant_fmu.params import PARAMETER_INFO
+
+    if name in PARAMETER_INFO:
+        return f"{name} ({PARAMETER_INFO[name][1]})"
+    return f"{name} (-)"
+
+
 def plot_sweep(rows: Sequence[Mapping[str, Any]], factors: Sequence[str],
                out_dir: str | Path) -> list[Path]:
     """One figure per metric, one panel per factor: every run as a dot, the mean over
@@ -228,7 +237,8 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], factors: Sequence[str],
                     ax.plot(levels, means, "-o", color=color, ms=3, label=c)
                 else:
                     ax.plot([], [], ".", color=color, label=c)
-            ax.set_xlabel(f)
+            ax.set_xlabel(factor_label(f))
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
         axes[0][0].legend(fontsize=8)
