@@ -316,6 +316,29 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: flo
 
 
 @_jit
+def reach_interval(y: float, v: float, n: int, vb: float, ab: float, ts: float,
+                   stroke: float) -> tuple:
+    """Positions the predictor can reach ``n`` samples after ``(y, v)``: ``(lo, hi)`` (m).
+
+    The extreme speed profiles ``v +- k ab Ts`` capped at ``+-vb`` (see
+    :func:`tail_bound`); if one reaches an end stop, where the predictor resets the
+    speed, the speed bound alone is used.
+    """
+    y_hi = y
+    y_lo = y
+    v_hi = v
+    v_lo = v
+    for _ in range(n):
+        y_hi += ts * v_hi
+        y_lo += ts * v_lo
+        v_hi = min(vb, v_hi + ts * ab)
+        v_lo = max(-vb, v_lo - ts * ab)
+        if y_hi >= stroke or y_lo <= 0.0:
+            return max(0.0, y - vb * n * ts), min(stroke, y + vb * n * ts)
+    return y_lo, y_hi
+
+
+@_jit
 def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarray,
                switches: np.ndarray, yd: np.ndarray, vd: np.ndarray, nm: int, nd: int,
                n_open: int, n_close: int, lam1: float, lam2: float, constrained: bool,
@@ -379,6 +402,9 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
     vb = max(V_CAP, abs(x0[1]))  # no predicted speed exceeds this
     ab = accel_bound(prm, vb)
     stroke = prm[core.P_STROKE]
+    # (38) holds iff V(t_k + Np Ts) < max(V(t_k), V_threshold); V >= e^2, so a leaf
+    # whose end position is e_max (m) or more from y_d(t_k + Np Ts) is infeasible
+    e_max = math.sqrt(max(v0, v_threshold)) * 1.0e-3
     best = math.inf
     best_unc = math.inf
     best_seq = np.zeros(nm, dtype=np.int64)
@@ -436,11 +462,26 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
             if cost >= best:
                 pos[m] = m_count  # sorted: every later sibling costs at least as much
                 continue
-            # exact cut: partial cost + a lower bound on the rest of the horizon
-            if m < nm - 1 and best < math.inf and cost + tail_bound(
-                    states[m, c, 0], states[m, c, 1], (m + 1) * nd, np_, yd, vb, ab, lam1, ts,
-                    stroke, best - cost) >= best:
-                continue
+            if m < nm - 1:
+                yc = states[m, c, 0]
+                vc = states[m, c, 1]
+                p_end = (m + 1) * nd
+                if best < math.inf:
+                    # exact cut: partial cost + a lower bound on the rest of the horizon
+                    if cost + tail_bound(yc, vc, p_end, np_, yd, vb, ab, lam1, ts, stroke,
+                                         best - cost) >= best:
+                        continue
+                elif constrained:
+                    # no feasible leaf yet: the subtree is needed for the constrained
+                    # optimum unless none of its leaves can satisfy (38), and for the
+                    # fallback (the unconstrained optimum) unless it cannot beat the
+                    # best leaf so far
+                    lo, hi = reach_interval(yc, vc, np_ - p_end, vb, ab, ts, stroke)
+                    r = yd[np_]
+                    if (r - hi >= e_max or lo - r >= e_max) and best_unc < math.inf and (
+                            cost + tail_bound(yc, vc, p_end, np_, yd, vb, ab, lam1, ts, stroke,
+                                              best_unc - cost) >= best_unc):
+                        continue
             path[m] = c
             if m == nm - 1:
                 leaves += 1
