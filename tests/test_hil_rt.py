@@ -1,0 +1,64 @@
+"""Real-time helpers: the pacer's deadlines and overrun policy, tuning without root."""
+
+from __future__ import annotations
+
+import gc
+import os
+import time
+
+import pytest
+
+from hil import rt
+
+
+def test_pacer_absolute_deadlines_do_not_drift() -> None:
+    p = rt.Pacer(1e-3, spin_s=2e-4)
+    p.start()
+    total_skipped = 0
+    for _ in range(50):
+        k, lat, skipped, overrun = p.wait()
+        total_skipped += skipped
+        assert rt.now_ns() >= p.deadline_ns(k)  # never early
+    # (a stall of this shared machine may skip a deadline; it is then counted)
+    assert k == p.k == 50 + total_skipped
+    # the deadlines are t0 + k Ts: waiting did not accumulate error
+    assert p.deadline_ns(k) - p.t0_ns == k * 1_000_000
+
+
+def test_pacer_skips_missed_deadlines_instead_of_bursting() -> None:
+    p = rt.Pacer(1e-3)
+    p.start()
+    p.wait()
+    time.sleep(0.0055)  # the loop overran by 4.5 periods
+    k, lat, skipped, overrun = p.wait()
+    assert overrun
+    assert skipped >= 4 and k == 1 + 1 + skipped
+    assert lat >= 4_000_000  # counted from the missed deadline, not the new one
+    k2, lat2, skipped2, overrun2 = p.wait()
+    assert k2 == k + 1 and skipped2 == 0  # back on the grid, no burst
+
+
+def test_tuning_degrades_without_permission(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(*args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    was = gc.isenabled()
+    rep = rt.apply_tuning(80, mlock=False, disable_gc=True)
+    try:
+        assert not rep.sched_fifo
+        assert any("SCHED_FIFO refused" in n for n in rep.notes)
+        assert rep.gc_disabled and not gc.isenabled()
+    finally:
+        rt.restore_tuning(rep)
+    assert gc.isenabled() == was
+    assert rep.as_dict()["sched_fifo"] is False
+
+
+def test_percentiles() -> None:
+    import numpy as np
+
+    v = np.arange(1, 101, dtype=float) * 1000.0  # 1..100 us in ns
+    p = rt.percentiles_us(v)
+    assert p["max"] == 100.0 and p["p50"] == pytest.approx(50.5)
+    assert np.isnan(rt.percentiles_us(np.array([np.nan]))["p99"])
