@@ -168,6 +168,7 @@ class RigPlant:
         enc = self.config.encoder
         self._y0 = enc.initial_position_m
         self._res = enc.resolution_m
+        self._m_per_count = enc.metres_per_count
         self._sens = self.config.sensors.all()
         s = self.config.safety
         self._max_jump_counts = s.max_speed_m_per_s * self.ts / self._res + 1.0
@@ -190,7 +191,8 @@ class RigPlant:
         """SI measurement of a raw sample: position (m) and pressures (Pa absolute)."""
         s = self._sens
         v = raw.volts
-        return Measurement(k * self.ts, self._y0 + raw.counts * self._res, s[0].to_pa(v[0]),
+        return Measurement(k * self.ts, self._y0 + raw.counts * self._m_per_count,
+                           s[0].to_pa(v[0]),
                            s[1].to_pa(v[1]), s[2].to_pa(v[2]))
 
     def check_sample(self, raw: RawSample, meas: Measurement, prev: RawSample | None,

@@ -8,7 +8,7 @@ except where the sensor datasheet's own unit is in the key's name (``range_psi``
 Tables and keys (all optional; unknown tables or keys are errors)::
 
     [device]    name, rate_hz, ai_terminal, ai_min_v, ai_max_v, read_timeout_s
-    [encoder]   counter, decoding, resolution_m, initial_position_m
+    [encoder]   counter, decoding, resolution_m, initial_position_m, direction
     [sensors.pa], [sensors.pb], [sensors.supply]
                 channel, range_psi, reference, v_at_zero, v_at_full, fault_low_v,
                 fault_high_v, noise_v
@@ -125,17 +125,28 @@ class EncoderConfig:
     initial_position_m : float
         Piston position (m) when the counter starts: the incremental encoder only
         measures motion, so the rig is homed to this position before a run.
+    direction : int
+        +1 if the counter counts up when the piston moves in +y (towards B), -1 if
+        it counts down (the encoder head mounted the other way round).
     """
 
     counter: str = "Dev1/ctr0"
     decoding: str = "X4"
     resolution_m: float = 1.0e-5
     initial_position_m: float = 0.0
+    direction: int = 1
 
     def __post_init__(self) -> None:
         _choice("encoder", "decoding", self.decoding, tuple(ENCODER_EDGES))
         _finite("encoder", "resolution_m", self.resolution_m, 0.0, 1e-2, strict_lo=True, unit="m")
         _finite("encoder", "initial_position_m", self.initial_position_m, unit="m")
+        if self.direction not in (1, -1) or isinstance(self.direction, bool):
+            raise RigConfigError(f"encoder.direction = {self.direction!r}: expected 1 or -1")
+
+    @property
+    def metres_per_count(self) -> float:
+        """Signed distance of one count in +y (m)."""
+        return self.direction * self.resolution_m
 
     @property
     def dist_per_pulse_m(self) -> float:

@@ -248,6 +248,8 @@ class NidaqDaq:
         enc = self.config.encoder
         if not math.isfinite(y):
             raise RigError(f"nidaq rig: encoder ({enc.counter}) returned {y!r}")
+        # the counter's own scale is unsigned (dist_per_pulse > 0): its count direction
+        # is the hardware's; ``direction`` maps it to +y in the conversion
         counts = int(math.floor((y - enc.initial_position_m) / enc.resolution_m + 0.5))
         b = self._ai_buf
         return RawSample(counts, (float(b[0]), float(b[1]), float(b[2])), late, index)

@@ -3,7 +3,7 @@
 :class:`VirtualDaq` implements :class:`hil.daq.Daq` on a plant backend
 (:class:`controller.plant.InProcessPlant` or :class:`controller.plant.FmuPlant`):
 
-* encoder: ``counts = round((y - initial_position_m) / resolution_m)``;
+* encoder: ``counts = round((y - initial_position_m) / (direction * resolution_m))``;
 * pressure sensors: each pressure through its sensor's linear scale to volts, plus
   optional Gaussian noise (``noise_v``), then the testbed's 95 Hz first-order
   low-pass, discretised exactly at Ts like :mod:`controller.sensors`:
@@ -191,7 +191,7 @@ class VirtualDaq:
                 self.advance(1)
             self._fresh = False
         enc = self.config.encoder
-        x = (self._meas.y - enc.initial_position_m) / enc.resolution_m
+        x = (self._meas.y - enc.initial_position_m) / enc.metres_per_count
         counts = int(math.floor(x + 0.5))
         z = self._z
         volts = [float(z[0]), float(z[1]), float(z[2])]

@@ -216,3 +216,21 @@ def test_closed_loop_through_the_double_matches_the_virtual_rig(tmp_path) -> Non
     ln, lv = read_log(tmp_path / "n.csv"), read_log(tmp_path / "v.csv")
     np.testing.assert_array_equal(ln["counts"], lv["counts"])
     np.testing.assert_array_equal(ln["v1"], lv["v1"])
+
+
+def test_encoder_counting_down_still_gives_plus_y() -> None:
+    cfg = _cfg()
+    cfg = cfg.replace(encoder=dataclasses.replace(cfg.encoder, direction=-1,
+                                                  initial_position_m=0.1))
+    card = FakeCard(world=_virtual_world(cfg))
+    rig, daq = _rig(card, cfg)
+    with rig:
+        m0 = rig.reset()
+        assert m0.y == pytest.approx(0.2, abs=1e-9)
+        rig.arm()
+        for _ in range(150):
+            m = rig.step(MODE_1)
+        raw = rig._raw
+        assert m.y > m0.y + 1e-3  # moved +y
+        assert raw.counts < -10_000  # while the counter counted down from 0 at 0.1 m
+        assert m.y == pytest.approx(0.1 - raw.counts * 1e-5, abs=1e-12)
