@@ -257,29 +257,53 @@ def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_o
 
 
 @_jit
-def accel_bound(prm: np.ndarray, vb: float) -> float:
-    """Largest |acceleration| (m/s^2) the predictor can produce, from (18)-(19).
+def accel_bounds(prm: np.ndarray, vb: float) -> np.ndarray:
+    """Bounds on the predictor's acceleration (m/s^2) from (18)-(19), by direction.
 
-    Predicted pressures stay in ``[_P_FLOOR, P_s]`` and speeds within ``vb``, so
-    ``|F_p| <= P_s max(A_a, A_b)`` and ``|F_f| <= max(F_s, F_c) + max(C_v) vb``.
+    Predicted pressures stay in ``[_P_FLOOR, P_s]`` (so ``-P_s A_b < F_p < P_s A_a``)
+    and speeds within ``vb``. While the piston moves (or breaks away) in +y the
+    friction opposes it with at least ``min(F_s,p, F_c,p)``; while it moves in -y
+    the friction pushes +y with at most ``max(F_s,n, F_c,n) + C_v,n vb``. Returns
+    ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]`` (all >= 0): the
+    largest increase and decrease of the speed per second in each case.
     """
-    area = max(prm[core.P_AREA_A], prm[core.P_AREA_B])
-    f_fric = max(max(prm[core.P_FS_POS], prm[core.P_FC_POS]),
-                 max(prm[core.P_FS_NEG], prm[core.P_FC_NEG]))
-    cv = max(prm[core.P_CV_POS], prm[core.P_CV_NEG])
-    return (prm[core.P_SUPPLY] * area + f_fric + cv * vb) / prm[core.P_MASS]
+    m = prm[core.P_MASS]
+    ps = prm[core.P_SUPPLY]
+    out = np.empty(4)
+    out[0] = max(0.0, ps * prm[core.P_AREA_A] - min(prm[core.P_FS_POS], prm[core.P_FC_POS])) / m
+    out[1] = (ps * prm[core.P_AREA_A] + max(prm[core.P_FS_NEG], prm[core.P_FC_NEG])
+              + prm[core.P_CV_NEG] * vb) / m
+    out[2] = max(0.0, ps * prm[core.P_AREA_B] - min(prm[core.P_FS_NEG], prm[core.P_FC_NEG])) / m
+    out[3] = (ps * prm[core.P_AREA_B] + max(prm[core.P_FS_POS], prm[core.P_FC_POS])
+              + prm[core.P_CV_POS] * vb) / m
+    return out
+
+
+@_jit
+def _profile_step(v_hi: float, v_lo: float, ab: np.ndarray, vb: float, ts: float) -> tuple:
+    """Advance the extreme speed profiles by one Euler step (see :func:`accel_bounds`)."""
+    if v_hi < 0.0:
+        v_hi = v_hi + ts * ab[1]
+    else:  # a speed just below 0 may gain ab[1] Ts
+        v_hi = max(v_hi + ts * ab[0], ts * ab[1])
+    if v_lo > 0.0:
+        v_lo = v_lo - ts * ab[3]
+    else:
+        v_lo = min(v_lo - ts * ab[2], -ts * ab[3])
+    return min(vb, v_hi), max(-vb, v_lo)
 
 
 @_jit
 def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: float,
-               ab: float, lam1: float, ts: float, stroke: float, limit: float) -> float:
+               ab: np.ndarray, lam1: float, ts: float, stroke: float, limit: float) -> float:
     """Lower bound on the tracking terms of (30) after sample ``p_end``.
 
-    From ``(y, v)`` at ``p_end`` each Euler step changes the speed by at most
-    ``ab Ts`` (and speeds stay within ``vb``), so the predicted position lies
-    between the two extreme speed profiles; ``|e_j|`` is at least the distance
-    from ``y_d(t_j)`` to that interval. If an extreme profile reaches an end stop
-    (where the predictor resets the speed) only the speed bound ``vb`` is used.
+    From ``(y, v)`` at ``p_end`` each Euler step changes the speed by at most the
+    bounds of :func:`accel_bounds` times Ts (and speeds stay within ``vb``), so the
+    predicted position lies between the two extreme speed profiles; ``|e_j|`` is
+    at least the distance from ``y_d(t_j)`` to that interval. If an extreme profile
+    reaches an end stop (where the predictor resets the speed) only the speed bound
+    ``vb`` is used.
     Stops once the bound reaches ``limit``.
     """
     lb = 0.0
@@ -291,8 +315,7 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: flo
     for j in range(p_end + 1, np_ + 1):
         y_hi += ts * v_hi
         y_lo += ts * v_lo
-        v_hi = min(vb, v_hi + ts * ab)
-        v_lo = max(-vb, v_lo - ts * ab)
+        v_hi, v_lo = _profile_step(v_hi, v_lo, ab, vb, ts)
         if y_hi >= stroke or y_lo <= 0.0:
             use_acc = False
             break
@@ -316,13 +339,12 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: flo
 
 
 @_jit
-def reach_interval(y: float, v: float, n: int, vb: float, ab: float, ts: float,
+def reach_interval(y: float, v: float, n: int, vb: float, ab: np.ndarray, ts: float,
                    stroke: float) -> tuple:
     """Positions the predictor can reach ``n`` samples after ``(y, v)``: ``(lo, hi)`` (m).
 
-    The extreme speed profiles ``v +- k ab Ts`` capped at ``+-vb`` (see
-    :func:`tail_bound`); if one reaches an end stop, where the predictor resets the
-    speed, the speed bound alone is used.
+    The extreme speed profiles of :func:`tail_bound`; if one reaches an end stop,
+    where the predictor resets the speed, the speed bound alone is used.
     """
     y_hi = y
     y_lo = y
@@ -331,8 +353,7 @@ def reach_interval(y: float, v: float, n: int, vb: float, ab: float, ts: float,
     for _ in range(n):
         y_hi += ts * v_hi
         y_lo += ts * v_lo
-        v_hi = min(vb, v_hi + ts * ab)
-        v_lo = max(-vb, v_lo - ts * ab)
+        v_hi, v_lo = _profile_step(v_hi, v_lo, ab, vb, ts)
         if y_hi >= stroke or y_lo <= 0.0:
             return max(0.0, y - vb * n * ts), min(stroke, y + vb * n * ts)
     return y_lo, y_hi
@@ -400,7 +421,7 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
     lagbuf = np.empty((m_count, max(n_open, n_close, 1), 4))
     v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
     vb = max(V_CAP, abs(x0[1]))  # no predicted speed exceeds this
-    ab = accel_bound(prm, vb)
+    ab = accel_bounds(prm, vb)
     stroke = prm[core.P_STROKE]
     # (38) holds iff V(t_k + Np Ts) < max(V(t_k), V_threshold); V >= e^2, so a leaf
     # whose end position is e_max (m) or more from y_d(t_k + Np Ts) is infeasible
