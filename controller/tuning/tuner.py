@@ -157,7 +157,7 @@ def nomad_params(space: SearchSpace, max_bb_eval: int, seed: int, block: int,
 
     The Nelder-Mead search is off: it proposes one point at a time, which would starve
     the workers; the poll then comes in blocks of up to ``block`` points. The
-    quadratic-model search is off (5x less optimizer overhead, no loss measured).
+    quadratic-model search is off (about 5x less optimizer overhead here).
     The settings do not depend on the number of workers, so a seed gives the same
     run on 1, 2 or N workers.
     """
