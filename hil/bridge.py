@@ -268,20 +268,26 @@ class RigPlant:
     def trip(self, reason: str) -> None:
         """Enter the safe state now and latch ``reason`` (thread- and signal-safe)."""
         with self._lock:
-            first = self.trip_reason is None
-            if first:
+            if self.trip_reason is None:
                 self.trip_reason = reason
                 self.trip_sample = self.k
             self.armed = False
-        try:
-            self._write(self.safe_command)
-        except RigError as exc:  # nothing more can be done from here: record it
-            self.warnings.append(f"writing the safe state failed: {exc}")
+            try:
+                self._write(self.safe_command)
+            except RigError as exc:  # nothing more can be done from here: record it
+                self.warnings.append(f"writing the safe state failed: {exc}")
 
     def _write(self, valves: tuple[bool, bool, bool, bool]) -> None:
-        self.applied = valves
-        self.daq.write(self._safe_levels if valves == self.safe_command
-                       else self.config.valves.line_levels(valves))
+        with self._lock:  # the software watchdog thread writes too
+            if self.trip_reason is not None or not self.armed:
+                valves = self.safe_command
+            self.applied = valves
+            safe = valves == self.safe_command
+            self.daq.write(self._safe_levels if safe else self.config.valves.line_levels(valves))
+            if not safe and self.trip_reason is not None:
+                # a signal handler tripped between the decision and the write
+                self.applied = self.safe_command
+                self.daq.write(self._safe_levels)
 
     # -- run lifecycle --------------------------------------------------------------
     def _start(self) -> None:
@@ -370,7 +376,7 @@ class RigPlant:
         if self.trip_reason is not None:
             raise SafetyTrip(self.trip_reason, self.trip_sample or self.k)
         self._heartbeat_ns = t_enter
-        self._write(cmd if self.armed else self.safe_command)
+        self._write(cmd)  # the safe state unless armed and untripped
         self.daq.kick()
         self._log_row(cmd, compute)
         self._record_timing(compute)

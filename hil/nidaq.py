@@ -36,6 +36,7 @@ nidaqmx's own signatures (tests/test_hil_nidaq.py).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -103,6 +104,7 @@ class NidaqDaq:
         self.late_reads = 0
         self._ai_buf = np.zeros(3)
         self._do_buf = np.zeros(4, dtype=bool)
+        self._do_lock = threading.Lock()  # the bridge's watchdog thread writes too
         v = self.config.valves
         self._safe_levels = v.line_levels(v.safe_command)
         self.started = False
@@ -261,11 +263,12 @@ class NidaqDaq:
         """Write the four line levels (on-demand: effective immediately)."""
         if self.closed or "hil_do" not in self.tasks:
             return
-        b = self._do_buf
-        b[0], b[1], b[2], b[3] = levels[0], levels[1], levels[2], levels[3]
         try:
-            self._do_writer.write_one_sample_multi_line(
-                b, timeout=self.config.device.read_timeout_s)
+            with self._do_lock:
+                b = self._do_buf
+                b[0], b[1], b[2], b[3] = levels[0], levels[1], levels[2], levels[3]
+                self._do_writer.write_one_sample_multi_line(
+                    b, timeout=self.config.device.read_timeout_s)
         except self.api.errors.Error as exc:
             raise RigError(f"nidaq rig: writing the valve lines "
                            f"({','.join(self.config.valves.lines)}) failed: {exc}") from None

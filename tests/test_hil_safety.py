@@ -259,3 +259,21 @@ def test_bridge_passes_the_plant_conformance_suite() -> None:
                         arm_after_reset=True)
 
     check_plant(factory)
+
+
+def test_a_trip_between_decision_and_write_cannot_leave_valves_open(armed) -> None:  # noqa: ANN001
+    """A signal handler (or the watchdog) may trip after step() chose the command."""
+    rig, daq = armed()
+    real_write = daq.write
+    fired: list[bool] = []
+
+    def write(levels):  # noqa: ANN001, ANN202
+        if levels == MODE_1 and not fired:
+            fired.append(True)
+            rig.trip("SIGTERM received (simulated inside the write)")
+        real_write(levels)
+
+    daq.write = write  # type: ignore[method-assign]
+    rig.step(MODE_1)  # the trip lands while this command is being written
+    assert fired and daq.levels == SAFE
+    assert daq.writes[-1].levels == SAFE
