@@ -274,6 +274,7 @@ def test_a_trip_between_decision_and_write_cannot_leave_valves_open(armed) -> No
         real_write(levels)
 
     daq.write = write  # type: ignore[method-assign]
-    rig.step(MODE_1)  # the trip lands while this command is being written
+    with pytest.raises(SafetyTrip, match="simulated inside the write"):
+        rig.step(MODE_1)  # the trip lands while this command is being written
     assert fired and daq.levels == SAFE
     assert daq.writes[-1].levels == SAFE
