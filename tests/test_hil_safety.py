@@ -277,4 +277,7 @@ def test_a_trip_between_decision_and_write_cannot_leave_valves_open(armed) -> No
     with pytest.raises(SafetyTrip, match="simulated inside the write"):
         rig.step(MODE_1)  # the trip lands while this command is being written
     assert fired and daq.levels == SAFE
-    assert daq.writes[-1].levels == SAFE
+    # the open write that slipped through was undone at once, not a sample later
+    i = max(j for j, w in enumerate(daq.writes) if w.levels == MODE_1)
+    assert daq.writes[i + 1].levels == SAFE
+    assert daq.writes[i + 1].sample == daq.writes[i].sample
