@@ -88,6 +88,10 @@ def _parser() -> argparse.ArgumentParser:
                         "itself.")
     r.add_argument("--no-realtime", action="store_true",
                    help="skip SCHED_FIFO, mlockall and the GC freeze")
+    r.add_argument("--max-lateness", type=_positive_float, metavar="S",
+                   help="override safety.max_lateness_s (a sample later than this after its "
+                        "deadline trips the run; e.g. 1.0 for long virtual runs on a shared "
+                        "VM whose host steals the CPU for milliseconds)")
     return ap
 
 
@@ -191,6 +195,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         v = dataclasses.replace(v, noise=(args.noise == "on") if args.noise else v.noise,
                                 plant=args.plant or v.plant)
         rig_cfg = rig_cfg.replace(virtual=v)
+    if args.max_lateness is not None:
+        rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
+            rig_cfg.safety, max_lateness_s=args.max_lateness))
     if args.no_realtime:
         rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
     plant_params = exp.plant if args.mass is None else exp.plant.with_values(mass=args.mass)
