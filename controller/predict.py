@@ -150,14 +150,16 @@ def _lag_flows(cmdbuf: np.ndarray, h: int, p0: int, lag: int, n_open: int, n_clo
 def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: int,
                   modes: np.ndarray, lagbuf: np.ndarray, base: np.ndarray, bound: float,
                   lam1: float, yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
-                  states: np.ndarray) -> int:
+                  states: np.ndarray, np_: int, vb: float, ab: np.ndarray,
+                  stroke: float) -> int:
     """Predict one block for up to three children ``c0 .. c0+nc-1`` side by side.
 
     The children's Euler chains are independent; keeping them in registers and
     stepping them in one loop lets the CPU overlap their latencies. Child ``c``
-    starts from ``start`` with cost ``base[c]``; the block stops once every
-    child's partial cost has reached ``bound``. Returns the number of Euler steps
-    done (of the ``nc`` children).
+    starts from ``start`` with cost ``base[c]``; it is cut once its partial cost,
+    or (every 8 samples) its partial cost plus :func:`tail_bound`, reaches
+    ``bound``, and its cost is then reported as at least ``bound``. The block stops
+    when every child is cut. Returns the number of Euler steps done.
     """
     y0 = start[0]
     v0 = start[1]
@@ -210,6 +212,18 @@ def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: in
         j1 += e1 * e1 + w * abs(e1)
         j2 += e2 * e2 + w * abs(e2)
         steps += nc
+        if (s & 7) == 7 and s + 1 < nd and bound < math.inf:
+            # every 8 samples: partial cost + the tail bound from here (exact cut)
+            j = p0 + s + 1
+            if j0 < bound and j0 + tail_bound(y0, v0, j, np_, yd, vb, ab, lam1, ts, stroke,
+                                              bound - j0) >= bound:
+                j0 = bound
+            if nc > 1 and j1 < bound and j1 + tail_bound(y1, v1, j, np_, yd, vb, ab, lam1, ts,
+                                                         stroke, bound - j1) >= bound:
+                j1 = bound
+            if nc > 2 and j2 < bound and j2 + tail_bound(y2, v2, j, np_, yd, vb, ab, lam1, ts,
+                                                         stroke, bound - j2) >= bound:
+                j2 = bound
         act0 = j0 < bound
         act1 = nc > 1 and j1 < bound
         act2 = nc > 2 and j2 < bound
@@ -237,7 +251,8 @@ def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: in
 def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_open: int,
             n_close: int, modes: np.ndarray, base: np.ndarray, bound: float, lam1: float,
             yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
-            states: np.ndarray, lagbuf: np.ndarray) -> int:
+            states: np.ndarray, lagbuf: np.ndarray, np_: int, vb: float, ab: np.ndarray,
+            stroke: float) -> int:
     """Predict the block ``p0 .. p0+nd-1`` for every child mode (in groups of three).
 
     Writes each child's partial cost to ``costs`` and end state to ``states``;
@@ -252,7 +267,7 @@ def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_o
     for c0 in range(0, m_count, 3):
         nc = min(3, m_count - c0)
         steps += _expand_group(start, c0, nc, p0, nd, lag, modes, lagbuf, base, bound, lam1,
-                               yd, prm, ts, costs, states)
+                               yd, prm, ts, costs, states, np_, vb, ab, stroke)
     return steps
 
 
@@ -448,18 +463,26 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
             for q in range(nm):
                 best_seq[q] = seq_out[q]
 
+    # sub_inf[m]: no leaf below the current node at depth m can satisfy (38)
+    sub_inf = np.zeros(nm + 1, dtype=np.bool_)
+    if constrained:
+        lo, hi = reach_interval(x0[0], x0[1], np_, vb, ab, ts, stroke)
+        sub_inf[0] = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
     for i in range(4):
         start[i] = x0[i]
     m = 0
     parent = prev_mode
     cost_here = 0.0
     while True:
-        # --- expand depth m: all children of the current node
+        # --- expand depth m: all children of the current node. Before a feasible
+        # leaf is known a child's exact cost is needed unless its subtree is
+        # certified infeasible; then only the fallback's bound matters.
         for c in range(m_count):
             sw = switches[parent, c] if parent >= 0 else 0.0
             base[c] = cost_here + psps * sw
-        steps += _expand(start, cmdbuf, h, m * nd, nd, n_open, n_close, modes, base, best,
-                         lam1, yd, prm, ts, costs[m], states[m], lagbuf)
+        bnd = best if best < math.inf else (best_unc if sub_inf[m] else math.inf)
+        steps += _expand(start, cmdbuf, h, m * nd, nd, n_open, n_close, modes, base, bnd,
+                         lam1, yd, prm, ts, costs[m], states[m], lagbuf, np_, vb, ab, stroke)
         nodes += m_count
         for c in range(m_count):
             order[m, c] = c
@@ -483,6 +506,7 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
             if cost >= best:
                 pos[m] = m_count  # sorted: every later sibling costs at least as much
                 continue
+            cert = sub_inf[m]
             if m < nm - 1:
                 yc = states[m, c, 0]
                 vc = states[m, c, 1]
@@ -497,9 +521,11 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
                     # optimum unless none of its leaves can satisfy (38), and for the
                     # fallback (the unconstrained optimum) unless it cannot beat the
                     # best leaf so far
-                    lo, hi = reach_interval(yc, vc, np_ - p_end, vb, ab, ts, stroke)
-                    r = yd[np_]
-                    if (r - hi >= e_max or lo - r >= e_max) and best_unc < math.inf and (
+                    if not cert:
+                        lo, hi = reach_interval(yc, vc, np_ - p_end, vb, ab, ts, stroke)
+                        r = yd[np_]
+                        cert = r - hi >= e_max or lo - r >= e_max
+                    if cert and best_unc < math.inf and (
                             cost + tail_bound(yc, vc, p_end, np_, yd, vb, ab, lam1, ts, stroke,
                                               best_unc - cost) >= best_unc):
                         continue
@@ -510,8 +536,8 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
                     best_unc = cost
                     for q in range(nm):
                         unc_seq[q] = path[q]
-                ok = True
-                if constrained:
+                ok = not cert  # (a cut child's end state is not its prediction)
+                if ok and constrained:
                     vn = lyapunov(states[m, c, 0], states[m, c, 1], yd[np_], vd[np_], d)
                     ok = vn < v0 or vn < v_threshold  # (38)
                 if ok:
@@ -524,6 +550,7 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
                 start[i] = states[m, c, i]
             cost_here = cost
             parent = c
+            sub_inf[m + 1] = cert
             m += 1
             descended = True
         if not descended:
