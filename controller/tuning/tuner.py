@@ -87,6 +87,7 @@ class TuneResult:
     paper_fmu_itae_s_mm: float = float("nan")
     paper_fmu_sps_per_s: float = float("nan")
     fmu_error: str = ""
+    bound_overrides: dict[str, list[float]] = field(default_factory=dict)
     evaluator: str = ""
     out_path: Path | None = None
 
@@ -113,7 +114,9 @@ class TuneResult:
     def comment(self, trajectory: str, seed: int = 0) -> str:
         """Provenance lines for the TOML header."""
         return (f"pneumatic-servo tune --controller {self.controller} --sps-max "
-                f"{self.sps_max_per_s:g} --trajectory {trajectory} --seed {seed}\n"
+                f"{self.sps_max_per_s:g} --trajectory {trajectory} --seed {seed}"
+                + "".join(f" --bound {k}={lo:g}:{hi:g}"
+                          for k, (lo, hi) in self.bound_overrides.items()) + "\n"
                 f"minimise ITAE s.t. SPS <= SPS_max (Section 4, (41)-(43)) with NOMAD (MADS)\n"
                 f"in-process: ITAE {self.itae_s_mm:.6g} s mm, SPS {self.sps_per_s:.6g} 1/s; "
                 f"FMU: ITAE {self.fmu_itae_s_mm:.6g} s mm, SPS {self.fmu_sps_per_s:.6g} 1/s\n"
@@ -445,6 +448,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
             sps_max_per_s=float(sps_max), evaluations=new_evals,
             history_evaluations=len(history), wall_s=0.0, stop_reason=stop_reason,
             attempts=attempts, history_path=history.path, paper=space.paper_point(),
+            bound_overrides={k: list(v) for k, v in (bounds or {}).items()},
             evaluator=getattr(evaluator, "label", type(evaluator).__name__))
     finally:
         history.close()
