@@ -78,8 +78,9 @@ def main() -> None:
     ap.add_argument("--no-dask", action="store_true")
     args = ap.parse_args()
     tasks = tasks_for(args.controller, args.n, args.trajectory)
-    print(f"{args.controller}, {args.trajectory}, {os.cpu_count()} cores; per-evaluation "
-          "time in ms (in the worker), evals/s = wall rate")
+    print(f"{args.controller}, {args.trajectory}, {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.2f} at the start; per-evaluation time in ms (in the worker), "
+          "evals/s = wall rate")
     print(f"{'back end':<22} {'mode':<5} {'evals':>5} {'median':>10} {'p99':>10} {'max':>10} "
           f"{'evals/s':>9}")
     backends = [("inline (this process)", InlineEvaluator()),
@@ -91,6 +92,7 @@ def main() -> None:
                 print(line, flush=True)
         finally:
             ev.close()
+    print(f"load average {os.getloadavg()[0]:.2f} (1 min) after the process back ends")
     if not args.no_dask:
         from distributed import Client, LocalCluster
 

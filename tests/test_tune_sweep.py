@@ -80,3 +80,18 @@ def test_sweep_cli(tmp_path, capsys) -> None:
     assert "unknown ['pid']" in capsys.readouterr().err
     assert main(["sweep", "--random", "3", "--out", str(tmp_path)]) == 2
     assert "--range" in capsys.readouterr().err
+
+
+def test_a_params_file_overrides_dvmpc1_defaults_like_run_does(tmp_path) -> None:
+    from controller.tuning.objective import make_controller
+
+    c = make_controller("dvmpc1", {"n_delta": 30, "n_moves": 2})
+    assert (c.config.n_moves, c.config.n_delta, c.config.search) == (2, 30, "exhaustive")
+    assert make_controller("dvmpc1", {}).config.n_delta == 61
+
+
+def test_a_bad_parameter_value_is_a_failed_run_not_a_crash() -> None:
+    from controller.tuning.objective import evaluate
+
+    res = evaluate({"controller": "dvmpc2", "params": {"n_moves": 2.5}, "trajectory": "short"})
+    assert not res["ok"] and "n_moves" in res["error"]

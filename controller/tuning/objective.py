@@ -125,8 +125,9 @@ def config_fields(controller: str) -> list[str]:
 def make_controller(controller: str, params: Mapping[str, object], ts: float = 1.0e-3) -> Any:
     """The controller ``controller`` with ``params`` over its Section 4 defaults.
 
-    ``params`` holds config-field names (any subset); DVMPC1's one-move settings are
-    always applied. Raises TuningInputError for an unknown name or a bad value.
+    ``params`` holds config-field names (any subset); for DVMPC1 the one-move settings
+    of its search space are the base. Raises TuningInputError for an unknown name or a
+    bad value.
     """
     from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, make_dvmpc1, make_dvmpc2
     from controller.smc import Smc3, Smc3Config
@@ -136,8 +137,8 @@ def make_controller(controller: str, params: Mapping[str, object], ts: float = 1
     if unknown:
         raise TuningInputError(f"unknown parameter(s) {unknown} for {controller}: expected "
                                f"names from {config_fields(controller)}")
-    values = dict(params)
-    values.update(dict(space.fixed))
+    values = dict(space.fixed)  # DVMPC1's one-move settings, unless params say otherwise
+    values.update(params)
     try:
         if controller == "smc3":
             return Smc3(Smc3Config(**values), ts=ts)
@@ -198,7 +199,7 @@ def evaluate(task: Mapping[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {"ok": True, "error": "", "pid": os.getpid()}
     try:
         out.update(run_task(task))
-    except (ArithmeticError, ValueError, RuntimeError) as exc:
+    except Exception as exc:  # noqa: BLE001 - blackbox boundary: any failure fails the point
         out.update(ok=False, error=f"{type(exc).__name__}: {exc}")
     else:
         bad = [k for k in ("itae_s_mm", "sps_per_s") if not math.isfinite(out[k])]
