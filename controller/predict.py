@@ -157,8 +157,9 @@ def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: in
     The children's Euler chains are independent; keeping them in registers and
     stepping them in one loop lets the CPU overlap their latencies. Child ``c``
     starts from ``start`` with cost ``base[c]``; it is cut once its partial cost,
-    or (every 8 samples) its partial cost plus :func:`tail_bound`, reaches
-    ``bound``, and its cost is then reported as at least ``bound``. The block stops
+    or (every 8 samples of the last block) its partial cost plus
+    :func:`tail_bound`, reaches ``bound``, and its cost is then reported as at
+    least ``bound``. The block stops
     when every child is cut. Returns the number of Euler steps done.
     """
     y0 = start[0]
@@ -212,8 +213,9 @@ def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: in
         j1 += e1 * e1 + w * abs(e1)
         j2 += e2 * e2 + w * abs(e2)
         steps += nc
-        if (s & 7) == 7 and s + 1 < nd and bound < math.inf:
-            # every 8 samples: partial cost + the tail bound from here (exact cut)
+        if (s & 7) == 7 and s + 1 < nd and bound < math.inf and p0 + nd == np_:
+            # last block, every 8 samples: partial cost + the tail bound from here
+            # (exact cut; in earlier blocks the check costs more than it saves)
             j = p0 + s + 1
             if j0 < bound and j0 + tail_bound(y0, v0, j, np_, yd, vb, ab, lam1, ts, stroke,
                                               bound - j0) >= bound:
