@@ -178,3 +178,30 @@ def test_a_torn_last_history_line_is_ignored(tmp_path) -> None:
     _tune(tmp_path, max_evals=3, resume=True)  # appends after the last whole line
     _, recs = read_history(p)
     assert len(recs) == 7 and [r["n"] for r in recs] == list(range(7))
+
+
+def test_a_real_nomad_segfault_on_a_bad_start_is_survived(tmp_path, monkeypatch) -> None:
+    """PyNomad 4.6.0 segfaults on a starting point outside the bounds; the tuner never
+    makes one, so force it and check that the restart (random point, no history yet)
+    finishes the job."""
+    import controller.tuning.tuner as tuner
+
+    real = tuner._start_point
+
+    def bad_first(space, history, x0, attempt, seed):
+        if attempt == 0:
+            return [2000.0, *x0[1:]]  # omega above its 1000 rad/s bound
+        return real(space, history, x0, attempt, seed)
+
+    monkeypatch.setattr(tuner, "_start_point", bad_first)
+    res = _tune(tmp_path, max_evals=12)
+    assert "SIGSEGV" in res.attempts[0].exit and res.attempts[0].evaluations == 0
+    assert res.attempts[1].exit == "finished" and res.evaluations == 12
+    assert get_space("smc3").spec("omega").contains(res.attempts[1].start["omega"])
+
+
+def test_start_on_a_bound_is_accepted(tmp_path) -> None:
+    res = _tune(tmp_path, "dvmpc2", max_evals=3,
+                x0={"n_moves": 6, "d_s2": 1.0e-2, "v_threshold_mm2": 1.0})
+    assert res.attempts[0].exit == "finished"
+    assert res.attempts[0].start["n_moves"] == 6

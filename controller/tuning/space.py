@@ -142,9 +142,17 @@ class SearchSpace:
         return lb, ub
 
     def encode(self, values: Mapping[str, float]) -> list[float]:
-        """NOMAD coordinates of a full set of tuned values (checked against the bounds)."""
+        """NOMAD coordinates of a full set of tuned values (checked against the bounds).
+
+        The coordinates are clipped into the coordinate bounds: PyNomad 4.6.0 segfaults
+        on a starting point even 1 ulp outside them (see docs/tuning.md).
+        """
         self.check(values)
-        return [p.encode(float(values[p.name])) for p in self.params]
+        out = []
+        for p in self.params:
+            lo, hi = p.coord_bounds
+            out.append(min(max(p.encode(float(values[p.name])), lo), hi))
+        return out
 
     def decode(self, coords: Sequence[float]) -> dict[str, float | int]:
         """Physical values of NOMAD coordinates (tuned parameters only)."""
