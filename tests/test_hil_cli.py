@@ -43,7 +43,9 @@ def test_bad_rig_config_exits_2_naming_the_key(tmp_path: Path,
 
 def test_short_virtual_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rc = main(["run", "--rig", "virtual", "--controller", "smc3", "--trajectory",
-               "sine:0.05:1.0", "--duration", "1.0", "--out", str(tmp_path)])
+               "sine:0.05:1.0", "--duration", "1.0", "--out", str(tmp_path),
+               # not a timing test: a host stall of this shared VM must not end the run
+               "--max-lateness", "1.0"])
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "lateness  p50" in out and "missed deadlines" in out and "RMSE" in out

@@ -118,24 +118,29 @@ def test_arming_refuses_outside_the_stroke_limits_and_low_supply() -> None:
         RigPlant(VirtualDaq(cfg), cfg, install_signals=False).arm()
 
 
-def test_exception_in_the_controller(armed) -> None:  # noqa: ANN001
-    rig, daq = armed()
+def test_exception_in_the_controller() -> None:
+    cfg = _cfg()
+    daq = VirtualDaq(cfg, record_writes=True)
+    rig = RigPlant(daq, cfg, install_signals=False, arm_after_reset=True)
+    at_raise: list[int] = []
 
     class Boom(Smc3):
         def step(self, measurement, reference):  # noqa: ANN001, ANN201
             if measurement.t >= 0.008:
+                at_raise.append(len(daq.writes))
                 raise ZeroDivisionError("controller bug")
             return MODE_1
 
     with pytest.raises(ZeroDivisionError), rig:
-        rig.arm()
         run_closed_loop(rig, Boom(), multistep(y_start=0.3, steps_mm=(50.0,)))
     k = rig.k
+    assert daq.writes[at_raise[0] - 1].levels == MODE_1  # open when the bug struck
     assert rig.trip_reason.startswith("exception: ZeroDivisionError")
-    assert daq.closed
-    first_safe = next(w for w in daq.writes if w.sample >= k and w.levels == SAFE)
-    assert first_safe.sample == k
-    assert first_safe.t_ns - rig._pacer.deadline_ns(k) < _bound_ns(rig)
+    assert daq.closed and daq.levels == SAFE
+    after = daq.writes[at_raise[0]:]
+    assert after and all(w.levels == SAFE for w in after)
+    assert after[0].sample == k  # before the next sample clock
+    assert 0 <= after[0].t_ns - rig._t_sample_ns < _bound_ns(rig)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
