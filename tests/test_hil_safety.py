@@ -187,10 +187,23 @@ def test_overrun_lateness(armed) -> None:  # noqa: ANN001
 
 def test_encoder_jump(armed) -> None:  # noqa: ANN001
     rig, daq = armed()
-    daq.inject(encoder_jump=400)  # 4 mm in 1 ms > 3 m/s
-    with pytest.raises(SafetyTrip, match="encoder .* jumped 4.. counts") as exc:
+    # 200 mm at once: a glitch, whatever the time since the last sample (the limit
+    # grows with the samples skipped by a stall, 3 mm per sample)
+    daq.inject(encoder_jump=20_000)
+    with pytest.raises(SafetyTrip, match=r"encoder .* jumped 200.. counts") as exc:
         rig.step(MODE_1)
     _assert_safe_within_one_sample(rig, daq, exc.value.sample)
+
+
+def test_encoder_jump_limit_is_3_mm_per_sample(armed) -> None:  # noqa: ANN001
+    rig, daq = armed()
+    prev = rig._raw
+    raw = dataclasses.replace(prev, counts=prev.counts + 302)
+    assert "jumped 302 counts" in rig.check_sample(raw, rig.to_measurement(raw, 1), prev, 1)
+    raw = dataclasses.replace(prev, counts=prev.counts + 301)
+    assert rig.check_sample(raw, rig.to_measurement(raw, 1), prev, 1) is None
+    raw = dataclasses.replace(prev, counts=prev.counts + 500)  # two periods: 6 mm allowed
+    assert rig.check_sample(raw, rig.to_measurement(raw, 2), prev, 2) is None
 
 
 def test_encoder_moving_fast_is_not_a_fault(armed) -> None:  # noqa: ANN001
