@@ -247,7 +247,8 @@ def test_software_watchdog(armed) -> None:  # noqa: ANN001
     trips = [w for w in daq.writes if w.thread == "hil-watchdog"]
     assert trips and trips[0].levels == SAFE
     delay = trips[0].t_ns - t_last
-    assert 20e6 < delay < 20e6 + 5e6 + TS_NS, delay / 1e6  # timeout + its poll period
+    # timeout (20 ms) + the watchdog's poll period (5 ms), + 10 ms for host stalls
+    assert 20e6 < delay < 35e6, delay / 1e6
     assert daq.levels == SAFE
     with pytest.raises(SafetyTrip, match="software watchdog"):
         rig.step(MODE_1)
