@@ -154,12 +154,16 @@ class FakeCard:
 
 
 class _Collection:
+    """Base of the fake channel collections."""
+
     def __init__(self, task: FakeTask, kind: str) -> None:
         self.task = task
         self.kind = kind
 
 
 class FakeAIChannels(_Collection):
+    """``task.ai_channels``: voltage channels only."""
+
     def add_ai_voltage_chan(self, *args: Any, **kwargs: Any) -> None:
         a = _bind(TC.AIChannelCollection.add_ai_voltage_chan, *args, **kwargs)
         _enum(a["terminal_config"], C.TerminalConfiguration, "terminal_config")
@@ -170,6 +174,8 @@ class FakeAIChannels(_Collection):
 
 
 class FakeCIChannels(_Collection):
+    """``task.ci_channels``: one linear encoder channel per task."""
+
     def add_ci_lin_encoder_chan(self, *args: Any, **kwargs: Any) -> None:
         a = _bind(TC.CIChannelCollection.add_ci_lin_encoder_chan, *args, **kwargs)
         _enum(a["decoding_type"], C.EncoderType, "decoding_type")
@@ -182,6 +188,8 @@ class FakeCIChannels(_Collection):
 
 
 class FakeDOChannels(_Collection):
+    """``task.do_channels``: one channel of lines."""
+
     def add_do_chan(self, *args: Any, **kwargs: Any) -> None:
         a = _bind(TC.DOChannelCollection.add_do_chan, *args, **kwargs)
         _enum(a["line_grouping"], C.LineGrouping, "line_grouping")
@@ -190,6 +198,8 @@ class FakeDOChannels(_Collection):
 
 
 class FakeTiming:
+    """``task.timing``: sample clock configuration."""
+
     def __init__(self, task: FakeTask) -> None:
         self.task = task
 
@@ -203,6 +213,8 @@ class FakeTiming:
 
 
 class FakeStream:
+    """``task.in_stream`` / ``task.out_stream`` (the sample count only)."""
+
     def __init__(self, task: FakeTask) -> None:
         self.task = task
 
@@ -286,6 +298,8 @@ def _running_hwtsp(task: FakeTask, what: str) -> None:
 
 
 class FakeAnalogReader:
+    """``AnalogMultiChannelReader``: each read is the next sample clock (master)."""
+
     def __init__(self, card: FakeCard, stream: FakeStream) -> None:
         _bind(SR.AnalogMultiChannelReader.__init__, stream)
         self.card = card
@@ -307,6 +321,8 @@ class FakeAnalogReader:
 
 
 class FakeCounterReader:
+    """``CounterReader``: the encoder position latched on the current clock."""
+
     def __init__(self, card: FakeCard, stream: FakeStream) -> None:
         _bind(SR.CounterReader.__init__, stream)
         self.card = card
@@ -324,6 +340,8 @@ class FakeCounterReader:
 
 
 class FakeDigitalWriter:
+    """``DigitalSingleChannelWriter``: sets the card's lines (refused after expiry)."""
+
     def __init__(self, card: FakeCard, stream: FakeStream) -> None:
         _bind(SW.DigitalSingleChannelWriter.__init__, stream)
         self.card = card
@@ -349,6 +367,8 @@ class FakeDigitalWriter:
 
 
 class FakeWatchdogTask:
+    """``nidaqmx.system.WatchdogTask``: expires after ``timeout`` s of sample clocks."""
+
     def __init__(self, card: FakeCard, name: str, timeout: float) -> None:
         self.card = card
         self.name = name
