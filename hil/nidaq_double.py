@@ -111,7 +111,9 @@ class FakeCard:
         wd = self.watchdog
         if wd is not None and wd.running:
             wd.since_reset += 1 + late
-            if wd.timeout > 0 and wd.since_reset * 1e-3 > wd.timeout:
+            ai = self.tasks.get("hil_ai")
+            rate = (ai.timing_cfg or {}).get("rate", 1000.0) if ai is not None else 1000.0
+            if wd.timeout > 0 and wd.since_reset / rate > wd.timeout:
                 self.expired = True
                 for ch, level in wd.expiration.items():
                     self.lines[ch] = level == C.Level.HIGH
