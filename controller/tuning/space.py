@@ -207,8 +207,9 @@ class SearchSpace:
 
     def describe(self) -> list[dict[str, object]]:
         """JSON-able description (history header, docs)."""
-        return [{"name": p.name, "symbol": p.symbol, "unit": p.unit, "lower": p.lower,
-                 "upper": p.upper, "integer": p.integer, "log": p.log, "paper": p.paper}
+        return [{"name": p.name, "symbol": p.symbol, "unit": p.unit, "lower": float(p.lower),
+                 "upper": float(p.upper), "integer": p.integer, "log": p.log,
+                 "paper": float(p.paper)}
                 for p in self.params]
 
 
