@@ -110,3 +110,29 @@ def test_bad_mass_value(capsys: pytest.CaptureFixture) -> None:
         main(["run", "--controller", "smc3", "--mass", "-2"])
     assert exc.value.code == 2
     assert "-2" in capsys.readouterr().err
+
+
+def test_compare_writes_the_grid(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "cmp"
+    assert _run(["compare", "--backend", "inprocess", "--noise", "off", "--out",
+                 str(out)]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    recs = doc["records"]
+    assert {(r["controller"], r["mass_kg"]) for r in recs} == {
+        (c, m) for c in ("smc3", "dvmpc1", "dvmpc2") for m in (2.14, 3.36, 0.95)}
+    for r in recs:
+        for key in ("itae", "rmse", "os", "sse", "sps", "solve_p50_us", "solve_p99_us",
+                    "solve_max_us", "infeasible_solves"):
+            assert key in r
+        assert r["paper"] is not None and r["seeds"] == 1
+    by = {(r["controller"], r["mass_kg"]): r for r in recs}
+    assert by[("smc3", 2.14)]["solve_p50_us"] is None  # nothing to solve
+    assert by[("dvmpc2", 2.14)]["infeasible_solves"] > 0  # preview before the big steps
+    # the paper's abstract figures recomputed from its own Table 2
+    red = doc["relative_changes_paper"]["dvmpc2_vs_smc3_reduction_pct"]
+    assert round(red["itae"]) == 80 and round(red["rmse"]) == 52 and round(red["os"]) == 43
+    assert round(red["sps"]) == 20
+    for fig in ("fig5_smc3.png", "fig6_dvmpc1.png", "fig7_dvmpc2.png"):
+        assert (out / fig).stat().st_size > 10_000
+    printed = capsys.readouterr().out
+    assert "15.810" in printed and "grid wall time" in printed
