@@ -205,3 +205,15 @@ def test_start_on_a_bound_is_accepted(tmp_path) -> None:
                 x0={"n_moves": 6, "d_s2": 1.0e-2, "v_threshold_mm2": 1.0})
     assert res.attempts[0].exit == "finished"
     assert res.attempts[0].start["n_moves"] == 6
+
+
+def test_tuning_conditions_are_written_for_run(tmp_path) -> None:
+    from controller.config import load_config
+
+    _tune(tmp_path, "dvmpc2", max_evals=3, out=tmp_path / "c.toml",
+          plant={"mass": 3.36, "friction_scale": 1.5, "noise_seed": 2})
+    cfg = load_config(tmp_path / "c.toml")
+    assert cfg.plant.mass == 3.36 and cfg.plant.friction.f_coulomb_pos == pytest.approx(121.5)
+    assert cfg.sensors.seed == 2 and cfg.sensors.pressure_noise_pa == 1000.0
+    assert cfg.sensors.filter_pressures
+    assert cfg.model.mass == 2.14  # the controller's model is not the tuning plant

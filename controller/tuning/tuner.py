@@ -91,17 +91,20 @@ class TuneResult:
     evaluator: str = ""
     out_path: Path | None = None
 
-    def as_toml(self, trajectory: str) -> dict[str, Any]:
-        """The result file: ``[<controller>]`` (+ ``[trajectory]`` if not the default).
+    def as_toml(self, trajectory: str, plant: Mapping[str, float] | None = None
+                ) -> dict[str, Any]:
+        """The result file: ``[<controller>]``, plus ``[trajectory]``, ``[plant]`` and
+        ``[sensors]`` where the tune did not use the defaults.
 
         Only tables that ``controller.config.load_config`` accepts are written, so the
-        file works as ``run``/``compare --params``; the provenance goes in comments and
-        in the JSON sidecar (:meth:`as_json`).
+        file works as ``run``/``compare --params`` and reproduces the tune's conditions;
+        the provenance goes in comments and in the JSON sidecar (:meth:`as_json`).
         """
         out: dict[str, Any] = {self.controller: dict(self.config)}
         table = trajectory_table(trajectory)
         if table:
             out["trajectory"] = table
+        out.update(condition_tables(plant or {}))
         return out
 
     def as_json(self) -> dict[str, Any]:
@@ -126,6 +129,29 @@ class TuneResult:
                 f"{self.wall_s:.1f} s on {self.evaluator}, {len(self.attempts) - 1} restart(s); "
                 f"stop: {self.stop_reason}\n"
                 f"history: {self.history_path}")
+
+
+def condition_tables(cond: Mapping[str, float]) -> dict[str, dict[str, Any]]:
+    """``[plant]`` (flat plant parameters that differ from Table 1) and ``[sensors]``
+    (testbed sensors if ``noise_seed >= 0``) of ``controller.config`` for a
+    plant-condition dict."""
+    from plant_fmu.params import PlantParams
+
+    from .objective import make_plant_params
+
+    out: dict[str, dict[str, Any]] = {}
+    if not cond:
+        return out
+    base = PlantParams().flat()
+    flat = make_plant_params(cond).flat()
+    changed = {k: v for k, v in flat.items() if v != base[k]}
+    if changed:
+        out["plant"] = changed
+    seed = int(cond.get("noise_seed", -1))
+    if seed >= 0:
+        out["sensors"] = {"quantise": True, "filter_pressures": True, "seed": seed,
+                          "pressure_noise_pa": float(cond.get("pressure_noise_pa", 1000.0))}
+    return out
 
 
 def trajectory_table(spec: str) -> dict[str, Any]:
@@ -474,8 +500,8 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
         result.out_path = Path(out)
         note = result.comment(trajectory, seed)
         if plant:
-            note += f"\ntuned on the plant conditions {plant} (not written as [plant])"
-        paramfile.write(out, result.as_toml(trajectory), comment=note)
+            note += f"\ntuned on the plant conditions {plant} ([plant], [sensors] below)"
+        paramfile.write(out, result.as_toml(trajectory, plant), comment=note)
         Path(out).with_suffix(".json").write_text(json.dumps(result.as_json(), indent=2))
     return result
 
