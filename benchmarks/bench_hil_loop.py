@@ -66,6 +66,31 @@ def one_run(controller: str, duration: float, plant: str, realtime: bool,
     return tm
 
 
+def baseline(duration: float, realtime: bool, cpu: int) -> dict[str, object]:
+    """The pacer alone (no plant, controller, log or threads), same tuning: what the
+    machine itself allows; the bridge cannot do better than this."""
+    from hil import rt
+
+    cfg = RigConfig().loop
+    rep = rt.apply_tuning(cfg.priority, cfg.mlock, cfg.disable_gc, cpu) if realtime else None
+    try:
+        p = rt.Pacer(1e-3, cfg.spin_s)
+        n = int(round(duration * 1e3))
+        lat = np.empty(n)
+        skipped = 0
+        overruns = 0
+        p.start()
+        for i in range(n):
+            _, lat[i], s, o = p.wait()
+            skipped += s
+            overruns += o
+    finally:
+        if rep is not None:
+            rt.restore_tuning(rep)
+    return {"lateness_us": rt.percentiles_us(lat), "skipped": skipped, "overruns": overruns,
+            "cycles": n, "late100": int((lat > 1e5).sum())}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", default="smc3", choices=("smc3", "dvmpc1", "dvmpc2"))
@@ -74,6 +99,8 @@ def main() -> None:
     ap.add_argument("--plant", default="inprocess", choices=("inprocess", "fmu"))
     ap.add_argument("--no-realtime", action="store_true")
     ap.add_argument("--cpu", type=int, default=-1, help="pin the loop to this CPU")
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="skip the pacer-only baseline run")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench_hil_"))
     with open("/proc/loadavg") as fh:
@@ -108,6 +135,14 @@ def main() -> None:
         print(f"  targets (missed <= 0.1 %, p99 <= 200 us): {'met' if ok else 'NOT met'}")
     if args.runs > 1:
         print(f"all runs met the targets: {ok_all}")
+    if not args.no_baseline:
+        b = baseline(args.duration, not args.no_realtime, args.cpu)
+        lat = b["lateness_us"]
+        print(f"baseline, the pacer alone for {args.duration:g} s (same tuning, nothing else):")
+        print(f"  lateness  median {lat['p50']:8.2f} us   p99 {lat['p99']:8.2f} us   "
+              f"max {lat['max']:9.1f} us   (> 100 us: {b['late100']} cycles)")
+        print(f"  overrun cycles {b['overruns']} of {b['cycles']}, sample clocks skipped "
+              f"{b['skipped']}")
 
 
 if __name__ == "__main__":
