@@ -217,3 +217,12 @@ def test_tuning_conditions_are_written_for_run(tmp_path) -> None:
     assert cfg.sensors.seed == 2 and cfg.sensors.pressure_noise_pa == 1000.0
     assert cfg.sensors.filter_pressures
     assert cfg.model.mass == 2.14  # the controller's model is not the tuning plant
+
+
+def test_nomad_and_the_history_agree_on_the_best_point(tmp_path) -> None:
+    # DVMPC1 is a one-variable integer problem: with NOMAD's default directions
+    # PyNomad 4.6.0 segfaults when its mesh converges (this run did, 4 times)
+    res = _tune(tmp_path, "dvmpc1", max_evals=200)
+    assert len(res.attempts) == 1 and res.attempts[0].exit == "finished"
+    assert res.evaluations < 200  # MADS converged on its own
+    assert res.attempts[-1].nomad_best == res.tuned

@@ -61,6 +61,7 @@ class Attempt:
     evaluations: int = 0
     answered_from_history: int = 0
     exit: str = ""
+    nomad_best: dict[str, float] | None = None
 
 
 @dataclass
@@ -186,13 +187,21 @@ def nomad_params(space: SearchSpace, max_bb_eval: int, seed: int, block: int,
 
     The Nelder-Mead search is off: it proposes one point at a time, which would starve
     the workers; the poll then comes in blocks of up to ``block`` points. The
-    quadratic-model search is off (about 5x less optimizer overhead here).
+    quadratic-model search is off (about 5x less optimizer overhead here). A
+    one-variable integer problem polls in ORTHO 2N directions (see below).
     The settings do not depend on the number of workers, so a seed gives the same
     run on 1, 2 or N workers.
     """
-    return ["BB_OUTPUT_TYPE OBJ PB", f"BB_INPUT_TYPE {space.input_type()}",
-            f"MAX_BB_EVAL {max_bb_eval}", f"SEED {seed}", "DISPLAY_DEGREE 0",
-            "QUAD_MODEL_SEARCH no", "NM_SEARCH no", f"BB_MAX_BLOCK_SIZE {block}", *extra]
+    lines = ["BB_OUTPUT_TYPE OBJ PB", f"BB_INPUT_TYPE {space.input_type()}",
+             f"MAX_BB_EVAL {max_bb_eval}", f"SEED {seed}", "DISPLAY_DEGREE 0",
+             "QUAD_MODEL_SEARCH no", "NM_SEARCH no", f"BB_MAX_BLOCK_SIZE {block}"]
+    if (space.dimension == 1 and space.params[0].integer
+            and not any(e.split()[:1] == ["DIRECTION_TYPE"] for e in extra)):
+        # PyNomad 4.6.0 segfaults ("ArrayOfDouble: Array is not defined") when the
+        # mesh of a one-variable integer problem (DVMPC1) reaches its minimum with the
+        # default ORTHO N+1 QUAD directions; ORTHO 2N does not (docs/tuning.md)
+        lines.append("DIRECTION_TYPE ORTHO 2N")
+    return [*lines, *extra]
 
 
 def _start_point(space: SearchSpace, history: History, x0: list[float],
@@ -388,6 +397,9 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
                         break
                     if msg["type"] == "done":
                         stop_reason = str(msg["result"].get("stop_reason", "")).strip()
+                        xbf = msg["result"].get("x_best_feas") or []
+                        if xbf and isinstance(xbf[0], list) and len(xbf[0]) == space.dimension:
+                            att.nomad_best = dict(space.decode(xbf[0]))
                         finished = True
                         break
                     if msg["type"] == "error":
