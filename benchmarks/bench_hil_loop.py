@@ -10,8 +10,10 @@ tuning of the rig config (SCHED_FIFO, mlockall, no GC) as far as permitted. Prin
 the median, p99 and max of the lateness (sample taken after its deadline) and of
 the compute time (sample to command), and the missed deadlines.
 
-The trip limits on timing are loosened (max_lateness 1 s): this measures the loop
-on this machine, a stall should be counted, not end the run. Targets of issue 5:
+The trip limits on timing are loosened (max_lateness and the software watchdog 1 s):
+this measures the loop on this machine, a stall should be counted, not end the run.
+A pacer-only baseline under the same tuning follows, to tell the machine's own
+noise from the bridge's. Targets of issue 5:
 missed deadlines <= 0.1 %, lateness p99 <= 200 us.
 """
 
@@ -45,7 +47,8 @@ def one_run(controller: str, duration: float, plant: str, realtime: bool,
         virtual=dataclasses.replace(cfg.virtual, plant=plant),
         loop=dataclasses.replace(cfg.loop, realtime=realtime, cpu=cpu),
         safety=dataclasses.replace(cfg.safety, max_lateness_s=1.0,
-                                   max_consecutive_overruns=100_000))
+                                   max_consecutive_overruns=100_000,
+                                   watchdog_timeout_s=1.0))
     ref = sinusoid(offset=0.3, amplitude=0.1, frequency_hz=0.5, duration=duration)
     ctrl = make_controller(controller, ExperimentConfig())
     ctrl.reset()
@@ -63,6 +66,7 @@ def one_run(controller: str, duration: float, plant: str, realtime: bool,
     tm["wall_s"] = wall
     tm["rmse_mm"] = res.metrics.rmse_mm
     tm["lateness_ns"] = rig.lateness_ns()
+    tm["overrun_flags"] = rig.overrun_flags()
     return tm
 
 
@@ -128,6 +132,10 @@ def main() -> None:
               f"max {comp['max']:9.1f} us")
         print(f"  missed deadlines {missed} of {cyc} = {frac:.3f} %   overrun cycles "
               f"{tm['overrun_cycles']}   RMSE {tm['rmse_mm']:.2f} mm")
+        over_k = np.nonzero(np.asarray(tm["overrun_flags"]))[0] + 1
+        if over_k.size:
+            print(f"  overruns by sample index mod 10: {np.bincount(over_k % 10, minlength=10)}"
+                  " (a peak = a 10 ms periodic disturber, e.g. the host's tick)")
         if isinstance(tun, dict) and tun:
             print(f"  tuning: SCHED_FIFO {tun.get('sched_fifo')} (prio {tun.get('priority')}), "
                   f"mlockall {tun.get('mlock')}, GC disabled {tun.get('gc_disabled')}"

@@ -525,6 +525,10 @@ class RigPlant:
         """Per-cycle lateness (ns) of the samples taken so far (NaN where unknown)."""
         return self._lat[1:self.n_timed].copy()
 
+    def overrun_flags(self) -> np.ndarray:
+        """Per cycle (as :meth:`lateness_ns`): 1 where a deadline was missed."""
+        return self._over[1:self.n_timed].copy()
+
     def _stop_threads_and_signals(self) -> None:
         self._wd_stop.set()
         if self._wd_thread is not None and self._wd_thread is not threading.current_thread():

@@ -61,7 +61,7 @@ class SampleLog:
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self._interval_ns = int(flush_interval_s * 1e9)
         self._buf: list[str] = []
-        self._pending: deque[list[str]] = deque()
+        self._pending: deque[bytes] = deque()
         self._wake = threading.Event()
         self._stop = False
         self._last_flush = now_ns()
@@ -93,15 +93,17 @@ class SampleLog:
     def flush(self, t_now: int | None = None) -> None:
         """Hand the buffered rows to the writer thread (does not block on the file)."""
         if self._buf:
-            self._pending.append(self._buf)
+            # joined and encoded here, so the writer thread holds the GIL only for a
+            # few bytecodes around os.write (a writer preempted while holding the GIL
+            # would stall the loop)
+            self._pending.append("".join(self._buf).encode())
             self._buf = []
             self._wake.set()
         self._last_flush = now_ns() if t_now is None else t_now
 
     def _write_pending(self) -> None:
         while self._pending:
-            batch = self._pending.popleft()
-            view = memoryview("".join(batch).encode())
+            view = memoryview(self._pending.popleft())
             while view:
                 n = os.write(self._fd, view)
                 view = view[n:]
