@@ -316,7 +316,8 @@ class RigPlant:
 
         The virtual rig moves its plant to ``initial``; a real rig cannot, so its
         position is only compared with ``initial.y0`` (a warning beyond
-        ``safety.reset_tolerance_m``).
+        ``safety.reset_tolerance_m``). A second ``reset`` keeps the log open (its
+        ``k`` restarts at 0).
         """
         if self._closed:
             raise PlantClosedError("RigPlant is closed")
