@@ -26,7 +26,13 @@ from pathlib import Path
 from plant_fmu.params import ParameterError
 
 from .compare import CONTROLLERS, MASSES, METRICS, format_table, run_grid, run_one
-from .config import ConfigError, ExperimentConfig, TrajectorySpec, load_config
+from .config import (
+    ConfigError,
+    ExperimentConfig,
+    TrajectorySpec,
+    load_config,
+    trajectory_from_spec,
+)
 from .plant import BACKENDS, PlantError
 from .references import ReferenceError
 from .sensors import SensorConfig
@@ -102,29 +108,7 @@ def _parser() -> argparse.ArgumentParser:
 def _trajectory(spec: str | None, y_start: float | None, base: TrajectorySpec) -> TrajectorySpec:
     if spec is None and y_start is None:
         return base
-    t = base
-    if spec is None or spec == "multistep":
-        t = dataclasses.replace(t, kind="multistep")
-    elif spec.startswith("sine"):
-        parts = spec.split(":")
-        values: dict[str, float] = {}
-        try:
-            if len(parts) > 1:
-                values["amplitude"] = float(parts[1])
-            if len(parts) > 2:
-                values["frequency_hz"] = float(parts[2])
-        except ValueError:
-            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ "
-                              "with numbers") from None
-        if len(parts) > 3:
-            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ")
-        t = dataclasses.replace(t, kind="sine", **values)
-    else:
-        p = Path(spec)
-        if not p.is_file():
-            raise ConfigError(f"--trajectory {spec!r}: expected 'multistep', 'sine[:A:F]' or "
-                              "an existing CSV file")
-        t = dataclasses.replace(t, kind="csv", file=str(p))
+    t = trajectory_from_spec(spec or "multistep", base)
     if y_start is not None:
         t = dataclasses.replace(t, y_start=y_start)
     return t

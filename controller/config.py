@@ -107,6 +107,20 @@ def _build_dc(cls: type, base: Any, table: dict[str, Any], where: str) -> Any:
         raise ConfigError(f"{where}: {exc}") from None
 
 
+def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, Any]:
+    """Read a TOML file; ``error(message)`` names ``what``, the path and the cause."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise error(f"{what} {str(p)!r}: no such file") from None
+    except OSError as exc:
+        raise error(f"{what} {str(p)!r}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what} {str(p)!r}: not valid TOML ({exc})") from None
+
+
 def load_config(path: str | Path | None) -> ExperimentConfig:
     """Read a TOML parameters file (None: the paper's defaults).
 
@@ -118,15 +132,7 @@ def load_config(path: str | Path | None) -> ExperimentConfig:
     if path is None:
         return ExperimentConfig()
     p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"parameters file {str(p)!r}: no such file") from None
-    except OSError as exc:
-        raise ConfigError(f"parameters file {str(p)!r}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"parameters file {str(p)!r}: not valid TOML ({exc})") from None
+    data = read_toml(p, "parameters file", ConfigError)
     unknown = sorted(set(data) - set(_TABLES))
     if unknown:
         raise ConfigError(f"parameters file {str(p)!r}: unknown table(s) {unknown}; "
@@ -165,3 +171,34 @@ def load_config(path: str | Path | None) -> ExperimentConfig:
                               f"{TRAJECTORY_KINDS}")
         changes["trajectory"] = spec
     return dataclasses.replace(cfg, **changes)
+
+
+def trajectory_from_spec(spec: str | None, base: TrajectorySpec) -> TrajectorySpec:
+    """Apply a ``--trajectory`` option to ``base``.
+
+    ``spec`` is ``multistep``, ``sine[:AMPLITUDE_M[:FREQ_HZ]]`` or the path of a CSV
+    file; ``None`` keeps ``base``. Raises :class:`ConfigError` for anything else.
+    """
+    if spec is None:
+        return base
+    if spec == "multistep":
+        return dataclasses.replace(base, kind="multistep")
+    if spec.startswith("sine"):
+        parts = spec.split(":")
+        if len(parts) > 3:
+            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ")
+        values: dict[str, float] = {}
+        try:
+            if len(parts) > 1:
+                values["amplitude"] = float(parts[1])
+            if len(parts) > 2:
+                values["frequency_hz"] = float(parts[2])
+        except ValueError:
+            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ "
+                              "with numbers") from None
+        return dataclasses.replace(base, kind="sine", **values)
+    p = Path(spec)
+    if not p.is_file():
+        raise ConfigError(f"--trajectory {spec!r}: expected 'multistep', 'sine[:A:F]' or "
+                          "an existing CSV file")
+    return dataclasses.replace(base, kind="csv", file=str(p))

@@ -91,7 +91,8 @@ class Plant(Protocol):
     def __exit__(self, *exc: object) -> None: ...
 
 
-def _check_command(command: Sequence[bool], backend: str) -> tuple[bool, bool, bool, bool]:
+def check_command(command: Sequence[bool], backend: str) -> tuple[bool, bool, bool, bool]:
+    """``command`` as four bools (v1..v4); ValueError naming ``backend`` and the value."""
     try:
         n = len(command)
     except TypeError:
@@ -168,7 +169,7 @@ class InProcessPlant(_Base):
     def step(self, command: Sequence[bool]) -> Measurement:
         """Apply ``command`` for one sample period and return the next measurement."""
         self._check_open()
-        cmd = _check_command(command, "InProcessPlant")
+        cmd = check_command(command, "InProcessPlant")
         t = self._n * self.ts
         try:
             self._model.step(t, self.ts, cmd, 0.0)
@@ -318,7 +319,7 @@ class FmuPlant(_Base):
         self._check_open()
         if not getattr(self, "_initialised", False):
             raise PlantError("FmuPlant: call reset() before step()")
-        cmd = _check_command(command, "FmuPlant")
+        cmd = check_command(command, "FmuPlant")
         self._call("setBoolean", self._fmu.setBoolean, self._vr_in, list(cmd))
         self._call("doStep", self._fmu.doStep, self._n * self.ts, self.ts)
         self._n += 1

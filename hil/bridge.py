@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from controller.modes import PAPER_THREE_MODES, ModeSet
-from controller.plant import Measurement, PlantClosedError, PlantError
+from controller.plant import Measurement, PlantClosedError, PlantError, check_command
 from controller.references import Reference
 from plant_fmu.params import InitialState
 
@@ -68,19 +68,6 @@ class SafetyTrip(PlantError):  # noqa: N818 - a state, not a bug: 'trip' reads r
 
 class ArmingError(PlantError):
     """:meth:`RigPlant.arm` refused (the message lists the failed checks)."""
-
-
-def _check_command(command: Sequence[bool]) -> tuple[bool, bool, bool, bool]:
-    try:
-        n = len(command)
-    except TypeError:
-        raise ValueError(f"RigPlant: command = {command!r}, expected 4 valve states") from None
-    if n != 4:
-        raise ValueError(f"RigPlant: command = {command!r}, expected 4 valve states (v1..v4)")
-    for i, v in enumerate(command):
-        if v not in (0, 1, True, False):
-            raise ValueError(f"RigPlant: command v{i + 1} = {v!r}, expected a bool or 0/1")
-    return bool(command[0]), bool(command[1]), bool(command[2]), bool(command[3])
 
 
 class RigPlant:
@@ -372,7 +359,7 @@ class RigPlant:
             raise PlantClosedError("RigPlant is closed")
         if not self._running or self._meas is None:
             raise PlantError("RigPlant: call reset() before step()")
-        cmd = _check_command(command)
+        cmd = check_command(command, "RigPlant")
         compute = t_enter - self._t_sample_ns
         if self.trip_reason is not None:
             raise SafetyTrip(self.trip_reason, self.trip_sample or self.k)

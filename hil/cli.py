@@ -24,7 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.config import ConfigError, ExperimentConfig, TrajectorySpec, load_config
+from controller.config import (
+    ConfigError,
+    ExperimentConfig,
+    load_config,
+    trajectory_from_spec,
+)
 from controller.metrics import compute_metrics
 from controller.plant import Measurement
 from controller.references import PAD, Reference, ReferenceError
@@ -93,33 +98,6 @@ def _parser() -> argparse.ArgumentParser:
                         "deadline trips the run; e.g. 1.0 for long virtual runs on a shared "
                         "VM whose host steals the CPU for milliseconds)")
     return ap
-
-
-def trajectory_spec(spec: str | None, base: TrajectorySpec) -> TrajectorySpec:
-    """``--trajectory`` (same syntax as ``pneumatic-servo run``) applied to ``base``."""
-    if spec is None:
-        return base
-    if spec == "multistep":
-        return dataclasses.replace(base, kind="multistep")
-    if spec.startswith("sine"):
-        parts = spec.split(":")
-        if len(parts) > 3:
-            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ")
-        values: dict[str, float] = {}
-        try:
-            if len(parts) > 1:
-                values["amplitude"] = float(parts[1])
-            if len(parts) > 2:
-                values["frequency_hz"] = float(parts[2])
-        except ValueError:
-            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ with "
-                              "numbers") from None
-        return dataclasses.replace(base, kind="sine", **values)
-    p = Path(spec)
-    if not p.is_file():
-        raise ConfigError(f"--trajectory {spec!r}: expected 'multistep', 'sine[:A:F]' or an "
-                          "existing CSV file")
-    return dataclasses.replace(base, kind="csv", file=str(p))
 
 
 def with_duration(ref: Reference, duration: float) -> Reference:
@@ -202,7 +180,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
     plant_params = exp.plant if args.mass is None else exp.plant.with_values(mass=args.mass)
     ts = rig_cfg.device.ts
-    spec = trajectory_spec(args.trajectory, exp.trajectory)
+    spec = trajectory_from_spec(args.trajectory, exp.trajectory)
     if args.duration is not None and spec.kind == "sine":
         spec = dataclasses.replace(spec, duration=args.duration)
     ref = spec.build(ts, plant_params.cylinder.stroke)

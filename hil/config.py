@@ -32,7 +32,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import tomllib
+from controller.config import read_toml
 
 PSI_PA = 6894.757293168361  # Pa per psi (1 lbf/in^2)
 P_ATM_PA = 1.0e5  # Pa, atmospheric pressure P_0 of Table 1 (gauge -> absolute)
@@ -542,15 +542,7 @@ def load_rig_config(path: str | Path | None) -> RigConfig:
     if path is None:
         return RigConfig()
     p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise RigConfigError(f"rig config {str(p)!r}: no such file") from None
-    except OSError as exc:
-        raise RigConfigError(f"rig config {str(p)!r}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigConfigError(f"rig config {str(p)!r}: not valid TOML ({exc})") from None
+    data = read_toml(p, "rig config", RigConfigError)
     return config_from_dict(data, f"rig config {str(p)!r}")
 
 
