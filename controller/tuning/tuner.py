@@ -89,6 +89,7 @@ class TuneResult:
     paper_fmu_sps_per_s: float = float("nan")
     fmu_error: str = ""
     bound_overrides: dict[str, list[float]] = field(default_factory=dict)
+    nomad_extra: list[str] = field(default_factory=list)
     evaluator: str = ""
     out_path: Path | None = None
 
@@ -120,7 +121,8 @@ class TuneResult:
         return (f"pneumatic-servo tune --controller {self.controller} --sps-max "
                 f"{self.sps_max_per_s:g} --trajectory {trajectory} --seed {seed}"
                 + "".join(f" --bound {k}={lo:g}:{hi:g}"
-                          for k, (lo, hi) in self.bound_overrides.items()) + "\n"
+                          for k, (lo, hi) in self.bound_overrides.items())
+                + "".join(f" --nomad '{e}'" for e in self.nomad_extra) + "\n"
                 f"minimise ITAE s.t. SPS <= SPS_max (Section 4, (41)-(43)) with NOMAD (MADS)\n"
                 f"in-process: ITAE {self.itae_s_mm:.6g} s mm, SPS {self.sps_per_s:.6g} 1/s; "
                 f"FMU: ITAE {self.fmu_itae_s_mm:.6g} s mm, SPS {self.fmu_sps_per_s:.6g} 1/s\n"
@@ -201,6 +203,13 @@ def nomad_params(space: SearchSpace, max_bb_eval: int, seed: int, block: int,
         # mesh of a one-variable integer problem (DVMPC1) reaches its minimum with the
         # default ORTHO N+1 QUAD directions; ORTHO 2N does not (docs/tuning.md)
         lines.append("DIRECTION_TYPE ORTHO 2N")
+    if (space.dimension == 1 and space.params[0].integer
+            and not any(e.split()[:1] in (["INITIAL_FRAME_SIZE"], ["INITIAL_MESH_SIZE"])
+                        for e in extra)):
+        # one integer variable: the first polls sample a quarter of the range (with the
+        # default tenth, DVMPC1 stopped at N_p = 41 instead of the global optimum 45)
+        lo, hi = space.params[0].coord_bounds
+        lines.append(f"INITIAL_FRAME_SIZE ({max(1, round((hi - lo) / 4))})")
     return [*lines, *extra]
 
 
@@ -487,6 +496,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
             history_evaluations=len(history), wall_s=0.0, stop_reason=stop_reason,
             attempts=attempts, history_path=history.path, paper=space.paper_point(),
             bound_overrides={k: list(v) for k, v in (bounds or {}).items()},
+            nomad_extra=list(extra_nomad),
             evaluator=getattr(evaluator, "label", type(evaluator).__name__))
     finally:
         history.close()
