@@ -79,35 +79,29 @@ def make_plant_params(cond: Mapping[str, float]) -> Any:
 def make_reference(spec: str) -> Any:
     """A reference trajectory from its text spec (cached per process).
 
-    ``multistep`` (Figure 3), ``multistep:200,-200`` (custom steps in mm, 1 s each),
-    ``short`` (steps of 200 and -200 mm with 0.5 s each, for tests),
-    ``sine[:AMPLITUDE_M[:FREQ_HZ]]``, or a CSV file with columns ``t, y_ref``.
+    The specs of ``run --trajectory`` (:func:`controller.config.trajectory_from_spec`:
+    ``multistep``, ``sine[:AMPLITUDE_M[:FREQ_HZ]]`` or a CSV file with columns
+    ``t, y_ref``) plus two for tuning: ``multistep:S1,S2,...`` (custom steps in mm,
+    1 s each) and ``short`` (steps of 200 and -200 mm, 0.5 s each, for tests).
     """
     from controller import references as refs
+    from controller.config import TrajectorySpec, trajectory_from_spec
 
     if spec in _REF_CACHE:
         return _REF_CACHE[spec]
     head, _, arg = spec.partition(":")
     try:
-        if head == "multistep":
-            steps = tuple(float(s) for s in arg.split(",")) if arg else (200.0, -200.0, 100.0,
-                                                                          10.0)
-            ref = refs.multistep(steps_mm=steps)
+        if head == "multistep" and arg:
+            ref = refs.multistep(steps_mm=tuple(float(v) for v in arg.split(",")))
         elif head == "short":
             ref = refs.multistep(steps_mm=(200.0, -200.0), step_period=0.5)
-        elif head == "sine":
-            parts = [float(v) for v in arg.split(":")] if arg else []
-            kw = dict(zip(("amplitude", "frequency_hz"), parts, strict=False))
-            ref = refs.sinusoid(**kw)
-        elif spec.endswith(".csv"):
-            ref = refs.from_csv(spec)
         else:
-            raise TuningInputError(f"--trajectory {spec!r}: expected multistep[:S1,S2,...], "
-                                   "short, sine[:AMPLITUDE_M[:FREQ_HZ]] or a .csv file")
+            ref = trajectory_from_spec(spec, TrajectorySpec()).build(1.0e-3, 0.6)
     except ValueError as exc:
-        if isinstance(exc, TuningInputError):
-            raise
-        raise TuningInputError(f"--trajectory {spec!r}: {exc}") from None
+        msg = str(exc) if str(exc).startswith("--trajectory") else (
+            f"--trajectory {spec!r}: {exc}")
+        raise TuningInputError(f"{msg} (tune and sweep also take multistep:S1,S2,... with "
+                               "steps in mm, and short)") from None
     _REF_CACHE[spec] = ref
     return ref
 
