@@ -27,6 +27,11 @@ from numba import njit
 # IEEE semantics (no fastmath: the FMU and the in-process path must agree bit for
 # bit); numpy's error model drops Python's zero-division checks from the hot path.
 _jit = njit(cache=True, error_model="numpy")
+# The same, inlined by numba into each caller (the arithmetic is unchanged). For the
+# physics the controllers' Euler predictor calls every step (controller.predict):
+# as separate calls, the atomic reference counting of ``prm`` around each took about
+# 40 % of a DVMPC2 solve.
+_jit_inline = njit(cache=True, error_model="numpy", inline="always")
 
 # --- parameter vector layout -------------------------------------------------
 P_AREA_A = 0  # m^2, chamber A piston area A_a
@@ -189,7 +194,7 @@ def lambda_dis(p: float, p_atm: float, c_dis: float, c_choked: float, ratio: flo
     return dis_branch(p, dis_regime(p, p_atm, ratio), p_atm, c_dis, c_choked)
 
 
-@_jit
+@_jit_inline
 def valve_mass_flows(pa: float, pb: float, open1: float, open2: float, open3: float,
                      open4: float, prm: np.ndarray) -> tuple:
     """Mass flows through the four valves, eqs. (12)-(15).
@@ -227,7 +232,7 @@ def chamber_volumes(y: float, prm: np.ndarray) -> tuple:
     return va, vb
 
 
-@_jit
+@_jit_inline
 def pressure_rates(y: float, ydot: float, pa: float, pb: float, mdot_a: float,
                    mdot_b: float, prm: np.ndarray) -> tuple:
     """Adiabatic chamber pressure derivatives (Pa/s), eqs. (8)-(9).
@@ -263,7 +268,7 @@ def sliding_friction(ydot: float, direction: int, prm: np.ndarray) -> float:
     return -(fc + (prm[P_FS_NEG] - fc) * math.exp(-s * s)) + prm[P_CV_NEG] * ydot
 
 
-@_jit
+@_jit_inline
 def static_band(y: float, prm: np.ndarray) -> tuple:
     """The applied-force band ``(lo, hi)`` in which a piston at rest stays at rest.
 
@@ -299,7 +304,7 @@ def friction_force(ydot: float, f_applied: float, prm: np.ndarray) -> float:
     return f_applied
 
 
-@_jit
+@_jit_inline
 def acceleration(y: float, ydot: float, pa: float, pb: float, f_ext: float,
                  prm: np.ndarray) -> float:
     """Piston acceleration (m/s^2) from Newton's law, eq. (18): M yddot = F_p - F_f + F_ext.
