@@ -11,6 +11,7 @@ name). ``resources/requirements.txt`` lists the runtime requirements for
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import os
 import shutil
 import subprocess
@@ -60,12 +61,31 @@ def compile_shim(out: Path) -> bool:
     return True
 
 
+def _installed_pythonfmu() -> Path:
+    """The installed pythonfmu package folder, the one that has the native binaries.
+
+    When an FMU built with pythonfmu has run in this process, ``import pythonfmu`` may
+    have found the FMU's embedded copy (in its extracted resources), which carries no
+    binaries; building from that copy would produce an FMU without them.
+    """
+    try:
+        here = Path(str(importlib.metadata.distribution("pythonfmu").locate_file("pythonfmu")))
+    except importlib.metadata.PackageNotFoundError:
+        raise BuildError("pythonfmu is not installed (pip install pythonfmu==0.7.0)") from None
+    if not (here / "resources" / "binaries" / "linux64").is_dir() and sys.platform == "linux":
+        raise BuildError(f"pythonfmu at {here} has no linux64 binary to put in the FMU")
+    return here
+
+
 def _install_shim(fmu: Path, model_identifier: str, workdir: Path) -> None:
     """Put the shim in front of pythonfmu's linux64 binary inside ``fmu``."""
+    inner_name = f"binaries/linux64/{model_identifier}.so"
+    with zipfile.ZipFile(fmu) as z:
+        if sys.platform == "linux" and inner_name not in z.namelist():
+            raise BuildError(f"pythonfmu wrote {fmu} without {inner_name}")
     shim = workdir / "shim.so"
     if not compile_shim(shim):
         return
-    inner_name = f"binaries/linux64/{model_identifier}.so"
     rebuilt = workdir / "rebuilt.fmu"
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(rebuilt, "w",
                                                       zipfile.ZIP_DEFLATED) as dst:
@@ -80,9 +100,10 @@ def _install_shim(fmu: Path, model_identifier: str, workdir: Path) -> None:
 
 
 def source_digest() -> str:
-    """Hex digest of the runtime sources and the slave script (12 characters)."""
+    """Hex digest (12 characters) of everything that goes into the FMU: the runtime
+    sources, the slave script, this build script and the status shim's source."""
     h = hashlib.sha256()
-    for name in (*RUNTIME_MODULES, "fmu_slave.py"):
+    for name in (*RUNTIME_MODULES, "fmu_slave.py", "build.py", "native/fmi2_status_shim.c"):
         h.update(name.encode())
         h.update((HERE / name).read_bytes())
     return h.hexdigest()[:12]
@@ -93,7 +114,7 @@ def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
 
     Returns the path of the FMU written.
     """
-    from pythonfmu.builder import FmuBuilder
+    import pythonfmu.builder as pythonfmu_builder
 
     dest = Path(dest)
     if dest.suffix != ".fmu":
@@ -116,14 +137,17 @@ def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
         req = tmpdir / "requirements.txt"
         req.write_text(f"numpy>={numpy.__version__.split('.')[0]}.0\nnumba>={numba.__version__}\n")
         sys.path.insert(0, str(tmpdir))
+        saved_here = pythonfmu_builder.HERE
+        pythonfmu_builder.HERE = _installed_pythonfmu()
         try:
-            out = FmuBuilder.build_FMU(
+            out = pythonfmu_builder.FmuBuilder.build_FMU(
                 script, dest=dest, project_files=[pkg, req],
                 canGetAndSetFMUstate=True, canSerializeFMUstate=True,
             )
         except Exception as exc:  # pythonfmu raises bare Exceptions and asserts
             raise BuildError(f"pythonfmu could not build the FMU: {exc}") from exc
         finally:
+            pythonfmu_builder.HERE = saved_here
             sys.path.remove(str(tmpdir))
             for mod in [m for m in sys.modules if m.startswith("pneumatic_cylinder_")]:
                 del sys.modules[mod]

@@ -242,3 +242,36 @@ def test_calls_in_the_wrong_state_are_refused(fmu_path):
         _error(f.s.exitInitializationMode)  # before enterInitializationMode
     finally:
         f.close()
+
+
+BUILD_AFTER_RUN = r"""
+import shutil, sys, zipfile
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+fmu = sys.argv[1]
+md = read_model_description(fmu)
+d = extract(fmu)
+s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
+              instanceName="first")
+s.instantiate()   # pythonfmu is now imported from the FMU's embedded copy
+import pythonfmu
+print("pythonfmu from", pythonfmu.__file__)
+from plant_fmu.build import build_fmu
+out = build_fmu(sys.argv[2])
+print(sorted(n for n in zipfile.ZipFile(out).namelist() if n.startswith("binaries/")))
+s.freeInstance()
+shutil.rmtree(d, ignore_errors=True)
+"""
+
+
+def test_a_build_after_an_fmu_ran_in_the_process_still_has_the_binaries(fmu_path, tmp_path):
+    import subprocess
+    import sys
+
+    script = tmp_path / "build_after_run.py"
+    script.write_text(BUILD_AFTER_RUN)
+    r = subprocess.run([sys.executable, str(script), str(fmu_path), str(tmp_path / "b.fmu")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "binaries/linux64/pythonfmu-export.so" in r.stdout, r.stdout
+    assert "binaries/linux64/PneumaticCylinder.so" in r.stdout
