@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from plant_fmu import core
 from plant_fmu.params import PlantParams
 
 from . import predict
@@ -249,8 +250,12 @@ class Dvmpc:
             x0 = self._x0
             x0[0] = y
             x0[1] = v_est
-            x0[2] = measurement.pa
-            x0[3] = measurement.pb
+            # sensed pressures clamped into [P_FLOOR, P_s] like every predicted one:
+            # the search's exact bounds assume it (noise or a regulator set above
+            # P_s would otherwise let it cut a subtree the exhaustive search keeps)
+            p_s = self.prm[core.P_SUPPLY]
+            x0[2] = min(max(measurement.pa, predict.P_FLOOR), p_s)
+            x0[3] = min(max(measurement.pb, predict.P_FLOOR), p_s)
             if c.warm_start and self._seq[0] >= 0:
                 # previous optimum shifted by one hold: a candidate incumbent
                 shift = self.hold // c.n_delta

@@ -49,7 +49,8 @@ from plant_fmu import core
 
 _jit = njit(cache=True, error_model="numpy")
 
-_P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
+P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
+_P_FLOOR = P_FLOOR
 #: m/s; predicted speeds are clamped to this. It does not bind for the Table 1 plant
 #: (the Section 4 runs peak at 1.05 m/s; mode 1 over the whole stroke reaches 1.23 m/s
 #: at 2.14 kg and 1.55 m/s at 0.95 kg) but makes |y_j - y_P| <= V_CAP (j - P) Ts hold
