@@ -696,12 +696,14 @@ def push_commands(hist_t: np.ndarray, hist_v: np.ndarray, hist_n: np.ndarray, t:
 
     Only changes are stored. Events that can no longer be looked up (superseded
     before ``t - tau_max``, the oldest time a delay query can reach) are dropped.
+    All or nothing: if any valve's history is full, no command is recorded.
     Returns ``OK`` or ``ERR_HISTORY_FULL``.
     """
     oldest = t - tau_max
+    full = False
     for i in range(N_VALVES):
         n = hist_n[i]
-        # drop events superseded before the oldest query time
+        # drop events superseded before the oldest query time (no change of meaning)
         drop = 0
         while drop + 1 < n and hist_t[i, drop + 1] <= oldest:
             drop += 1
@@ -710,15 +712,19 @@ def push_commands(hist_t: np.ndarray, hist_v: np.ndarray, hist_n: np.ndarray, t:
                 hist_t[i, j] = hist_t[i, j + drop]
                 hist_v[i, j] = hist_v[i, j + drop]
             n -= drop
+            hist_n[i] = n
+        c = 1 if cmd[i] != 0 else 0
+        if hist_v[i, n - 1] != c and n >= hist_t.shape[1]:
+            full = True
+    if full:
+        return ERR_HISTORY_FULL
+    for i in range(N_VALVES):
+        n = hist_n[i]
         c = 1 if cmd[i] != 0 else 0
         if hist_v[i, n - 1] != c:
-            if n >= hist_t.shape[1]:
-                hist_n[i] = n
-                return ERR_HISTORY_FULL
             hist_t[i, n] = t
             hist_v[i, n] = c
-            n += 1
-        hist_n[i] = n
+            hist_n[i] = n + 1
     return OK
 
 

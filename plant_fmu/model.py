@@ -73,7 +73,8 @@ class PlantModel:
         """Apply ``valves`` (4 values, nonzero = energized) at ``t`` and advance by ``dt``.
 
         Raises :class:`PlantStepError` if the core fails; the state ``x`` is then
-        left as it was before the call (the command history keeps ``valves``).
+        left as it was before the call. The command history keeps ``valves`` unless
+        it was full, in which case it is unchanged.
         """
         cmd = self.cmd
         cmd[0] = 1.0 if valves[0] else 0.0

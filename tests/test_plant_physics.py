@@ -146,3 +146,18 @@ def test_16_valve_combinations_all_run():
         bits = [(code >> i) & 1 for i in range(4)]
         out = run(np.tile(bits, (300, 1)), InitialState(y0=0.3, pa0=2e5, pb0=2e5))
         assert np.all(np.isfinite(out))
+
+
+def test_a_full_command_history_refuses_the_whole_command():
+    from plant_fmu.model import PlantStepError
+
+    m = PlantModel(P, InitialState())
+    h = 1e-6  # toggling every microsecond overflows HISTORY_LEN within tau_open
+    with pytest.raises(PlantStepError, match="valve command changes"):
+        for k in range(2 * core.HISTORY_LEN):
+            m.step(k * h, h, (k % 2, 0, 0, 0))
+    n_before = m.hist_n.copy()
+    x_before = m.x.copy()
+    with pytest.raises(PlantStepError):
+        m.step(2 * core.HISTORY_LEN * h, h, (1 - m.hist_v[0, m.hist_n[0] - 1], 1, 1, 1))
+    assert np.array_equal(m.hist_n, n_before) and np.array_equal(m.x, x_before)
