@@ -102,6 +102,7 @@ class NidaqDaq:
         self.watchdog_active = False
         self.notes: list[str] = []
         self.late_reads = 0
+        self._last_y = self.config.encoder.initial_position_m  # m, the counter at start
         self._ai_buf = np.zeros(3)
         self._do_buf = np.zeros(4, dtype=bool)
         self._do_lock = threading.Lock()  # the bridge's watchdog thread writes too
@@ -233,15 +234,18 @@ class NidaqDaq:
                 raise RigError(f"nidaq rig: reading the pressures ({chans}) failed: {exc}") \
                     from None
             late = True
-            self.late_reads += 1
         try:
             y = self._ci_reader.read_one_sample_double(timeout=timeout)
         except errors.DaqError as exc:
             if exc.error_code not in LATE_CODES:
                 raise RigError(f"nidaq rig: reading the encoder "
                                f"({self.config.encoder.counter}) failed: {exc}") from None
+            # late like the analog read: keep the last position and let the bridge's
+            # overrun logic decide (a NaN here would end the run as a rig error)
             late = True
-            y = math.nan
+            y = self._last_y
+        if late:
+            self.late_reads += 1  # one late cycle, whichever reads reported it
         try:
             # sample clocks since start: exact skip count (HWTSP support unverified)
             index = int(self._ai_stream.total_samp_per_chan_acquired) - 1
@@ -250,6 +254,7 @@ class NidaqDaq:
         enc = self.config.encoder
         if not math.isfinite(y):
             raise RigError(f"nidaq rig: encoder ({enc.counter}) returned {y!r}")
+        self._last_y = y
         # the counter's own scale is unsigned (dist_per_pulse > 0): its count direction
         # is the hardware's; ``direction`` maps it to +y in the conversion
         counts = int(math.floor((y - enc.initial_position_m) / enc.resolution_m + 0.5))

@@ -84,6 +84,7 @@ class FakeCard:
         self.line_writes: list[tuple[int, dict[str, bool]]] = []
         self.watchdog: FakeWatchdogTask | None = None
         self.pending_late = 0
+        self.last_clock_late = False
         self.expired = False
         self._position = 0.0
         self._volts = (0.0, 0.0, 0.0)
@@ -108,6 +109,7 @@ class FakeCard:
         self.sample += 1 + self.pending_late
         late = self.pending_late
         self.pending_late = 0
+        self.last_clock_late = late > 0
         wd = self.watchdog
         if wd is not None and wd.running:
             wd.since_reset += 1 + late
@@ -338,6 +340,9 @@ class FakeCounterReader:
             raise E.DaqReadError("counter task must be clocked by the AI sample clock",
                                  -200303, 0)
         self.card.record(self.task.name, "read_one_sample_double", {"timeout": timeout})
+        if self.card.last_clock_late:  # the counter shares the AI clock: late too
+            raise E.DaqReadError("DAQmx Read did not complete before the arrival of the "
+                                 "next sample clock", -209800, 1)
         return self.card._position
 
 

@@ -155,8 +155,14 @@ def test_late_reads_are_counted_and_skipped_not_burst() -> None:
         assert daq.late_reads == 1
         assert rig.k == 4 and m.t == pytest.approx(0.004)
         assert rig.missed == 2 and rig.overruns == 1
-        rig.step(MODE_1)
+        y_before = rig.step(MODE_1).y
         assert rig.k == 5
+        card.pending_late = 1  # the encoder read shares the late clock: it reports too
+        m = rig.step(MODE_1)
+        assert daq.late_reads == 2  # one per late cycle, whichever reads reported it
+        assert m.y == y_before and rig.trip_reason in (None, "")  # last position held
+        rig.step(MODE_1)
+        assert rig.trip_reason in (None, "") and rig.k == 8  # the run goes on
 
 
 def test_card_watchdog_expires_when_the_loop_stalls() -> None:
