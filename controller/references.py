@@ -124,7 +124,9 @@ def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
 
     Times must start at 0 and increase strictly; the trajectory is interpolated
     linearly onto the Ts grid and lasts until the last time. A jump of more than
-    1 mm between consecutive grid samples is taken as a step (for the metrics).
+    1 mm between consecutive grid samples is taken as a step (for the metrics); a
+    run of such samples (a step spread over several CSV intervals) is one step, and
+    the velocity is zero on it.
     """
     p = Path(path)
     try:
@@ -147,6 +149,13 @@ def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
     pos = np.interp(t, tt, yy)
     vel = np.gradient(pos, ts)
     vel[n:] = 0.0
-    jumps = np.nonzero(np.abs(np.diff(pos[: n + 1])) > 1e-3)[0]
-    steps = (0.0,) + tuple(float((j + 1) * ts) for j in jumps)
+    jump = np.abs(np.diff(pos[: n + 1])) > 1e-3
+    # a step interpolated over several grid samples is one step, starting at its
+    # first sample; its samples carry no velocity (like multistep: a step's
+    # derivative is not a speed to track, and d (dy_d/dt)^2 would swamp (38))
+    first = np.nonzero(jump & ~np.concatenate(([False], jump[:-1])))[0]
+    steps = (0.0,) + tuple(float((j + 1) * ts) for j in first)
+    idx = np.nonzero(jump)[0]
+    vel[idx] = 0.0
+    vel[idx + 1] = 0.0
     return Reference(p.stem, ts, n, pos, vel, steps, float(pos[0]))

@@ -85,3 +85,15 @@ def test_settled_window_excludes_the_lead_before_a_step() -> None:
     whole = compute_metrics(t, y_ref, y, np.zeros((20, 4)), TS, (0.0, 1.0), lead_s=0.0)
     assert whole.os_segments_mm[0] == pytest.approx(5.0)
     assert whole.sse_segments_mm[0] == pytest.approx(5.0)
+
+
+def test_csv_step_spread_over_samples_is_one_step_without_velocity_spike(tmp_path):
+    from controller.references import from_csv
+
+    f = tmp_path / "ref.csv"
+    # a 200 mm step between rows 10 ms apart: interpolated over 10 grid samples
+    f.write_text("t,y_ref\n0,0.2\n0.5,0.2\n0.51,0.4\n1.0,0.4\n")
+    ref = from_csv(f)
+    assert ref.step_times == (0.0, pytest.approx(0.501))
+    assert np.max(np.abs(ref.vel)) < 1e-9
+    assert ref.pos[-1] == pytest.approx(0.4)
