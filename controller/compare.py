@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from .base import Controller
-from .config import ExperimentConfig
-from .dvmpc import make_dvmpc1, make_dvmpc2
+from .config import ConfigError, ExperimentConfig
+from .dvmpc import DvmpcConfig, make_dvmpc1, make_dvmpc2
 from .experiment import RunResult, run_closed_loop
 from .plant import Plant, make_plant
 from .sensors import SensorLayer
@@ -39,6 +39,16 @@ PAPER_TABLE2: dict[tuple[str, float], dict[str, float]] = {
 }
 
 
+def _model_mass(name: str, nominal_mass: float, model_mass: float) -> float:
+    """The DVMPC model's mass (kg): ``[<name>] nominal_mass`` when it was changed from
+    its default, else ``[model] mass``; both changed and different is an error."""
+    default = DvmpcConfig().nominal_mass
+    if nominal_mass != default and model_mass != default and nominal_mass != model_mass:
+        raise ConfigError(f"[{name}] nominal_mass = {nominal_mass!r} kg conflicts with "
+                          f"[model] mass = {model_mass!r} kg: set one of them")
+    return nominal_mass if nominal_mass != default else model_mass
+
+
 def make_controller(name: str, cfg: ExperimentConfig, ts: float = 1.0e-3,
                     preview: bool | None = None) -> Controller:
     """``"smc3"``, ``"dvmpc1"`` or ``"dvmpc2"`` from the configuration.
@@ -54,7 +64,8 @@ def make_controller(name: str, cfg: ExperimentConfig, ts: float = 1.0e-3,
         if preview is not None:
             dc = dataclasses.replace(dc, preview=preview)
         model = cfg.model
-        dc = dataclasses.replace(dc, nominal_mass=model.mass)
+        dc = dataclasses.replace(dc, nominal_mass=_model_mass(name, dc.nominal_mass,
+                                                               model.mass))
         make = make_dvmpc1 if name == "dvmpc1" else make_dvmpc2
         return make(dc, model=model, ts=ts)
     raise ValueError(f"controller = {name!r}: expected one of {CONTROLLERS}")

@@ -136,3 +136,17 @@ def test_compare_writes_the_grid(tmp_path: Path, capsys: pytest.CaptureFixture) 
         assert (out / fig).stat().st_size > 10_000
     printed = capsys.readouterr().out
     assert "15.810" in printed and "grid wall time" in printed
+
+
+def test_nominal_mass_from_the_file_reaches_the_dvmpc_model(tmp_path):
+    from controller.compare import make_controller
+    from controller.config import ConfigError, load_config
+
+    f = tmp_path / "p.toml"
+    f.write_text("[dvmpc2]\nnominal_mass = 3.0\n")
+    assert make_controller("dvmpc2", load_config(f)).model.mass == 3.0
+    f.write_text("[model]\nmass = 2.5\n")
+    assert make_controller("dvmpc2", load_config(f)).model.mass == 2.5
+    f.write_text("[model]\nmass = 2.5\n[dvmpc2]\nnominal_mass = 3.0\n")
+    with pytest.raises(ConfigError, match="nominal_mass = 3.0 kg conflicts"):
+        make_controller("dvmpc2", load_config(f))
