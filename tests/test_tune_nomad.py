@@ -226,3 +226,16 @@ def test_nomad_and_the_history_agree_on_the_best_point(tmp_path) -> None:
     assert len(res.attempts) == 1 and res.attempts[0].exit == "finished"
     assert res.evaluations < 200  # MADS converged on its own
     assert res.attempts[-1].nomad_best == res.tuned
+
+
+def test_a_point_whose_worker_died_is_not_answered_from_the_history(tmp_path) -> None:
+    from controller.tuning.history import History
+
+    h = History(tmp_path / "h.jsonl", {"controller": "smc3"})
+    h.append({"coords": [1.0, 2.0], "ok": False, "worker_died": True, "error": "died"})
+    h.append({"coords": [3.0, 4.0], "ok": False, "error": "simulation failed"})
+    assert h.lookup([1.0, 2.0]) is None  # transient: try it again
+    assert h.lookup([3.0, 4.0]) is not None  # a real failure of the point is kept
+    assert len(h) == 2
+    again = History(tmp_path / "h.jsonl", {"controller": "smc3"}, resume=True)
+    assert again.lookup([1.0, 2.0]) is None and len(again) == 2

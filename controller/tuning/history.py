@@ -76,7 +76,10 @@ class History:
 
     def _add(self, rec: dict[str, Any]) -> None:
         self.records.append(rec)
-        self._cache[coord_key(rec["coords"])] = rec
+        # a point whose worker died (OOM kill, broken pool) was not evaluated: keep the
+        # record for the audit trail but let the point be tried again
+        if not rec.get("worker_died"):
+            self._cache[coord_key(rec["coords"])] = rec
 
     def _write(self, rec: Mapping[str, Any]) -> None:
         self._fh.write(json.dumps(rec, allow_nan=True) + "\n")
