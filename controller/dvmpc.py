@@ -195,7 +195,8 @@ class Dvmpc:
         """Forget the sent commands, the hold and the statistics."""
         self._past = np.zeros((self._h, 4))
         self._y_prev: float | None = None
-        self._count = 0
+        self._k_prev = -1  # sample index of the previous measurement
+        self._k_solve = -1  # sample index of the last solve
         self._seq = np.full(self.config.n_moves, -1, dtype=np.int64)
         self._stats = np.zeros(4, dtype=np.int64)
         self._x0 = np.empty(4)
@@ -229,11 +230,22 @@ class Dvmpc:
     def step(self, measurement: Measurement, reference: Reference) -> ValveCommand:
         """Every ``hold`` samples solve (24)/(33); otherwise hold the mode."""
         y = measurement.y
+        # samples since the previous call: 1, or more after samples a rig skipped
+        k = int(round(measurement.t / self.ts))
+        gap = k - self._k_prev if self._k_prev >= 0 and k > self._k_prev else 1
+        self._k_prev = k
         if self._y_prev is None:
             self._y_prev = y
-        v_est = (y - self._y_prev) / self.ts  # Algorithm 1, step 1
+        v_est = (y - self._y_prev) / (gap * self.ts)  # Algorithm 1, step 1
         self._y_prev = y
-        self.solved = self._count % self.hold == 0
+        if gap > 1:  # the valves kept the last command over the skipped samples
+            g = min(gap - 1, self._past.shape[0])
+            last = self._past[-1].copy()
+            self._past[:-g] = self._past[g:]
+            self._past[-g:] = last
+        self.solved = self._k_solve < 0 or k - self._k_solve >= self.hold
+        if self.solved:
+            self._k_solve = k
         if self.solved:
             c = self.config
             np_ = c.horizon
@@ -272,7 +284,6 @@ class Dvmpc:
             self.mode = mode
             self.cost = cost
             self.feasible = feasible
-        self._count += 1
         cmd = self.mode_set.command(self.mode)
         self._past[:-1] = self._past[1:]
         self._past[-1] = cmd

@@ -102,7 +102,8 @@ class Smc3:
         self._y_prev: float | None = None
         self._v = 0.0
         self._a = 0.0
-        self._count = 0
+        self._k_prev = -1  # sample index of the previous measurement
+        self._k_solve = -1  # sample index of the last evaluation of (20)-(21)
         self.mode = self.mode_set.hold
         self.solved = False
         self.s = 0.0
@@ -113,26 +114,33 @@ class Smc3:
     def step(self, measurement: Measurement, reference: Reference) -> ValveCommand:
         """Estimate the derivatives, evaluate (20) and (21), return the valve command."""
         y = measurement.y
+        # samples since the previous call: 1, or more after samples a rig skipped
+        k_now = int(round(measurement.t / self.ts))
+        gap = k_now - self._k_prev if self._k_prev >= 0 and k_now > self._k_prev else 1
+        self._k_prev = k_now
+        dt = gap * self.ts
         if self._y_prev is None:
             self._y_prev = y
-        v_raw = (y - self._y_prev) / self.ts
+        v_raw = (y - self._y_prev) / dt
         self._y_prev = y
         v_old = self._v
-        self._v += self._av * (v_raw - self._v)
-        self._a += self._aa * ((self._v - v_old) / self.ts - self._a)
+        av = self._av if gap == 1 else 1.0 - (1.0 - self._av) ** gap  # same filter over dt
+        aa = self._aa if gap == 1 else 1.0 - (1.0 - self._aa) ** gap
+        self._v += av * (v_raw - self._v)
+        self._a += aa * ((self._v - v_old) / dt - self._a)
         self.velocity = self._v
         self.acceleration = self._a
         k = min(max(reference.index(measurement.t), 0), reference.pos.size - 1)
         yd = float(reference.pos[k])
         vd = float(reference.vel[k])
         ad = float((reference.vel[k] - reference.vel[k - 1]) / self.ts) if k > 0 else 0.0
-        self.solved = self._count % self.config.hold_samples == 0
+        self.solved = self._k_solve < 0 or k_now - self._k_solve >= self.config.hold_samples
         if self.solved:
+            self._k_solve = k_now
             c = self.config
             self.s = sliding_surface(yd - y, vd - self._v, ad - self._a, c.omega, c.xi)
             self.mode = smc3_mode(self.s, c.epsilon_mm * 1e-3, self.mode_set)
             self._n_solves += 1
-        self._count += 1
         return self.mode_set.command(self.mode)
 
     def stats(self) -> dict[str, float]:

@@ -84,3 +84,31 @@ def test_config_errors() -> None:
         DvmpcConfig(preview="yes")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="lambda1"):
         DvmpcConfig(lambda1=float("inf"))
+
+
+def test_skipped_samples_use_the_real_time_step():
+    """On a rig a late loop skips samples: the velocity estimate, the delay history
+    and the hold must count samples, not calls."""
+    from controller.plant import Measurement
+    from controller.smc import Smc3
+
+    ctl = make_dvmpc2()
+    ctl.reset()
+    m0 = Measurement(0.0, 0.2, 1e5, 1e5, 6e5)
+    ctl.step(m0, REF)
+    cmd0 = np.array(ctl._past[-1])
+    m1 = Measurement(0.004, 0.2004, 1e5, 1e5, 6e5)  # samples 1-3 were skipped
+    ctl.step(m1, REF)
+    assert ctl.solved  # 4 samples after the last solve, although only 2 calls
+    assert ctl._x0[1] == pytest.approx(0.1)  # 0.4 mm over 4 ms, not over 1 ms
+    assert np.array_equal(ctl._past[-4:-1], np.tile(cmd0, (3, 1)))  # held meanwhile
+
+    smc = Smc3()
+    smc.reset()
+    smc.step(m0, REF)
+    smc.step(m1, REF)
+    fast = Smc3()
+    fast.reset()
+    fast.step(m0, REF)
+    fast.step(Measurement(0.001, 0.2004, 1e5, 1e5, 6e5), REF)
+    assert 0.0 < smc.velocity < fast.velocity  # same displacement over 4x the time
