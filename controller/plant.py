@@ -21,6 +21,7 @@ Time is counted as ``n * ts`` (no accumulated drift). Units: s, m, Pa absolute.
 
 from __future__ import annotations
 
+import fcntl
 import math
 import os
 import tempfile
@@ -216,11 +217,16 @@ def default_fmu_path() -> Path:
     cache = Path(tempfile.gettempdir()) / f"pneumatic-servo-fmu-{source_digest()}"
     target = cache / "PneumaticCylinder.fmu"
     with _FMU_LOCK:
-        if not target.is_file():
-            cache.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(dir=cache))
-            built = Path(build_fmu(tmp))
-            os.replace(built, target)
+        if target.is_file():
+            return target
+        cache.mkdir(parents=True, exist_ok=True)
+        # one build across processes too (tuning workers start together)
+        with open(cache / ".lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not target.is_file():
+                with tempfile.TemporaryDirectory(dir=cache) as tmp:
+                    built = Path(build_fmu(Path(tmp)))
+                    os.replace(built, target)
     return target
 
 
