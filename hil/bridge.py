@@ -319,6 +319,11 @@ class RigPlant:
             self.daq.reset_plant(initial)
         self.k = 0
         self._logged_k = -1
+        # timing figures are per run (a pending SIGINT/SIGTERM is not cleared: a stop
+        # request outlives a reset)
+        self.n_timed = 0
+        self.missed = 0
+        self.overruns = 0
         self._pacer.start()
         raw = self.daq.read()
         self._index0 = raw.index

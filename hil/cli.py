@@ -284,6 +284,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RigError as exc:
         print(f"pneumatic-hil: rig error: {exc}", file=sys.stderr)
         return EXIT_RIG
+    except OSError as exc:  # the sample log or an output file could not be written
+        print(f"pneumatic-hil: I/O error: {exc}", file=sys.stderr)
+        return EXIT_RIG
     return 2
 
 

@@ -135,6 +135,11 @@ class SampleLog:
         self._stop = True
         self._wake.set()
         self._thread.join(timeout=5.0)
+        if self._thread.is_alive() and self.error is None:
+            # the writer is stuck inside a write of a batch it already took: writing
+            # the rest from here could put rows out of order
+            self.error = OSError(f"sample log {self.path}: the writer did not finish "
+                                 "within 5 s; rows after its last batch are not written")
         try:
             if self.error is None:
                 self._write_pending()
