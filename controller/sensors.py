@@ -23,6 +23,12 @@ ENCODER_RESOLUTION_M = 1.0e-5  # m, 0.01 mm (Section 5.1)
 FILTER_CUTOFF_HZ = 95.0  # Hz (Section 5.1)
 
 
+def first_order_gain(cutoff_hz: float, ts: float) -> float:
+    """Gain ``a`` of the discrete first-order low-pass ``x += a (u - x)`` at ``ts`` (s)
+    with cutoff ``cutoff_hz`` (Hz): ``1 - exp(-2 pi f Ts)`` (exact for a step input)."""
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * ts)
+
+
 @dataclass(frozen=True)
 class SensorConfig:
     """Sensor options.
@@ -95,7 +101,7 @@ class SensorLayer:
     def __init__(self, config: SensorConfig | None = None, ts: float = 1.0e-3) -> None:
         self.config = config if config is not None else SensorConfig()
         self.ts = float(ts)
-        self.alpha = 1.0 - math.exp(-2.0 * math.pi * self.config.cutoff_hz * self.ts)
+        self.alpha = first_order_gain(self.config.cutoff_hz, self.ts)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:

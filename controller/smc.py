@@ -16,13 +16,13 @@ under the 0.52 mm dead band (docs/controllers.md).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from .base import check_int, check_positive
 from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
 from .plant import Measurement
 from .references import Reference
+from .sensors import first_order_gain
 
 
 @dataclass(frozen=True)
@@ -93,8 +93,8 @@ class Smc3:
         self.config = config if config is not None else Smc3Config()
         self.mode_set = mode_set
         self.ts = check_positive("Smc3", "ts", ts, "s")
-        self._av = 1.0 - math.exp(-2.0 * math.pi * self.config.f_vel_hz * self.ts)
-        self._aa = 1.0 - math.exp(-2.0 * math.pi * self.config.f_acc_hz * self.ts)
+        self._av = first_order_gain(self.config.f_vel_hz, self.ts)
+        self._aa = first_order_gain(self.config.f_acc_hz, self.ts)
         self.reset()
 
     def reset(self) -> None:

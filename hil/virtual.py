@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.plant import InProcessPlant, Plant
+from controller.sensors import first_order_gain
 from plant_fmu.params import InitialState, PlantParams
 
 from .config import RigConfig
@@ -88,7 +89,7 @@ class VirtualDaq:
         self.plant = plant
         v = self.config.virtual
         fc = v.filter_hz
-        self.alpha = 1.0 - math.exp(-2.0 * math.pi * fc * self.ts) if fc > 0 else 1.0
+        self.alpha = first_order_gain(fc, self.ts) if fc > 0 else 1.0
         self.sensors = self.config.sensors.all()
         self.noise = np.array([s.noise_v if v.noise else 0.0 for s in self.sensors])
         self._rng = np.random.default_rng(v.seed)
