@@ -38,7 +38,8 @@ from .references import ReferenceError
 from .sensors import SensorConfig
 
 
-def _positive_float(text: str) -> float:
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
     try:
         v = float(text)
     except ValueError:
@@ -75,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
                        description="Run one controller through the plant and write "
                                    "timeseries.csv, metrics.json and figure.png.")
     r.add_argument("--controller", required=True, choices=CONTROLLERS)
-    r.add_argument("--mass", type=_positive_float, metavar="KG",
+    r.add_argument("--mass", type=positive_float, metavar="KG",
                    help="total moving mass of the plant in kg (the controllers' model stays "
                         "at its nominal mass, 2.14 kg)")
     r.add_argument("--trajectory", default=None, metavar="SPEC",

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.cli import positive_float
 from controller.config import (
     ConfigError,
     ExperimentConfig,
@@ -44,14 +45,6 @@ EXIT_TRIP = 3
 EXIT_RIG = 4
 
 
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
-    return v
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -77,11 +70,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--trajectory", metavar="SPEC",
                    help="'multistep' (default), 'sine[:AMPLITUDE_M:FREQ_HZ]' or a CSV file "
                         "with columns t (s), y_ref (m)")
-    r.add_argument("--duration", type=_positive_float, metavar="S",
+    r.add_argument("--duration", type=positive_float, metavar="S",
                    help="run length (s); a trajectory shorter than this holds its last value")
     r.add_argument("--out", type=Path, default=Path("out/hil"), metavar="DIR",
                    help="output directory (default out/hil)")
-    r.add_argument("--mass", type=_positive_float, metavar="KG",
+    r.add_argument("--mass", type=positive_float, metavar="KG",
                    help="virtual rig: total moving mass of the plant (kg)")
     r.add_argument("--noise", choices=("on", "off"),
                    help="virtual rig: sensor noise (default from the rig config: on)")
@@ -93,7 +86,7 @@ def _parser() -> argparse.ArgumentParser:
                         "itself.")
     r.add_argument("--no-realtime", action="store_true",
                    help="skip SCHED_FIFO, mlockall and the GC freeze")
-    r.add_argument("--max-lateness", type=_positive_float, metavar="S",
+    r.add_argument("--max-lateness", type=positive_float, metavar="S",
                    help="override safety.max_lateness_s (a sample later than this after its "
                         "deadline trips the run; e.g. 1.0 for long virtual runs on a shared "
                         "VM whose host steals the CPU for milliseconds)")
