@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from .tuning.objective import check_conditions, make_reference
-from .tuning.space import CONTROLLERS, TuningInputError
+from .tuning.space import CONTROLLERS, TuningInputError, parse_bound
 
 #: Metric columns of the results table (paper units) and their axis labels.
 METRICS: dict[str, str] = {"itae_s_mm": "ITAE (s mm)", "rmse_mm": "RMSE (mm)",
@@ -67,18 +67,7 @@ def parse_levels(text: str) -> tuple[str, list[float]]:
 
 def parse_range(text: str) -> tuple[str, tuple[float, float]]:
     """``NAME=LO:HI`` -> ``(name, (lo, hi))`` for random sampling."""
-    name, sep, rest = text.partition("=")
-    parts = rest.split(":")
-    if not sep or not name.strip() or len(parts) != 2:
-        raise TuningInputError(f"--range {text!r}: expected NAME=LO:HI")
-    try:
-        lo, hi = float(parts[0]), float(parts[1])
-    except ValueError:
-        raise TuningInputError(f"--range {text!r}: LO and HI must be numbers") from None
-    if not lo < hi:
-        raise TuningInputError(f"--range {text!r}: bounds in the wrong order (LO = {lo!r} is "
-                               f"not below HI = {hi!r})")
-    return name.strip(), (lo, hi)
+    return parse_bound(text, "--range", "mass=0.95:3.36")
 
 
 def grid_points(levels: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:

@@ -246,18 +246,19 @@ def get_space(controller: str) -> SearchSpace:
                                f"{list(CONTROLLERS)}") from None
 
 
-def parse_bound(text: str) -> tuple[str, tuple[float, float]]:
-    """Parse ``NAME=LO:HI`` (a ``--bound`` argument)."""
+def parse_bound(text: str, option: str = "--bound",
+                example: str = "omega=20:200") -> tuple[str, tuple[float, float]]:
+    """Parse ``NAME=LO:HI`` (a ``--bound`` argument, or ``option`` of another command)."""
     name, sep, rest = text.partition("=")
-    lo_s, sep2, hi_s = rest.partition(":")
-    if not sep or not sep2 or not name.strip():
-        raise TuningInputError(f"--bound {text!r}: expected NAME=LO:HI, e.g. omega=20:200")
+    parts = rest.split(":")
+    if not sep or not name.strip() or len(parts) != 2:
+        raise TuningInputError(f"{option} {text!r}: expected NAME=LO:HI, e.g. {example}")
     try:
-        lo, hi = float(lo_s), float(hi_s)
+        lo, hi = float(parts[0]), float(parts[1])
     except ValueError:
-        raise TuningInputError(f"--bound {text!r}: LO and HI must be numbers") from None
+        raise TuningInputError(f"{option} {text!r}: LO and HI must be numbers") from None
     if not lo < hi:
-        raise TuningInputError(f"--bound {text!r}: bounds in the wrong order (LO = {lo!r} is "
+        raise TuningInputError(f"{option} {text!r}: bounds in the wrong order (LO = {lo!r} is "
                                f"not below HI = {hi!r})")
     return name.strip(), (lo, hi)
 
