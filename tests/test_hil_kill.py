@@ -42,8 +42,15 @@ def _last_row(path: Path) -> tuple[int, int] | None:
 
 
 def _start(out: Path, duration: float = 30.0) -> subprocess.Popen:
+    # these tests are about the log and the signals, not timing: a stall of the shared
+    # host must not trip the run before the test stops it
+    rig = out / "rig.toml"
+    out.mkdir(parents=True, exist_ok=True)
+    rig.write_text("[safety]\nmax_lateness_s = 2.0\nmax_consecutive_overruns = 1000\n"
+                   "watchdog_timeout_s = 2.0\n")
     cmd = [sys.executable, "-m", "hil.cli", "run", "--rig", "virtual", "--controller", "smc3",
-           "--trajectory", "sine", "--duration", str(duration), "--out", str(out)]
+           "--trajectory", "sine", "--duration", str(duration), "--config", str(rig),
+           "--out", str(out)]
     return subprocess.Popen(cmd, cwd=Path(__file__).resolve().parents[1],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

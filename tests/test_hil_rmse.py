@@ -46,8 +46,8 @@ def test_fmu_backend_and_virtual_rig_agree(fmu_path: Path, tmp_path: Path) -> No
         loop=dataclasses.replace(cfg.loop, mlock=False),
         # this test is about the signals, not the machine's timing: a scheduling
         # stall on a loaded CI machine must not end the run
-        safety=dataclasses.replace(cfg.safety, max_lateness_s=0.1,
-                                   max_consecutive_overruns=100))
+        safety=dataclasses.replace(cfg.safety, max_lateness_s=2.0,
+                                   max_consecutive_overruns=10_000, watchdog_timeout_s=2.0))
     daq = VirtualDaq(cfg, plant=FmuPlant(fmu_path))
     rig = RigPlant(daq, cfg, reference=ref, log_path=tmp_path / "timeseries.csv",
                    install_signals=False, arm_after_reset=True)
