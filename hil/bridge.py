@@ -280,7 +280,8 @@ class RigPlant:
     def _start(self) -> None:
         if self.realtime:
             lc = self.config.loop
-            self.tuning = apply_tuning(lc.priority, lc.mlock, lc.disable_gc, lc.cpu)
+            self.tuning = apply_tuning(lc.priority, lc.mlock, lc.disable_gc, lc.cpu,
+                                       None if lc.cpu_latency_us < 0 else lc.cpu_latency_us)
             self.warnings.extend(self.tuning.notes)
         self.daq.start()
         notes = getattr(self.daq, "notes", None)

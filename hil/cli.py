@@ -85,7 +85,8 @@ def _parser() -> argparse.ArgumentParser:
                         "valves stay in the safe state: a dry run). The virtual rig arms "
                         "itself.")
     r.add_argument("--no-realtime", action="store_true",
-                   help="skip SCHED_FIFO, mlockall and the GC freeze")
+                   help="skip SCHED_FIFO, mlockall, the CPU latency request and the GC "
+                        "freeze")
     r.add_argument("--max-lateness", type=positive_float, metavar="S",
                    help="override safety.max_lateness_s (a sample later than this after its "
                         "deadline trips the run; e.g. 1.0 for long virtual runs on a shared "
@@ -146,8 +147,10 @@ def _print_timing(tm: dict[str, object]) -> None:
     tun = tm.get("tuning")
     if isinstance(tun, dict):
         fifo = f"prio {tun['priority']}" if tun["sched_fifo"] else "no"
+        held = tun.get("cpu_latency_us")
         print(f"  tuning: SCHED_FIFO {fifo}, mlockall {'yes' if tun['mlock'] else 'no'}, GC "
-              f"{'off' if tun['gc_disabled'] else 'on'}")
+              f"{'off' if tun['gc_disabled'] else 'on'}, CPU latency "
+              f"{'none held' if held is None else f'<= {held} us held'}")
     else:
         print("  tuning: off (--no-realtime or loop.realtime = false)")
 

@@ -9,6 +9,10 @@ Tuning (:func:`apply_tuning`), each step optional and reported, never fatal:
 * the timer slack set to 1 ns (``prctl(PR_SET_TIMERSLACK)``) for precise sleeps
   when SCHED_FIFO is refused;
 * garbage collection frozen and disabled for the run;
+* a CPU latency request of 0 us held on ``/dev/cpu_dma_latency`` (the kernel's PM QoS
+  interface, as cyclictest does): idle CPUs poll instead of halting, so the wake-up
+  before each deadline does not wait for a halted (virtual) CPU to be resumed. The
+  kernel drops the request when the file is closed, also when the process is killed;
 * optional CPU pinning.
 
 :class:`Pacer` waits for ``t0 + k * period`` (absolute, no drift): it sleeps until
@@ -31,6 +35,7 @@ import numpy as np
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 PR_SET_TIMERSLACK = 29
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 
 now_ns = time.perf_counter_ns  # CLOCK_MONOTONIC on Linux (same clock as time.sleep)
 
@@ -55,21 +60,56 @@ class TuningReport:
     gc_disabled: bool = False
     cpu: int = -1
     timer_slack_ns: int | None = None
+    cpu_latency_us: int | None = None
     notes: list[str] = field(default_factory=list)
     restored: bool = False
     _saved_policy: tuple[int, int] | None = None
     _saved_affinity: set[int] | None = None
     _gc_was_enabled: bool = True
+    _latency_fd: int | None = None
 
     def as_dict(self) -> dict[str, object]:
         """JSON-able summary."""
         return {"sched_fifo": self.sched_fifo, "priority": self.priority, "mlock": self.mlock,
                 "gc_disabled": self.gc_disabled, "cpu": self.cpu,
-                "timer_slack_ns": self.timer_slack_ns, "notes": list(self.notes)}
+                "timer_slack_ns": self.timer_slack_ns, "cpu_latency_us": self.cpu_latency_us,
+                "notes": list(self.notes)}
+
+
+def hold_cpu_latency(limit_us: int, path: str | None = None) -> tuple[int | None, str]:
+    """Ask the kernel for CPU wake-up latency <= ``limit_us`` while the fd stays open.
+
+    Returns ``(fd, "")``, or ``(None, why)`` when the request cannot be made (no such
+    file, not root). Writing a 32-bit integer to the PM QoS file registers the
+    request; closing the file (:func:`release_cpu_latency`, or the process ending in
+    any way) removes it.
+    """
+    if isinstance(limit_us, bool) or not isinstance(limit_us, int) or limit_us < 0:
+        raise ValueError(f"limit_us = {limit_us!r}: expected an integer >= 0 (us)")
+    path = CPU_DMA_LATENCY if path is None else path
+    try:
+        fd = os.open(path, os.O_WRONLY)
+    except OSError as exc:
+        return None, f"CPU latency request refused ({path}: {exc.strerror})"
+    try:
+        os.write(fd, limit_us.to_bytes(4, "little", signed=True))
+    except OSError as exc:
+        os.close(fd)
+        return None, f"CPU latency request refused (write to {path}: {exc.strerror})"
+    return fd, ""
+
+
+def release_cpu_latency(fd: int | None) -> None:
+    """Drop a request made by :func:`hold_cpu_latency` (``None``: nothing to do)."""
+    if fd is not None:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
 
 
 def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True,
-                 cpu: int = -1) -> TuningReport:
+                 cpu: int = -1, cpu_latency_us: int | None = 0) -> TuningReport:
     """Tune the calling process for the loop; degrade gracefully when not permitted.
 
     Parameters
@@ -82,6 +122,9 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
         Freeze the heap and disable the cyclic garbage collector.
     cpu : int
         CPU to pin to, -1 for none.
+    cpu_latency_us : int or None
+        Hold this CPU wake-up latency limit (us) on ``/dev/cpu_dma_latency`` for the
+        run (0: idle CPUs poll); ``None`` leaves the idle states alone.
 
     Returns
     -------
@@ -121,6 +164,13 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
             rep.timer_slack_ns = 1
     else:
         rep.notes.append("libc not found: no mlockall, no timer slack")
+    if cpu_latency_us is not None:
+        fd, why = hold_cpu_latency(cpu_latency_us)
+        if fd is None:
+            rep.notes.append(why)
+        else:
+            rep._latency_fd = fd
+            rep.cpu_latency_us = cpu_latency_us
     rep._gc_was_enabled = gc.isenabled()
     if disable_gc:
         gc.collect()
@@ -131,7 +181,8 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
 
 
 def restore_tuning(rep: TuningReport) -> None:
-    """Undo :func:`apply_tuning` (scheduling, memory lock, GC, affinity); idempotent.
+    """Undo :func:`apply_tuning` (scheduling, memory lock, latency request, GC, CPU);
+    idempotent.
 
     The report keeps saying what was applied (for the run's summary).
     """
@@ -148,6 +199,8 @@ def restore_tuning(rep: TuningReport) -> None:
         libc = _libc()
         if libc is not None:
             libc.munlockall()
+    release_cpu_latency(rep._latency_fd)
+    rep._latency_fd = None
     if rep.gc_disabled:
         gc.unfreeze()
         if rep._gc_was_enabled:

@@ -1,4 +1,5 @@
-"""Real-time helpers: the pacer's deadlines and overrun policy, tuning without root."""
+"""Real-time helpers: the pacer's deadlines and overrun policy, tuning without root,
+the CPU latency request."""
 
 from __future__ import annotations
 
@@ -55,6 +56,34 @@ def test_tuning_degrades_without_permission(monkeypatch: pytest.MonkeyPatch) -> 
         rt.restore_tuning(rep)
     assert gc.isenabled() == was
     assert rep.as_dict()["sched_fifo"] is False
+
+
+def test_cpu_latency_request_is_held_until_restore(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    qos = tmp_path / "cpu_dma_latency"
+    qos.write_bytes(b"")
+    monkeypatch.setattr(rt, "CPU_DMA_LATENCY", str(qos))
+    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, cpu_latency_us=7)
+    try:
+        fd = rep._latency_fd
+        assert fd is not None and rep.cpu_latency_us == 7
+        assert qos.read_bytes() == (7).to_bytes(4, "little", signed=True)
+        os.fstat(fd)  # open while the run lasts
+    finally:
+        rt.restore_tuning(rep)
+    with pytest.raises(OSError):
+        os.fstat(fd)
+    assert rep._latency_fd is None and rep.as_dict()["cpu_latency_us"] == 7
+
+
+def test_cpu_latency_request_refused_is_a_note(tmp_path) -> None:  # noqa: ANN001
+    missing = tmp_path / "no_such_qos_file"
+    fd, why = rt.hold_cpu_latency(0, str(missing))
+    assert fd is None and str(missing) in why
+    with pytest.raises(ValueError, match="limit_us = -1"):
+        rt.hold_cpu_latency(-1, str(missing))
+    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, cpu_latency_us=None)
+    rt.restore_tuning(rep)
+    assert rep._latency_fd is None and rep.cpu_latency_us is None
 
 
 def test_percentiles() -> None:
