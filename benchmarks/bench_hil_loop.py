@@ -2,7 +2,8 @@
 
     python benchmarks/bench_hil_loop.py [--controller smc3] [--duration 10] [--runs 1]
                                         [--plant inprocess|fmu] [--no-realtime] [--cpu N]
-                                        [--cpu-latency-us N] [--ab]
+                                        [--idle-poll loop_cpu|all|none]
+                                        [--arms loop_cpu,all,none]
 
 Runs the whole bridge (virtual rig with noise and the 95 Hz filters, raw-to-SI
 conversion, arming, safety checks, the streamed log) under a controller through
@@ -14,9 +15,10 @@ the compute time (sample to command), and the missed deadlines.
 The trip limits on timing are loosened (max_lateness and the software watchdog 1 s):
 this measures the loop on this machine, a stall should be counted, not end the run.
 A pacer-only baseline under the same tuning follows, to tell the machine's own
-noise from the bridge's. ``--ab`` alternates runs with and without the CPU latency
-request (``/dev/cpu_dma_latency`` held at 0 us, the rig config's default), so host
-noise that drifts over minutes hits both arms alike. Targets of issue 5:
+noise from the bridge's. ``--arms`` interleaves runs with different idle-poll
+settings (the loop's CPU polls when idle, every CPU does, none does; see
+hil/rt.py), ``--runs`` of each, so host noise that drifts over minutes hits every
+arm alike; only the first arm is held to the targets. Targets of issue 5:
 missed deadlines <= 0.1 %, lateness p99 <= 200 us.
 """
 
@@ -39,17 +41,18 @@ from controller.references import sinusoid
 from controller.sensors import SensorConfig, SensorLayer
 from hil.bridge import RigPlant
 from hil.config import RigConfig
+from hil.rt import IDLE_POLL_MODES
 from hil.virtual import VirtualDaq
 from plant_fmu.params import InitialState
 
 
 def one_run(controller: str, duration: float, plant: str, realtime: bool,
-            out: Path, cpu: int = -1, cpu_latency_us: int = 0) -> dict[str, object]:
+            out: Path, cpu: int = -1, idle_poll: str = "loop_cpu") -> dict[str, object]:
     cfg = RigConfig()
     cfg = cfg.replace(
         virtual=dataclasses.replace(cfg.virtual, plant=plant),
         loop=dataclasses.replace(cfg.loop, realtime=realtime, cpu=cpu,
-                                 cpu_latency_us=cpu_latency_us),
+                                 idle_poll=idle_poll),
         safety=dataclasses.replace(cfg.safety, max_lateness_s=1.0,
                                    max_consecutive_overruns=100_000,
                                    watchdog_timeout_s=1.0))
@@ -75,14 +78,13 @@ def one_run(controller: str, duration: float, plant: str, realtime: bool,
 
 
 def baseline(duration: float, realtime: bool, cpu: int,
-             cpu_latency_us: int = 0) -> dict[str, object]:
+             idle_poll: str = "loop_cpu") -> dict[str, object]:
     """The pacer alone (no plant, controller, log or threads), same tuning: what the
     machine itself allows; the bridge cannot do better than this."""
     from hil import rt
 
     cfg = RigConfig().loop
-    lat_us = None if cpu_latency_us < 0 else cpu_latency_us
-    rep = (rt.apply_tuning(cfg.priority, cfg.mlock, cfg.disable_gc, cpu, lat_us)
+    rep = (rt.apply_tuning(cfg.priority, cfg.mlock, cfg.disable_gc, cpu, idle_poll)
            if realtime else None)
     try:
         p = rt.Pacer(1e-3, cfg.spin_s)
@@ -102,6 +104,16 @@ def baseline(duration: float, realtime: bool, cpu: int,
             "cycles": n, "late100": int((lat > 1e5).sum())}
 
 
+def arm_list(text: str) -> list[str]:
+    """``loop_cpu,all,none`` -> the modes, each checked."""
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in modes if m not in IDLE_POLL_MODES]
+    if not modes or bad:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a comma-separated list of "
+                                         f"{', '.join(IDLE_POLL_MODES)}")
+    return modes
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", default="smc3", choices=("smc3", "dvmpc1", "dvmpc2"))
@@ -110,15 +122,13 @@ def main() -> None:
     ap.add_argument("--plant", default="inprocess", choices=("inprocess", "fmu"))
     ap.add_argument("--no-realtime", action="store_true")
     ap.add_argument("--cpu", type=int, default=-1, help="pin the loop to this CPU")
-    ap.add_argument("--cpu-latency-us", type=int, default=RigConfig().loop.cpu_latency_us,
-                    help="CPU latency request held during the run (us); -1 = none")
-    ap.add_argument("--ab", action="store_true",
-                    help="alternate runs with the latency request (0 us) and without (-1)")
+    ap.add_argument("--idle-poll", choices=IDLE_POLL_MODES, default=RigConfig().loop.idle_poll,
+                    help="which CPUs poll while the loop sleeps (default: the rig config's)")
+    ap.add_argument("--arms", type=arm_list, metavar="MODE,MODE,...",
+                    help="interleave runs of these idle-poll modes, e.g. loop_cpu,all,none")
     ap.add_argument("--no-baseline", action="store_true",
                     help="skip the pacer-only baseline run")
     args = ap.parse_args()
-    if args.cpu_latency_us < -1:
-        ap.error(f"--cpu-latency-us {args.cpu_latency_us}: expected an integer >= -1")
     out = Path(tempfile.mkdtemp(prefix="bench_hil_"))
     with open("/proc/loadavg") as fh:
         load = fh.read().split()[0]
@@ -126,11 +136,12 @@ def main() -> None:
           f"{args.plant}, realtime tuning {'off' if args.no_realtime else 'on'}, "
           f"load average {load} on {len(os.sched_getaffinity(0))} CPUs")
     ok_all = True
-    arms: dict[int, list[tuple[float, float]]] = {}
-    for r in range(args.runs * (2 if args.ab else 1)):
-        lat_req = (0 if r % 2 == 0 else -1) if args.ab else args.cpu_latency_us
+    modes = args.arms or [args.idle_poll]
+    arms: dict[str, list[tuple[float, float]]] = {m: [] for m in modes}
+    for r in range(args.runs * len(modes)):
+        mode = modes[r % len(modes)]
         tm = one_run(args.controller, args.duration, args.plant, not args.no_realtime, out,
-                     args.cpu, lat_req)
+                     args.cpu, mode)
         lat = tm["lateness_us"]
         comp = tm["compute_us"]
         cyc = int(tm["cycles"])
@@ -139,10 +150,8 @@ def main() -> None:
         tun = tm.get("tuning", {})
         late = np.asarray(tm["lateness_ns"])
         ok = frac <= 0.1 and lat["p99"] <= 200.0
-        arms.setdefault(lat_req, []).append((frac, lat["p99"]))
-        req = "none" if lat_req < 0 else f"{lat_req} us"
-        print(f"run {r + 1}: {cyc} cycles in {tm['wall_s']:.2f} s wall, CPU latency request "
-              f"{req}")
+        arms[mode].append((frac, lat["p99"]))
+        print(f"run {r + 1}: {cyc} cycles in {tm['wall_s']:.2f} s wall, idle poll {mode}")
         print(f"  lateness  median {lat['p50']:8.2f} us   p99 {lat['p99']:8.2f} us   "
               f"max {lat['max']:9.1f} us   (> 100 us: {int((late > 1e5).sum())} cycles)")
         print(f"  compute   median {comp['p50']:8.2f} us   p99 {comp['p99']:8.2f} us   "
@@ -156,22 +165,21 @@ def main() -> None:
         if isinstance(tun, dict) and tun:
             print(f"  tuning: SCHED_FIFO {tun.get('sched_fifo')} (prio {tun.get('priority')}), "
                   f"mlockall {tun.get('mlock')}, GC disabled {tun.get('gc_disabled')}, "
-                  f"CPU latency held {tun.get('cpu_latency_us')} us"
+                  f"CPU {tun.get('cpu')}, idle poll held: {tun.get('idle_poll')}"
                   + (f"; {'; '.join(tun['notes'])}" if tun.get("notes") else ""))
         print(f"  targets (missed <= 0.1 %, p99 <= 200 us): {'met' if ok else 'NOT met'}")
-        ok_all &= ok or (args.ab and lat_req < 0)  # the reference arm is not held to them
-    if args.ab:
-        for lat_req, vals in sorted(arms.items(), reverse=True):
+        ok_all &= ok or mode != modes[0]  # the other arms are references
+    if len(modes) > 1:
+        for mode, vals in arms.items():
             v = np.asarray(vals)
-            req = "none" if lat_req < 0 else f"{lat_req} us"
-            print(f"CPU latency request {req}: missed % median {np.median(v[:, 0]):.3f} "
+            print(f"idle poll {mode:8s}: missed % median {np.median(v[:, 0]):.3f} "
                   f"max {v[:, 0].max():.3f}; lateness p99 us median {np.median(v[:, 1]):.2f} "
                   f"max {v[:, 1].max():.2f} ({len(v)} runs)")
-    if args.runs > 1 or args.ab:
-        print(f"all runs{' with the request' if args.ab else ''} met the targets: {ok_all}")
+    if args.runs > 1 or len(modes) > 1:
+        print(f"all runs{f' of {modes[0]}' if len(modes) > 1 else ''} met the targets: "
+              f"{ok_all}")
     if not args.no_baseline:
-        b = baseline(args.duration, not args.no_realtime, args.cpu,
-                     0 if args.ab else args.cpu_latency_us)
+        b = baseline(args.duration, not args.no_realtime, args.cpu, modes[0])
         lat = b["lateness_us"]
         print(f"baseline, the pacer alone for {args.duration:g} s (same tuning, nothing else):")
         print(f"  lateness  median {lat['p50']:8.2f} us   p99 {lat['p99']:8.2f} us   "

@@ -50,6 +50,7 @@ from .rt import (
     Pacer,
     TuningReport,
     apply_tuning,
+    leave_loop_cpu,
     now_ns,
     percentiles_us,
     restore_tuning,
@@ -281,7 +282,7 @@ class RigPlant:
         if self.realtime:
             lc = self.config.loop
             self.tuning = apply_tuning(lc.priority, lc.mlock, lc.disable_gc, lc.cpu,
-                                       None if lc.cpu_latency_us < 0 else lc.cpu_latency_us)
+                                       lc.idle_poll)
             self.warnings.extend(self.tuning.notes)
         self.daq.start()
         notes = getattr(self.daq, "notes", None)
@@ -472,6 +473,7 @@ class RigPlant:
     # -- watchdog and signals ------------------------------------------------------
     def _watchdog_loop(self) -> None:
         set_thread_priority(+1)
+        leave_loop_cpu()
         period = max(self.config.safety.watchdog_timeout_s / 4.0, 5e-4)
         while not self._wd_stop.wait(period):
             if not self._running or not self.armed or self.trip_reason is not None:

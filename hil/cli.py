@@ -85,7 +85,7 @@ def _parser() -> argparse.ArgumentParser:
                         "valves stay in the safe state: a dry run). The virtual rig arms "
                         "itself.")
     r.add_argument("--no-realtime", action="store_true",
-                   help="skip SCHED_FIFO, mlockall, the CPU latency request and the GC "
+                   help="skip SCHED_FIFO, mlockall, pinning, idle polling and the GC "
                         "freeze")
     r.add_argument("--max-lateness", type=positive_float, metavar="S",
                    help="override safety.max_lateness_s (a sample later than this after its "
@@ -147,10 +147,11 @@ def _print_timing(tm: dict[str, object]) -> None:
     tun = tm.get("tuning")
     if isinstance(tun, dict):
         fifo = f"prio {tun['priority']}" if tun["sched_fifo"] else "no"
-        held = tun.get("cpu_latency_us")
+        poll = tun.get("idle_poll")
+        pin = f"CPU {tun['cpu']}" if tun.get("cpu", -1) >= 0 else "not pinned"
         print(f"  tuning: SCHED_FIFO {fifo}, mlockall {'yes' if tun['mlock'] else 'no'}, GC "
-              f"{'off' if tun['gc_disabled'] else 'on'}, CPU latency "
-              f"{'none held' if held is None else f'<= {held} us held'}")
+              f"{'off' if tun['gc_disabled'] else 'on'}, {pin}, idle poll "
+              f"{'off' if poll is None else poll}")
     else:
         print("  tuning: off (--no-realtime or loop.realtime = false)")
 

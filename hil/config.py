@@ -16,7 +16,7 @@ Tables and keys (all optional; unknown tables or keys are errors)::
     [safety]    stroke_min_m, stroke_max_m, max_speed_m_per_s, min_supply_pa,
                 max_lateness_s, max_consecutive_overruns, watchdog_timeout_s,
                 device_watchdog, device_watchdog_required, reset_tolerance_m
-    [loop]      realtime, priority, cpu, mlock, disable_gc, spin_s, cpu_latency_us
+    [loop]      realtime, priority, cpu, mlock, disable_gc, spin_s, idle_poll
     [virtual]   plant, noise, filter_hz, seed
     [log]       flush_interval_s
 
@@ -391,9 +391,12 @@ class LoopConfig:
     spin_s : float
         Sleep until this long before each deadline, then busy-wait (s). A pure
         busy-wait under SCHED_FIFO is throttled by the kernel (RT throttling).
-    cpu_latency_us : int
-        CPU wake-up latency limit held on ``/dev/cpu_dma_latency`` during the run
-        (us); 0 makes idle CPUs poll instead of halting. -1 = leave idle states alone.
+    idle_poll : str
+        ``"loop_cpu"`` (default): while the loop sleeps its CPU polls instead of
+        halting, and the loop is pinned (to ``cpu``, or when ``cpu`` is -1 to the
+        allowed CPU that device interrupts hit least); ``"all"``: every CPU polls;
+        ``"none"``: idle states untouched. Through the kernel's PM QoS files, as root;
+        see hil/rt.py.
     """
 
     realtime: bool = True
@@ -402,7 +405,7 @@ class LoopConfig:
     mlock: bool = True
     disable_gc: bool = True
     spin_s: float = 2.0e-4
-    cpu_latency_us: int = 0
+    idle_poll: str = "loop_cpu"
 
     def __post_init__(self) -> None:
         p = self.priority
@@ -411,10 +414,7 @@ class LoopConfig:
         if isinstance(self.cpu, bool) or not isinstance(self.cpu, int) or self.cpu < -1:
             raise RigConfigError(f"loop.cpu = {self.cpu!r}: expected a CPU number or -1")
         _finite("loop", "spin_s", self.spin_s, 0.0, 0.01, unit="s")
-        lat = self.cpu_latency_us
-        if isinstance(lat, bool) or not isinstance(lat, int) or lat < -1:
-            raise RigConfigError(f"loop.cpu_latency_us = {lat!r}: expected an integer >= 0 "
-                                 "(us), or -1 to leave the CPU idle states alone")
+        _choice("loop", "idle_poll", self.idle_poll, ("loop_cpu", "all", "none"))
         for name in ("realtime", "mlock", "disable_gc"):
             if not isinstance(getattr(self, name), bool):
                 raise RigConfigError(f"loop.{name} = {getattr(self, name)!r}: expected true "

@@ -32,7 +32,7 @@ import numpy as np
 
 from controller.experiment import TIMESERIES_COLUMNS
 
-from .rt import now_ns, set_thread_priority
+from .rt import leave_loop_cpu, now_ns, set_thread_priority
 
 EXTRA_COLUMNS = ("k", "t_mono_ns", "p_supply", "counts", "volts_pa", "volts_pb",
                  "volts_supply", "cmd1", "cmd2", "cmd3", "cmd4", "armed", "fault",
@@ -110,6 +110,7 @@ class SampleLog:
 
     def _writer(self) -> None:
         set_thread_priority(-10)
+        leave_loop_cpu()
         while True:
             self._wake.wait()
             self._wake.clear()

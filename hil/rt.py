@@ -9,10 +9,12 @@ Tuning (:func:`apply_tuning`), each step optional and reported, never fatal:
 * the timer slack set to 1 ns (``prctl(PR_SET_TIMERSLACK)``) for precise sleeps
   when SCHED_FIFO is refused;
 * garbage collection frozen and disabled for the run;
-* a CPU latency request of 0 us held on ``/dev/cpu_dma_latency`` (the kernel's PM QoS
-  interface, as cyclictest does): idle CPUs poll instead of halting, so the wake-up
-  before each deadline does not wait for a halted (virtual) CPU to be resumed. The
-  kernel drops the request when the file is closed, also when the process is killed;
+* idle polling through the kernel's PM QoS interface: the loop's CPU polls instead of
+  halting while the loop sleeps (its ``pm_qos_resume_latency_us`` set to ``n/a``,
+  put back by a guard process even when the run is killed), or every CPU does (0 us
+  held on ``/dev/cpu_dma_latency``, as cyclictest does). On a virtual machine a
+  halted vCPU is handed back to the host and resumed late; see docs/hil.md for the
+  measurements that chose the per-CPU form;
 * optional CPU pinning.
 
 :class:`Pacer` waits for ``t0 + k * period`` (absolute, no drift): it sleeps until
@@ -27,6 +29,8 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -36,8 +40,12 @@ MCL_CURRENT = 1
 MCL_FUTURE = 2
 PR_SET_TIMERSLACK = 29
 CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+CPU_RESUME_LATENCY = "/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us"
 
 now_ns = time.perf_counter_ns  # CLOCK_MONOTONIC on Linux (same clock as time.sleep)
+
+# Set while a tuned loop is pinned: the CPUs its helper threads should use instead.
+_helper_cpus: set[int] = set()
 
 
 def _libc() -> ctypes.CDLL | None:
@@ -60,56 +68,164 @@ class TuningReport:
     gc_disabled: bool = False
     cpu: int = -1
     timer_slack_ns: int | None = None
-    cpu_latency_us: int | None = None
+    idle_poll: str | None = None
     notes: list[str] = field(default_factory=list)
     restored: bool = False
     _saved_policy: tuple[int, int] | None = None
     _saved_affinity: set[int] | None = None
     _gc_was_enabled: bool = True
-    _latency_fd: int | None = None
+    _idle_hold: IdlePollHold | None = None
 
     def as_dict(self) -> dict[str, object]:
         """JSON-able summary."""
         return {"sched_fifo": self.sched_fifo, "priority": self.priority, "mlock": self.mlock,
                 "gc_disabled": self.gc_disabled, "cpu": self.cpu,
-                "timer_slack_ns": self.timer_slack_ns, "cpu_latency_us": self.cpu_latency_us,
+                "timer_slack_ns": self.timer_slack_ns, "idle_poll": self.idle_poll,
                 "notes": list(self.notes)}
 
 
-def hold_cpu_latency(limit_us: int, path: str | None = None) -> tuple[int | None, str]:
-    """Ask the kernel for CPU wake-up latency <= ``limit_us`` while the fd stays open.
+IDLE_POLL_MODES = ("loop_cpu", "all", "none")
 
-    Returns ``(fd, "")``, or ``(None, why)`` when the request cannot be made (no such
-    file, not root). Writing a 32-bit integer to the PM QoS file registers the
-    request; closing the file (:func:`release_cpu_latency`, or the process ending in
-    any way) removes it.
+# Runs in a child process that blocks on its stdin; when the pipe closes (the loop
+# released the hold, or its process ended in any way, SIGKILL included) it writes
+# the saved value back.
+_GUARD = ("import sys\n"
+          "sys.stdin.buffer.read()\n"
+          "f = open(sys.argv[1], 'w')\n"
+          "f.write(sys.argv[2])\n"
+          "f.close()\n")
+
+
+@dataclass
+class IdlePollHold:
+    """An active request that idle CPUs poll instead of halting.
+
+    ``scope`` is ``"cpu N"`` (one CPU's PM QoS resume latency set to ``n/a`` in
+    sysfs, restored by a guard process) or ``"all"`` (``/dev/cpu_dma_latency`` held
+    at 0 us, dropped by the kernel when the file closes).
     """
-    if isinstance(limit_us, bool) or not isinstance(limit_us, int) or limit_us < 0:
-        raise ValueError(f"limit_us = {limit_us!r}: expected an integer >= 0 (us)")
+
+    scope: str
+    fd: int | None = None
+    path: str | None = None
+    saved: str | None = None
+    guard: subprocess.Popen[bytes] | None = None
+
+
+def quietest_cpu(allowed: set[int], interrupts: str = "/proc/interrupts") -> int:
+    """The allowed CPU that device interrupts have hit least since boot.
+
+    Sums the per-CPU columns of the numbered (device) lines of ``/proc/interrupts``;
+    the per-CPU lines (local timer, IPIs) are left out. Ties and an unreadable file
+    give the highest-numbered allowed CPU.
+    """
+    if not allowed:
+        raise ValueError("allowed = set(): expected at least one CPU")
+    try:
+        with open(interrupts) as fh:
+            lines = fh.read().splitlines()
+    except OSError:
+        return max(allowed)
+    if not lines:
+        return max(allowed)
+    cols = [int(c[3:]) for c in lines[0].split() if c.startswith("CPU") and c[3:].isdigit()]
+    load = dict.fromkeys(cols, 0)
+    for line in lines[1:]:
+        fields = line.split()
+        if not fields or not fields[0].rstrip(":").isdigit():
+            continue
+        for cpu, text in zip(cols, fields[1:1 + len(cols)], strict=False):
+            if text.isdigit():
+                load[cpu] += int(text)
+    return min(sorted(allowed, reverse=True), key=lambda c: load.get(c, 0))
+
+
+def cpu_resume_latency_path(cpu: int) -> str:
+    """The sysfs PM QoS resume-latency file of one CPU."""
+    return CPU_RESUME_LATENCY.format(cpu=cpu)
+
+
+def hold_idle_poll_cpu(cpu: int, path: str | None = None) -> tuple[IdlePollHold | None, str]:
+    """Make one CPU poll when idle: its resume latency limit set to ``n/a``.
+
+    The old value is read first and handed to a guard process that writes it back
+    when :func:`release_idle_poll` closes its pipe, or when this process dies, so
+    a killed run cannot leave the CPU polling. Returns ``(hold, "")`` or
+    ``(None, why)`` (no such file, not root, no interpreter for the guard).
+    """
+    if isinstance(cpu, bool) or not isinstance(cpu, int) or cpu < 0:
+        raise ValueError(f"cpu = {cpu!r}: expected a CPU number >= 0")
+    path = cpu_resume_latency_path(cpu) if path is None else path
+    try:
+        with open(path) as fh:
+            saved = fh.read().strip()
+    except OSError as exc:
+        return None, f"idle poll on CPU {cpu} refused ({path}: {exc.strerror})"
+    try:
+        guard = subprocess.Popen([sys.executable, "-I", "-S", "-c", _GUARD, path, saved],
+                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL, start_new_session=True)
+    except OSError as exc:
+        return None, f"idle poll on CPU {cpu} refused (guard process: {exc.strerror})"
+    hold = IdlePollHold(scope=f"cpu {cpu}", path=path, saved=saved, guard=guard)
+    try:
+        with open(path, "w") as fh:
+            fh.write("n/a")
+    except OSError as exc:
+        release_idle_poll(hold)
+        return None, f"idle poll on CPU {cpu} refused (write to {path}: {exc.strerror})"
+    return hold, ""
+
+
+def hold_idle_poll_all(path: str | None = None) -> tuple[IdlePollHold | None, str]:
+    """Make every CPU poll when idle: a 0 us request held on ``/dev/cpu_dma_latency``.
+
+    The kernel drops the request when the file is closed (:func:`release_idle_poll`
+    or the process ending in any way). Returns ``(hold, "")`` or ``(None, why)``.
+    """
     path = CPU_DMA_LATENCY if path is None else path
     try:
         fd = os.open(path, os.O_WRONLY)
     except OSError as exc:
-        return None, f"CPU latency request refused ({path}: {exc.strerror})"
+        return None, f"idle poll on all CPUs refused ({path}: {exc.strerror})"
     try:
-        os.write(fd, limit_us.to_bytes(4, "little", signed=True))
+        os.write(fd, (0).to_bytes(4, "little", signed=True))
     except OSError as exc:
         os.close(fd)
-        return None, f"CPU latency request refused (write to {path}: {exc.strerror})"
-    return fd, ""
+        return None, f"idle poll on all CPUs refused (write to {path}: {exc.strerror})"
+    return IdlePollHold(scope="all", fd=fd, path=path), ""
 
 
-def release_cpu_latency(fd: int | None) -> None:
-    """Drop a request made by :func:`hold_cpu_latency` (``None``: nothing to do)."""
-    if fd is not None:
+def release_idle_poll(hold: IdlePollHold | None) -> None:
+    """Undo a hold (``None``: nothing to do); idempotent."""
+    if hold is None:
+        return
+    if hold.fd is not None:
         try:
-            os.close(fd)
+            os.close(hold.fd)
         except OSError:
             pass
+        hold.fd = None
+    guard = hold.guard
+    if guard is not None:
+        hold.guard = None
+        try:
+            if guard.stdin is not None:
+                guard.stdin.close()
+            guard.wait(timeout=5.0)
+        except (OSError, subprocess.TimeoutExpired):
+            guard.kill()
+            guard.wait()
+        if guard.returncode != 0 and hold.path is not None and hold.saved is not None:
+            try:  # the guard failed: restore from here
+                with open(hold.path, "w") as fh:
+                    fh.write(hold.saved)
+            except OSError:
+                pass
 
 
 def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True,
-                 cpu: int = -1, cpu_latency_us: int | None = 0) -> TuningReport:
+                 cpu: int = -1, idle_poll: str = "none") -> TuningReport:
     """Tune the calling process for the loop; degrade gracefully when not permitted.
 
     Parameters
@@ -122,21 +238,42 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
         Freeze the heap and disable the cyclic garbage collector.
     cpu : int
         CPU to pin to, -1 for none.
-    cpu_latency_us : int or None
-        Hold this CPU wake-up latency limit (us) on ``/dev/cpu_dma_latency`` for the
-        run (0: idle CPUs poll); ``None`` leaves the idle states alone.
+    idle_poll : str
+        ``"loop_cpu"``: the loop's CPU polls when idle (it is pinned: to ``cpu``, or
+        to :func:`quietest_cpu` when ``cpu`` is -1); falls back to ``"all"`` when
+        the per-CPU file cannot be written. ``"all"``: every CPU polls when idle.
+        ``"none"``: idle states left alone.
 
     Returns
     -------
     TuningReport
         Pass it to :func:`restore_tuning` at the end of the run.
     """
+    if idle_poll not in IDLE_POLL_MODES:
+        raise ValueError(f"idle_poll = {idle_poll!r}: expected one of {IDLE_POLL_MODES}")
     rep = TuningReport()
+    if idle_poll == "loop_cpu" and cpu < 0 and hasattr(os, "sched_getaffinity"):
+        cpu = quietest_cpu(os.sched_getaffinity(0))
+    # the guard process is started before pinning and SCHED_FIFO (it inherits neither)
+    if idle_poll == "loop_cpu" and cpu >= 0:
+        hold, why = hold_idle_poll_cpu(cpu)
+        if hold is None:
+            rep.notes.append(why + "; polling on all CPUs instead")
+            idle_poll = "all"
+        rep._idle_hold = hold
+    if idle_poll == "all":
+        hold, why = hold_idle_poll_all()
+        if hold is None:
+            rep.notes.append(why)
+        rep._idle_hold = hold
+    rep.idle_poll = None if rep._idle_hold is None else rep._idle_hold.scope
     if cpu >= 0 and hasattr(os, "sched_setaffinity"):
         try:
             rep._saved_affinity = os.sched_getaffinity(0)
             os.sched_setaffinity(0, {cpu})
             rep.cpu = cpu
+            _helper_cpus.clear()
+            _helper_cpus.update(rep._saved_affinity - {cpu})
         except OSError as exc:
             rep.notes.append(f"CPU pinning to {cpu} refused: {exc.strerror}")
     if hasattr(os, "sched_setscheduler"):
@@ -164,13 +301,6 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
             rep.timer_slack_ns = 1
     else:
         rep.notes.append("libc not found: no mlockall, no timer slack")
-    if cpu_latency_us is not None:
-        fd, why = hold_cpu_latency(cpu_latency_us)
-        if fd is None:
-            rep.notes.append(why)
-        else:
-            rep._latency_fd = fd
-            rep.cpu_latency_us = cpu_latency_us
     rep._gc_was_enabled = gc.isenabled()
     if disable_gc:
         gc.collect()
@@ -199,15 +329,26 @@ def restore_tuning(rep: TuningReport) -> None:
         libc = _libc()
         if libc is not None:
             libc.munlockall()
-    release_cpu_latency(rep._latency_fd)
-    rep._latency_fd = None
+    release_idle_poll(rep._idle_hold)
+    rep._idle_hold = None
     if rep.gc_disabled:
         gc.unfreeze()
         if rep._gc_was_enabled:
             gc.enable()
     if rep._saved_affinity is not None:
+        _helper_cpus.clear()
         try:
             os.sched_setaffinity(0, rep._saved_affinity)
+        except OSError:
+            pass
+
+
+def leave_loop_cpu() -> None:
+    """Move the calling helper thread off the pinned loop's CPU (when another CPU is
+    allowed): threads inherit the loop's pinning, and the loop's CPU is the loop's."""
+    if _helper_cpus and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, set(_helper_cpus))
         except OSError:
             pass
 

@@ -69,7 +69,7 @@ def test_absolute_variant() -> None:
     ({"safety": {"stroke_min_m": 0.5, "stroke_max_m": 0.4}}, ["stroke_max_m", "0.4"]),
     ({"safety": {"max_consecutive_overruns": 1.5}}, ["max_consecutive_overruns", "1.5"]),
     ({"loop": {"priority": 120}}, ["loop.priority", "120"]),
-    ({"loop": {"cpu_latency_us": -2}}, ["loop.cpu_latency_us", "-2"]),
+    ({"loop": {"idle_poll": "cpu0"}}, ["loop.idle_poll", "cpu0"]),
     ({"log": {"flush_interval_s": 0.5}}, ["flush_interval_s", "0.5"]),
     ({"device": {"sample_rate": 1000}}, ["unknown key", "sample_rate"]),
     ({"daq": {}}, ["unknown table", "daq"]),

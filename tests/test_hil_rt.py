@@ -1,10 +1,14 @@
 """Real-time helpers: the pacer's deadlines and overrun policy, tuning without root,
-the CPU latency request."""
+the idle-poll holds."""
 
 from __future__ import annotations
 
 import gc
 import os
+import signal
+import subprocess
+import sys
+import threading
 import time
 
 import pytest
@@ -58,32 +62,119 @@ def test_tuning_degrades_without_permission(monkeypatch: pytest.MonkeyPatch) -> 
     assert rep.as_dict()["sched_fifo"] is False
 
 
-def test_cpu_latency_request_is_held_until_restore(tmp_path, monkeypatch) -> None:  # noqa: ANN001
-    qos = tmp_path / "cpu_dma_latency"
-    qos.write_bytes(b"")
-    monkeypatch.setattr(rt, "CPU_DMA_LATENCY", str(qos))
-    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, cpu_latency_us=7)
+def _qos_file(tmp_path, value: str = "0"):  # noqa: ANN001, ANN202
+    f = tmp_path / "pm_qos_resume_latency_us"
+    f.write_text(value)
+    return f
+
+
+def _wait_for(f, text: str, timeout: float = 10.0) -> str:  # noqa: ANN001
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        got = f.read_text()
+        if got == text:
+            return got
+        time.sleep(0.02)
+    return f.read_text()
+
+
+def test_per_cpu_idle_poll_is_put_back_on_release(tmp_path) -> None:  # noqa: ANN001
+    f = _qos_file(tmp_path, "25")
+    hold, why = rt.hold_idle_poll_cpu(0, str(f))
+    assert hold is not None and why == "" and hold.scope == "cpu 0"
+    assert f.read_text() == "n/a"
+    rt.release_idle_poll(hold)
+    assert f.read_text() == "25"  # written back before release returns
+    rt.release_idle_poll(hold)  # idempotent
+    assert f.read_text() == "25"
+
+
+def test_per_cpu_idle_poll_is_put_back_when_the_run_is_killed(tmp_path) -> None:  # noqa: ANN001
+    f = _qos_file(tmp_path, "0")
+    child = subprocess.Popen(
+        [sys.executable, "-c",
+         "import sys, time\n"
+         "from hil import rt\n"
+         "hold, why = rt.hold_idle_poll_cpu(0, sys.argv[1])\n"
+         "print('held' if hold else why, flush=True)\n"
+         "time.sleep(60)\n", str(f)],
+        stdout=subprocess.PIPE, text=True)
     try:
-        fd = rep._latency_fd
-        assert fd is not None and rep.cpu_latency_us == 7
-        assert qos.read_bytes() == (7).to_bytes(4, "little", signed=True)
-        os.fstat(fd)  # open while the run lasts
+        assert child.stdout is not None and child.stdout.readline().strip() == "held"
+        assert f.read_text() == "n/a"
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(timeout=10)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert _wait_for(f, "0") == "0"
+
+
+def test_idle_poll_refused_falls_back_and_says_why(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    missing = tmp_path / "no_such_cpu" / "pm_qos_resume_latency_us"
+    hold, why = rt.hold_idle_poll_cpu(3, str(missing))
+    assert hold is None and str(missing) in why and "CPU 3" in why
+    with pytest.raises(ValueError, match="cpu = -2"):
+        rt.hold_idle_poll_cpu(-2)
+    with pytest.raises(ValueError, match="idle_poll = 'some'"):
+        rt.apply_tuning(80, mlock=False, disable_gc=False, idle_poll="some")
+    # loop_cpu without a writable per-CPU file: every CPU polls instead, and says so
+    dma = tmp_path / "cpu_dma_latency"
+    dma.write_bytes(b"")
+    monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(missing))
+    monkeypatch.setattr(rt, "CPU_DMA_LATENCY", str(dma))
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: None)
+    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, cpu=0, idle_poll="loop_cpu")
+    try:
+        assert rep.idle_poll == "all" and rep.cpu == 0
+        assert any("polling on all CPUs instead" in n for n in rep.notes)
+        assert dma.read_bytes() == (0).to_bytes(4, "little", signed=True)
+        fd = rep._idle_hold.fd
+        os.fstat(fd)  # held open while the run lasts
     finally:
         rt.restore_tuning(rep)
     with pytest.raises(OSError):
         os.fstat(fd)
-    assert rep._latency_fd is None and rep.as_dict()["cpu_latency_us"] == 7
+    assert rep._idle_hold is None and rep.as_dict()["idle_poll"] == "all"
 
 
-def test_cpu_latency_request_refused_is_a_note(tmp_path) -> None:  # noqa: ANN001
-    missing = tmp_path / "no_such_qos_file"
-    fd, why = rt.hold_cpu_latency(0, str(missing))
-    assert fd is None and str(missing) in why
-    with pytest.raises(ValueError, match="limit_us = -1"):
-        rt.hold_cpu_latency(-1, str(missing))
-    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, cpu_latency_us=None)
-    rt.restore_tuning(rep)
-    assert rep._latency_fd is None and rep.cpu_latency_us is None
+def test_loop_cpu_mode_pins_and_helpers_leave_that_cpu(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    allowed = os.sched_getaffinity(0)
+    f = _qos_file(tmp_path, "0")
+    monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(f))
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: None)
+    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, idle_poll="loop_cpu")
+    seen: list[set[int]] = []
+    try:
+        cpu = rt.quietest_cpu(allowed)
+        assert rep.cpu == cpu and os.sched_getaffinity(0) == {cpu}
+        assert rep.idle_poll == f"cpu {cpu}" and f.read_text() == "n/a"
+
+        def helper() -> None:
+            rt.leave_loop_cpu()
+            seen.append(os.sched_getaffinity(0))
+
+        t = threading.Thread(target=helper)
+        t.start()
+        t.join()
+    finally:
+        rt.restore_tuning(rep)
+    assert os.sched_getaffinity(0) == allowed and f.read_text() == "0"
+    assert seen == [(allowed - {cpu}) or {cpu}]
+
+
+def test_quietest_cpu_reads_device_interrupts(tmp_path) -> None:  # noqa: ANN001
+    f = tmp_path / "interrupts"
+    f.write_text("           CPU0       CPU1       CPU2\n"
+                 " 36:          0     571436       10  PCI-MSIX  virtio1-req.0\n"
+                 " 39:      31770          0       20  PCI-MSIX  virtio2-output.0\n"
+                 "LOC:    9999999    9999999        1  Local timer interrupts\n")
+    assert rt.quietest_cpu({0, 1, 2}, str(f)) == 2  # LOC lines do not count
+    assert rt.quietest_cpu({0, 1}, str(f)) == 0
+    assert rt.quietest_cpu({1}, str(f)) == 1
+    assert rt.quietest_cpu({0, 1}, str(tmp_path / "missing")) == 1
+    with pytest.raises(ValueError, match="allowed"):
+        rt.quietest_cpu(set())
 
 
 def test_percentiles() -> None:
