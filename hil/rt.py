@@ -150,7 +150,8 @@ def hold_idle_poll_cpu(cpu: int, path: str | None = None) -> tuple[IdlePollHold 
 
     The old value is read first and handed to a guard process that writes it back
     when :func:`release_idle_poll` closes its pipe, or when this process dies, so
-    a killed run cannot leave the CPU polling. Returns ``(hold, "")`` or
+    a killed run cannot leave the CPU polling. A CPU that already polls (``n/a``,
+    e.g. held by a concurrent run) is left to its owner. Returns ``(hold, "")`` or
     ``(None, why)`` (no such file, not root, no interpreter for the guard).
     """
     if isinstance(cpu, bool) or not isinstance(cpu, int) or cpu < 0:
@@ -161,6 +162,10 @@ def hold_idle_poll_cpu(cpu: int, path: str | None = None) -> tuple[IdlePollHold 
             saved = fh.read().strip()
     except OSError as exc:
         return None, f"idle poll on CPU {cpu} refused ({path}: {exc.strerror})"
+    if saved == "n/a":
+        # already polling (another run holds it, or the machine is set so): nothing
+        # to undo here; restoring "n/a" later could leave the CPU polling for good
+        return IdlePollHold(scope=f"cpu {cpu}", path=path), ""
     try:
         guard = subprocess.Popen([sys.executable, "-I", "-S", "-c", _GUARD, path, saved],
                                  stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,

@@ -89,6 +89,18 @@ def test_per_cpu_idle_poll_is_put_back_on_release(tmp_path) -> None:  # noqa: AN
     assert f.read_text() == "25"
 
 
+def test_a_cpu_that_already_polls_is_left_to_its_owner(tmp_path) -> None:  # noqa: ANN001
+    f = _qos_file(tmp_path, "0")
+    first, _ = rt.hold_idle_poll_cpu(0, str(f))
+    second, why = rt.hold_idle_poll_cpu(0, str(f))  # a concurrent run, same CPU
+    assert first is not None and second is not None and why == ""
+    assert second.guard is None and f.read_text() == "n/a"
+    rt.release_idle_poll(first)
+    assert f.read_text() == "0"
+    rt.release_idle_poll(second)  # must not write its "n/a" back
+    assert f.read_text() == "0"
+
+
 def test_per_cpu_idle_poll_is_put_back_when_the_run_is_killed(tmp_path) -> None:  # noqa: ANN001
     f = _qos_file(tmp_path, "0")
     child = subprocess.Popen(
