@@ -383,7 +383,8 @@ class LoopConfig:
     priority : int
         SCHED_FIFO priority (1..99).
     cpu : int
-        Pin the loop to this CPU; -1 = no pinning.
+        Pin the loop to this CPU; -1 = let ``idle_poll = "loop_cpu"`` choose one (no
+        pinning with the other modes, or when that hold is refused).
     mlock : bool
         ``mlockall(MCL_CURRENT | MCL_FUTURE)`` so no page fault stalls the loop.
     disable_gc : bool

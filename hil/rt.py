@@ -39,6 +39,7 @@ import numpy as np
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 PR_SET_TIMERSLACK = 29
+PR_GET_TIMERSLACK = 30
 CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 CPU_RESUME_LATENCY = "/sys/devices/system/cpu/cpu{cpu}/power/pm_qos_resume_latency_us"
 
@@ -75,6 +76,7 @@ class TuningReport:
     _saved_affinity: set[int] | None = None
     _gc_was_enabled: bool = True
     _idle_hold: IdlePollHold | None = None
+    _saved_timer_slack: int | None = None
 
     def as_dict(self) -> dict[str, object]:
         """JSON-able summary."""
@@ -87,9 +89,13 @@ class TuningReport:
 IDLE_POLL_MODES = ("loop_cpu", "all", "none")
 
 # Runs in a child process that blocks on its stdin; when the pipe closes (the loop
-# released the hold, or its process ended in any way, SIGKILL included) it writes
-# the saved value back.
-_GUARD = ("import sys\n"
+# released the hold, or its process ended, SIGKILL included) it writes the saved
+# value back. It ignores SIGINT/SIGTERM/SIGHUP, so a signal sent to the whole group
+# or cgroup before a SIGKILL of the loop does not take it down first; a SIGKILL of
+# the guard itself (say, an OOM kill of the whole cgroup) leaves the CPU polling.
+_GUARD = ("import signal, sys\n"
+          "for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):\n"
+          "    signal.signal(s, signal.SIG_IGN)\n"
           "sys.stdin.buffer.read()\n"
           "f = open(sys.argv[1], 'w')\n"
           "f.write(sys.argv[2])\n"
@@ -115,9 +121,12 @@ class IdlePollHold:
 def quietest_cpu(allowed: set[int], interrupts: str = "/proc/interrupts") -> int:
     """The allowed CPU that device interrupts have hit least since boot.
 
-    Sums the per-CPU columns of the numbered (device) lines of ``/proc/interrupts``;
-    the per-CPU lines (local timer, IPIs) are left out. Ties and an unreadable file
-    give the highest-numbered allowed CPU.
+    Sums the per-CPU columns of the numbered lines of ``/proc/interrupts`` (totals
+    since boot, not rates). On x86 those are the device interrupts and the named
+    per-CPU lines (local timer, IPIs) are left out; on arm64 the per-CPU timer is a
+    numbered line too, which evens out across CPUs. Ties and an unreadable file give
+    the highest-numbered allowed CPU. A rig PC would rather set ``loop.cpu`` to an
+    isolated CPU.
     """
     if not allowed:
         raise ValueError("allowed = set(): expected at least one CPU")
@@ -162,6 +171,8 @@ def hold_idle_poll_cpu(cpu: int, path: str | None = None) -> tuple[IdlePollHold 
             saved = fh.read().strip()
     except OSError as exc:
         return None, f"idle poll on CPU {cpu} refused ({path}: {exc.strerror})"
+    if not os.access(path, os.W_OK):
+        return None, f"idle poll on CPU {cpu} refused ({path}: not writable, not root?)"
     if saved == "n/a":
         # already polling (another run holds it, or the machine is set so): nothing
         # to undo here; restoring "n/a" later could leave the CPU polling for good
@@ -172,6 +183,11 @@ def hold_idle_poll_cpu(cpu: int, path: str | None = None) -> tuple[IdlePollHold 
                                  stderr=subprocess.DEVNULL, start_new_session=True)
     except OSError as exc:
         return None, f"idle poll on CPU {cpu} refused (guard process: {exc.strerror})"
+    if hasattr(os, "sched_setscheduler"):
+        try:  # started under chrt, the guard would inherit SCHED_FIFO
+            os.sched_setscheduler(guard.pid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
     hold = IdlePollHold(scope=f"cpu {cpu}", path=path, saved=saved, guard=guard)
     try:
         with open(path, "w") as fh:
@@ -242,11 +258,13 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
     disable_gc : bool
         Freeze the heap and disable the cyclic garbage collector.
     cpu : int
-        CPU to pin to, -1 for none.
+        CPU to pin to, -1 for none (but see ``idle_poll``). A CPU this process may not
+        use is reported and treated as -1.
     idle_poll : str
-        ``"loop_cpu"``: the loop's CPU polls when idle (it is pinned: to ``cpu``, or
-        to :func:`quietest_cpu` when ``cpu`` is -1); falls back to ``"all"`` when
-        the per-CPU file cannot be written. ``"all"``: every CPU polls when idle.
+        ``"loop_cpu"``: the loop's CPU polls when idle, and the loop is pinned to it
+        (``cpu``, or :func:`quietest_cpu` when ``cpu`` is -1). When the per-CPU file
+        cannot be written it falls back to ``"all"``, and a CPU that was only chosen
+        for the hold is not pinned. ``"all"``: every CPU polls when idle.
         ``"none"``: idle states left alone.
 
     Returns
@@ -257,29 +275,54 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
     if idle_poll not in IDLE_POLL_MODES:
         raise ValueError(f"idle_poll = {idle_poll!r}: expected one of {IDLE_POLL_MODES}")
     rep = TuningReport()
-    if idle_poll == "loop_cpu" and cpu < 0 and hasattr(os, "sched_getaffinity"):
-        cpu = quietest_cpu(os.sched_getaffinity(0))
-    # the guard process is started before pinning and SCHED_FIFO (it inherits neither)
-    if idle_poll == "loop_cpu" and cpu >= 0:
-        hold, why = hold_idle_poll_cpu(cpu)
+    _helper_cpus.clear()
+    try:
+        _apply(rep, priority, mlock, disable_gc, cpu, idle_poll)
+    except BaseException:  # e.g. Ctrl-C halfway: leave nothing behind
+        restore_tuning(rep)
+        raise
+    return rep
+
+
+def _apply(rep: TuningReport, priority: int, mlock: bool, disable_gc: bool, cpu: int,
+           idle_poll: str) -> None:
+    can_pin = hasattr(os, "sched_setaffinity")
+    allowed = os.sched_getaffinity(0) if can_pin else set()
+    if cpu >= 0 and can_pin and cpu not in allowed:
+        rep.notes.append(f"loop.cpu = {cpu} is not among the CPUs this process may use "
+                         f"{sorted(allowed)}: not pinned there")
+        cpu = -1
+    # the idle-poll hold comes first: its guard process must inherit neither the
+    # pinning nor SCHED_FIFO
+    if idle_poll == "loop_cpu":
+        target = cpu if cpu >= 0 else (quietest_cpu(allowed) if allowed else -1)
+        hold, why = hold_idle_poll_cpu(target) if target >= 0 else (None, "no CPU to pin")
         if hold is None:
             rep.notes.append(why + "; polling on all CPUs instead")
             idle_poll = "all"
-        rep._idle_hold = hold
+        else:
+            rep._idle_hold = hold
+            cpu = target
+            if hold.guard is None:
+                rep.notes.append(f"CPU {target} already polls when idle (another run, or "
+                                 "the machine's setting): left as it is")
     if idle_poll == "all":
         hold, why = hold_idle_poll_all()
         if hold is None:
             rep.notes.append(why)
         rep._idle_hold = hold
-    rep.idle_poll = None if rep._idle_hold is None else rep._idle_hold.scope
-    if cpu >= 0 and hasattr(os, "sched_setaffinity"):
+    if rep._idle_hold is not None:
+        hold = rep._idle_hold
+        rep.idle_poll = hold.scope + ("" if hold.guard is not None or hold.fd is not None
+                                      else " (not owned)")
+    if cpu >= 0 and can_pin:
         try:
-            rep._saved_affinity = os.sched_getaffinity(0)
+            rep._saved_affinity = allowed
             os.sched_setaffinity(0, {cpu})
             rep.cpu = cpu
-            _helper_cpus.clear()
-            _helper_cpus.update(rep._saved_affinity - {cpu})
+            _helper_cpus.update(allowed - {cpu})
         except OSError as exc:
+            rep._saved_affinity = None
             rep.notes.append(f"CPU pinning to {cpu} refused: {exc.strerror}")
     if hasattr(os, "sched_setscheduler"):
         try:
@@ -302,8 +345,10 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
             else:
                 err = ctypes.get_errno()
                 rep.notes.append(f"mlockall refused: {os.strerror(err)}")
-        if libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0:
+        old_slack = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+        if old_slack >= 0 and libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0:
             rep.timer_slack_ns = 1
+            rep._saved_timer_slack = int(old_slack)
     else:
         rep.notes.append("libc not found: no mlockall, no timer slack")
     rep._gc_was_enabled = gc.isenabled()
@@ -312,40 +357,47 @@ def apply_tuning(priority: int = 80, mlock: bool = True, disable_gc: bool = True
         gc.freeze()
         gc.disable()
         rep.gc_disabled = True
-    return rep
 
 
 def restore_tuning(rep: TuningReport) -> None:
-    """Undo :func:`apply_tuning` (scheduling, memory lock, latency request, GC, CPU);
-    idempotent.
+    """Undo :func:`apply_tuning` (GC, CPU, scheduling, timer slack, memory lock, idle
+    poll); idempotent. Call it from the thread that applied the tuning (scheduling and
+    pinning are per thread).
 
-    The report keeps saying what was applied (for the run's summary).
+    Each step runs even when an earlier one fails; the idle-poll release, which waits
+    for its guard process, comes last (interrupted there, the guard still restores
+    the CPU's setting on its own once its pipe is closed). The report keeps saying what
+    was applied (for the run's summary).
     """
     if rep.restored:
         return
     rep.restored = True
-    if rep.sched_fifo and rep._saved_policy is not None:
-        pol, prio = rep._saved_policy
-        try:
-            os.sched_setscheduler(0, pol, os.sched_param(prio))
-        except OSError:
-            pass
-    if rep.mlock:
-        libc = _libc()
-        if libc is not None:
-            libc.munlockall()
-    release_idle_poll(rep._idle_hold)
-    rep._idle_hold = None
-    if rep.gc_disabled:
-        gc.unfreeze()
-        if rep._gc_was_enabled:
-            gc.enable()
-    if rep._saved_affinity is not None:
+    try:
+        if rep.gc_disabled:
+            gc.unfreeze()
+            if rep._gc_was_enabled:
+                gc.enable()
         _helper_cpus.clear()
-        try:
-            os.sched_setaffinity(0, rep._saved_affinity)
-        except OSError:
-            pass
+        if rep._saved_affinity is not None:
+            try:
+                os.sched_setaffinity(0, rep._saved_affinity)
+            except OSError:
+                pass
+        if rep.sched_fifo and rep._saved_policy is not None:
+            pol, prio = rep._saved_policy
+            try:
+                os.sched_setscheduler(0, pol, os.sched_param(prio))
+            except OSError:
+                pass
+        libc = _libc() if (rep.mlock or rep._saved_timer_slack is not None) else None
+        if libc is not None:
+            if rep._saved_timer_slack is not None:
+                libc.prctl(PR_SET_TIMERSLACK, rep._saved_timer_slack, 0, 0, 0)
+            if rep.mlock:
+                libc.munlockall()
+    finally:
+        hold, rep._idle_hold = rep._idle_hold, None
+        release_idle_poll(hold)
 
 
 def leave_loop_cpu() -> None:

@@ -136,9 +136,10 @@ def test_idle_poll_refused_falls_back_and_says_why(tmp_path, monkeypatch) -> Non
     monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(missing))
     monkeypatch.setattr(rt, "CPU_DMA_LATENCY", str(dma))
     monkeypatch.setattr(os, "sched_setscheduler", lambda *a: None)
-    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, cpu=0, idle_poll="loop_cpu")
+    first = min(os.sched_getaffinity(0))
+    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, cpu=first, idle_poll="loop_cpu")
     try:
-        assert rep.idle_poll == "all" and rep.cpu == 0
+        assert rep.idle_poll == "all" and rep.cpu == first  # asked for: still pinned
         assert any("polling on all CPUs instead" in n for n in rep.notes)
         assert dma.read_bytes() == (0).to_bytes(4, "little", signed=True)
         fd = rep._idle_hold.fd
@@ -158,8 +159,8 @@ def test_loop_cpu_mode_pins_and_helpers_leave_that_cpu(tmp_path, monkeypatch) ->
     rep = rt.apply_tuning(80, mlock=False, disable_gc=False, idle_poll="loop_cpu")
     seen: list[set[int]] = []
     try:
-        cpu = rt.quietest_cpu(allowed)
-        assert rep.cpu == cpu and os.sched_getaffinity(0) == {cpu}
+        cpu = rep.cpu
+        assert cpu in allowed and os.sched_getaffinity(0) == {cpu}
         assert rep.idle_poll == f"cpu {cpu}" and f.read_text() == "n/a"
 
         def helper() -> None:
@@ -173,6 +174,63 @@ def test_loop_cpu_mode_pins_and_helpers_leave_that_cpu(tmp_path, monkeypatch) ->
         rt.restore_tuning(rep)
     assert os.sched_getaffinity(0) == allowed and f.read_text() == "0"
     assert seen == [(allowed - {cpu}) or {cpu}]
+
+
+def test_cpu_chosen_only_for_a_refused_hold_is_not_pinned(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    allowed = os.sched_getaffinity(0)
+    monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(tmp_path / "missing"))
+    monkeypatch.setattr(rt, "CPU_DMA_LATENCY", str(tmp_path / "missing_too"))
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: None)
+    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, idle_poll="loop_cpu")
+    try:
+        assert rep.cpu == -1 and rep.idle_poll is None
+        assert os.sched_getaffinity(0) == allowed
+        assert len(rep.notes) == 2  # per-CPU refused, then all CPUs refused
+    finally:
+        rt.restore_tuning(rep)
+
+
+def test_a_cpu_outside_the_allowed_set_is_reported_not_held(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    allowed = os.sched_getaffinity(0)
+    f = _qos_file(tmp_path, "0")
+    monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(f))
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: None)
+    bad = max(allowed) + 64
+    rep = rt.apply_tuning(80, mlock=False, disable_gc=False, cpu=bad, idle_poll="loop_cpu")
+    try:
+        assert any(f"loop.cpu = {bad}" in n for n in rep.notes)
+        assert rep.cpu in allowed and rep.idle_poll == f"cpu {rep.cpu}"
+    finally:
+        rt.restore_tuning(rep)
+    assert f.read_text() == "0" and os.sched_getaffinity(0) == allowed
+
+
+def test_interrupted_tuning_leaves_nothing_behind(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    allowed = os.sched_getaffinity(0)
+    f = _qos_file(tmp_path, "0")
+    monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(f))
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: None)
+
+    def interrupted() -> int:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(gc, "collect", interrupted)
+    was = gc.isenabled()
+    with pytest.raises(KeyboardInterrupt):
+        rt.apply_tuning(80, mlock=False, disable_gc=True, idle_poll="loop_cpu")
+    assert f.read_text() == "0" and os.sched_getaffinity(0) == allowed
+    assert gc.isenabled() == was and rt._helper_cpus == set()
+
+
+def test_parent_restores_when_the_guard_died_first(tmp_path) -> None:  # noqa: ANN001
+    f = _qos_file(tmp_path, "12")
+    hold, _ = rt.hold_idle_poll_cpu(0, str(f))
+    assert hold is not None and hold.guard is not None and f.read_text() == "n/a"
+    hold.guard.kill()
+    hold.guard.wait()
+    assert f.read_text() == "n/a"  # the guard could not do its job
+    rt.release_idle_poll(hold)
+    assert f.read_text() == "12"
 
 
 def test_quietest_cpu_reads_device_interrupts(tmp_path) -> None:  # noqa: ANN001
