@@ -364,9 +364,9 @@ def restore_tuning(rep: TuningReport) -> None:
     poll); idempotent. Call it from the thread that applied the tuning (scheduling and
     pinning are per thread).
 
-    Each step runs even when an earlier one fails; the idle-poll release, which waits
-    for its guard process, comes last (interrupted there, the guard still restores
-    the CPU's setting on its own once its pipe is closed). The report keeps saying what
+    The idle-poll release, which waits for its guard process, comes last and runs
+    even when an earlier step raises (interrupted there, the guard still restores the
+    CPU's setting on its own once its pipe is closed). The report keeps saying what
     was applied (for the run's summary).
     """
     if rep.restored:
