@@ -1,0 +1,175 @@
+"""Safe writing of artifacts: atomic files, exclusive output folders, strict JSON.
+
+Every artifact the toolkit writes (FMUs, results, parameter files, logs' sidecars)
+goes through here, so that
+
+* a reader never sees a half-written file and two concurrent writers never produce
+  a mixed one: the content is written to a unique temporary name in the same folder
+  and renamed into place (``os.replace`` is atomic on POSIX within one file system);
+* two runs never write into one output folder at once: :func:`claim_output_dir`
+  holds an ``flock`` on a lock file in the folder for the run's lifetime (the kernel
+  drops it when the process dies, SIGKILL included, so no stale lock is left);
+* no output file holds ``NaN`` or ``Infinity``, which strict JSON parsers reject:
+  :func:`strict_json` turns non-finite floats into ``null``.
+
+This module is pure standard library: the plant package stays cheap to import.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+LOCK_NAME = ".pneumatic-run.lock"
+
+
+class OutputError(OSError):
+    """An output path cannot be used (not a folder, not writable, or in use)."""
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
+    """Yield a fresh temporary path beside ``path``; rename it onto ``path`` on success.
+
+    On an exception the temporary file is removed and ``path`` is left as it was.
+    """
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name}.", suffix=".tmp"
+                                    + suffix)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, dest)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary name, fsync, rename)."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    return Path(path)
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def strict_json(obj: Any) -> Any:
+    """A copy of ``obj`` with every non-finite float replaced by ``None``.
+
+    numpy scalars and arrays are turned into Python numbers and lists first.
+    """
+    if isinstance(obj, Mapping):
+        return {str(k): strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, (str, bytes)):  # numpy
+        return strict_json(obj.tolist())
+    if isinstance(obj, bool) or obj is None or isinstance(obj, (int, str)):
+        return obj
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def dumps_json(obj: Any, indent: int | None = 2) -> str:
+    """Strict JSON text of ``obj`` (non-finite floats become ``null``)."""
+    return json.dumps(strict_json(obj), indent=indent, allow_nan=False) + "\n"
+
+
+def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> Path:
+    """Write ``obj`` as strict JSON to ``path`` atomically."""
+    return atomic_write_text(path, dumps_json(obj, indent))
+
+
+class OutputDir:
+    """An output folder held exclusively by this process until :meth:`release`."""
+
+    def __init__(self, path: Path, fd: int):
+        self.path = path
+        self._fd: int | None = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)  # closing drops the flock
+            self._fd = None
+
+    def __enter__(self) -> OutputDir:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        self.release()
+
+
+def check_output_dir(path: str | Path, option: str = "--out") -> Path:
+    """Check that ``path`` is, or can be made, a writable folder; create it.
+
+    Raises :class:`OutputError` naming ``option`` and the path otherwise, so that a
+    run can refuse before it starts rather than fail after its work is done.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise OutputError(errno.ENOTDIR, f"{option} {str(p)!r} is a file; expected a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(exc.errno or errno.EACCES,
+                          f"{option} {str(p)!r}: cannot create the folder "
+                          f"({exc.strerror or exc})") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise OutputError(errno.EACCES, f"{option} {str(p)!r}: the folder is not writable")
+    return p
+
+
+def claim_output_dir(path: str | Path, option: str = "--out") -> OutputDir:
+    """Create ``path`` if needed and hold it for this run.
+
+    Another live process holding the same folder makes this raise
+    :class:`OutputError` (naming ``option``) instead of letting two runs overwrite
+    each other's files. The claim ends with :meth:`OutputDir.release` or with the
+    process.
+    """
+    p = check_output_dir(path, option)
+    try:
+        fd = os.open(p / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as exc:
+        raise OutputError(exc.errno or errno.EACCES,
+                          f"{option} {str(p)!r}: cannot create its lock file "
+                          f"({exc.strerror or exc})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = ""
+        with contextlib.suppress(OSError, ValueError):
+            holder = os.read(fd, 64).decode().strip()
+        os.close(fd)
+        who = f" (process {holder})" if holder else ""
+        raise OutputError(errno.EBUSY, f"{option} {str(p)!r} is in use by another run{who}; "
+                          "choose another folder or wait for it to finish") from None
+    with contextlib.suppress(OSError):
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return OutputDir(p, fd)
