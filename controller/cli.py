@@ -8,6 +8,11 @@ Commands
 ``compare``
     The Table 2 grid (3 controllers x 3 masses); prints Table 2 side by side with
     the paper's experimental values and writes ``results.json`` and the figures.
+
+Both check and hold ``--out`` before they simulate (:func:`controller.outputs.claim_dir`:
+a file, an unwritable folder or a folder another live run is writing is refused with
+one line, exit status 2) and write every file atomically; an error while writing is
+one line naming the path (exit status 2).
 ``tune``, ``sweep``
     From :mod:`controller.tuning.cli` when it is importable.
 """
@@ -16,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -33,7 +37,9 @@ from .config import (
     load_config,
     trajectory_from_spec,
 )
+from .outputs import claim_dir, message, write_json
 from .plant import BACKENDS, PlantError
+from .progress import announce_compilation
 from .references import ReferenceError
 from .sensors import SensorConfig
 
@@ -130,23 +136,18 @@ def _preview(args: argparse.Namespace) -> bool | None:
     return None if args.preview is None else args.preview == "on"
 
 
-def _json_default(o: object) -> object:
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
+    claim = claim_dir(args.out)  # refused before any simulation; held to the end
     cfg = _apply_common(args, load_config(args.params))
     cfg = dataclasses.replace(cfg, trajectory=_trajectory(args.trajectory, args.y_start,
                                                           cfg.trajectory))
+    announce_compilation()
     result = run_one(args.controller, cfg, args.mass, args.backend, preview=_preview(args),
                      fmu_path=args.fmu)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out: Path = claim.path
     result.write_csv(out / "timeseries.csv")
     summary = result.summary()
-    (out / "metrics.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    write_json(out / "metrics.json", summary)
     from .figures import plot_run
 
     plot_run(result, out / "figure.png")
@@ -161,6 +162,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"{summary['solve_time_p99_us']:.1f} us, max {summary['solve_time_max_us']:.1f}"
               f" us; {summary['solves']} solves, {summary['infeasible_solves']} infeasible")
     print(f"  wrote {out / 'timeseries.csv'}, {out / 'metrics.json'}, {out / 'figure.png'}")
+    claim.release()
     return 0
 
 
@@ -170,8 +172,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if args.noise is None:  # the experiments' sensors: noise on, five seeds averaged
         args.noise = "on"
     cfg = _apply_common(args, load_config(args.params))
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    claim = claim_dir(args.out)  # refused before any simulation; held to the end
+    out: Path = claim.path
+    announce_compilation()
     t0 = time.perf_counter()
     records, first = run_grid(cfg, CONTROLLERS, MASSES, args.seeds, args.backend,
                               _preview(args), args.fmu,
@@ -190,14 +193,18 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                "sps": "1/s", "solve": "us"},
            "relative_changes_sim": relative_changes(sim),
            "relative_changes_paper": relative_changes(PAPER_TABLE2)}
-    (out / "results.json").write_text(json.dumps(doc, indent=2, default=_json_default))
+    write_json(out / "results.json", doc)
     from .figures import plot_run
 
+    seeds = {(str(r["controller"]), float(r["mass_kg"])): int(r["seeds"])  # type: ignore[call-overload]
+             for r in records}
     for fig, name in (("fig5", "smc3"), ("fig6", "dvmpc1"), ("fig7", "dvmpc2")):
         if (name, 2.14) in first:
-            plot_run(first[(name, 2.14)], out / f"{fig}_{name}.png")
+            plot_run(first[(name, 2.14)], out / f"{fig}_{name}.png",
+                     seeds=seeds.get((name, 2.14)))
     print(f"wrote {out / 'results.json'} and fig5_smc3.png, fig6_dvmpc1.png, "
           f"fig7_dvmpc2.png in {out}")
+    claim.release()
     return 0
 
 
@@ -215,6 +222,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except ValueError as exc:
         print(f"pneumatic-servo {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # an output that cannot be claimed or written (names the path)
+        print(f"pneumatic-servo {args.command}: error: {message(exc)}", file=sys.stderr)
         return 2
 
 

@@ -138,26 +138,41 @@ def _mean_over_masses(records: list[dict[str, object]], name: str, key: str) -> 
 def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> dict[str, object]:
     """The abstract's figures for a table keyed by (controller, mass).
 
-    ``dvmpc2_vs_smc3``: ``1 - mean_M(DVMPC2) / mean_M(SMC3)`` per metric, in %
-    (positive = DVMPC2 lower; the paper: ITAE 80, RMSE 52, OS 43, SPS 20).
-    ``itae_mass_effect``: ITAE change from 2.14 kg to 3.36 and 0.95 kg per controller,
-    in % (the paper: +7/+14/+29 and -26/-15/-21).
+    ``dvmpc2_vs_smc3_reduction_pct``: ``1 - mean_M(DVMPC2) / mean_M(SMC3)`` per metric,
+    in % (positive = DVMPC2 lower; the paper: ITAE 80, RMSE 52, OS 43, SPS 20).
+    ``itae_mass_effect_pct``: ITAE change from 2.14 kg to 3.36 and 0.95 kg per
+    controller, in % (the paper: +7/+14/+29 and -26/-15/-21).
+
+    A relative change against a reference of 0 is undefined: it is NaN here (None in
+    the JSON files) and ``dvmpc2_vs_smc3_reduction_notes`` /
+    ``itae_mass_effect_notes`` say why, keyed like the value.
     """
     out: dict[str, object] = {}
     red = {}
+    red_notes: dict[str, str] = {}
     for key in METRICS:
         a = np.mean([table[("dvmpc2", m)][key] for m in MASSES if ("dvmpc2", m) in table])
         b = np.mean([table[("smc3", m)][key] for m in MASSES if ("smc3", m) in table])
         red[key] = float(100.0 * (1.0 - a / b)) if b > 0 else float("nan")
+        if not b > 0:
+            red_notes[key] = (f"SMC3's mean {key.upper()} over the masses is {float(b):g} "
+                              f"{METRIC_UNITS[key]}: a relative change is undefined")
     out["dvmpc2_vs_smc3_reduction_pct"] = red
+    out["dvmpc2_vs_smc3_reduction_notes"] = red_notes
     eff: dict[str, dict[str, float]] = {}
+    eff_notes: dict[str, str] = {}
     for name in CONTROLLERS:
         if (name, 2.14) not in table:
             continue
         nom = table[(name, 2.14)]["itae"]
-        eff[name] = {f"{m:g}": float(100.0 * (table[(name, m)]["itae"] / nom - 1.0))
+        if not nom > 0:
+            eff_notes[name] = (f"{name.upper()}'s ITAE at 2.14 kg is {float(nom):g} s mm: a "
+                               "relative change is undefined")
+        eff[name] = {f"{m:g}": (float(100.0 * (table[(name, m)]["itae"] / nom - 1.0))
+                                if nom > 0 else float("nan"))
                      for m in (3.36, 0.95) if (name, m) in table}
     out["itae_mass_effect_pct"] = eff
+    out["itae_mass_effect_notes"] = eff_notes
     return out
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import csv
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +17,7 @@ from plant_fmu.params import InitialState
 
 from .base import Controller
 from .metrics import Metrics, compute_metrics
+from .outputs import atomic_open, csv_field
 from .plant import Plant
 from .references import Reference
 from .sensors import SensorLayer
@@ -31,7 +32,9 @@ class RunResult:
 
     ``y``, ``pa``, ``pb`` are what the controller saw (sensed); ``y_true`` and
     ``ydot_true`` the plant's state. ``valves`` are the commands applied over
-    ``[t_k, t_k + Ts)``, ``mode`` their 1-based mode.
+    ``[t_k, t_k + Ts)``, ``mode`` their 1-based mode. ``noise_seed`` is the sensor
+    noise seed (None without pressure noise) and ``mode_labels`` names each mode of the
+    controller's mode set (for the figures' mode axis).
     """
 
     controller: str
@@ -49,17 +52,23 @@ class RunResult:
     stats: dict[str, float]
     solve_times_us: np.ndarray
     wall_s: float
+    noise_seed: int | None = None
+    mode_labels: tuple[str, ...] = field(default=())
 
     def write_csv(self, path: str | Path) -> None:
-        """Write the time series (SI units: s, m, m/s, Pa) to ``path``."""
-        with Path(path).open("w", newline="") as fh:
+        """Write the time series (SI units: s, m, m/s, Pa) to ``path`` atomically.
+
+        A value the run does not have (``ydot_true`` of a plant that does not report
+        its state) is an empty field (:data:`controller.outputs.NA`).
+        """
+        with atomic_open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(TIMESERIES_COLUMNS)
             for k in range(self.t.size):
-                w.writerow([f"{self.t[k]:.6f}", repr(float(self.y_ref[k])),
-                            repr(float(self.y[k])), repr(float(self.y_true[k])),
-                            repr(float(self.ydot_true[k])), repr(float(self.pa[k])),
-                            repr(float(self.pb[k])), int(self.mode[k]),
+                w.writerow([f"{self.t[k]:.6f}", csv_field(float(self.y_ref[k])),
+                            csv_field(float(self.y[k])), csv_field(float(self.y_true[k])),
+                            csv_field(float(self.ydot_true[k])), csv_field(float(self.pa[k])),
+                            csv_field(float(self.pb[k])), int(self.mode[k]),
                             *(int(v) for v in self.valves[k])])
 
     def summary(self) -> dict[str, object]:
@@ -79,6 +88,7 @@ class RunResult:
         out["segments"] = {"os_mm": list(self.metrics.os_segments_mm),
                            "sse_mm": list(self.metrics.sse_segments_mm)}
         out["wall_s"] = self.wall_s
+        out["noise_seed"] = self.noise_seed
         return out
 
 
@@ -144,5 +154,9 @@ def run_closed_loop(plant: Plant, controller: Controller, reference: Reference,
     rec = getattr(controller, "record", None)
     times = (np.asarray(rec.times_ns, dtype=float) / 1e3 if rec is not None
              else np.zeros(0))
+    noisy = sensors.config.pressure_noise_pa > 0.0
+    mode_set = getattr(controller, "mode_set", None)
+    labels = tuple(getattr(mode_set, "labels", ()) or ())
     return RunResult(controller.name, mass, t, y_ref, y, y_true, yd_true, pa, pb, mode, valves,
-                     metrics, controller.stats(), times, wall)
+                     metrics, controller.stats(), times, wall,
+                     noise_seed=sensors.config.seed if noisy else None, mode_labels=labels)

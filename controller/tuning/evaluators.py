@@ -9,6 +9,8 @@ it: its task gets ``ok = False`` and an ``error`` saying so, the rest continue.
   benchmarks and debugging).
 * :class:`PoolEvaluator`: :class:`concurrent.futures.ProcessPoolExecutor` with the
   ``spawn`` start method (the work is CPU-bound numba code, so processes, not threads).
+  Its workers die with the process that started them, ``kill -9`` included
+  (:func:`controller.lifeline.die_with_parent`).
 * :class:`DaskEvaluator`: :class:`dask.distributed.Client` to ``--dask ADDRESS``
   (or a given client, e.g. on a ``LocalCluster``).
 """
@@ -22,6 +24,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
+from ..lifeline import die_with_parent
+from ..progress import announce_compilation
 from .objective import evaluate
 
 Task = Mapping[str, Any]
@@ -70,7 +74,10 @@ class PoolEvaluator:
 
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.n_workers, mp_context=self._ctx)
+            # started from this thread (submit), so the parent-death signal is tied to it
+            self._pool = ProcessPoolExecutor(max_workers=self.n_workers, mp_context=self._ctx,
+                                             initializer=_worker_init,
+                                             initargs=(os.getpid(),))
         return self._pool
 
     def _reset(self) -> None:
@@ -114,6 +121,12 @@ class PoolEvaluator:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Pool worker start: die with the parent; say so when numba compiles here."""
+    die_with_parent(parent_pid)
+    announce_compilation(who=f"worker {os.getpid()}")
 
 
 def _warm(_: int) -> int:
