@@ -14,8 +14,15 @@ random sample over any of
 for one or more controllers. The controllers' prediction model and parameters stay
 fixed. Every run is an evaluation task of :mod:`controller.tuning.objective`, so
 sweeps run inline, on a process pool or on Dask like tuning does. Results go to a
-CSV table (written row by row as runs finish, so an interrupted sweep keeps them)
-and to one figure per metric with one panel per swept factor.
+CSV table and to one figure per metric with one panel per swept factor.
+
+Outputs: the folder is checked and held before the first run
+(:func:`controller.outputs.claim_dir`; a second sweep into it is refused). Rows are
+streamed to ``results.partial.csv`` as runs finish, so an interrupted sweep keeps
+them; ``results.csv`` and the figures are then written atomically, so a killed sweep
+leaves the previous ``results.csv`` whole. A value that is not a finite number (the
+metrics of a failed run) is an empty CSV field (:data:`controller.outputs.NA`), and
+the row's ``error`` says why.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from .outputs import atomic_open, claim_dir, csv_field, writing
 from .tuning.objective import check_conditions, make_reference
 from .tuning.space import CONTROLLERS, TuningInputError, parse_bound
 
@@ -151,39 +159,57 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     tasks = [{"controller": c, "params": dict(params.get(c, {})), "plant": dict(p),
               "trajectory": trajectory, "backend": "inprocess"}
              for c in controllers for p in points]
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    claim = claim_dir(out_dir)  # before any run: refused while another sweep writes it
+    out = claim.path
     columns = ["run", "controller", *factors, "ok", *METRICS, "itae_t0_s_mm", "eval_s", "error"]
     rows: list[dict[str, Any] | None] = [None] * len(tasks)
     own = evaluator is None
     ev = evaluator if evaluator is not None else PoolEvaluator()
     t0 = time.perf_counter()
     partial = out / "results.partial.csv"
+    last = -1.0
     try:
-        with partial.open("w", newline="") as fh:
+        with writing(partial), partial.open("w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
             w.writeheader()
             for done, (i, res) in enumerate(ev.map_unordered(tasks), start=1):
                 t = tasks[i]
                 row = {"run": i, "controller": t["controller"], **t["plant"], **res}
                 rows[i] = row
-                w.writerow(row)
+                w.writerow(_csv_row(row))
                 fh.flush()
-                if progress is not None and (done % 10 == 0 or done == len(tasks)):
-                    progress(f"[sweep] {done}/{len(tasks)} runs, "
-                             f"{time.perf_counter() - t0:.1f} s")
+                now = time.perf_counter() - t0
+                # a line per point, at most one a second (and always the last one)
+                if progress is not None and (now - last >= 1.0 or done == len(tasks)):
+                    last = now
+                    progress(f"[sweep] {done}/{len(tasks)} runs, {now:.1f} s: "
+                             f"{_point_text(row, factors)}")
     finally:
         if own:
             ev.close()
     final = [r for r in rows if r is not None]
-    with (out / "results.csv").open("w", newline="") as fh:
+    with atomic_open(out / "results.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
-        w.writerows(final)
+        w.writerows(_csv_row(r) for r in final)
     partial.unlink()
     if plots:
         plot_sweep(final, factors, out)
+    claim.release()
     return final
+
+
+def _csv_row(row: Mapping[str, Any]) -> dict[str, Any]:
+    """``row`` with non-finite floats as :data:`controller.outputs.NA`."""
+    return {k: csv_field(v) for k, v in row.items()}
+
+
+def _point_text(row: Mapping[str, Any], factors: Sequence[str]) -> str:
+    where = ", ".join(f"{f}={row[f]:g}" if isinstance(row.get(f), (int, float)) else
+                      f"{f}={row.get(f)}" for f in factors)
+    if row.get("ok"):
+        return f"{row['controller']} at {where}: ITAE {float(row['itae_s_mm']):.4g} s mm"
+    return f"{row['controller']} at {where}: failed"
 
 
 def factor_label(name: str) -> str:
@@ -233,8 +259,11 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], factors: Sequence[str],
         axes[0][0].legend(fontsize=8)
         fig.tight_layout()
         p = out / f"{metric}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
+        try:
+            with atomic_open(p, "wb") as fh:
+                fig.savefig(fh, dpi=110, format="png")
+        finally:
+            plt.close(fig)
         paths.append(p)
     return paths
 

@@ -7,15 +7,17 @@ experiment through :func:`controller.experiment.run_closed_loop` on a
 ``pneumatic-servo run`` first), writes ``metrics.json`` and prints the metrics and
 the timing figures.
 
-Exit status: 0 done; 2 bad arguments or configuration; 3 the safety logic ended the
-run in the safe state; 4 rig error (driver, card); 128 + N on signal N.
+Exit status: 0 done; 2 bad arguments or configuration, or an ``--out`` that cannot
+be used (a file, not writable, or held by another live run: checked before the rig
+is touched); 3 the safety logic ended the run in the safe state; 4 rig error
+(driver, card) or an output that could not be written (one line naming the file);
+128 + N on signal N.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import signal
 import sys
@@ -32,6 +34,7 @@ from controller.config import (
     trajectory_from_spec,
 )
 from controller.metrics import compute_metrics
+from controller.outputs import OutputError, claim_dir, message, write_json
 from controller.plant import Measurement
 from controller.references import PAD, Reference, ReferenceError
 from controller.sensors import SensorConfig, SensorLayer
@@ -109,14 +112,6 @@ def with_duration(ref: Reference, duration: float) -> Reference:
     return Reference(ref.name, ref.ts, n, pos, vel, steps, ref.y_start)
 
 
-def _json_default(o: object) -> object:
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def _clean(d: object) -> object:
     if isinstance(d, dict):
         return {k: _clean(v) for k, v in d.items()}
@@ -163,6 +158,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .bridge import ArmingError, RigPlant, SafetyTrip
     from .log import on_sample_grid, read_log
 
+    try:  # before the rig is touched; held to the end
+        claim = claim_dir(args.out)
+    except OutputError as exc:  # bad input: exit status 2
+        raise ConfigError(message(exc)) from None
     rig_cfg = load_rig_config(args.config)
     exp: ExperimentConfig = load_config(args.params)
     if args.noise is not None or args.plant is not None:
@@ -185,6 +184,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         ref = with_duration(ref, args.duration)
     controller = make_controller(args.controller, exp, ts)
     # warm-up outside the loop (numba loads/compiles the predictor on first use)
+    from controller.progress import announce_compilation
+
+    announce_compilation()
     warm = Measurement(0.0, ref.y_start, 1.0e5, 1.0e5, plant_params.supply.p_supply)
     controller.reset()
     for _ in range(3):
@@ -204,8 +206,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if not arm:
             print("nidaq rig NOT armed (no --arm): the valves stay in the safe state, "
                   "sensors are logged (dry run)")
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out: Path = claim.path
     initial = exp.initial if exp.initial is not None else InitialState(y0=ref.y_start)
     rig = RigPlant(daq, rig_cfg, reference=ref, mode_set=controller.mode_set,
                    log_path=out / "timeseries.csv", arm_after_reset=arm)
@@ -255,8 +256,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     summary["safe_state"] = rig_cfg.valves.safe_state
     summary["stopped_by"] = stopped
     summary["warnings"] = list(rig.warnings)
-    (out / "metrics.json").write_text(json.dumps(_clean(summary), indent=2,
-                                                 default=_json_default))
+    write_json(out / "metrics.json", _clean(summary))
     if m is not None:
         print(f"  ITAE {m.itae_s_mm:.3f} s mm  RMSE {m.rmse_mm:.2f} mm  OS {m.os_mm:.3f} mm  "
               f"SSE {m.sse_mm:.3f} mm  SPS {m.sps_per_s:.2f} 1/s")
@@ -266,6 +266,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if stopped:
         print(f"  STOPPED in the safe state ({rig_cfg.valves.safe_state}): {stopped}")
     print(f"  wrote {out / 'timeseries.csv'}, {out / 'metrics.json'}")
+    claim.release()
     return status
 
 
@@ -282,7 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"pneumatic-hil: rig error: {exc}", file=sys.stderr)
         return EXIT_RIG
     except OSError as exc:  # the sample log or an output file could not be written
-        print(f"pneumatic-hil: I/O error: {exc}", file=sys.stderr)
+        print(f"pneumatic-hil: I/O error: {message(exc)}", file=sys.stderr)
         return EXIT_RIG
     return 2
 

@@ -17,6 +17,14 @@ itself never blocks on the file (page-cache writeback can stall a writer for
 milliseconds). A process killed with SIGKILL loses at most the rows of the last
 interval plus the writer's wake-up: the kernel keeps what was written; it reaches
 the disk later, which only matters on power loss.
+
+While the run goes on the rows go to ``timeseries.partial.csv`` (:func:`partial_path`)
+beside the log's path; :meth:`SampleLog.close` fsyncs it and renames it onto
+``timeseries.csv``. So a run killed halfway leaves its rows in the partial file and
+the previous run's ``timeseries.csv`` whole, never a file of one run overwritten by
+a fragment of another. A value that is not a finite number (``y_true`` on the real
+rig) is an empty field (:data:`controller.outputs.NA`); :func:`read_log` reads it as
+NaN (and still reads ``nan`` in logs written before).
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.experiment import TIMESERIES_COLUMNS
+from controller.outputs import NA, writing
 
 from .rt import leave_loop_cpu, now_ns, set_thread_priority
 
@@ -41,7 +50,14 @@ COLUMNS = tuple(TIMESERIES_COLUMNS) + EXTRA_COLUMNS
 
 
 def _f(x: float) -> str:
-    return repr(float(x)) if math.isfinite(x) else "nan"
+    return repr(float(x)) if math.isfinite(x) else NA
+
+
+def partial_path(path: str | Path) -> Path:
+    """Where the rows of the log ``path`` stream while the run goes on:
+    ``timeseries.csv`` -> ``timeseries.partial.csv``."""
+    p = Path(path)
+    return p.with_name(f"{p.stem}.partial{p.suffix}")
 
 
 class SampleLog:
@@ -50,15 +66,19 @@ class SampleLog:
     Parameters
     ----------
     path : path
-        The CSV file (created, truncated).
+        The CSV file, written when the log is closed; until then the rows stream to
+        :func:`partial_path` (created, truncated).
     flush_interval_s : float
         Maximum time rows stay in the loop's buffer (s).
     """
 
     def __init__(self, path: str | Path, flush_interval_s: float = 0.05) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self.partial = partial_path(self.path)
+        with writing(self.partial):
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fd = os.open(self.partial, os.O_WRONLY | os.O_CREAT | os.O_TRUNC
+                               | os.O_CLOEXEC, 0o644)
         self._interval_ns = int(flush_interval_s * 1e9)
         self._buf: list[str] = []
         self._pending: deque[bytes] = deque()
@@ -117,18 +137,20 @@ class SampleLog:
             try:
                 self._write_pending()
             except OSError as exc:  # disk full, ...: reported by close()
-                self.error = exc
+                self.error = OSError(exc.errno, f"sample log {str(self.partial)!r}: "
+                                     f"{exc.strerror or exc}")
                 return
             if self._stop:
                 return
 
     def close(self) -> None:
-        """Write everything, fsync and close (idempotent).
+        """Write everything, fsync, close and rename the rows onto :attr:`path`
+        (idempotent). After a write error the rows stay in :attr:`partial`.
 
         Raises
         ------
         OSError
-            If the writer thread failed to write.
+            If the writer thread failed to write (the message names the file).
         """
         if self._fd < 0:
             return
@@ -139,17 +161,28 @@ class SampleLog:
         if self._thread.is_alive() and self.error is None:
             # the writer is stuck inside a write of a batch it already took: writing
             # the rest from here could put rows out of order
-            self.error = OSError(f"sample log {self.path}: the writer did not finish "
-                                 "within 5 s; rows after its last batch are not written")
+            self.error = OSError(f"sample log {str(self.partial)!r}: the writer did not "
+                                 "finish within 5 s; rows after its last batch are not "
+                                 "written")
         try:
             if self.error is None:
-                self._write_pending()
-            os.fsync(self._fd)
+                try:
+                    self._write_pending()
+                    os.fsync(self._fd)
+                except OSError as exc:
+                    self.error = OSError(exc.errno, f"sample log {str(self.partial)!r}: "
+                                         f"{exc.strerror or exc}")
         finally:
             os.close(self._fd)
             self._fd = -1
         if self.error is not None:
             raise self.error
+        try:
+            os.replace(self.partial, self.path)
+        except OSError as exc:
+            raise OSError(exc.errno, f"sample log: cannot rename {str(self.partial)!r} to "
+                          f"{str(self.path)!r} ({exc.strerror or exc}); the rows are in the "
+                          "first") from None
 
 
 def read_log(path: str | Path) -> dict[str, np.ndarray]:
@@ -170,7 +203,7 @@ def read_log(path: str | Path) -> dict[str, np.ndarray]:
         if name == "fault":
             out[name] = np.array(col, dtype=object)
         else:
-            out[name] = np.array([float(v) for v in col])
+            out[name] = np.array([float(v) if v != NA else math.nan for v in col])
     return out
 
 

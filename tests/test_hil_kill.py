@@ -1,8 +1,10 @@
 """``pneumatic-hil run`` killed from outside: the log survives.
 
 SIGKILL gives the process no chance to flush: the log must hold every sample up to
-at most 100 ms before the kill (rows reach the kernel every 50 ms). SIGTERM is
-handled: valves to the safe state, the log closed, exit status 128 + 15.
+at most 100 ms before the kill (rows reach the kernel every 50 ms). The rows stream
+to ``timeseries.partial.csv``; the previous run's ``timeseries.csv`` stays whole.
+SIGTERM is handled: valves to the safe state, the log closed and renamed to
+``timeseries.csv``, exit status 128 + 15.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.log import COLUMNS, read_log
+from hil.log import COLUMNS, partial_path, read_log
 
 K_COL = COLUMNS.index("k")
 T_COL = COLUMNS.index("t_mono_ns")
@@ -70,7 +72,10 @@ def _wait_rows(proc: subprocess.Popen, path: Path, rows: int, lags: list[int]) -
 
 @pytest.mark.slow
 def test_sigkill_loses_at_most_100_ms(tmp_path: Path) -> None:
-    path = tmp_path / "timeseries.csv"
+    final = tmp_path / "timeseries.csv"
+    old = "t,y\n0.0,0.2\n"  # a previous run's log: a killed rerun must not replace it
+    final.write_text(old)
+    path = partial_path(final)
     proc = _start(tmp_path)
     lags: list[int] = []
     try:
@@ -82,6 +87,7 @@ def test_sigkill_loses_at_most_100_ms(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == -signal.SIGKILL
+    assert final.read_text() == old
     log = read_log(path)
     k = log["k"]
     assert k[0] == 0 and k.size >= 1500
@@ -101,13 +107,14 @@ def test_sigterm_enters_the_safe_state_and_closes_the_log(tmp_path: Path) -> Non
     path = tmp_path / "timeseries.csv"
     proc = _start(tmp_path)
     try:
-        _wait_rows(proc, path, 500, [])
+        _wait_rows(proc, partial_path(path), 500, [])
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 128 + signal.SIGTERM, (out, err)
+    assert not partial_path(path).exists()  # renamed onto timeseries.csv at close
     assert "STOPPED in the safe state" in out and "SIGTERM" in out
     log = read_log(path)
     last = log["k"].size - 1

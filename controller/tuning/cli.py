@@ -11,8 +11,10 @@ Hook-up (in ``controller/cli.py``)::
         return args.tuning_func(args)
 
 Each ``tuning_func`` handles and prints its own errors and returns the exit code:
-0 success, 2 bad input, 3 no feasible point, 4 the optimizer or the evaluation back
-end failed. Until then: ``python -m controller.tuning.cli tune|sweep ...``.
+0 success, 2 bad input or an output that cannot be claimed or written (one line
+naming the path; ``tune --out``/``--history`` and ``sweep --out`` are checked and
+held before anything is evaluated), 3 no feasible point, 4 the optimizer or the
+evaluation back end failed. Until then: ``python -m controller.tuning.cli tune|sweep ...``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ..outputs import message
 from .space import CONTROLLERS, SPACES, TuningInputError, parse_assignment, parse_bound
 
 EXIT_INPUT, EXIT_INFEASIBLE, EXIT_FAILED = 2, 3, 4
@@ -190,6 +193,9 @@ def run_tune(args: argparse.Namespace) -> int:
     except (OptimizerCrashError, EvaluatorError) as exc:
         print(f"pneumatic-servo tune: failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except OSError as exc:  # --out / --history refused or not writable (names the path)
+        print(f"pneumatic-servo tune: error: {message(exc)}", file=sys.stderr)
+        return EXIT_INPUT
     except KeyboardInterrupt:
         print(f"pneumatic-servo tune: interrupted; the finished evaluations are in {history} "
               "(add --resume to continue)", file=sys.stderr)
@@ -276,6 +282,9 @@ def run_sweep(args: argparse.Namespace) -> int:
         print(f"pneumatic-servo sweep: failed: {exc} (finished runs are in "
               f"{args.out / 'results.partial.csv'})", file=sys.stderr)
         return EXIT_FAILED
+    except OSError as exc:  # --out refused or not writable (names the path)
+        print(f"pneumatic-servo sweep: error: {message(exc)}", file=sys.stderr)
+        return EXIT_INPUT
     finally:
         ev.close()
     failed = [r for r in rows if not r.get("ok")]

@@ -31,6 +31,7 @@ from typing import Any
 
 from plant_fmu.fileio import dumps_json, strict_json
 
+from ..outputs import writing
 from .space import TuningInputError
 
 #: Header keys that must agree for a history to be resumed.
@@ -102,9 +103,10 @@ class History:
     def _write(self, rec: Mapping[str, Any]) -> None:
         data = dumps_json(rec, indent=None).encode()  # one line, ends with "\n"
         view = memoryview(data)
-        while view:  # a regular file takes it in one write; loop for the rule's sake
-            view = view[os.write(self._fd, view):]
-        os.fsync(self._fd)
+        with writing(self.path):  # disk full etc.: one error naming the history file
+            while view:  # a regular file takes it in one write; loop for the rule's sake
+                view = view[os.write(self._fd, view):]
+            os.fsync(self._fd)
 
     def append(self, rec: dict[str, Any]) -> dict[str, Any]:
         """Record one finished evaluation (adds ``kind`` and ``n``) and write it out."""

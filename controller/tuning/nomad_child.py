@@ -13,7 +13,9 @@ parent -> child
     evaluation) or ``{"type": "stop"}`` (budget spent: the child exits at once).
 
 A native crash of NOMAD therefore kills only this process; everything it had
-asked for is already in the parent's history.
+asked for is already in the parent's history. The other way round, this process dies
+with its parent, ``kill -9`` included (:func:`controller.lifeline.die_with_parent`,
+``spec["parent_pid"]``), rather than wait for a reply that never comes.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ import signal
 import sys
 from multiprocessing.connection import Connection
 from typing import Any
+
+from ..lifeline import die_with_parent
 
 
 def _jsonable(obj: Any) -> Any:
@@ -45,6 +49,8 @@ def child_main(conn: Connection, spec_json: str) -> None:
     block of points), before the block reaches the parent.
     """
     spec = json.loads(spec_json)
+    if spec.get("parent_pid") is not None:
+        die_with_parent(int(spec["parent_pid"]))
     # NOMAD's native messages ("All variables are granular...") go to stderr, keeping
     # the tuner's stdout for its results
     sys.stdout.flush()

@@ -19,6 +19,15 @@ invocations.
 
 The evaluation budget (``max_evals``) counts simulations actually run by this call,
 never answers from the history.
+
+Processes and outputs
+---------------------
+The NOMAD child and the pool workers die with this process, ``kill -9`` included
+(:mod:`controller.lifeline`). The result file (``out``) and the history are claimed
+before anything is evaluated (:func:`controller.outputs.claim_file`: a folder, an
+unwritable place or a file another live tune is writing is refused) and the result
+TOML and its JSON sidecar are written atomically; the sidecar is strict JSON, a
+number that was not computed is ``null`` and ``notes`` says why.
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import os
 import signal
 import sys
 import time
@@ -36,6 +46,8 @@ from typing import Any
 
 import numpy as np
 
+from ..outputs import OutputError, claim_file, write_json, write_text
+from ..progress import announce_compilation
 from . import paramfile
 from .evaluators import InlineEvaluator, PoolEvaluator
 from .history import History
@@ -110,10 +122,25 @@ class TuneResult:
         return out
 
     def as_json(self) -> dict[str, Any]:
-        """Everything about the run, JSON-able (the ``.json`` sidecar of ``--out``)."""
+        """Everything about the run, JSON-able (the ``.json`` sidecar of ``--out``).
+
+        A figure that was not computed is NaN here (``null`` in the file) and
+        ``notes[key]`` says why.
+        """
         d = asdict(self)
         d["history_path"] = str(self.history_path)
         d["out_path"] = str(self.out_path) if self.out_path else None
+        notes = {}
+        for k, v in d.items():
+            if isinstance(v, float) and not math.isfinite(v):
+                if "fmu" in k:
+                    notes[k] = (f"the FMU re-run failed: {self.fmu_error}" if self.fmu_error
+                                else "the FMU re-run was not done (--no-fmu-check)")
+                elif k.startswith("paper_"):
+                    notes[k] = "the paper's parameters were not evaluated in this run"
+                else:
+                    notes[k] = "not computed"
+        d["notes"] = notes
         return d
 
     def comment(self, trajectory: str, seed: int = 0) -> str:
@@ -124,14 +151,19 @@ class TuneResult:
                           for k, (lo, hi) in self.bound_overrides.items())
                 + "".join(f" --nomad '{e}'" for e in self.nomad_extra) + "\n"
                 f"minimise ITAE s.t. SPS <= SPS_max (Section 4, (41)-(43)) with NOMAD (MADS)\n"
-                f"in-process: ITAE {self.itae_s_mm:.6g} s mm, SPS {self.sps_per_s:.6g} 1/s; "
-                f"FMU: ITAE {self.fmu_itae_s_mm:.6g} s mm, SPS {self.fmu_sps_per_s:.6g} 1/s\n"
-                f"paper's parameters here: ITAE {self.paper_itae_s_mm:.6g} s mm, SPS "
-                f"{self.paper_sps_per_s:.6g} 1/s\n"
+                f"in-process: ITAE {_g(self.itae_s_mm)} s mm, SPS {_g(self.sps_per_s)} 1/s; "
+                f"FMU: ITAE {_g(self.fmu_itae_s_mm)} s mm, SPS {_g(self.fmu_sps_per_s)} 1/s\n"
+                f"paper's parameters here: ITAE {_g(self.paper_itae_s_mm)} s mm, SPS "
+                f"{_g(self.paper_sps_per_s)} 1/s\n"
                 f"{self.evaluations} evaluations ({self.history_evaluations} in the history), "
                 f"{self.wall_s:.1f} s on {self.evaluator}, {len(self.attempts) - 1} restart(s); "
                 f"stop: {self.stop_reason}\n"
                 f"history: {self.history_path}")
+
+
+def _g(v: float) -> str:
+    """``%.6g``, or ``n/a`` for a figure that was not computed (NaN)."""
+    return f"{v:.6g}" if math.isfinite(v) else "n/a"
 
 
 def condition_tables(cond: Mapping[str, float]) -> dict[str, dict[str, Any]]:
@@ -340,7 +372,49 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
               "fixed": [list(kv) for kv in space.fixed], "sps_max_per_s": float(sps_max),
               "trajectory": trajectory, "plant": plant, "seed": seed,
               "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    history = History(history_path, header, resume=resume)
+    # claimed before anything runs: a bad or busy --out / --history costs no simulation
+    claims = [claim_file(history_path, "--history")]
+    try:
+        if out is not None:
+            if Path(out).with_suffix(".json").is_dir():
+                raise OutputError(20, f"--out {str(out)!r}: its JSON sidecar "
+                                  f"{str(Path(out).with_suffix('.json'))!r} is a folder")
+            claims.append(claim_file(out, "--out"))
+        try:
+            history = History(history_path, header, resume=resume)
+        except OSError as exc:
+            raise OutputError(exc.errno or 5, f"--history {str(history_path)!r}: cannot "
+                              f"open it ({exc.strerror or exc})") from None
+    except BaseException:
+        for c in claims:
+            c.release()
+        raise
+    try:
+        return _tune_claimed(
+            controller, space=space, sps_max=sps_max, max_evals=max_evals, seed=seed,
+            trajectory=trajectory, plant=plant, bounds=bounds, evaluator=evaluator,
+            history=history, max_restarts=max_restarts, progress=progress,
+            progress_every_s=progress_every_s, fmu_check=fmu_check,
+            compare_paper=compare_paper, out=out, extra_nomad=extra_nomad,
+            block_size=block_size, t_start=t_start, x0_coords=x0_coords,
+            _test_crash_at=_test_crash_at, _test_worker_exit_at=_test_worker_exit_at)
+    finally:
+        for c in claims:
+            c.release()
+
+
+def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_evals: int,
+                  seed: int, trajectory: str, plant: dict[str, float],
+                  bounds: Mapping[str, tuple[float, float]] | None, evaluator: Any,
+                  history: History, max_restarts: int,
+                  progress: Callable[[str], None] | None, progress_every_s: float,
+                  fmu_check: bool, compare_paper: bool, out: str | Path | None,
+                  extra_nomad: Sequence[str], block_size: int | None, t_start: float,
+                  x0_coords: list[float], _test_crash_at: Sequence[int | None],
+                  _test_worker_exit_at: int | None) -> TuneResult:
+    """:func:`tune` once its outputs are claimed and the history is open."""
+    if progress is not None:
+        announce_compilation(progress)  # the in-process paper run and re-runs compile here
     own_eval = evaluator is None
     if evaluator is None:
         evaluator = PoolEvaluator()
@@ -388,7 +462,8 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
                     # history, not counted): give it slack, this loop enforces the budget
                     "params": nomad_params(space, 2 * (max_evals - new_evals) + len(history),
                                            s, block, extra_nomad),
-                    "crash_at_call": (_test_crash_at[a] if a < len(_test_crash_at) else None)}
+                    "crash_at_call": (_test_crash_at[a] if a < len(_test_crash_at) else None),
+                    "parent_pid": os.getpid()}
             if a > 0 and progress is not None:
                 progress(f"[tune {controller}] restarting NOMAD (attempt {a + 1}) from "
                          f"{att.start}, seed {s}")
@@ -449,6 +524,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
                         outputs[i] = _outputs(rec, sps_max)
                         new_evals += 1
                         att.evaluations += 1
+                        report()  # periodic (every progress_every_s), also inside a block
                     report()
                     if new_evals >= max_evals:
                         stop_reason = f"evaluation budget spent ({max_evals})"
@@ -523,8 +599,8 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
         note = result.comment(trajectory, seed)
         if plant:
             note += f"\ntuned on the plant conditions {plant} ([plant], [sensors] below)"
-        paramfile.write(out, result.as_toml(trajectory, plant), comment=note)
-        Path(out).with_suffix(".json").write_text(json.dumps(result.as_json(), indent=2))
+        write_text(out, paramfile.dumps(result.as_toml(trajectory, plant), comment=note))
+        write_json(Path(out).with_suffix(".json"), result.as_json())
     return result
 
 
