@@ -161,6 +161,10 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
              for c in controllers for p in points]
     claim = claim_dir(out_dir)  # before any run: refused while another sweep writes it
     out = claim.path
+    if progress is not None:  # an inline evaluator compiles here (pool workers say so too)
+        from .progress import announce_compilation
+
+        announce_compilation(progress)
     columns = ["run", "controller", *factors, "ok", *METRICS, "itae_t0_s_mm", "eval_s", "error"]
     rows: list[dict[str, Any] | None] = [None] * len(tasks)
     own = evaluator is None

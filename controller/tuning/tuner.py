@@ -32,6 +32,7 @@ number that was not computed is ``null`` and ``notes`` says why.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import multiprocessing as mp
@@ -373,17 +374,18 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
               "trajectory": trajectory, "plant": plant, "seed": seed,
               "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     # claimed before anything runs: a bad or busy --out / --history costs no simulation
-    claims = [claim_file(history_path, "--history")]
+    claims = []
     try:
         if out is not None:
             if Path(out).with_suffix(".json").is_dir():
-                raise OutputError(20, f"--out {str(out)!r}: its JSON sidecar "
+                raise OutputError(errno.EISDIR, f"--out {str(out)!r}: its JSON sidecar "
                                   f"{str(Path(out).with_suffix('.json'))!r} is a folder")
             claims.append(claim_file(out, "--out"))
+        claims.append(claim_file(history_path, "--history"))
         try:
             history = History(history_path, header, resume=resume)
         except OSError as exc:
-            raise OutputError(exc.errno or 5, f"--history {str(history_path)!r}: cannot "
+            raise OutputError(exc.errno or errno.EIO, f"--history {str(history_path)!r}: cannot "
                               f"open it ({exc.strerror or exc})") from None
     except BaseException:
         for c in claims:
