@@ -148,6 +148,18 @@ def test_sigkill_leaves_no_child_behind(tmp_path: Path, command: str) -> None:
             time.sleep(0.1)
         left = _alive(kids)
         assert not left, f"still alive 10 s after the SIGKILL: {left} of {sorted(kids)}"
+        if command == "tune":
+            # the kill lost at most the line being written, and its claims died with it:
+            # the same tune resumes at once
+            _, recs = read_history(progress)
+            assert len(recs) >= 2
+            again = [a if a != "5000" else "2" for a in args]
+            again[again.index("--workers") + 1] = "0"
+            res = subprocess.run([sys.executable, "-m", "controller.cli", *again, "--resume"],
+                                 cwd=REPO, capture_output=True, text=True, timeout=300)
+            assert res.returncode == 0, res.stderr
+            _, after = read_history(progress)
+            assert [r["n"] for r in after] == list(range(len(recs) + 2))
     finally:
         if proc.poll() is None:
             proc.kill()
