@@ -160,47 +160,50 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
               "trajectory": trajectory, "backend": "inprocess"}
              for c in controllers for p in points]
     claim = claim_dir(out_dir)  # before any run: refused while another sweep writes it
-    out = claim.path
-    if progress is not None:  # an inline evaluator compiles here (pool workers say so too)
-        from .progress import announce_compilation
-
-        announce_compilation(progress)
-    columns = ["run", "controller", *factors, "ok", *METRICS, "itae_t0_s_mm", "eval_s", "error"]
-    rows: list[dict[str, Any] | None] = [None] * len(tasks)
-    own = evaluator is None
-    ev = evaluator if evaluator is not None else PoolEvaluator()
-    t0 = time.perf_counter()
-    partial = out / "results.partial.csv"
-    last = -1.0
     try:
-        with writing(partial), partial.open("w", newline="") as fh:
+        out = claim.path
+        if progress is not None:  # an inline evaluator compiles here (pool workers say so too)
+            from .progress import announce_compilation
+
+            announce_compilation(progress)
+        columns = ["run", "controller", *factors, "ok", *METRICS, "itae_t0_s_mm", "eval_s",
+                   "error"]
+        rows: list[dict[str, Any] | None] = [None] * len(tasks)
+        own = evaluator is None
+        ev = evaluator if evaluator is not None else PoolEvaluator()
+        t0 = time.perf_counter()
+        partial = out / "results.partial.csv"
+        last = -1.0
+        try:
+            with writing(partial), partial.open("w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+                w.writeheader()
+                for done, (i, res) in enumerate(ev.map_unordered(tasks), start=1):
+                    t = tasks[i]
+                    row = {"run": i, "controller": t["controller"], **t["plant"], **res}
+                    rows[i] = row
+                    w.writerow(_csv_row(row))
+                    fh.flush()
+                    now = time.perf_counter() - t0
+                    # a line per point, at most one a second (and always the last one)
+                    if progress is not None and (now - last >= 1.0 or done == len(tasks)):
+                        last = now
+                        progress(f"[sweep] {done}/{len(tasks)} runs, {now:.1f} s: "
+                                 f"{_point_text(row, factors)}")
+        finally:
+            if own:
+                ev.close()
+        final = [r for r in rows if r is not None]
+        with atomic_open(out / "results.csv", "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
             w.writeheader()
-            for done, (i, res) in enumerate(ev.map_unordered(tasks), start=1):
-                t = tasks[i]
-                row = {"run": i, "controller": t["controller"], **t["plant"], **res}
-                rows[i] = row
-                w.writerow(_csv_row(row))
-                fh.flush()
-                now = time.perf_counter() - t0
-                # a line per point, at most one a second (and always the last one)
-                if progress is not None and (now - last >= 1.0 or done == len(tasks)):
-                    last = now
-                    progress(f"[sweep] {done}/{len(tasks)} runs, {now:.1f} s: "
-                             f"{_point_text(row, factors)}")
+            w.writerows(_csv_row(r) for r in final)
+        partial.unlink()
+        if plots:
+            plot_sweep(final, factors, out)
+        return final
     finally:
-        if own:
-            ev.close()
-    final = [r for r in rows if r is not None]
-    with atomic_open(out / "results.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(_csv_row(r) for r in final)
-    partial.unlink()
-    if plots:
-        plot_sweep(final, factors, out)
-    claim.release()
-    return final
+        claim.release()
 
 
 def _csv_row(row: Mapping[str, Any]) -> dict[str, Any]:
