@@ -8,13 +8,13 @@ Commands
 ``compare``
     The Table 2 grid (3 controllers x 3 masses); prints Table 2 side by side with
     the paper's experimental values and writes ``results.json`` and the figures.
-
-Both check and hold ``--out`` before they simulate (:func:`controller.outputs.claim_dir`:
-a file, an unwritable folder or a folder another live run is writing is refused with
-one line, exit status 2) and write every file atomically; an error while writing is
-one line naming the path (exit status 2).
 ``tune``, ``sweep``
     From :mod:`controller.tuning.cli` when it is importable.
+
+``run`` and ``compare`` check and hold ``--out`` before they simulate
+(:func:`controller.outputs.claim_dir`: a file, an unwritable folder or a folder
+another live run is writing is refused with one line, exit status 2) and write every
+file atomically; an error while writing is one line naming the path (exit status 2).
 """
 
 from __future__ import annotations
@@ -196,8 +196,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     write_json(out / "results.json", doc)
     from .figures import plot_run
 
-    seeds = {(str(r["controller"]), float(r["mass_kg"])): int(r["seeds"])  # type: ignore[call-overload]
-             for r in records}
+    seeds = {(str(r["controller"]), float(r["mass_kg"])):  # type: ignore[arg-type]
+             int(r["seeds"]) for r in records}  # type: ignore[call-overload]
     for fig, name in (("fig5", "smc3"), ("fig6", "dvmpc1"), ("fig7", "dvmpc2")):
         if (name, 2.14) in first:
             plot_run(first[(name, 2.14)], out / f"{fig}_{name}.png",
