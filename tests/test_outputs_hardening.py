@@ -331,6 +331,33 @@ def test_a_run_dying_while_writing_leaves_the_previous_files(
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
+def test_concurrent_writers_of_one_params_file_never_mix(tmp_path: Path) -> None:
+    import threading
+
+    from controller.tuning import paramfile
+
+    path = tmp_path / "smc3.toml"
+    bodies = [{"smc3": {"omega": float(i), "pad": "x" * 200_000}} for i in range(6)]
+    texts = {paramfile.dumps(b) for b in bodies}
+    errors: list[BaseException] = []
+
+    def writer(body: dict[str, Any]) -> None:
+        try:
+            for _ in range(15):
+                paramfile.write(path, body)
+        except BaseException as exc:  # noqa: BLE001 - collected and asserted below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=writer, args=(b,)) for b in bodies]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors[:3]
+    assert path.read_text() in texts  # one writer's file, whole
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
 def test_the_history_survives_a_kill_mid_line_and_resumes(tmp_path: Path) -> None:
     p = tmp_path / "h.jsonl"
     header = {"controller": "smc3", "space": [], "fixed": [], "sps_max_per_s": 15.0,

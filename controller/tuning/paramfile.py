@@ -70,13 +70,14 @@ def dumps(data: Mapping[str, Any], comment: str = "") -> str:
 
 
 def write(path: str | Path, data: Mapping[str, Any], comment: str = "") -> Path:
-    """Write ``data`` as TOML to ``path`` (atomically) and return the path."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(dumps(data, comment))
-    tmp.replace(p)
-    return p
+    """Write ``data`` as TOML to ``path`` atomically and return the path.
+
+    A unique temporary name per writer (:func:`controller.outputs.write_text`), so two
+    concurrent writers never mix their files; an error names the path.
+    """
+    from ..outputs import write_text
+
+    return write_text(path, dumps(data, comment))
 
 
 def read(path: str | Path) -> dict[str, Any]:
