@@ -99,11 +99,13 @@ class SampleLog:
         """One sample (SI units; ``cmd`` None when the controller gave none)."""
         c = ("-1,-1,-1,-1" if cmd is None else
              f"{int(cmd[0])},{int(cmd[1])},{int(cmd[2])},{int(cmd[3])}")
+        if fault:  # one CSV field on one line, whatever the message holds
+            fault = fault.replace(",", ";").replace("\n", " ").replace("\r", " ")
         self._buf.append(
             f"{t:.6f},{_f(y_ref)},{_f(y)},{_f(y_true)},{_f(ydot_true)},{_f(pa)},{_f(pb)},"
             f"{mode},{int(valves[0])},{int(valves[1])},{int(valves[2])},{int(valves[3])},"
-            f"{k},{t_mono_ns},{_f(p_supply)},{raw_counts},{volts[0]!r},{volts[1]!r},"
-            f"{volts[2]!r},{c},{int(armed)},{fault},"
+            f"{k},{t_mono_ns},{_f(p_supply)},{raw_counts},{_f(volts[0])},{_f(volts[1])},"
+            f"{_f(volts[2])},{c},{int(armed)},{fault},"
             f"{lateness_ns / 1e3:.3f},{compute_ns / 1e3:.3f},{int(overrun)},{skipped}\n")
         self.rows += 1
         t_now = now_ns()

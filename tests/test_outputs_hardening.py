@@ -635,3 +635,27 @@ def test_disk_full_while_writing_is_one_line_naming_the_file(
     assert rc == 2, err
     assert "No space left on device" in err and str(out) in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_hil_log_streams_to_a_partial_file_and_writes_no_nan(tmp_path: Path) -> None:
+    from hil.log import COLUMNS, SampleLog, read_log
+
+    path = tmp_path / "timeseries.csv"
+    path.write_text("the previous run\n")
+    log = SampleLog(path, flush_interval_s=0.0)
+    for k in range(3):
+        log.append(k, k * 1e-3, k, 0.3, 0.2, float("nan"), float("nan"), 2e5, 3e5, 6e5, 3,
+                   (False, False, False, False), 100, (1.0, float("nan"), 2.0), None, True,
+                   "trip: y outside [0.01, 0.302] m,\nsecond line" if k == 2 else "", 5, 7,
+                   False, 0)
+    log.flush()
+    assert path.read_text() == "the previous run\n"  # untouched while the run goes on
+    log.close()
+    text = path.read_text()
+    assert "nan" not in text.lower()
+    rows = text.splitlines()
+    assert len(rows) == 4 and all(len(r.split(",")) == len(COLUMNS) for r in rows)
+    data = read_log(path)
+    assert np.isnan(data["ydot_true"]).all() and np.isnan(data["volts_pb"]).all()
+    assert data["fault"][2].startswith("trip: y outside [0.01; 0.302] m")
+    assert not (tmp_path / "timeseries.partial.csv").exists()
