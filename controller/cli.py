@@ -136,8 +136,13 @@ def _preview(args: argparse.Namespace) -> bool | None:
     return None if args.preview is None else args.preview == "on"
 
 
+#: What ``run`` and ``compare`` write into ``--out``.
+RUN_FILES = ("timeseries.csv", "metrics.json", "figure.png")
+COMPARE_FILES = ("results.json", "fig5_smc3.png", "fig6_dvmpc1.png", "fig7_dvmpc2.png")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    claim = claim_dir(args.out)  # refused before any simulation; held to the end
+    claim = claim_dir(args.out, files=RUN_FILES)  # refused before any simulation; held
     cfg = _apply_common(args, load_config(args.params))
     cfg = dataclasses.replace(cfg, trajectory=_trajectory(args.trajectory, args.y_start,
                                                           cfg.trajectory))
@@ -172,7 +177,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if args.noise is None:  # the experiments' sensors: noise on, five seeds averaged
         args.noise = "on"
     cfg = _apply_common(args, load_config(args.params))
-    claim = claim_dir(args.out)  # refused before any simulation; held to the end
+    claim = claim_dir(args.out, files=COMPARE_FILES)  # before any simulation; held
     out: Path = claim.path
     announce_compilation()
     t0 = time.perf_counter()

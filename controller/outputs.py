@@ -99,9 +99,20 @@ def write_json(path: str | Path, obj: Any) -> Path:
         return fileio.write_json(path, obj)
 
 
-def claim_dir(path: str | Path, option: str = "--out") -> OutputDir:
-    """Check and hold the output folder ``path`` (:func:`plant_fmu.fileio.claim_output_dir`)."""
-    return fileio.claim_output_dir(path, option)
+def claim_dir(path: str | Path, option: str = "--out", files: tuple[str, ...] = ()) -> OutputDir:
+    """Check and hold the output folder ``path`` (:func:`plant_fmu.fileio.claim_output_dir`).
+
+    ``files`` are the names the command will write there: one that exists as a folder
+    is refused now rather than after the run.
+    """
+    claim = fileio.claim_output_dir(path, option)
+    for name in files:
+        if (claim.path / name).is_dir():
+            claim.release()
+            raise OutputError(errno.EISDIR, f"{option} {str(claim.path)!r}: "
+                              f"{str(claim.path / name)!r} is a folder, so the run could not "
+                              "write its file there")
+    return claim
 
 
 def _check_parent(p: Path, option: str) -> Path:

@@ -159,7 +159,9 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     tasks = [{"controller": c, "params": dict(params.get(c, {})), "plant": dict(p),
               "trajectory": trajectory, "backend": "inprocess"}
              for c in controllers for p in points]
-    claim = claim_dir(out_dir)  # before any run: refused while another sweep writes it
+    # before any run: refused while another sweep writes it
+    claim = claim_dir(out_dir, files=("results.csv", "results.partial.csv",
+                                      *(f"{m}.png" for m in METRICS)))
     try:
         out = claim.path
         if progress is not None:  # an inline evaluator compiles here (pool workers say so too)

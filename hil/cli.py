@@ -159,7 +159,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .log import on_sample_grid, read_log
 
     try:  # before the rig is touched; held to the end
-        claim = claim_dir(args.out)
+        claim = claim_dir(args.out, files=("timeseries.csv", "timeseries.partial.csv",
+                                           "metrics.json"))
     except OutputError as exc:  # bad input: exit status 2
         raise ConfigError(message(exc)) from None
     rig_cfg = load_rig_config(args.config)

@@ -659,3 +659,16 @@ def test_hil_log_streams_to_a_partial_file_and_writes_no_nan(tmp_path: Path) -> 
     assert np.isnan(data["ydot_true"]).all() and np.isnan(data["volts_pb"]).all()
     assert data["fault"][2].startswith("trip: y outside [0.01; 0.302] m")
     assert not (tmp_path / "timeseries.partial.csv").exists()
+
+
+@pytest.mark.parametrize(("command", "name"), [("run", "metrics.json"),
+                                               ("compare", "fig7_dvmpc2.png"),
+                                               ("sweep", "results.csv")])
+def test_a_folder_where_an_output_file_goes_is_refused_before_simulating(
+        tmp_path: Path, command: str, name: str, no_simulation: list[str],
+        capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "out"
+    (out / name).mkdir(parents=True)
+    rc, err = _servo([*COMMANDS[command], "--out", str(out)], capsys)
+    assert rc == 2 and str(out / name) in err and "is a folder" in err, err
+    assert no_simulation == []
