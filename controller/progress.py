@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable
 
 MESSAGE = ("compiling the numba kernels (first run only: later runs load them from the "
-           "cache), about 15 s...")
+           "cache), 15-40 s...")
 
 _installed: list[object] = []
 
