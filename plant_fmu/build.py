@@ -25,6 +25,8 @@ from pathlib import Path
 import numba
 import numpy
 
+from .fileio import OutputError, atomic_path, check_output_dir
+
 HERE = Path(__file__).resolve().parent
 RUNTIME_MODULES = ("__init__.py", "core.py", "params.py", "model.py", "interface.py")
 DEFAULT_FMU = Path("dist") / "PneumaticCylinder.fmu"
@@ -78,11 +80,23 @@ def _installed_pythonfmu() -> Path:
 
 
 def _install_shim(fmu: Path, model_identifier: str, workdir: Path) -> None:
-    """Put the shim in front of pythonfmu's linux64 binary inside ``fmu``."""
+    """Put the shim in front of pythonfmu's linux64 binary inside ``fmu``.
+
+    ``fmu`` is this build's private copy (in ``workdir``): no other process can
+    see or change it between reading pythonfmu's binary and writing the result.
+    The FMU must hold pythonfmu's binary, and no shim yet: a shim found in it
+    would mean another writer's file, and the build stops rather than wrap the
+    shim in itself.
+    """
     inner_name = f"binaries/linux64/{model_identifier}.so"
+    moved_name = "binaries/linux64/pythonfmu-export.so"
     with zipfile.ZipFile(fmu) as z:
-        if sys.platform == "linux" and inner_name not in z.namelist():
+        names = z.namelist()
+        if sys.platform == "linux" and inner_name not in names:
             raise BuildError(f"pythonfmu wrote {fmu} without {inner_name}")
+        if moved_name in names or len(names) != len(set(names)):
+            raise BuildError(f"{fmu} already holds {moved_name} or duplicate entries: "
+                             "not a fresh pythonfmu build")
     shim = workdir / "shim.so"
     if not compile_shim(shim):
         return
@@ -92,11 +106,66 @@ def _install_shim(fmu: Path, model_identifier: str, workdir: Path) -> None:
         for item in src.infolist():
             data = src.read(item.filename)
             if item.filename == inner_name:
-                dst.writestr("binaries/linux64/pythonfmu-export.so", data)
+                dst.writestr(moved_name, data)
             else:
                 dst.writestr(item, data)
         dst.write(shim, inner_name)
-    shutil.move(rebuilt, fmu)
+    os.replace(rebuilt, fmu)
+
+
+def check_fmu_zip(fmu: Path, model_identifier: str = "PneumaticCylinder") -> None:
+    """Raise :class:`BuildError` unless ``fmu`` is a well-formed build of this FMU.
+
+    Checked before an FMU is renamed into place: every entry once, a
+    modelDescription.xml, and on Linux the binary (and, with the shim, the
+    wrapped pythonfmu binary, which must differ from the shim).
+    """
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            names = z.namelist()
+            bad = z.testzip()
+            inner = f"binaries/linux64/{model_identifier}.so"
+            moved = "binaries/linux64/pythonfmu-export.so"
+            same = (moved in names and inner in names
+                    and z.getinfo(moved).CRC == z.getinfo(inner).CRC)
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise BuildError(f"{fmu}: not a readable FMU archive ({exc})") from None
+    if bad is not None:
+        raise BuildError(f"{fmu}: entry {bad!r} is corrupt")
+    if len(names) != len(set(names)):
+        raise BuildError(f"{fmu}: duplicate entries")
+    if "modelDescription.xml" not in names:
+        raise BuildError(f"{fmu}: no modelDescription.xml")
+    if sys.platform == "linux" and inner not in names:
+        raise BuildError(f"{fmu}: no {inner}")
+    if same:
+        raise BuildError(f"{fmu}: {moved} is a copy of the shim")
+
+
+def resolve_destination(dest: str | Path, option: str = "--out") -> Path:
+    """The ``.fmu`` path a build at ``dest`` writes, checked before any work.
+
+    ``dest`` is a path ending in ``.fmu`` or a folder (the FMU is then
+    ``PneumaticCylinder.fmu`` in it). Raises :class:`BuildError` naming
+    ``option`` for a ``.fmu`` path that is a folder, a folder path that is a
+    file, or a place that cannot be created or written.
+    """
+    dest = Path(dest)
+    if dest.suffix != ".fmu":
+        if dest.exists() and not dest.is_dir():
+            raise BuildError(f"{option} {str(dest)!r} is a file, not a folder; expected a "
+                             "folder or a path ending in .fmu")
+        dest = dest / "PneumaticCylinder.fmu"
+    if dest.is_dir():
+        raise BuildError(f"{option} {str(dest)!r} is a folder; expected a path ending in "
+                         ".fmu (or the folder to put PneumaticCylinder.fmu in)")
+    if dest.exists() and not dest.is_file():
+        raise BuildError(f"{option} {str(dest)!r} exists and is not a regular file")
+    try:
+        check_output_dir(dest.parent, option)
+    except OutputError as exc:
+        raise BuildError(exc.strerror or str(exc)) from None
+    return dest
 
 
 def source_digest() -> str:
@@ -112,14 +181,14 @@ def source_digest() -> str:
 def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
     """Build ``PneumaticCylinder.fmu`` at ``dest`` (a ``.fmu`` path or a folder).
 
-    Returns the path of the FMU written.
+    The FMU is built in a private temporary folder, checked, copied to a unique
+    temporary name beside ``dest`` and renamed onto it (atomic on POSIX): readers
+    see the old FMU or the new one, and concurrent builds to one path each
+    install a whole FMU (the last rename wins). Returns the path written.
     """
     import pythonfmu.builder as pythonfmu_builder
 
-    dest = Path(dest)
-    if dest.suffix != ".fmu":
-        dest = dest / "PneumaticCylinder.fmu"
-    dest.parent.mkdir(parents=True, exist_ok=True)
+    dest = resolve_destination(dest)
     digest = source_digest()
     package = f"pneumatic_cylinder_rt_{digest}"
     with tempfile.TemporaryDirectory(prefix="pneumatic_fmu_") as tmp:
@@ -136,12 +205,13 @@ def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
         script.write_text(text.replace(marker, f'RUNTIME_PACKAGE = "{package}"'))
         req = tmpdir / "requirements.txt"
         req.write_text(f"numpy>={numpy.__version__.split('.')[0]}.0\nnumba>={numba.__version__}\n")
+        private = tmpdir / "out" / "PneumaticCylinder.fmu"
         sys.path.insert(0, str(tmpdir))
         saved_here = pythonfmu_builder.HERE
         pythonfmu_builder.HERE = _installed_pythonfmu()
         try:
             out = pythonfmu_builder.FmuBuilder.build_FMU(
-                script, dest=dest, project_files=[pkg, req],
+                script, dest=private, project_files=[pkg, req],
                 canGetAndSetFMUstate=True, canSerializeFMUstate=True,
             )
         except Exception as exc:  # pythonfmu raises bare Exceptions and asserts
@@ -151,5 +221,14 @@ def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
             sys.path.remove(str(tmpdir))
             for mod in [m for m in sys.modules if m.startswith("pneumatic_cylinder_")]:
                 del sys.modules[mod]
-        _install_shim(Path(out), "PneumaticCylinder", tmpdir)
-    return Path(out)
+        if Path(out) != private:
+            raise BuildError(f"pythonfmu wrote {out}, expected {private}")
+        _install_shim(private, "PneumaticCylinder", tmpdir)
+        check_fmu_zip(private)
+        try:
+            with atomic_path(dest, ".fmu") as part:
+                shutil.copyfile(private, part)
+        except OSError as exc:
+            raise BuildError(f"--out {str(dest)!r}: cannot write the FMU "
+                             f"({exc.strerror or exc})") from None
+    return dest

@@ -43,8 +43,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (OSError, ValueError, RuntimeError) as exc:
-        print(f"pneumatic-plant: error: {exc}", file=sys.stderr)
+        print(f"pneumatic-plant: error: {_describe(exc)}", file=sys.stderr)
         return 1
+
+
+def _describe(exc: BaseException) -> str:
+    """One line for an error: an OSError's text and path without the errno prefix."""
+    if isinstance(exc, OSError) and exc.strerror:
+        where = f": {exc.filename!r}" if exc.filename else ""
+        return f"{exc.strerror}{where}"
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 if __name__ == "__main__":

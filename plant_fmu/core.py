@@ -102,6 +102,18 @@ OK = 0
 ERR_NONFINITE = 1  # the state became NaN or infinite
 ERR_HISTORY_FULL = 2  # more than HISTORY_LEN command changes within tau_max
 ERR_BAD_STEP = 3  # step size not positive and finite, or time went backwards
+ERR_PHYSICS = 4  # the state left physics (see state_is_physical)
+ERR_TOO_MUCH_WORK = 5  # one call would need more than MAX_SUBSTEPS_PER_CALL sub-steps
+
+# --- bounds of a physical state and of the work per call --------------------
+#: A chamber pressure above P_MAX_FACTOR * p_supply (Pa abs) is refused: an external
+#: force of up to 10 times the largest air force (see plant_fmu.model) can hold a chamber
+#: at about 11 p_supply; 20 leaves room for dynamic overshoot and is above the burst
+#: pressure of any pneumatic cylinder rated for that supply.
+P_MAX_FACTOR = 20.0
+#: RK4 sub-steps one call of advance may take (about 1.5 us each here, so ~6 s of CPU);
+#: checked before any work, so that a huge communication step cannot hang the host.
+MAX_SUBSTEPS_PER_CALL = 4_000_000
 
 
 # ============================================================================
@@ -759,6 +771,39 @@ def valve_flowing(hist_t: np.ndarray, hist_v: np.ndarray, hist_n: np.ndarray, i:
 # One communication step
 # ============================================================================
 @_jit
+def max_speed(prm: np.ndarray) -> float:
+    """m/s; the speed of sound sqrt(gamma R T) of the plant's gas, the bound on |ydot|.
+
+    Air pushing the piston cannot move it faster than the gas itself expands.
+    """
+    return math.sqrt(prm[P_GAMMA] * prm[P_GAS_CONSTANT] * prm[P_TEMPERATURE])
+
+
+@_jit
+def state_is_physical(x: np.ndarray, prm: np.ndarray) -> bool:
+    """True if ``x`` is finite, within the stroke, below the speed of sound and both
+    absolute pressures are in (0, P_MAX_FACTOR * p_supply]."""
+    for i in range(N_STATE):
+        if not math.isfinite(x[i]):
+            return False
+    if x[X_Y] < 0.0 or x[X_Y] > prm[P_STROKE]:
+        return False
+    if abs(x[X_YDOT]) > max_speed(prm):
+        return False
+    p_max = P_MAX_FACTOR * prm[P_SUPPLY]
+    return 0.0 < x[X_PA] <= p_max and 0.0 < x[X_PB] <= p_max
+
+
+@_jit
+def substeps_needed(t0: float, step: float, prm: np.ndarray) -> float:
+    """Upper bound of the RK4 sub-steps :func:`advance` takes for one ``step`` (s).
+
+    Each valve event inside the step can add one sub-step to the pieces' count.
+    """
+    return math.ceil(step / prm[P_SUBSTEP]) + 2.0 * N_VALVES * HISTORY_LEN
+
+
+@_jit
 def advance(x: np.ndarray, hist_t: np.ndarray, hist_v: np.ndarray, hist_n: np.ndarray,
             t0: float, step: float, f_ext: float, prm: np.ndarray, aux: np.ndarray,
             work: np.ndarray, iwork: np.ndarray) -> int:
@@ -777,6 +822,8 @@ def advance(x: np.ndarray, hist_t: np.ndarray, hist_v: np.ndarray, hist_n: np.nd
     """
     if not (step > 0.0) or not math.isfinite(step) or not math.isfinite(t0):
         return ERR_BAD_STEP
+    if substeps_needed(t0, step, prm) > MAX_SUBSTEPS_PER_CALL:
+        return ERR_TOO_MUCH_WORK
     t1 = t0 + step
     tau_o = prm[P_TAU_OPEN]
     tau_c = prm[P_TAU_CLOSE]
@@ -830,6 +877,8 @@ def advance(x: np.ndarray, hist_t: np.ndarray, hist_v: np.ndarray, hist_n: np.nd
     for i in range(N_STATE):
         if not math.isfinite(x[i]):
             return ERR_NONFINITE
+    if not state_is_physical(x, prm):
+        return ERR_PHYSICS
 
     # outputs at the end of the step, with the valve states of the last piece
     _flows_and_forces(x, open_, f_ext, prm, aux, reg_end, q)
@@ -872,15 +921,17 @@ def new_history() -> tuple:
 
 @_jit
 def simulate(x0: np.ndarray, commands: np.ndarray, f_ext: np.ndarray, t_start: float,
-             step: float, prm: np.ndarray, out: np.ndarray) -> int:
+             step: float, prm: np.ndarray, out: np.ndarray) -> tuple:
     """In-process fast path: run ``n`` communication steps of a valve sequence.
 
     ``commands`` has shape (n, 4) (0/1 per valve, applied at ``t_start + k*step``),
     ``f_ext`` shape (n,). ``out`` (shape (n + 1, 4 + N_AUX)) receives the state at
     every communication point (row 0 is ``x0``) followed by the aux outputs of the
     step that ended there. Time is ``t_start + k * step`` (no accumulated drift),
-    exactly as the FMU backends pass it. Returns a status code; on error the rows
-    after the failing step are left untouched.
+    exactly as the FMU backends pass it. Returns ``(status, k)``: a status code and
+    the index of the failing step (``n`` on success). On error, row ``k + 1`` holds
+    the state the failing step reached (for the message) and later rows are left
+    untouched.
     """
     n = commands.shape[0]
     x = x0.copy()
@@ -895,10 +946,10 @@ def simulate(x0: np.ndarray, commands: np.ndarray, f_ext: np.ndarray, t_start: f
         t0 = t_start + k * step
         status = step_with_commands(x, hist_t, hist_v, hist_n, t0, step, commands[k],
                                     f_ext[k], prm, aux, work, iwork)
-        if status != OK:
-            return status
         for i in range(N_STATE):
             out[k + 1, i] = x[i]
+        if status != OK:
+            return status, k
         for i in range(N_AUX):
             out[k + 1, N_STATE + i] = aux[i]
-    return OK
+    return OK, n

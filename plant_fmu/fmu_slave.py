@@ -9,7 +9,9 @@ into ``RUNTIME_PACKAGE`` below.
 
 from __future__ import annotations
 
+import functools
 import importlib
+import json
 import math
 import os
 import shutil
@@ -85,6 +87,84 @@ _OUTPUT_INDEX = {
     "f_pneumatic": ("aux", _core.AUX_F_PNEUMATIC),
 }
 _INITIAL_NAMES = ("y0", "ydot0", "pa0", "pb0")
+_PHASES = ("instantiated", "initialization", "stepping", "terminated", "error")
+#: A serialized state is a few kB (at most 4 x 256 valve events); anything far
+#: larger is not one of ours and is refused before it is parsed.
+_MAX_STATE_BYTES = 1 << 20
+#: Key of the placeholder that _fmu_state_from_bytes returns for bytes it refuses:
+#: pythonfmu calls it on the class (no instance to log through), so the reason
+#: travels in the state; the C shim spots the key, logs the reason and returns
+#: fmi2Error, and without the shim fmi2SetFMUstate refuses it.
+INVALID_STATE_KEY = "__invalid_state__"
+
+
+def _never_raise(default: Any = None) -> Any:
+    """Decorate an FMI entry point: any exception is logged and refused, never raised.
+
+    pythonfmu 0.7.0 answers a Python exception by releasing the slave while
+    keeping its pointer (the next call uses freed memory), so nothing may escape;
+    ``default`` is returned instead (``False`` for ``do_step``).
+    """
+    def wrap(method: Any) -> Any:
+        @functools.wraps(method)
+        def guarded(self: PneumaticCylinder, *args: Any) -> Any:
+            try:
+                return method(self, *args)
+            except Exception as exc:  # noqa: BLE001 - the whole point
+                self._fail(f"{method.__name__} failed: {type(exc).__name__}: {exc}")
+                return default(*args) if callable(default) else default
+        return guarded
+    return wrap
+
+
+def check_fmu_state(state: Any) -> tuple[Any, Any, dict[str, Any], str, str]:
+    """Validate a state of :meth:`PneumaticCylinder._get_fmu_state` as strictly as a
+    parameter: ``(plant, params, values, phase, error)``, or ParameterError.
+
+    Pure: builds a new :class:`PlantModel` and changes nothing else.
+    """
+    err = _params.ParameterError
+    if isinstance(state, dict) and INVALID_STATE_KEY in state:
+        raise err(str(state[INVALID_STATE_KEY]))
+    keys = {"phase", "error", "values", "plant", "params", "initial"}
+    if not isinstance(state, dict) or set(state) != keys:
+        got = sorted(state) if isinstance(state, dict) else type(state).__name__
+        raise err(f"expected a state with the keys {sorted(keys)}, got {got}")
+    phase, error = state["phase"], state["error"]
+    if phase not in _PHASES or not isinstance(error, str):
+        raise err(f"phase = {phase!r}: expected one of {_PHASES}")
+    for name in ("values", "params", "initial"):
+        if not isinstance(state[name], dict):
+            raise err(f"{name} must be a table, got {type(state[name]).__name__}")
+    values = state["values"]
+    expected = {v.name for v in _interface.VARIABLES if v.causality != "output"}
+    if set(values) != expected:
+        raise err(f"values: expected the inputs and parameters {sorted(expected)}")
+    for name, value in values.items():
+        var = _interface.BY_NAME[name]
+        if var.type == "Boolean":
+            if not isinstance(value, bool):
+                raise err(f"values.{name} = {value!r}: expected true or false")
+        elif not _params.is_number(value) or not math.isfinite(value):
+            raise err(f"values.{name} = {value!r}: expected a finite number")
+    params = _params.PlantParams.from_flat(state["params"])
+    initial = _params.InitialState(**state["initial"])
+    plant = _model.PlantModel(params, initial)
+    plant.load_state_dict(state["plant"])
+    if phase in ("stepping", "terminated"):
+        set_now = {n: values[n] for n in _params.PARAMETER_INFO}
+        if _params.PlantParams.from_flat(set_now) != params:
+            raise err("the parameter values differ from the plant's parameters")
+    _model.check_f_ext(values["f_ext"], params)
+    return plant, params, values, phase, error
+
+
+class _NoSuchType:
+    """The FMU has no Integer or String variables: every reference of those is refused."""
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number of a valid state")
 
 
 class PneumaticCylinder(Fmi2Slave):
@@ -139,15 +219,26 @@ class PneumaticCylinder(Fmi2Slave):
         Never raise here: pythonfmu 0.7.0 answers a Python exception by releasing
         the slave object while keeping its pointer, so the next FMI call (even
         fmi2FreeInstance) would use freed memory. Refused calls therefore return
-        normally; the next fmi2DoStep returns fmi2Discard with the reason.
+        normally; with the status shim they return fmi2Error (without it the next
+        fmi2DoStep returns fmi2Discard with the reason).
+
+        The first refusal is the root cause: it is kept, and every later message
+        repeats it.
         """
-        self._error = message
-        self._phase = "error"
-        self.log(message, Fmi2Status.error)
+        try:
+            if self._error and message != self._error:
+                message = f"{message} (the FMU is in error since: {self._error})"
+            else:
+                self._error = message
+            self._phase = "error"
+            self.log(message, Fmi2Status.error)
+        except Exception:  # noqa: BLE001 - logging must not raise into pythonfmu either
+            pass
 
     def _set_value(self, var: Any, value: Any) -> None:
         if self._phase in ("terminated", "error"):
-            self.log(f"set {var.name} = {value!r} ignored: the FMU is {self._phase}",
+            cause = f" since: {self._error}" if self._error else ""
+            self.log(f"set {var.name} = {value!r} ignored: the FMU is {self._phase}{cause}",
                      Fmi2Status.error)
             return
         if var.causality == "parameter" and self._phase == "stepping":
@@ -155,26 +246,102 @@ class PneumaticCylinder(Fmi2Slave):
                        "initialization (reset the FMU first)")
             return
         if var.type == "Real":
-            try:
-                number = float(value)
-            except (TypeError, ValueError):
-                number = math.nan
+            number = float(value) if _params.is_number(value) else math.nan
             if not math.isfinite(number):
                 self._fail(f"set {var.name} = {value!r} refused: expected a finite number "
                            f"[{var.unit or '1'}]; {var.name} keeps "
                            f"{self._values[var.name]!r}")
                 return
+            if var.name == "f_ext" and self._phase == "stepping":
+                try:
+                    _model.check_f_ext(number, self._plant.params)
+                except _params.ParameterError as exc:
+                    self._fail(f"set f_ext refused: {exc}; f_ext keeps "
+                               f"{self._values['f_ext']!r}")
+                    return
             self._values[var.name] = number
         else:
             self._values[var.name] = bool(value)
 
+    # -- getters and setters that never raise (pythonfmu's raise TypeError/KeyError) --
+    def _vars_of(self, what: str, vrs: Any, cls: type) -> list[Any] | None:
+        found = []
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if not isinstance(var, cls):
+                kind = type(var).__name__ if var is not None else "no variable"
+                self._fail(f"{what}: value reference {vr!r} is {kind}, expected "
+                           f"{cls.__name__}")
+                return None
+            found.append(var)
+        return found
+
+    def _get(self, what: str, vrs: Any, cls: type, zero: Any, conv: Any) -> list[Any]:
+        found = self._vars_of(what, vrs, cls)
+        if found is None:
+            return [zero] * len(vrs)
+        return [conv(var.getter()) for var in found]
+
+    def _set(self, what: str, vrs: Any, values: Any, cls: type) -> None:
+        if len(vrs) != len(values):
+            self._fail(f"{what}: {len(vrs)} references but {len(values)} values")
+            return
+        found = self._vars_of(what, vrs, cls)
+        if found is None:
+            return
+        for var, value in zip(found, values, strict=True):
+            if var.setter is None:
+                self._fail(f"{what}: {var.name} is an output and cannot be set")
+                return
+            var.setter(value)
+
+    @_never_raise(lambda vrs: [0.0] * len(vrs))
+    def get_real(self, vrs: Any) -> list[float]:
+        return self._get("getReal", vrs, Real, 0.0, float)
+
+    @_never_raise(lambda vrs: [False] * len(vrs))
+    def get_boolean(self, vrs: Any) -> list[bool]:
+        return self._get("getBoolean", vrs, Boolean, False, bool)
+
+    @_never_raise(lambda vrs: [0] * len(vrs))
+    def get_integer(self, vrs: Any) -> list[int]:
+        return self._get("getInteger", vrs, _NoSuchType, 0, int)
+
+    @_never_raise(lambda vrs: [""] * len(vrs))
+    def get_string(self, vrs: Any) -> list[str]:
+        return self._get("getString", vrs, _NoSuchType, "", str)
+
+    @_never_raise()
+    def set_real(self, vrs: Any, values: Any) -> None:
+        self._set("setReal", vrs, values, Real)
+
+    @_never_raise()
+    def set_boolean(self, vrs: Any, values: Any) -> None:
+        self._set("setBoolean", vrs, values, Boolean)
+
+    @_never_raise()
+    def set_integer(self, vrs: Any, values: Any) -> None:
+        self._set("setInteger", vrs, values, _NoSuchType)
+
+    @_never_raise()
+    def set_string(self, vrs: Any, values: Any) -> None:
+        self._set("setString", vrs, values, _NoSuchType)
+
     # -- FMI life cycle -------------------------------------------------------
+    @_never_raise()
+    def setup_experiment(self, start_time: float, stop_time: float | None,
+                         tolerance: float | None) -> None:
+        if self._phase != "instantiated":
+            self._fail(f"setupExperiment called while {self._phase}")
+
+    @_never_raise()
     def enter_initialization_mode(self) -> None:
         if self._phase != "instantiated":
             self._fail(f"enterInitializationMode called while {self._phase}")
             return
         self._phase = "initialization"
 
+    @_never_raise()
     def exit_initialization_mode(self) -> None:
         if self._phase != "initialization":
             self._fail(f"exitInitializationMode called while {self._phase}")
@@ -185,12 +352,14 @@ class PneumaticCylinder(Fmi2Slave):
             params = _params.PlantParams.from_flat(flat)
             initial = _params.InitialState(**init)
             initial.check(params)
+            _model.check_f_ext(self._values["f_ext"], params)
         except _params.ParameterError as exc:
             self._fail(f"invalid parameter: {exc}")
             return
         self._plant = _model.PlantModel(params, initial)
         self._phase = "stepping"
 
+    @_never_raise(False)
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._phase != "stepping":
             reason = f": {self._error}" if self._error else ""
@@ -206,30 +375,63 @@ class PneumaticCylinder(Fmi2Slave):
             return False
         return True
 
+    @_never_raise()
     def terminate(self) -> None:
-        self._phase = "terminated"
+        if self._phase != "error":
+            self._phase = "terminated"
 
     # -- FMU state: the whole internal state, not only registered variables ---
+    @_never_raise()
     def _get_fmu_state(self) -> dict[str, Any]:
-        return {"phase": self._phase, "values": dict(self._values),
+        return {"phase": self._phase, "error": self._error, "values": dict(self._values),
                 "plant": self._plant.state_dict(),
                 "params": self._plant.params.flat(),
                 "initial": {n: getattr(self._plant.initial, n) for n in _INITIAL_NAMES}}
 
-    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+    @_never_raise()
+    def _set_fmu_state(self, state: Any) -> None:
         try:
-            params = _params.PlantParams.from_flat(state["params"])
-            initial = _params.InitialState(**state["initial"])
-            plant = _model.PlantModel(params, initial)
-            plant.load_state_dict(state["plant"])
-            values = dict(state["values"])
-            phase = str(state["phase"])
-        except (KeyError, TypeError, ValueError, _params.ParameterError) as exc:
-            self._fail(f"setFMUstate: malformed state ({exc})")
+            plant, _, values, phase, error = check_fmu_state(state)
+        except (_params.ParameterError, TypeError, ValueError) as exc:
+            self._fail(f"setFMUstate refused: {exc}; the plant state is unchanged "
+                       "(set a valid state or reset)")
             return
         self._plant = plant
-        self._values = values
+        self._values = dict(values)
         self._phase = phase
+        self._error = error
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: Any) -> bytes:
+        try:
+            return json.dumps(state, allow_nan=False).encode("utf-8")
+        except (TypeError, ValueError) as exc:
+            return json.dumps({INVALID_STATE_KEY: f"the state could not be serialized "
+                                                  f"({exc})"}).encode("utf-8")
+        except Exception:  # noqa: BLE001 - never into pythonfmu
+            return json.dumps({INVALID_STATE_KEY: "the state could not be serialized"}
+                              ).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: Any) -> dict[str, Any]:
+        """The state in ``data``, or a placeholder naming why it is refused (see
+        INVALID_STATE_KEY): never an exception, whatever the bytes."""
+        try:
+            n = len(data)
+            if n == 0:
+                raise ValueError("0 bytes")
+            if n > _MAX_STATE_BYTES:
+                raise ValueError(f"{n} bytes, more than {_MAX_STATE_BYTES}")
+            state = json.loads(bytes(data).decode("utf-8"),
+                               parse_constant=_refuse_constant)
+            check_fmu_state(state)
+            return state
+        except RecursionError:
+            why = "nested too deeply"
+        except Exception as exc:  # noqa: BLE001 - never into pythonfmu
+            why = f"{type(exc).__name__}: {exc}"
+        return {INVALID_STATE_KEY: f"fmi2DeSerializeFMUstate refused: the bytes are not a "
+                                   f"serialized state of this FMU ({why[:300]})"}
 
     # -- modelDescription.xml: what pythonfmu 0.7.0 leaves out ---------------
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:

@@ -25,11 +25,72 @@ STATUS_TEXT = {
         f"more than {core.HISTORY_LEN} valve command changes within the valve delay"
     ),
     core.ERR_BAD_STEP: "the step size must be positive and finite",
+    core.ERR_PHYSICS: "the state left physics",
+    core.ERR_TOO_MUCH_WORK: (
+        f"the step needs more than {core.MAX_SUBSTEPS_PER_CALL:.0e} RK4 sub-steps "
+        "(about 6 s of CPU); use shorter communication steps"
+    ),
 }
+
+#: |f_ext| is refused above this many times the largest air force p_supply * max(A_a, A_b).
+F_EXT_FACTOR = 10.0
+#: Rows of :func:`simulate`'s result (14 float64 each): 5e6 rows are 560 MB, 5000 s at 1 ms.
+MAX_SIMULATE_ROWS = 5_000_000
 
 
 class PlantStepError(RuntimeError):
     """The core refused or failed a step; the state is left as it was before it."""
+
+
+def describe_state(x: np.ndarray, params: PlantParams) -> str:
+    """Why the state ``x = [y, ydot, pa, pb]`` is not physical ("" if it is)."""
+    names = ("y", "ydot", "pa", "pb")
+    units = ("m", "m/s", "Pa", "Pa")
+    for i in range(core.N_STATE):
+        if not math.isfinite(float(x[i])):
+            return f"{names[i]} = {float(x[i])!r} {units[i]} is not finite"
+    y, ydot, pa, pb = (float(v) for v in x[:core.N_STATE])
+    stroke = params.cylinder.stroke
+    if not 0.0 <= y <= stroke:
+        return f"y = {y!r} m is outside the stroke [0, {stroke!r}] m"
+    if abs(ydot) > params.v_max:
+        return (f"ydot = {ydot!r} m/s runs away: faster than the gas's speed of sound "
+                f"{params.v_max:.6g} m/s")
+    p_max = params.p_max
+    for name, p in (("pa", pa), ("pb", pb)):
+        if p <= 0.0:
+            return f"{name} = {p!r} Pa: an absolute pressure must be > 0"
+        if p > p_max:
+            return (f"{name} = {p!r} Pa is above {core.P_MAX_FACTOR:g} p_supply = "
+                    f"{p_max:.6g} Pa")
+    return ""
+
+
+def _failure_text(status: int, x_end: np.ndarray, params: PlantParams) -> str:
+    text = STATUS_TEXT.get(status, f"status {status}")
+    if status in (core.ERR_PHYSICS, core.ERR_NONFINITE):
+        why = describe_state(x_end, params)
+        if why:
+            text = f"{text}: {why}"
+        text += (" (check the parameters: a valve coefficient, delay or mass far from "
+                 "Table 1, or a sub-step too coarse for them)")
+    return text
+
+
+def check_f_ext(f_ext: float, params: PlantParams) -> float:
+    """``f_ext`` (N) as a float, or ParameterError: finite and within
+    ``F_EXT_FACTOR`` times the largest air force ``p_supply * max(A_a, A_b)``."""
+    from .params import is_number
+
+    if not is_number(f_ext) or not math.isfinite(float(f_ext)):
+        raise ParameterError(f"f_ext = {f_ext!r}: expected a finite force in N")
+    c = params.cylinder
+    bound = F_EXT_FACTOR * params.supply.p_supply * max(c.area_a, c.area_b)
+    if abs(float(f_ext)) > bound:
+        raise ParameterError(f"f_ext = {f_ext!r} N: expected |f_ext| <= {bound:.6g} N "
+                             f"({F_EXT_FACTOR:g} times the largest air force "
+                             "p_supply max(A_a, A_b))")
+    return float(f_ext)
 
 
 class PlantModel:
@@ -76,6 +137,7 @@ class PlantModel:
         left as it was before the call. The command history keeps ``valves`` unless
         it was full, in which case it is unchanged.
         """
+        f_ext = check_f_ext(f_ext, self.params)
         cmd = self.cmd
         cmd[0] = 1.0 if valves[0] else 0.0
         cmd[1] = 1.0 if valves[1] else 0.0
@@ -86,11 +148,10 @@ class PlantModel:
                                          float(t), float(dt), cmd, float(f_ext), self.prm,
                                          self.aux, self.work, self.iwork)
         if status != core.OK:
-            # the core fails before touching x, or (non-finite) after: put x back
+            # the core fails before touching x, or (non-physical) after: put x back
+            text = _failure_text(status, self.x.copy(), self.params)
             self.x[:] = self._x_before
-            raise PlantStepError(
-                f"step at t = {t!r} s with dt = {dt!r} s failed: {STATUS_TEXT[status]}"
-            )
+            raise PlantStepError(f"step at t = {t!r} s with dt = {dt!r} s failed: {text}")
         self.time = t + dt
 
     # -- exact state, for FMU get/set/serialize ------------------------------
@@ -105,21 +166,15 @@ class PlantModel:
             "hist_v": [[int(v) for v in self.hist_v[i, :n[i]]] for i in range(core.N_VALVES)],
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`state_dict` returned; raises ParameterError if malformed."""
-        try:
-            x = np.asarray(state["x"], dtype=float)
-            aux = np.asarray(state["aux"], dtype=float)
-            ht = [np.asarray(r, dtype=float) for r in state["hist_t"]]
-            hv = [np.asarray(r, dtype=np.int64) for r in state["hist_v"]]
-            t = float(state["time"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ParameterError(f"malformed plant state: {exc}") from None
-        if x.shape != (core.N_STATE,) or aux.shape != (core.N_AUX,) or len(ht) != core.N_VALVES:
-            raise ParameterError("malformed plant state: wrong array sizes")
-        for i in range(core.N_VALVES):
-            if not 1 <= len(ht[i]) <= core.HISTORY_LEN or len(hv[i]) != len(ht[i]):
-                raise ParameterError(f"malformed plant state: history of valve {i + 1}")
+    def load_state_dict(self, state: Any) -> None:
+        """Restore what :meth:`state_dict` returned; ParameterError if it is not one.
+
+        Checked as strictly as a parameter, before anything is changed: the right
+        keys and sizes, numbers that are numbers, a physical state
+        (:func:`describe_state`), valve histories that start at the beginning of
+        time and increase, commands 0/1, and a finite time.
+        """
+        x, aux, ht, hv, t = _parse_state(state, self.params)
         self.x[:] = x
         self.aux[:] = aux
         self.time = t
@@ -147,6 +202,61 @@ class PlantModel:
         return float(self.x[core.X_PB])
 
 
+def _numbers(value: Any, what: str, n: int | None = None) -> np.ndarray:
+    from .params import is_number
+
+    if not isinstance(value, list) or not all(is_number(v) for v in value):
+        raise ParameterError(f"malformed plant state: {what} must be a list of numbers")
+    if n is not None and len(value) != n:
+        raise ParameterError(f"malformed plant state: {what} has {len(value)} values, "
+                             f"expected {n}")
+    return np.asarray(value, dtype=float)
+
+
+def _parse_state(state: Any, params: PlantParams) -> tuple:
+    """The checked arrays of a :meth:`PlantModel.state_dict`; ParameterError otherwise."""
+    from .params import is_number
+
+    keys = {"x", "aux", "time", "hist_t", "hist_v"}
+    if not isinstance(state, dict) or set(state) != keys:
+        got = sorted(state) if isinstance(state, dict) else type(state).__name__
+        raise ParameterError(f"malformed plant state: expected the keys {sorted(keys)}, "
+                             f"got {got}")
+    x = _numbers(state["x"], "x", core.N_STATE)
+    why = describe_state(x, params)
+    if why:
+        raise ParameterError(f"plant state refused: {why}")
+    aux = _numbers(state["aux"], "aux", core.N_AUX)
+    if not np.all(np.isfinite(aux)):
+        raise ParameterError("plant state refused: aux holds non-finite values")
+    t = state["time"]
+    if not is_number(t) or not math.isfinite(float(t)):
+        raise ParameterError(f"plant state refused: time = {t!r}, expected a finite number")
+    rows_t, rows_v = state["hist_t"], state["hist_v"]
+    if (not isinstance(rows_t, list) or not isinstance(rows_v, list)
+            or len(rows_t) != core.N_VALVES or len(rows_v) != core.N_VALVES):
+        raise ParameterError(f"malformed plant state: hist_t and hist_v need "
+                             f"{core.N_VALVES} rows")
+    ht, hv = [], []
+    for i in range(core.N_VALVES):
+        rt = _numbers(rows_t[i], f"hist_t[{i}]")
+        rv = rows_v[i]
+        if not 1 <= len(rt) <= core.HISTORY_LEN:
+            raise ParameterError(f"malformed plant state: valve {i + 1}'s history has "
+                                 f"{len(rt)} events, expected 1..{core.HISTORY_LEN}")
+        if (not isinstance(rv, list) or len(rv) != len(rt)
+                or any(isinstance(v, bool) or v not in (0, 1) for v in rv)):
+            raise ParameterError(f"malformed plant state: hist_v[{i}] must hold "
+                                 f"{len(rt)} commands 0 or 1")
+        if not np.all(np.isfinite(rt)) or not np.all(np.diff(rt) > 0.0) \
+                or rt[0] < core._NEG_INF_TIME:
+            raise ParameterError(f"malformed plant state: hist_t[{i}] must hold finite, "
+                                 f"increasing times from {core._NEG_INF_TIME:g} s on")
+        ht.append(rt)
+        hv.append(np.asarray(rv, dtype=np.int64))
+    return x, aux, ht, hv, float(t)
+
+
 def simulate(params: PlantParams, initial: InitialState, commands: np.ndarray,
              step: float = 1e-3, f_ext: np.ndarray | None = None,
              t_start: float = 0.0) -> np.ndarray:
@@ -163,14 +273,26 @@ def simulate(params: PlantParams, initial: InitialState, commands: np.ndarray,
     if not np.all(np.isfinite(cmd)):
         raise ParameterError("commands: expected finite values (0/1 per valve)")
     n = cmd.shape[0]
+    if n + 1 > MAX_SIMULATE_ROWS:
+        raise ParameterError(
+            f"commands: {n} steps need {(n + 1) * (core.N_STATE + core.N_AUX) * 8 / 1e6:.0f} "
+            f"MB of results; at most {MAX_SIMULATE_ROWS - 1} steps "
+            f"({MAX_SIMULATE_ROWS * (core.N_STATE + core.N_AUX) * 8 / 1e6:.0f} MB) per call"
+        )
     fe = np.zeros(n) if f_ext is None else np.ascontiguousarray(f_ext, dtype=float)
     if fe.shape != (n,) or not np.all(np.isfinite(fe)):
         raise ParameterError(f"f_ext: expected {n} finite values in N")
-    if not (step > 0.0 and math.isfinite(step)):
+    if n and np.max(np.abs(fe)) > 0.0:
+        check_f_ext(float(fe[np.argmax(np.abs(fe))]), params)
+    if not (isinstance(step, (int, float)) and step > 0.0 and math.isfinite(step)):
         raise ParameterError(f"step = {step!r}: expected a finite number > 0 (s)")
+    if not (isinstance(t_start, (int, float)) and math.isfinite(t_start)):
+        raise ParameterError(f"t_start = {t_start!r}: expected a finite time (s)")
     out = np.empty((n + 1, core.N_STATE + core.N_AUX))
-    status = core.simulate(initial.vector(), cmd, fe, float(t_start), float(step),
-                           params.vector(), out)
+    status, k = core.simulate(initial.vector(), cmd, fe, float(t_start), float(step),
+                              params.vector(), out)
     if status != core.OK:
-        raise PlantStepError(f"simulation failed: {STATUS_TEXT[status]}")
+        t = t_start + k * step
+        raise PlantStepError(f"simulation failed at step {k} (t = {t:.6g} s): "
+                             f"{_failure_text(status, out[k + 1, :core.N_STATE], params)}")
     return out

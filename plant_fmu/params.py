@@ -5,6 +5,11 @@ the flat vector the compiled core (:mod:`plant_fmu.core`) works on. Every field 
 is unique across the components, so the same names serve as FMU parameter names,
 TOML keys and CSV columns (see :meth:`PlantParams.flat`).
 
+Every parameter and initial-state value has a physical range, declared once in its
+field's metadata (:class:`Range`, with the reason for its bounds) and enforced on
+construction; :func:`range_table` prints them for docs/plant.md. Numbers must be
+numbers: strings (TOML's ``"6e5"``) and booleans are refused, not converted.
+
 Values that are not in the paper are marked as such: the dead volumes, the
 critical pressure ratio's name (0.53 is the paper's), the sub-step, gamma and R.
 """
@@ -12,7 +17,8 @@ critical pressure ratio's name (0.53 is the paper's), the sub-step, gamma and R.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -25,77 +31,105 @@ class ParameterError(ValueError):
     """A parameter has a value outside its valid range (names the field and value)."""
 
 
-def _positive(v: float) -> bool:
-    return v > 0.0
+@dataclass(frozen=True)
+class Range:
+    """The physical range of one parameter, with the reason for its bounds.
+
+    ``lo``/``hi`` in the field's SI unit; ``lo_open``/``hi_open`` make a bound
+    strict. ``why`` is printed in docs/plant.md beside Table 1.
+    """
+
+    lo: float
+    hi: float
+    why: str
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def contains(self, v: float) -> bool:
+        above = v > self.lo if self.lo_open else v >= self.lo
+        below = v < self.hi if self.hi_open else v <= self.hi
+        return above and below
+
+    def text(self) -> str:
+        left = "(" if self.lo_open else "["
+        right = ")" if self.hi_open else "]"
+        return f"{left}{self.lo:g}, {self.hi:g}{right}"
 
 
-def _non_negative(v: float) -> bool:
-    return v >= 0.0
+def is_number(value: Any) -> bool:
+    """A real number, not a bool or a string (TOML's ``"6e5"`` is refused)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
-def _fraction(v: float) -> bool:
-    return 0.0 < v < 1.0
+def check_number(owner: str, name: str, value: Any, rng: Range, unit: str) -> float:
+    """``value`` as a float if it is a finite number in ``rng``; else ParameterError."""
+    expected = f"a finite number in {rng.text()} {unit} ({rng.why})"
+    if not is_number(value):
+        raise ParameterError(f"{owner}.{name} = {value!r}: expected {expected}, "
+                             f"not a {type(value).__name__}")
+    number = float(value)
+    if not math.isfinite(number) or not rng.contains(number):
+        raise ParameterError(f"{owner}.{name} = {value!r}: expected {expected}")
+    return number
 
 
-_RULES: dict[str, tuple[Callable[[float], bool], str]] = {
-    "positive": (_positive, "a finite number > 0"),
-    "non_negative": (_non_negative, "a finite number >= 0"),
-    "fraction": (_fraction, "a number strictly between 0 and 1"),
-}
-
-
-def _field(default: float, unit: str, doc: str, rule: str = "positive") -> Any:
-    return field(default=default, metadata={"unit": unit, "doc": doc, "rule": rule})
+def _field(default: float, unit: str, doc: str, rng: Range) -> Any:
+    return field(default=default, metadata={"unit": unit, "doc": doc, "range": rng})
 
 
 class _Checked:
-    """Mixin: validate every float field against its rule after construction."""
+    """Mixin: validate every float field against its declared range after construction."""
 
     def __post_init__(self) -> None:
         for f in fields(self):  # type: ignore[arg-type]
-            if "rule" not in f.metadata:
+            if "range" not in f.metadata:
                 continue
-            value = getattr(self, f.name)
-            check, expected = _RULES[f.metadata["rule"]]
-            try:
-                number = float(value)
-            except (TypeError, ValueError):
-                raise ParameterError(
-                    f"{type(self).__name__}.{f.name} = {value!r}: expected {expected} "
-                    f"({f.metadata['unit']})"
-                ) from None
-            if isinstance(value, bool) or not math.isfinite(number) or not check(number):
-                raise ParameterError(
-                    f"{type(self).__name__}.{f.name} = {value!r}: expected {expected} "
-                    f"({f.metadata['unit']})"
-                )
+            number = check_number(type(self).__name__, f.name, getattr(self, f.name),
+                                  f.metadata["range"], f.metadata["unit"])
             object.__setattr__(self, f.name, number)
+
+
+# Ranges shared by several fields; docs/plant.md ("Physical ranges") prints them all.
+_AREA = Range(1.0e-6, 0.1, "bores from about 1 mm to beyond ISO 15552's largest, 320 mm")
+_DEAD = Range(1.0e-9, 0.01, "> 0: (8)-(9) divide by the chamber volume, which is this at "
+              "the stroke end; up to 10 L of tubing")
+_DELAY = Range(0.0, 0.1, "solenoid valves switch in 1-50 ms; the 256-event command "
+               "history covers 0.1 s of changes every 1 ms")
+_FRICTION = Range(0.0, 1.0e4, "seal friction is a few % of the air force; 10 kN is more "
+                  "than the largest cylinder's")
+_VISCOUS = Range(0.0, 1.0e4, "10 kN at 1 m/s, as for the friction forces")
+_STRIBECK = Range(1.0e-6, 10.0, "> 0 (it divides in (19)); Stribeck velocities are mm/s "
+                  "to about 1 m/s")
 
 
 @dataclass(frozen=True)
 class GasParams(_Checked):
     """Air as an ideal gas."""
 
-    temperature: float = _field(293.0, "K", "air temperature T (Table 1)")
-    gamma: float = _field(1.4, "1", "ratio of specific heats of air (not in Table 1)")
+    temperature: float = _field(293.0, "K", "air temperature T (Table 1)",
+                                Range(200.0, 400.0, "pneumatic parts are rated for about "
+                                      "-20..+80 C; air is an ideal gas there"))
+    gamma: float = _field(1.4, "1", "ratio of specific heats of air (not in Table 1)",
+                          Range(1.0, 5.0 / 3.0, "an ideal gas has 1 < gamma <= 5/3 "
+                                "(monatomic)", lo_open=True))
     gas_constant: float = _field(
         287.0, "J/(kg K)",
         "specific gas constant of air; the paper says 'universal gas constant' but its "
         "units need the specific one",
+        Range(50.0, 5000.0, "specific gas constants run from 57 (SF6) to 4124 (H2)"),
     )
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.gamma <= 1.0:
-            raise ParameterError(f"GasParams.gamma = {self.gamma!r}: expected a number > 1")
 
 
 @dataclass(frozen=True)
 class SupplyParams(_Checked):
     """Pressure sources."""
 
-    p_supply: float = _field(6.0e5, "Pa", "supply pressure P_s, absolute (Table 1)")
-    p_atm: float = _field(1.0e5, "Pa", "atmospheric pressure P_0, absolute (Table 1)")
+    p_supply: float = _field(6.0e5, "Pa", "supply pressure P_s, absolute (Table 1)",
+                             Range(1.0e4, 2.0e6, "industrial pneumatics run up to about 16 "
+                                   "bar gauge; it must also exceed p_atm", lo_open=True))
+    p_atm: float = _field(1.0e5, "Pa", "atmospheric pressure P_0, absolute (Table 1)",
+                          Range(1.0e4, 2.0e5, "exhaust at altitude or into a vacuum line, "
+                                "up to a 2 bar back-pressure"))
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -105,22 +139,30 @@ class SupplyParams(_Checked):
                 f"p_atm = {self.p_atm!r} Pa"
             )
 
+    @property
+    def p_max(self) -> float:
+        """Pa abs; the highest chamber pressure the plant accepts (``core.P_MAX_FACTOR``)."""
+        return core.P_MAX_FACTOR * self.p_supply
+
 
 @dataclass(frozen=True)
 class CylinderParams(_Checked):
     """Double-acting cylinder geometry."""
 
-    area_a: float = _field(4.91e-4, "m2", "chamber A cross-sectional area A_a (Table 1)")
-    area_b: float = _field(4.91e-4, "m2", "chamber B cross-sectional area A_b (Table 1)")
-    stroke: float = _field(0.6, "m", "cylinder stroke L (Table 1)")
+    area_a: float = _field(4.91e-4, "m2", "chamber A cross-sectional area A_a (Table 1)",
+                           _AREA)
+    area_b: float = _field(4.91e-4, "m2", "chamber B cross-sectional area A_b (Table 1)",
+                           _AREA)
+    stroke: float = _field(0.6, "m", "cylinder stroke L (Table 1)",
+                           Range(1.0e-3, 10.0, "short-stroke to long rodless cylinders"))
     dead_volume_a: float = _field(
         5.0e-6, "m3",
         "dead volume of chamber A at y = 0 (ports, end cap, tubing; not in the paper: "
         "about 10 mm of stroke)",
-        "non_negative",
+        _DEAD,
     )
     dead_volume_b: float = _field(
-        5.0e-6, "m3", "dead volume of chamber B at y = L (not in the paper)", "non_negative"
+        5.0e-6, "m3", "dead volume of chamber B at y = L (not in the paper)", _DEAD
     )
 
 
@@ -129,59 +171,83 @@ class ValveParams(_Checked):
     """Empirical on/off valve flow model, eqs. (12)-(17)."""
 
     c_fill: float = _field(1.7e-6, "(m kg)^0.5", "chamber filling coefficient c_fill (Table 1)",
-                           "non_negative")
+                           Range(0.0, 5.0e-3, "0 = blocked; at the top, (16)'s subsonic flow "
+                                 "at the choked boundary equals the largest choked flow"))
     c_dis: float = _field(6.1e-9, "m s", "chamber discharging coefficient c_dis (Table 1)",
-                          "non_negative")
+                          Range(0.0, 1.0e-5, "0 = blocked; at the top, (17)'s linear flow at "
+                                "the choked boundary equals the largest choked flow"))
     c_choked: float = _field(2.65e-8, "m s", "choked mass flow rate coefficient c_choked "
-                             "(Table 1)", "non_negative")
-    tau_open: float = _field(0.004, "s", "valve energizing delay tau_d,open (Table 1)",
-                             "non_negative")
+                             "(Table 1)",
+                             Range(0.0, 3.0e-6, "0 = blocked; 100x Table 1, 1.6 kg/s at "
+                                   "6 bar, is beyond any industrial valve"))
+    tau_open: float = _field(0.004, "s", "valve energizing delay tau_d,open (Table 1)", _DELAY)
     tau_close: float = _field(0.001, "s", "valve de-energizing delay tau_d,close (Table 1)",
-                              "non_negative")
+                              _DELAY)
     critical_ratio: float = _field(0.53, "1", "choked/subsonic pressure ratio of (16)-(17)",
-                                   "fraction")
+                                   Range(0.0, 1.0, "a pressure ratio; 0.528 for air in "
+                                         "theory", lo_open=True, hi_open=True))
 
 
 @dataclass(frozen=True)
 class FrictionParams(_Checked):
     """Direction-dependent Stribeck friction, eq. (19)."""
 
-    f_static_pos: float = _field(54.0, "N", "static friction F_s,p (Table 1)", "non_negative")
-    f_static_neg: float = _field(48.0, "N", "static friction F_s,n (Table 1)", "non_negative")
-    f_coulomb_pos: float = _field(81.0, "N", "Coulomb friction F_c,p (Table 1)", "non_negative")
-    f_coulomb_neg: float = _field(78.0, "N", "Coulomb friction F_c,n (Table 1)", "non_negative")
+    f_static_pos: float = _field(54.0, "N", "static friction F_s,p (Table 1)", _FRICTION)
+    f_static_neg: float = _field(48.0, "N", "static friction F_s,n (Table 1)", _FRICTION)
+    f_coulomb_pos: float = _field(81.0, "N", "Coulomb friction F_c,p (Table 1)", _FRICTION)
+    f_coulomb_neg: float = _field(78.0, "N", "Coulomb friction F_c,n (Table 1)", _FRICTION)
     c_viscous_pos: float = _field(7.9, "N s/m", "viscous coefficient C_v,p (Table 1)",
-                                  "non_negative")
+                                  _VISCOUS)
     c_viscous_neg: float = _field(23.0, "N s/m", "viscous coefficient C_v,n (Table 1)",
-                                  "non_negative")
-    v_stribeck_pos: float = _field(0.37, "m/s", "Stribeck velocity v_s,p (Table 1)")
-    v_stribeck_neg: float = _field(0.36, "m/s", "Stribeck velocity v_s,n (Table 1)")
+                                  _VISCOUS)
+    v_stribeck_pos: float = _field(0.37, "m/s", "Stribeck velocity v_s,p (Table 1)",
+                                   _STRIBECK)
+    v_stribeck_neg: float = _field(0.36, "m/s", "Stribeck velocity v_s,n (Table 1)",
+                                   _STRIBECK)
 
 
 DEFAULT_SUBSTEP = 2.5e-4  # s; see docs/plant.md for the convergence figure
+#: s; the finest sub-step: at most 1e6 RK4 sub-steps per simulated second
+MIN_SUBSTEP = 1.0e-6
+_MASS = Range(0.01, 1000.0, "a bare 10 g piston to a 1 t sled; Table 1's valves and "
+              "friction were identified on 0.95-3.36 kg")
+_SUBSTEP = Range(MIN_SUBSTEP, 1.0e-3, "work: 1/substep RK4 sub-steps per simulated second, "
+                 "at most 1e6 (about 2 s of CPU, see docs/plant.md); at most T_s = 1 ms, "
+                 "coarser misses valve events")
 
 
 @dataclass(frozen=True)
-class PlantParams:
+class PlantParams(_Checked):
     """All plant parameters. ``mass`` is the total moving mass M (Table 1: 2.14 kg)."""
 
-    mass: float = 2.14
+    mass: float = _field(2.14, "kg", "total moving mass M (Table 1: 2.14 kg nominal)", _MASS)
     gas: GasParams = field(default_factory=GasParams)
     supply: SupplyParams = field(default_factory=SupplyParams)
     cylinder: CylinderParams = field(default_factory=CylinderParams)
     valves: ValveParams = field(default_factory=ValveParams)
     friction: FrictionParams = field(default_factory=FrictionParams)
-    substep: float = DEFAULT_SUBSTEP
+    substep: float = _field(DEFAULT_SUBSTEP, "s",
+                            "largest internal RK4 sub-step (not in the paper)", _SUBSTEP)
 
     def __post_init__(self) -> None:
-        for name, unit in (("mass", "kg"), ("substep", "s")):
-            value = getattr(self, name)
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not ok or not math.isfinite(value) or value <= 0.0:
-                raise ParameterError(
-                    f"PlantParams.{name} = {value!r}: expected a finite number > 0 ({unit})"
-                )
-            object.__setattr__(self, name, float(value))
+        super().__post_init__()
+        for comp, cls in zip(_COMPONENTS, _COMPONENT_TYPES, strict=True):
+            value = getattr(self, comp)
+            if not isinstance(value, cls):
+                raise ParameterError(f"PlantParams.{comp} = {value!r}: expected a "
+                                     f"{cls.__name__}")
+
+    @property
+    def p_max(self) -> float:
+        """Pa abs; the highest chamber pressure the plant accepts."""
+        return self.supply.p_max
+
+    @property
+    def v_max(self) -> float:
+        """m/s; the highest piston speed the plant accepts: the speed of sound
+        sqrt(gamma R T) (``core.max_speed``)."""
+        g = self.gas
+        return math.sqrt(g.gamma * g.gas_constant * g.temperature)
 
     # -- flat views ---------------------------------------------------------
     def flat(self) -> dict[str, float]:
@@ -255,37 +321,52 @@ class PlantParams:
 
 
 _COMPONENTS = ("gas", "supply", "cylinder", "valves", "friction")
+_COMPONENT_TYPES = (GasParams, SupplyParams, CylinderParams, ValveParams, FrictionParams)
+
+
+_PRESSURE0 = Range(0.0, core.P_MAX_FACTOR * 2.0e6,
+                   "absolute, > 0; at most 20 p_supply (checked against the plant)",
+                   lo_open=True)
 
 
 @dataclass(frozen=True)
-class InitialState:
+class InitialState(_Checked):
     """Initial conditions: position y0 (m), velocity (m/s), chamber pressures (Pa abs).
 
-    Defaults: mid-stroke, at rest, both chambers vented to atmosphere.
+    Defaults: mid-stroke, at rest, both chambers vented to atmosphere. The ranges
+    here hold for any plant; :meth:`check` applies the bounds of a given plant.
     """
 
-    y0: float = 0.3
-    ydot0: float = 0.0
-    pa0: float = 1.0e5
-    pb0: float = 1.0e5
+    y0: float = _field(0.3, "m", "initial piston position",
+                       Range(0.0, 10.0, "within the stroke [0, L] (checked against the "
+                             "plant)"))
+    ydot0: float = _field(0.0, "m/s", "initial piston velocity",
+                          Range(-2000.0, 2000.0, "below the gas's speed of sound "
+                                "sqrt(gamma R T) (checked against the plant)"))
+    pa0: float = _field(1.0e5, "Pa", "initial chamber A pressure, absolute", _PRESSURE0)
+    pb0: float = _field(1.0e5, "Pa", "initial chamber B pressure, absolute", _PRESSURE0)
 
     def check(self, params: PlantParams) -> None:
         """Raise :class:`ParameterError` unless the state fits ``params``."""
-        for name in ("y0", "ydot0", "pa0", "pb0"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ParameterError(f"InitialState.{name} = {value!r}: expected a finite number")
         stroke = params.cylinder.stroke
         if not 0.0 <= self.y0 <= stroke:
             raise ParameterError(
                 f"InitialState.y0 = {self.y0!r}: expected a position within the stroke "
                 f"[0, {stroke!r}] m"
             )
+        v_max = params.v_max
+        if not abs(self.ydot0) <= v_max:
+            raise ParameterError(
+                f"InitialState.ydot0 = {self.ydot0!r}: expected a speed below the gas's "
+                f"speed of sound, |ydot0| <= {v_max:.6g} m/s"
+            )
+        p_max = params.p_max
         for name in ("pa0", "pb0"):
-            if getattr(self, name) <= 0.0:
+            value = getattr(self, name)
+            if not 0.0 < value <= p_max:
                 raise ParameterError(
-                    f"InitialState.{name} = {getattr(self, name)!r}: expected an absolute "
-                    "pressure > 0 Pa"
+                    f"InitialState.{name} = {value!r}: expected an absolute pressure in "
+                    f"(0, {p_max:.6g}] Pa (0 < p <= {core.P_MAX_FACTOR:g} p_supply)"
                 )
 
     def vector(self) -> np.ndarray:
@@ -298,15 +379,36 @@ class InitialState:
 
 
 def _collect_info() -> dict[str, tuple[float, str, str]]:
-    info: dict[str, tuple[float, str, str]] = {
-        "mass": (2.14, "kg", "total moving mass M (Table 1: 2.14 kg nominal)"),
-        "substep": (DEFAULT_SUBSTEP, "s", "largest internal RK4 sub-step (not in the paper)"),
-    }
-    for cls in (GasParams, SupplyParams, CylinderParams, ValveParams, FrictionParams):
+    info: dict[str, tuple[float, str, str]] = {}
+    for cls in (PlantParams, GasParams, SupplyParams, CylinderParams, ValveParams,
+                FrictionParams):
         for f in fields(cls):
-            info[f.name] = (f.default, f.metadata["unit"], f.metadata["doc"])
+            if "range" in f.metadata:
+                info[f.name] = (f.default, f.metadata["unit"], f.metadata["doc"])
     return info
+
+
+def _collect_ranges() -> dict[str, tuple[Range, str]]:
+    out: dict[str, tuple[Range, str]] = {}
+    for cls in (PlantParams, GasParams, SupplyParams, CylinderParams, ValveParams,
+                FrictionParams, InitialState):
+        for f in fields(cls):
+            if "range" in f.metadata:
+                out[f.name] = (f.metadata["range"], f.metadata["unit"])
+    return out
 
 
 #: name -> (default, unit, description) for every flat plant parameter.
 PARAMETER_INFO: dict[str, tuple[float, str, str]] = _collect_info()
+#: name -> (range, unit) for every plant parameter and initial-state value.
+RANGES: dict[str, tuple[Range, str]] = _collect_ranges()
+
+
+def range_table() -> str:
+    """The Markdown table of :data:`RANGES` that docs/plant.md shows."""
+    rows = ["| name | default | range | unit | why |", "|---|---|---|---|---|"]
+    defaults = {**{k: v[0] for k, v in PARAMETER_INFO.items()},
+                **{f.name: f.default for f in fields(InitialState)}}
+    for name, (rng, unit) in RANGES.items():
+        rows.append(f"| `{name}` | {defaults[name]:g} | {rng.text()} | {unit} | {rng.why} |")
+    return "\n".join(rows) + "\n"

@@ -14,6 +14,15 @@
  *     are already present (a Python host). Its name is set at build time
  *     (LIBPYTHON) and can be overridden with $PNEUMATIC_FMU_LIBPYTHON.
  *
+ *  3. Categories: pythonfmu logs some messages with category NULL; hosts that build
+ *     a string from it crash. The shim always passes a string ("" for none).
+ *  4. State bytes: pythonfmu deserializes on the class, where the slave cannot log.
+ *     The slave returns a placeholder {"__invalid_state__": reason} for bytes it
+ *     refuses; the shim logs the reason, frees it and returns fmi2Error.
+ *  5. Instantiate: a failure is a NULL return with a message through the host's
+ *     logger, also when the Python home the host points at has no standard library
+ *     (Py_Initialize would abort the process).
+ *
  * Logging: the inner instance always logs; the shim passes error-level messages
  * to the host's logger always, and the others only while the host has logging on.
  */
@@ -29,6 +38,15 @@
 #ifndef LIBPYTHON
 #define LIBPYTHON "libpython3.so"
 #endif
+#define INVALID_STATE_KEY "__invalid_state__"
+
+/* the few Python C-API functions the shim uses, found at run time */
+typedef int (*gil_ensure_t)(void);
+typedef void (*gil_release_t)(int);
+typedef void *(*dict_get_t)(void *, const char *);
+typedef const char *(*as_utf8_t)(void *);
+typedef void (*err_clear_t)(void);
+typedef int (*is_init_t)(void);
 
 typedef struct {
     fmi2Component inner;
@@ -54,17 +72,64 @@ INNER(fmi2GetRealOutputDerivatives) INNER(fmi2DoStep) INNER(fmi2CancelStep)
 INNER(fmi2GetStatus) INNER(fmi2GetRealStatus) INNER(fmi2GetIntegerStatus)
 INNER(fmi2GetBooleanStatus) INNER(fmi2GetStringStatus)
 
+static char load_error[8192];
+
+/* With PYTHONHOME set, Py_Initialize aborts the process unless the home holds the
+   standard library: look for its encodings package first (lib/pythonX.Y, the
+   version from the libpython that is loaded). */
+static int python_home_usable(void *libpy) {
+    const char *home = getenv("PYTHONHOME");
+    const unsigned long *ver;
+    char dir[2048];
+    char *colon;
+    FILE *f;
+    is_init_t is_init;
+    if (!home || !*home) return 1;
+    is_init = (is_init_t)dlsym(libpy ? libpy : RTLD_DEFAULT, "Py_IsInitialized");
+    if (is_init && is_init()) return 1;
+    /* Py_Version (3.11+) is the version as 0xMMmmppXX */
+    ver = (const unsigned long *)dlsym(libpy ? libpy : RTLD_DEFAULT, "Py_Version");
+    snprintf(dir, sizeof(dir), "%s", home);
+    colon = strchr(dir, ':');
+    if (colon) *colon = 0;
+    {
+        char probe[2200];
+        if (!ver) return 1;  /* Python < 3.11: cannot tell, let it try */
+        snprintf(probe, sizeof(probe), "%s/lib/python%lu.%lu/encodings/__init__.py", dir,
+                 (*ver >> 24) & 0xff, (*ver >> 16) & 0xff);
+        f = fopen(probe, "r");
+        if (!f) {
+            snprintf(load_error, sizeof(load_error), "PYTHONHOME = '%s' has no Python "
+                     "standard library (no %s): Python would abort; point PYTHONHOME at "
+                     "the prefix of a Python with numpy and numba", home, probe);
+            return 0;
+        }
+        fclose(f);
+    }
+    return 1;
+}
+
 static int load_inner(void) {
     Dl_info info;
     char path[4096];
     char *slash;
     const char *libpy;
+    void *libpy_handle = NULL;
+    load_error[0] = 0;
     if (inner_lib) return 1;
     if (!dlsym(RTLD_DEFAULT, "Py_IsInitialized")) {
         libpy = getenv("PNEUMATIC_FMU_LIBPYTHON");
         if (!libpy || !*libpy) libpy = LIBPYTHON;
-        if (!dlopen(libpy, RTLD_NOW | RTLD_GLOBAL)) return 0;
+        libpy_handle = dlopen(libpy, RTLD_NOW | RTLD_GLOBAL);
+        if (!libpy_handle) {
+            snprintf(load_error, sizeof(load_error), "cannot load %s: %s (set "
+                     "PNEUMATIC_FMU_LIBPYTHON)", libpy, dlerror());
+            return 0;
+        }
     }
+    if (!python_home_usable(libpy_handle)) return 0;
+    snprintf(load_error, sizeof(load_error), "cannot load pythonfmu's library "
+             "pythonfmu-export.so next to the FMU binary");
     if (!dladdr((void *)&load_inner, &info) || !info.dli_fname) return 0;
     if (strlen(info.dli_fname) >= sizeof(path) - 32) return 0;
     strcpy(path, info.dli_fname);
@@ -72,7 +137,10 @@ static int load_inner(void) {
     if (!slash) return 0;
     strcpy(slash + 1, "pythonfmu-export.so");
     inner_lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!inner_lib) return 0;
+    if (!inner_lib) {
+        snprintf(load_error, sizeof(load_error), "cannot load %s: %s", path, dlerror());
+        return 0;
+    }
 #define LOAD(fn) p_##fn = (fn##TYPE *)dlsym(inner_lib, #fn); if (!p_##fn) return 0;
     LOAD(fmi2GetTypesPlatform) LOAD(fmi2GetVersion) LOAD(fmi2SetDebugLogging)
     LOAD(fmi2Instantiate) LOAD(fmi2FreeInstance) LOAD(fmi2SetupExperiment)
@@ -104,8 +172,32 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2S
             buf[j++] = *m;
         }
         buf[j] = 0;
-        s->host.logger(s->host.componentEnvironment, instance, status, category, buf);
+        s->host.logger(s->host.componentEnvironment, instance ? instance : s->name, status,
+                       category ? category : "", buf);
     }
+}
+
+/* the message of a state placeholder {"__invalid_state__": reason}, or NULL */
+static const char *invalid_state_reason(void *state, char *out, size_t n) {
+    gil_ensure_t ensure = (gil_ensure_t)dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+    gil_release_t release = (gil_release_t)dlsym(RTLD_DEFAULT, "PyGILState_Release");
+    dict_get_t get = (dict_get_t)dlsym(RTLD_DEFAULT, "PyDict_GetItemString");
+    as_utf8_t utf8 = (as_utf8_t)dlsym(RTLD_DEFAULT, "PyUnicode_AsUTF8");
+    err_clear_t clear = (err_clear_t)dlsym(RTLD_DEFAULT, "PyErr_Clear");
+    const char *found = NULL;
+    int gil;
+    void *item;
+    if (!state || !ensure || !release || !get || !utf8 || !clear) return NULL;
+    gil = ensure();
+    item = get(state, INVALID_STATE_KEY);  /* NULL for a non-dict or a missing key */
+    if (item) {
+        const char *text = utf8(item);
+        snprintf(out, n, "%s", text ? text : "fmi2DeSerializeFMUstate refused the bytes");
+        if (!text) clear();
+        found = out;
+    }
+    release(gil);
+    return found;
 }
 
 static fmi2Status finish(Shim *s, fmi2Status status) {
@@ -127,9 +219,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     Shim *s;
     if (!load_inner()) {
         if (functions && functions->logger)
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Fatal,
-                              "logStatusFatal", "cannot load libpython or pythonfmu's "
-                              "library: %s (set PNEUMATIC_FMU_LIBPYTHON)", dlerror());
+            functions->logger(functions->componentEnvironment,
+                              instanceName ? instanceName : "", fmi2Error, "logStatusError",
+                              "fmi2Instantiate failed: %s", load_error);
         return NULL;
     }
     s = (Shim *)calloc(1, sizeof(Shim));
@@ -142,7 +234,15 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     snprintf(s->name, sizeof(s->name), "%s", instanceName ? instanceName : "");
     s->inner = p_fmi2Instantiate(instanceName, fmuType, guid, resources, &s->mine, visible,
                                  fmi2True);
-    if (!s->inner) { free(s); return NULL; }
+    if (!s->inner) {
+        if (s->host.logger)
+            s->host.logger(s->host.componentEnvironment, s->name, fmi2Error, "logStatusError",
+                           "fmi2Instantiate failed: pythonfmu could not create the slave "
+                           "(see the message before; a non-Python host needs PYTHONHOME and "
+                           "PYTHONPATH pointing at a Python with numpy and numba)");
+        free(s);
+        return NULL;
+    }
     return s;
 }
 
@@ -203,7 +303,22 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte byte
 }
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
                                    fmi2FMUstate *st) {
-    FORWARD(p_fmi2DeSerializeFMUstate(s_->inner, bytes, size, st));
+    Shim *s = S(c);
+    fmi2Status status;
+    char why[1024];
+    static const fmi2Byte none[1] = {0};
+    if (!s || !st) return fmi2Error;
+    s->error_logged = 0;
+    /* a NULL buffer is passed on as an empty one: the slave refuses it */
+    status = p_fmi2DeSerializeFMUstate(s->inner, bytes ? bytes : none, bytes ? size : 0, st);
+    if (status <= fmi2Warning && *st && invalid_state_reason(*st, why, sizeof(why))) {
+        p_fmi2FreeFMUstate(s->inner, st);
+        *st = NULL;
+        s->error_logged = 0;
+        shim_logger(s, s->name, fmi2Error, "logStatusError", why);
+        status = fmi2Error;
+    }
+    return finish(s, status);
 }
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[],
                                         size_t nu, const fmi2ValueReference z[], size_t nz,
