@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from . import core
-from .params import InitialState, ParameterError, PlantParams
+from .params import InitialState, ParameterError, PlantParams, is_number
 
 STATUS_TEXT = {
     core.OK: "ok",
@@ -80,8 +80,6 @@ def _failure_text(status: int, x_end: np.ndarray, params: PlantParams) -> str:
 def check_f_ext(f_ext: float, params: PlantParams) -> float:
     """``f_ext`` (N) as a float, or ParameterError: finite and within
     ``F_EXT_FACTOR`` times the largest air force ``p_supply * max(A_a, A_b)``."""
-    from .params import is_number
-
     if not is_number(f_ext) or not math.isfinite(float(f_ext)):
         raise ParameterError(f"f_ext = {f_ext!r}: expected a finite force in N")
     c = params.cylinder
@@ -137,7 +135,8 @@ class PlantModel:
         left as it was before the call. The command history keeps ``valves`` unless
         it was full, in which case it is unchanged.
         """
-        f_ext = check_f_ext(f_ext, self.params)
+        if f_ext != 0.0:  # true for NaN and for non-numbers too
+            f_ext = check_f_ext(f_ext, self.params)
         cmd = self.cmd
         cmd[0] = 1.0 if valves[0] else 0.0
         cmd[1] = 1.0 if valves[1] else 0.0
@@ -203,8 +202,6 @@ class PlantModel:
 
 
 def _numbers(value: Any, what: str, n: int | None = None) -> np.ndarray:
-    from .params import is_number
-
     if not isinstance(value, list) or not all(is_number(v) for v in value):
         raise ParameterError(f"malformed plant state: {what} must be a list of numbers")
     if n is not None and len(value) != n:
@@ -215,8 +212,6 @@ def _numbers(value: Any, what: str, n: int | None = None) -> np.ndarray:
 
 def _parse_state(state: Any, params: PlantParams) -> tuple:
     """The checked arrays of a :meth:`PlantModel.state_dict`; ParameterError otherwise."""
-    from .params import is_number
-
     keys = {"x", "aux", "time", "hist_t", "hist_v"}
     if not isinstance(state, dict) or set(state) != keys:
         got = sorted(state) if isinstance(state, dict) else type(state).__name__

@@ -19,7 +19,17 @@
  *  4. State bytes: pythonfmu deserializes on the class, where the slave cannot log.
  *     The slave returns a placeholder {"__invalid_state__": reason} for bytes it
  *     refuses; the shim logs the reason, frees it and returns fmi2Error.
- *  5. Instantiate: a failure is a NULL return with a message through the host's
+ *  5. Exit: pythonfmu 0.7.0 keeps its interpreter state in a global shared_ptr that a
+ *     C++ static destructor frees at exit, and then its library destructor assigns
+ *     to the freed object again (valgrind: "Invalid read ... in
+ *     finalizePythonInterpreter", block freed by __run_exit_handlers). That use
+ *     after free corrupts the heap; glibc aborts later ("corrupted double-linked
+ *     list") in whichever library frees next, often scipy's libgfortran, which
+ *     numba loads. The shim registers an atexit handler right after loading
+ *     pythonfmu's library, so it runs before that static destructor, and releases
+ *     the state there through pythonfmu's own finalizePythonInterpreter(): the
+ *     static destructor and the library destructor then see an empty pointer.
+ *  6. Instantiate: a failure is a NULL return with a message through the host's
  *     logger, also when the Python home the host points at has no standard library
  *     (Py_Initialize would abort the process).
  *
@@ -58,6 +68,11 @@ typedef struct {
 } Shim;
 
 static void *inner_lib = NULL;
+static void (*p_finalize_python)(void) = NULL;
+
+static void release_python_state(void) {
+    if (p_finalize_python) p_finalize_python();
+}
 
 #define INNER(fn) static fn##TYPE *p_##fn = NULL;
 INNER(fmi2GetTypesPlatform) INNER(fmi2GetVersion) INNER(fmi2SetDebugLogging)
@@ -153,6 +168,8 @@ static int load_inner(void) {
     LOAD(fmi2SetRealInputDerivatives) LOAD(fmi2GetRealOutputDerivatives) LOAD(fmi2DoStep)
     LOAD(fmi2CancelStep) LOAD(fmi2GetStatus) LOAD(fmi2GetRealStatus)
     LOAD(fmi2GetIntegerStatus) LOAD(fmi2GetBooleanStatus) LOAD(fmi2GetStringStatus)
+    p_finalize_python = (void (*)(void))dlsym(inner_lib, "finalizePythonInterpreter");
+    if (p_finalize_python) atexit(release_python_state);
     return 1;
 }
 
