@@ -26,6 +26,7 @@ import math
 import os
 import tempfile
 import threading
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -254,14 +255,29 @@ class FmuPlant(_Base):
         self.initial = initial if initial is not None else InitialState()
         self.initial.check(self.params)
         self.ts = _check_ts(ts)
+        self._instantiated = False
+        self._closed = True  # until instantiated: close() has nothing to free
+        self._root_cause = ""
+        self._messages: list[str] = []
         path = Path(fmu_path) if fmu_path is not None else default_fmu_path()
         if not path.is_file():
             raise PlantError(f"FmuPlant: fmu_path = {str(path)!r}: no such file")
+        expected = ("expected an FMI 2.0 FMU (a ZIP archive with modelDescription.xml, "
+                    "as `pneumatic-plant build` writes)")
+        if not zipfile.is_zipfile(path):
+            raise PlantError(f"FmuPlant: fmu_path = {str(path)!r} is not an FMU: {expected}")
         key = str(path.resolve())
-        md = read_model_description(key, validate=False)
-        with _FMU_LOCK:
-            if key not in _EXTRACTED or not Path(_EXTRACTED[key]).is_dir():
-                _EXTRACTED[key] = extract(key)
+        try:
+            md = read_model_description(key, validate=False)
+            with _FMU_LOCK:
+                if key not in _EXTRACTED or not Path(_EXTRACTED[key]).is_dir():
+                    _EXTRACTED[key] = extract(key)
+        except Exception as exc:  # fmpy raises plain Exceptions, zipfile and XML errors
+            raise PlantError(f"FmuPlant: fmu_path = {str(path)!r} cannot be read as an FMU "
+                             f"({type(exc).__name__}: {exc}); {expected}") from None
+        if md.coSimulation is None:
+            raise PlantError(f"FmuPlant: fmu_path = {str(path)!r} has no co-simulation "
+                             f"interface; {expected}")
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
         missing = [n for n in ("v1", "v2", "v3", "v4", "y", "pa", "pb", "ydot")
                    if n not in self._vr]
@@ -272,22 +288,59 @@ class FmuPlant(_Base):
         self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=_EXTRACTED[key],
                               modelIdentifier=md.coSimulation.modelIdentifier,
                               instanceName="plant")
-        self._closed = False
-        self._instantiated = False
         self._n = 0
         self._last = (self.initial.y0, self.initial.pa0, self.initial.pb0, self.initial.ydot0)
+        self._callbacks = self._make_callbacks()
         try:
-            self._fmu.instantiate()
+            self._fmu.instantiate(callbacks=self._callbacks)
         except Exception as exc:  # fmpy raises plain Exception subclasses
-            raise PlantError(f"FmuPlant: instantiate failed: {exc}") from exc
+            said = "; ".join(self._messages) or str(exc)
+            raise PlantError(f"FmuPlant: instantiate {str(path)!r} failed: {said}") from exc
+        self._closed = False
         self._instantiated = True
 
+    def _make_callbacks(self):  # noqa: ANN202
+        """fmpy callbacks whose logger keeps the FMU's error messages (the cause of
+        a refused call) instead of only printing them."""
+        from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+        def log(env, instance, status, category, message):  # noqa: ANN001, ANN202
+            if status >= 3:  # fmi2Error, fmi2Fatal
+                text = message.decode("utf-8", "replace") if message else ""
+                self._messages.append(text)
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(log)
+        cb.allocateMemory = defaultCallbacks.allocateMemory
+        cb.freeMemory = defaultCallbacks.freeMemory
+        try:
+            from ctypes import byref
+
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(byref(cb))  # formats the C varargs message for Python
+        except Exception:  # noqa: BLE001 - the shim passes preformatted messages anyway
+            pass
+        self._log = log
+        return cb
+
     def _call(self, what: str, fn, *args):  # noqa: ANN001, ANN202
+        """Call the FMU; on a refusal raise PlantError with the FMU's own message.
+
+        The first refusal's message is the root cause: it is kept and repeated in
+        every later error of this plant.
+        """
+        self._messages.clear()
         try:
             return fn(*args)
         except Exception as exc:
             t = self._n * self.ts
-            raise PlantError(f"FmuPlant: {what} at t = {t:.6f} s failed: {exc}") from exc
+            said = next((m for m in self._messages if m), str(exc))
+            if not self._root_cause:
+                self._root_cause = said
+            elif self._root_cause not in said:
+                said = f"{said} (first error: {self._root_cause})"
+            raise PlantError(f"FmuPlant: {what} at t = {t:.6f} s failed: {said}") from exc
 
     def _initialise(self) -> None:
         values = dict(self.params.flat())
@@ -315,6 +368,7 @@ class FmuPlant(_Base):
             self.initial = initial
         if self._n > 0 or getattr(self, "_initialised", False):
             self._call("reset", self._fmu.reset)
+            self._root_cause = ""  # fmi2Reset clears the FMU's error state
         self._n = 0
         self._initialise()
         self._initialised = True
