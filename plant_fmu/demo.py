@@ -6,7 +6,6 @@ hold (mode 3), the reverse (mode 2), and so on, with the paper's Table 1 values.
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from pathlib import Path
@@ -14,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .build import build_fmu
+from .fileio import atomic_path, claim_output_dir, write_json
 
 #: (start time s, mode) of the demo sequence; modes as in eq. (1).
 DEMO_SEQUENCE = ((0.0, 1), (0.15, 3), (0.6, 2), (0.75, 3), (1.2, 1), (1.25, 3), (1.7, 2),
@@ -68,7 +68,16 @@ def run_fmu_open_loop(fmu: Path, valves: np.ndarray, ts: float = 1e-3, y0: float
 
 
 def run_demo(fmu: Path, out_dir: Path) -> dict[str, float]:
-    """Build the FMU if missing, run the demo, print figures, write CSV/JSON/PNG."""
+    """Build the FMU if missing, run the demo, print figures, write CSV/JSON/PNG.
+
+    ``out_dir`` is claimed before the run (another run using it is refused) and each
+    file is written under a temporary name and renamed into place.
+    """
+    with claim_output_dir(out_dir, "--out"):
+        return _run_demo(fmu, out_dir)
+
+
+def _run_demo(fmu: Path, out_dir: Path) -> dict[str, float]:
     if not fmu.is_file():
         print(f"building {fmu} ...")
         build_fmu(fmu)
@@ -76,11 +85,11 @@ def run_demo(fmu: Path, out_dir: Path) -> dict[str, float]:
     t0 = time.perf_counter()
     rows = run_fmu_open_loop(fmu, valves)
     wall = time.perf_counter() - t0
-    out_dir.mkdir(parents=True, exist_ok=True)
     header = "t,mode,y,ydot,pa,pb"
     table = np.column_stack([rows[1:, 0], mode, rows[1:, 1:]])
-    np.savetxt(out_dir / "open_loop.csv", table, delimiter=",", header=header, comments="",
-               fmt=["%.3f", "%d", "%.9e", "%.9e", "%.6e", "%.6e"])
+    with atomic_path(out_dir / "open_loop.csv") as tmp:
+        np.savetxt(tmp, table, delimiter=",", header=header, comments="",
+                   fmt=["%.3f", "%d", "%.9e", "%.9e", "%.6e", "%.6e"])
     figures = {
         "duration_s": float(rows[-1, 0]),
         "wall_time_s": wall,
@@ -91,8 +100,9 @@ def run_demo(fmu: Path, out_dir: Path) -> dict[str, float]:
         "pb_max_Pa": float(rows[:, 4].max()),
         "y_final_m": float(rows[-1, 1]),
     }
-    (out_dir / "open_loop.json").write_text(json.dumps(figures, indent=2) + "\n")
-    _plot(rows, mode, out_dir / "open_loop.png")
+    write_json(out_dir / "open_loop.json", figures)
+    with atomic_path(out_dir / "open_loop.png", ".png") as tmp:
+        _plot(rows, mode, tmp)
     print(f"open-loop run through fmpy: {len(valves)} steps of 1 ms in {wall:.2f} s")
     for k, v in figures.items():
         print(f"  {k:>18s} = {v:.6g}")

@@ -37,6 +37,7 @@
  * to the host's logger always, and the others only while the host has logging on.
  */
 #define _GNU_SOURCE
+#include <ctype.h>
 #include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -227,6 +228,42 @@ static fmi2Status finish(Shim *s, fmi2Status status) {
 #define FORWARD(call) do { Shim *s_ = S(c); if (!s_) return fmi2Error; \
     s_->error_logged = 0; return finish(s_, call); } while (0)
 
+/* pythonfmu 0.7.0 crashes in its constructor (a NULL Python object called) when the
+   resource folder lacks slavemodule.txt: check the folder first. */
+static int resources_usable(const char *uri, char *why, size_t n) {
+    char dir[4096];
+    char probe[4200];
+    const char *p = uri;
+    size_t j = 0;
+    FILE *f;
+    if (!uri || !*uri) {
+        snprintf(why, n, "no resource location given");
+        return 0;
+    }
+    if (strncmp(p, "file://", 7) == 0) p += 7;
+    else if (strncmp(p, "file:", 5) == 0) p += 5;
+    for (; *p && j + 1 < sizeof(dir); ++p) {
+        if (p[0] == '%' && isxdigit((unsigned char)p[1]) && isxdigit((unsigned char)p[2])) {
+            char hex[3] = {p[1], p[2], 0};
+            dir[j++] = (char)strtol(hex, NULL, 16);
+            p += 2;
+        } else {
+            dir[j++] = *p;
+        }
+    }
+    dir[j] = 0;
+    while (j > 1 && dir[j - 1] == '/') dir[--j] = 0;
+    snprintf(probe, sizeof(probe), "%s/slavemodule.txt", dir);
+    f = fopen(probe, "r");
+    if (!f) {
+        snprintf(why, n, "the resource location '%.1000s' has no slavemodule.txt: expected "
+                 "the FMU's extracted resources folder", uri);
+        return 0;
+    }
+    fclose(f);
+    return 1;
+}
+
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
@@ -234,6 +271,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String resources, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     Shim *s;
+    char why[1200];
+    if (!resources_usable(resources, why, sizeof(why))) {
+        if (functions && functions->logger)
+            functions->logger(functions->componentEnvironment,
+                              instanceName ? instanceName : "", fmi2Error, "logStatusError",
+                              "fmi2Instantiate failed: %s", why);
+        return NULL;
+    }
     if (!load_inner()) {
         if (functions && functions->logger)
             functions->logger(functions->componentEnvironment,
