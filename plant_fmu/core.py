@@ -111,9 +111,9 @@ ERR_TOO_MUCH_WORK = 5  # one call would need more than MAX_SUBSTEPS_PER_CALL sub
 #: at about 11 p_supply; 20 leaves room for dynamic overshoot and is above the burst
 #: pressure of any pneumatic cylinder rated for that supply.
 P_MAX_FACTOR = 20.0
-#: RK4 sub-steps one call of advance may take (about 1.5 us each here, so ~6 s of CPU);
-#: checked before any work, so that a huge communication step cannot hang the host.
-MAX_SUBSTEPS_PER_CALL = 4_000_000
+#: RK4 sub-steps one call of advance may take (3.2 us each measured here, so ~3 s of
+#: CPU); checked before any work, so that a huge communication step cannot hang the host.
+MAX_SUBSTEPS_PER_CALL = 1_000_000
 
 
 # ============================================================================

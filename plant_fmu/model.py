@@ -28,7 +28,7 @@ STATUS_TEXT = {
     core.ERR_PHYSICS: "the state left physics",
     core.ERR_TOO_MUCH_WORK: (
         f"the step needs more than {core.MAX_SUBSTEPS_PER_CALL:.0e} RK4 sub-steps "
-        "(about 6 s of CPU); use shorter communication steps"
+        "(about 3 s of CPU); use shorter communication steps"
     ),
 }
 

@@ -212,7 +212,7 @@ MIN_SUBSTEP = 1.0e-6
 _MASS = Range(0.01, 1000.0, "a bare 10 g piston to a 1 t sled; Table 1's valves and "
               "friction were identified on 0.95-3.36 kg")
 _SUBSTEP = Range(MIN_SUBSTEP, 1.0e-3, "work: 1/substep RK4 sub-steps per simulated second, "
-                 "at most 1e6 (about 2 s of CPU, see docs/plant.md); at most T_s = 1 ms, "
+                 "at most 1e6 (about 3 s of CPU at 3.2 us each); at most T_s = 1 ms, "
                  "coarser misses valve events")
 
 

@@ -218,7 +218,7 @@ def test_processes_that_ran_the_fmu_exit_cleanly(fmu_path, tmp_path):
 
 # -- 4. the shim's instantiate --------------------------------------------------------
 @pytest.mark.skipif(sys.platform != "linux", reason="the shim is for Linux")
-@pytest.mark.parametrize("case", ["bad_resources", "bad_python_home"])
+@pytest.mark.parametrize("case", ["bad_resources", "bad_python_home", "import_fails"])
 def test_instantiate_failure_is_a_clean_null_with_a_message(fmu_path, tmp_path, case):
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
@@ -236,8 +236,14 @@ def test_instantiate_failure_is_a_clean_null_with_a_message(fmu_path, tmp_path, 
         resources = (unzip / "resources").as_uri()
         if case == "bad_resources":
             resources = tmp_path.as_uri()
-        else:
+        elif case == "bad_python_home":
             env["PYTHONHOME"] = str(tmp_path / "no-python-here")
+        else:  # the slave's import fails: pythonfmu logs it with category NULL
+            res = tmp_path / "resources"
+            shutil.copytree(unzip / "resources", res)
+            (res / "slavemodule.txt").write_text("broken_slave\n")
+            (res / "broken_slave.py").write_text("raise ImportError('no numpy here')\n")
+            resources = res.as_uri()
         r = subprocess.run([str(exe), str(unzip / "binaries" / "linux64" /
                                           "PneumaticCylinder.so"), resources, md.guid],
                            capture_output=True, text=True, env=env, timeout=300)
@@ -245,6 +251,8 @@ def test_instantiate_failure_is_a_clean_null_with_a_message(fmu_path, tmp_path, 
         shutil.rmtree(unzip, ignore_errors=True)
     assert r.returncode == 4, (r.returncode, r.stderr[-2000:])
     assert "fmi2Instantiate failed" in r.stderr, r.stderr
+    if case == "import_fails":
+        assert "no numpy here" in r.stderr, r.stderr
 
 
 # -- 5. physical ranges, types, runaway states ----------------------------------------
