@@ -264,44 +264,50 @@ class PneumaticCylinder(Fmi2Slave):
             self._values[var.name] = bool(value)
 
     # -- getters and setters that never raise (pythonfmu's raise TypeError/KeyError) --
-    def _vars_of(self, what: str, vrs: Any, cls: type) -> list[Any] | None:
-        found = []
-        for vr in vrs:
-            var = self.vars.get(vr)
-            if not isinstance(var, cls):
-                kind = type(var).__name__ if var is not None else "no variable"
-                self._fail(f"{what}: value reference {vr!r} is {kind}, expected "
-                           f"{cls.__name__}")
-                return None
-            found.append(var)
-        return found
+    # Written out (no decorator, no intermediate lists): they run on every step.
+    def _bad_ref(self, what: str, vr: Any, var: Any, cls: type) -> None:
+        kind = type(var).__name__ if var is not None else "no variable"
+        self._fail(f"{what}: value reference {vr!r} is {kind}, expected {cls.__name__}")
 
     def _get(self, what: str, vrs: Any, cls: type, zero: Any, conv: Any) -> list[Any]:
-        found = self._vars_of(what, vrs, cls)
-        if found is None:
+        try:
+            out = []
+            for vr in vrs:
+                var = self.vars.get(vr)
+                if not isinstance(var, cls):
+                    self._bad_ref(what, vr, var, cls)
+                    return [zero] * len(vrs)
+                out.append(conv(var.getter()))
+            return out
+        except Exception as exc:  # noqa: BLE001 - never into pythonfmu
+            self._fail(f"{what} failed: {type(exc).__name__}: {exc}")
             return [zero] * len(vrs)
-        return [conv(var.getter()) for var in found]
 
     def _set(self, what: str, vrs: Any, values: Any, cls: type) -> None:
-        if len(vrs) != len(values):
-            self._fail(f"{what}: {len(vrs)} references but {len(values)} values")
-            return
-        found = self._vars_of(what, vrs, cls)
-        if found is None:
-            return
-        for var, value in zip(found, values, strict=True):
-            if var.setter is None:
-                self._fail(f"{what}: {var.name} is an output and cannot be set")
-                return
-            var.setter(value)
+        try:
+            for vr, value in zip(vrs, values, strict=True):
+                var = self.vars.get(vr)
+                if not isinstance(var, cls):
+                    self._bad_ref(what, vr, var, cls)
+                    return
+                if var.setter is None:
+                    self._fail(f"{what}: {var.name} is an output and cannot be set")
+                    return
+                var.setter(value)
+        except Exception as exc:  # noqa: BLE001 - never into pythonfmu
+            self._fail(f"{what} failed: {type(exc).__name__}: {exc}")
 
-    @_never_raise(lambda vrs: [0.0] * len(vrs))
     def get_real(self, vrs: Any) -> list[float]:
         return self._get("getReal", vrs, Real, 0.0, float)
 
-    @_never_raise(lambda vrs: [False] * len(vrs))
     def get_boolean(self, vrs: Any) -> list[bool]:
         return self._get("getBoolean", vrs, Boolean, False, bool)
+
+    def set_real(self, vrs: Any, values: Any) -> None:
+        self._set("setReal", vrs, values, Real)
+
+    def set_boolean(self, vrs: Any, values: Any) -> None:
+        self._set("setBoolean", vrs, values, Boolean)
 
     @_never_raise(lambda vrs: [0] * len(vrs))
     def get_integer(self, vrs: Any) -> list[int]:
@@ -310,14 +316,6 @@ class PneumaticCylinder(Fmi2Slave):
     @_never_raise(lambda vrs: [""] * len(vrs))
     def get_string(self, vrs: Any) -> list[str]:
         return self._get("getString", vrs, _NoSuchType, "", str)
-
-    @_never_raise()
-    def set_real(self, vrs: Any, values: Any) -> None:
-        self._set("setReal", vrs, values, Real)
-
-    @_never_raise()
-    def set_boolean(self, vrs: Any, values: Any) -> None:
-        self._set("setBoolean", vrs, values, Boolean)
 
     @_never_raise()
     def set_integer(self, vrs: Any, values: Any) -> None:
@@ -359,8 +357,14 @@ class PneumaticCylinder(Fmi2Slave):
         self._plant = _model.PlantModel(params, initial)
         self._phase = "stepping"
 
-    @_never_raise(False)
     def do_step(self, current_time: float, step_size: float) -> bool:
+        try:
+            return self._do_step(current_time, step_size)
+        except Exception as exc:  # noqa: BLE001 - never into pythonfmu
+            self._fail(f"doStep failed: {type(exc).__name__}: {exc}")
+            return False
+
+    def _do_step(self, current_time: float, step_size: float) -> bool:
         if self._phase != "stepping":
             reason = f": {self._error}" if self._error else ""
             self.log(f"doStep(t = {current_time!r}) refused: the FMU is {self._phase}"
