@@ -36,6 +36,9 @@ STATUS_TEXT = {
 F_EXT_FACTOR = 10.0
 #: Rows of :func:`simulate`'s result (14 float64 each): 5e6 rows are 560 MB, 5000 s at 1 ms.
 MAX_SIMULATE_ROWS = 5_000_000
+#: Largest |time| a plant state may carry: at 1e9 s a double still resolves 1e-7 s,
+#: ten times finer than the smallest sub-step (1e-6 s).
+MAX_STATE_TIME = 1e9
 
 
 class PlantStepError(RuntimeError):
@@ -225,8 +228,10 @@ def _parse_state(state: Any, params: PlantParams) -> tuple:
     if not np.all(np.isfinite(aux)):
         raise ParameterError("plant state refused: aux holds non-finite values")
     t = state["time"]
-    if not is_number(t) or not math.isfinite(float(t)):
-        raise ParameterError(f"plant state refused: time = {t!r}, expected a finite number")
+    if not is_number(t) or not abs(float(t)) <= MAX_STATE_TIME:
+        raise ParameterError(f"plant state refused: time = {t!r}, expected a finite number "
+                             f"of seconds within +-{MAX_STATE_TIME:g} (beyond it a 1 us "
+                             "sub-step no longer changes the time)")
     rows_t, rows_v = state["hist_t"], state["hist_v"]
     if (not isinstance(rows_t, list) or not isinstance(rows_v, list)
             or len(rows_t) != core.N_VALVES or len(rows_v) != core.N_VALVES):
@@ -247,6 +252,9 @@ def _parse_state(state: Any, params: PlantParams) -> tuple:
                 or rt[0] < core._NEG_INF_TIME:
             raise ParameterError(f"malformed plant state: hist_t[{i}] must hold finite, "
                                  f"increasing times from {core._NEG_INF_TIME:g} s on")
+        if len(rt) > 1 and rt[-1] > float(t):
+            raise ParameterError(f"malformed plant state: hist_t[{i}] holds a command at "
+                                 f"{rt[-1]!r} s, after the state's time {float(t)!r} s")
         ht.append(rt)
         hv.append(np.asarray(rv, dtype=np.int64))
     return x, aux, ht, hv, float(t)

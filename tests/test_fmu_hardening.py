@@ -123,6 +123,11 @@ BAD_BYTES = {
     "mass_out_of_range": lambda blob: _edit(blob, lambda s: s["params"].__setitem__(
         "mass", 1e300)),
     "not_a_state": lambda blob: b'{"a": 1}',
+    "time_beyond_resolution": lambda blob: _edit(blob, lambda s: s["plant"].__setitem__(
+        "time", 1e30)),
+    "command_after_the_time": lambda blob: _edit(blob, lambda s: (
+        s["plant"]["hist_t"][1].append(s["plant"]["time"] + 1.0),
+        s["plant"]["hist_v"][1].append(1 - s["plant"]["hist_v"][1][-1]))),
 }
 
 
@@ -150,7 +155,9 @@ def test_in_process_state_load_is_validated():
     good = m.state_dict()
     for change in (lambda s: s["x"].__setitem__(2, -1.0), lambda s: s["x"].__setitem__(1, 1e4),
                    lambda s: s["x"].__setitem__(0, float("nan")),
-                   lambda s: s["hist_t"][0].append(-2e300), lambda s: s.pop("aux")):
+                   lambda s: s["hist_t"][0].append(-2e300), lambda s: s.pop("aux"),
+                   lambda s: s.__setitem__("time", -1e30),
+                   lambda s: (s["hist_t"][2].append(s["time"] + 0.5), s["hist_v"][2].append(1))):
         bad = json.loads(json.dumps(good))
         change(bad)
         with pytest.raises(ParameterError):
