@@ -22,19 +22,23 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from plant_fmu.params import ParameterError
 
 from .compare import CONTROLLERS, MASSES, METRICS, format_table, run_grid, run_one
 from .config import (
+    TRAJECTORY_GRAMMAR,
+    TS,
     ConfigError,
     ExperimentConfig,
     TrajectorySpec,
+    list_presets,
     load_config,
     trajectory_from_spec,
 )
 from .plant import BACKENDS, PlantError
-from .references import ReferenceError
+from .references import MAX_TOTAL_SAMPLES, ReferenceError
 from .sensors import SensorConfig
 
 
@@ -49,10 +53,60 @@ def positive_float(text: str) -> float:
     return v
 
 
+def finite_float(text: str) -> float:
+    """argparse type: a finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number")
+    return v
+
+
+def int_in(lo: int, hi: int, why: str = "") -> Any:
+    """argparse type: an integer in ``[lo, hi]`` (``why`` explains the upper bound)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not lo <= v <= hi:
+            w = f" ({why})" if why else ""
+            raise argparse.ArgumentTypeError(f"{text!r}: expected an integer in {lo}..{hi}{w}")
+        return v
+    parse.__name__ = "integer"
+    return parse
+
+
+#: Seeds feed numpy's generator (and NOMAD's SEED, an int32).
+seed_int = int_in(0, 2**31 - 1)
+
+
+def check_fmu_file(path: Path | None, option: str = "--fmu") -> None:
+    """ConfigError unless ``path`` (if given) is an FMU: a zip with modelDescription.xml."""
+    if path is None:
+        return
+    import zipfile
+
+    if not path.is_file():
+        raise ConfigError(f"{option} {str(path)!r}: no such file; expected a "
+                          "PneumaticCylinder.fmu (pneumatic-plant build)")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            ok = "modelDescription.xml" in zf.namelist()
+    except (zipfile.BadZipFile, OSError):
+        ok = False
+    if not ok:
+        raise ConfigError(f"{option} {str(path)!r}: not an FMU (expected a zip archive with "
+                          "modelDescription.xml, as pneumatic-plant build writes)")
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", metavar="FILE", type=Path,
                    help="TOML parameters file (tables plant, model, initial, sensors, smc3, "
-                        "dvmpc1, dvmpc2, trajectory; see docs/controllers.md)")
+                        "dvmpc1, dvmpc2, trajectory; see docs/controllers.md) or a preset "
+                        f"name ({', '.join(list_presets())})")
     p.add_argument("--backend", choices=BACKENDS, default="fmu",
                    help="plant backend (default: the FMU through fmpy)")
     p.add_argument("--fmu", metavar="PATH", type=Path,
@@ -63,7 +117,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise", choices=("on", "off"),
                    help="pressure noise (1 kPa std) and the 95 Hz filter; default: off for "
                         "run (or as the parameters file says), on for compare")
-    p.add_argument("--seed", type=int, help="sensor noise seed")
+    p.add_argument("--seed", type=seed_int, help="sensor noise seed (an integer >= 0)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -80,9 +134,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="total moving mass of the plant in kg (the controllers' model stays "
                         "at its nominal mass, 2.14 kg)")
     r.add_argument("--trajectory", default=None, metavar="SPEC",
-                   help="'multistep' (Section 4, default), 'sine[:AMPLITUDE_M:FREQ_HZ]' or a "
-                        "CSV file with columns t (s), y_ref (m)")
-    r.add_argument("--y-start", type=float, metavar="M",
+                   help=f"{TRAJECTORY_GRAMMAR}; default 'multistep' (Section 4). The "
+                        "reference must stay within the stroke [0, L] (L = 0.6 m)")
+    r.add_argument("--y-start", type=finite_float, metavar="M",
                    help="start position of the multi-step trajectory (m, default 0.2)")
     r.add_argument("--out", type=Path, default=Path("out/run"), metavar="DIR",
                    help="output directory (default out/run)")
@@ -93,7 +147,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "2 next to the paper's experimental values.")
     c.add_argument("--out", type=Path, default=Path("out/compare"), metavar="DIR",
                    help="output directory (default out/compare)")
-    c.add_argument("--seeds", type=int, default=5,
+    c.add_argument("--seeds", type=int_in(1, 1000, "each seed is 9 more runs"), default=5,
                    help="runs averaged per cell when the noise is on (default 5)")
     _add_common(c)
     try:  # tune / sweep live in controller.tuning (optional: NOMAD and friends)
@@ -111,6 +165,9 @@ def _trajectory(spec: str | None, y_start: float | None, base: TrajectorySpec) -
         return base
     t = trajectory_from_spec(spec or "multistep", base)
     if y_start is not None:
+        if t.kind != "multistep":
+            raise ConfigError(f"--y-start {y_start!r}: applies to the multistep trajectory "
+                              f"only, not to kind {t.kind!r}")
         t = dataclasses.replace(t, y_start=y_start)
     return t
 
@@ -136,10 +193,24 @@ def _json_default(o: object) -> object:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def _check_trajectory(args: argparse.Namespace, cfg: ExperimentConfig) -> ExperimentConfig:
+    """Apply ``--trajectory`` / ``--y-start`` and build the reference once, so a bad one is
+    refused (naming the options) before the run starts."""
+    if args.trajectory is None and args.y_start is None:
+        return cfg
+    spec = _trajectory(args.trajectory, args.y_start, cfg.trajectory)
+    try:
+        spec.build(TS, cfg.plant.cylinder.stroke)
+    except ReferenceError as exc:
+        opts = " ".join(f"{o} {v!r}" for o, v in (("--trajectory", args.trajectory),
+                                                   ("--y-start", args.y_start)) if v is not None)
+        raise ConfigError(f"{opts}: {exc}") from None
+    return dataclasses.replace(cfg, trajectory=spec)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    cfg = _apply_common(args, load_config(args.params))
-    cfg = dataclasses.replace(cfg, trajectory=_trajectory(args.trajectory, args.y_start,
-                                                          cfg.trajectory))
+    check_fmu_file(args.fmu)
+    cfg = _check_trajectory(args, _apply_common(args, load_config(args.params)))
     result = run_one(args.controller, cfg, args.mass, args.backend, preview=_preview(args),
                      fmu_path=args.fmu)
     out: Path = args.out
@@ -165,11 +236,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    if args.seeds < 1:
-        raise ConfigError(f"--seeds {args.seeds}: expected an integer >= 1")
+    check_fmu_file(args.fmu)
     if args.noise is None:  # the experiments' sensors: noise on, five seeds averaged
         args.noise = "on"
     cfg = _apply_common(args, load_config(args.params))
+    n = cfg.trajectory.build(TS, cfg.plant.cylinder.stroke).n
+    runs = len(CONTROLLERS) * len(MASSES) * args.seeds
+    if runs * n > MAX_TOTAL_SAMPLES:
+        raise ConfigError(f"--seeds {args.seeds}: {runs} runs x {n} samples = {runs * n:.3g} "
+                          f"simulated samples; expected at most {MAX_TOTAL_SAMPLES:.0e} "
+                          "(10-100 us each: 20 min to 3 h)")
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -216,6 +292,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"pneumatic-servo {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"pneumatic-servo {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -18,12 +18,23 @@ unknown tables or keys are errors::
 ``[trajectory]``: multistep: ``y_start`` (m), ``steps_mm``, ``step_period`` (s);
 sine: ``offset``, ``amplitude`` (m), ``frequency_hz``, ``duration`` (s); csv:
 ``file`` (columns t, y_ref; relative to the parameters file).
+
+Every value is checked by :mod:`controller.schema` against the field it fills (its
+declared type and range: no strings for numbers, no bools for numbers, no fractions
+for integers, no NaN/inf), every size that sets the work of a run is bounded
+(:data:`controller.dvmpc.MAX_EULER_STEPS_PER_SOLVE`,
+:data:`controller.references.MAX_SAMPLES`), and the trajectory is built once while
+loading, so a reference outside the stroke is refused before any run starts. Every
+message names the file, the table, the key and the value.
+
+A parameters file is a path or the name of a shipped preset (:func:`resolve_params`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field, fields
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,10 +43,18 @@ try:
 except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI
     import tomli as tomllib  # type: ignore[no-redef]
 
-from plant_fmu.params import InitialState, ParameterError, PlantParams
+from plant_fmu.params import PARAMETER_INFO, InitialState, ParameterError, PlantParams
 
+from . import schema
 from .dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, DvmpcConfig
-from .references import Reference, ReferenceError, from_csv, multistep, sinusoid
+from .references import (
+    Reference,
+    ReferenceError,
+    check_range,
+    from_csv,
+    multistep,
+    sinusoid,
+)
 from .sensors import SensorConfig
 from .smc import Smc3Config
 
@@ -46,33 +65,69 @@ class ConfigError(ValueError):
 
 TRAJECTORY_KINDS = ("multistep", "sine", "csv")
 
+#: The shipped parameter presets (``--params sim-sps15`` etc.).
+PRESET_DIR = Path(__file__).resolve().parent / "presets"
+
+#: Sampling period of the simulated experiments (s), Table 1.
+TS = 1.0e-3
+
 
 @dataclass(frozen=True)
 class TrajectorySpec:
-    """How to build the desired trajectory (see the module docstring)."""
+    """How to build the desired trajectory (see the module docstring).
+
+    The sine is ``offset + amplitude sin(2 pi frequency_hz t)``: centred on ``offset``
+    (0.3 m, the middle of the 0.6 m stroke, by default).
+    """
 
     kind: str = "multistep"
-    y_start: float = 0.2
-    steps_mm: tuple[float, ...] = (200.0, -200.0, 100.0, 10.0)
-    step_period: float = 1.0
-    offset: float = 0.3
-    amplitude: float = 0.1
-    frequency_hz: float = 0.5
-    duration: float = 4.0
+    y_start: float = field(default=0.2, metadata=schema.bounds(unit="m"))
+    steps_mm: tuple[float, ...] = field(default=(200.0, -200.0, 100.0, 10.0),
+                                        metadata=schema.bounds(unit="mm"))
+    step_period: float = field(default=1.0, metadata=schema.bounds(0.0, strict_lo=True,
+                                                                   unit="s"))
+    offset: float = field(default=0.3, metadata=schema.bounds(unit="m"))
+    amplitude: float = field(default=0.1, metadata=schema.bounds(0.0, unit="m"))
+    frequency_hz: float = field(default=0.5, metadata=schema.bounds(0.0, strict_lo=True,
+                                                                    unit="Hz"))
+    duration: float = field(default=4.0, metadata=schema.bounds(0.0, strict_lo=True,
+                                                                unit="s"))
     file: str = ""
 
+    def __post_init__(self) -> None:
+        if self.kind not in TRAJECTORY_KINDS:
+            raise ConfigError(f"kind = {self.kind!r}: expected one of {TRAJECTORY_KINDS}")
+        for f in dataclasses.fields(self):
+            if f.name in ("kind", "file"):
+                continue
+            v = getattr(self, f.name)
+            tp = tuple[float, ...] if f.name == "steps_mm" else float
+            v = schema.check_value("TrajectorySpec", f.name, v, tp, f.metadata.get("unit", ""),
+                                   f.metadata.get("range"), error=ConfigError)
+            object.__setattr__(self, f.name, v)
+        if self.kind == "multistep" and not self.steps_mm:
+            raise ConfigError("steps_mm = []: expected at least one step (mm)")
+
     def build(self, ts: float, stroke: float) -> Reference:
-        """The sampled reference."""
+        """The sampled reference; ReferenceError if it leaves the stroke ``[0, stroke]``
+        (m) or its duration needs more than ``references.MAX_SAMPLES`` samples."""
         if self.kind == "multistep":
-            return multistep(self.y_start, tuple(self.steps_mm), self.step_period, ts, stroke)
-        if self.kind == "sine":
-            return sinusoid(self.offset, self.amplitude, self.frequency_hz, self.duration, ts)
-        if self.kind == "csv":
+            ref = multistep(self.y_start, tuple(self.steps_mm), self.step_period, ts, stroke)
+        elif self.kind == "sine":
+            lo, hi = self.offset - self.amplitude, self.offset + self.amplitude
+            if not (lo >= 0.0 and hi <= stroke):
+                raise ReferenceError(
+                    f"sine: offset {self.offset:g} m +- amplitude {self.amplitude:g} m spans "
+                    f"[{lo:g}, {hi:g}] m, outside the stroke [0, {stroke:g}] m (the sine is "
+                    f"centred on offset; here the amplitude may be at most "
+                    f"{max(0.0, min(self.offset, stroke - self.offset)):g} m)")
+            ref = sinusoid(self.offset, self.amplitude, self.frequency_hz, self.duration, ts)
+        else:
             if not self.file:
                 raise ReferenceError("trajectory kind 'csv' needs a file")
-            return from_csv(self.file, ts)
-        raise ReferenceError(f"trajectory kind = {self.kind!r}: expected one of "
-                             f"{TRAJECTORY_KINDS}")
+            ref = from_csv(self.file, ts)
+        check_range(ref, 0.0, stroke, "the stroke")
+        return ref
 
 
 @dataclass(frozen=True)
@@ -91,20 +146,48 @@ class ExperimentConfig:
 
 _TABLES = ("plant", "model", "initial", "sensors", "smc3", "dvmpc1", "dvmpc2", "trajectory")
 
+#: Ranges of fields whose classes declare none (the seed feeds numpy's generator).
+_SENSOR_RANGES = {"seed": schema.bounds(0, 2**32 - 1),
+                  "resolution_m": schema.bounds(0.0, strict_lo=True, unit="m"),
+                  "cutoff_hz": schema.bounds(0.0, strict_lo=True, unit="Hz"),
+                  "pressure_noise_pa": schema.bounds(0.0, unit="Pa")}
+_INITIAL_UNITS = {"y0": "m", "ydot0": "m/s", "pa0": "Pa abs", "pb0": "Pa abs"}
 
-def _build_dc(cls: type, base: Any, table: dict[str, Any], where: str) -> Any:
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(table) - names)
+
+def _plant_table(table: Any, where: str) -> dict[str, float]:
+    """A [plant] / [model] table: known flat names, each a finite number."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: expected a table")
+    unknown = sorted(set(table) - set(PARAMETER_INFO))
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; expected some of {sorted(names)}")
-    values = dict(table)
-    for f in fields(cls):
-        if f.name in values and isinstance(values[f.name], list):
-            values[f.name] = tuple(values[f.name])
-    try:
-        return dataclasses.replace(base, **values) if base is not None else cls(**values)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; expected plant parameter names "
+                          f"from {sorted(PARAMETER_INFO)}")
+    return {k: schema.check_value(where, k, v, float, error=ConfigError)  # type: ignore[misc]
+            for k, v in table.items()}
+
+
+def resolve_params(path: str | Path) -> Path:
+    """A parameters file: ``path`` itself if it exists, else the shipped preset it names.
+
+    ``sim-sps15``, ``sim-sps15.toml`` and ``controller/presets/sim-sps15.toml`` (the
+    repository path, from any directory) all name ``controller/presets/sim-sps15.toml``
+    of the installed package. Anything else is returned unchanged (the reader then
+    reports it missing, with the preset names).
+    """
+    p = Path(path)
+    if p.exists():
+        return p
+    name = p.name if p.suffix == ".toml" else p.name + ".toml"
+    preset = PRESET_DIR / name
+    parent = p.parent.parts
+    if preset.is_file() and (not parent or tuple(parent[-2:]) == ("controller", "presets")):
+        return preset
+    return p
+
+
+def list_presets() -> list[str]:
+    """Names of the shipped presets (``controller/presets/*.toml``)."""
+    return sorted(q.stem for q in PRESET_DIR.glob("*.toml"))
 
 
 def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, Any]:
@@ -114,24 +197,34 @@ def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, 
         with p.open("rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
-        raise error(f"{what} {str(p)!r}: no such file") from None
+        hint = ""
+        if what == "parameters file":
+            hint = f" (nor a preset: {', '.join(list_presets())})"
+        raise error(f"{what} {str(p)!r}: no such file{hint}") from None
+    except IsADirectoryError:
+        raise error(f"{what} {str(p)!r}: is a directory, expected a TOML file") from None
     except OSError as exc:
-        raise error(f"{what} {str(p)!r}: {exc.strerror}") from None
+        raise error(f"{what} {str(p)!r}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{what} {str(p)!r}: not a UTF-8 text file ({exc.reason} at byte "
+                    f"{exc.start}); expected TOML") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{what} {str(p)!r}: not valid TOML ({exc})") from None
 
 
 def load_config(path: str | Path | None) -> ExperimentConfig:
-    """Read a TOML parameters file (None: the paper's defaults).
+    """Read a TOML parameters file or preset name (None: the paper's defaults).
 
     Raises
     ------
     ConfigError
-        For a missing or malformed file, an unknown table or key, or a bad value.
+        For a missing or malformed file, an unknown table or key, a value of the
+        wrong type or outside its range, a search or trajectory too large, or a
+        trajectory outside the plant's stroke.
     """
     if path is None:
         return ExperimentConfig()
-    p = Path(path)
+    p = resolve_params(path)
     data = read_toml(p, "parameters file", ConfigError)
     unknown = sorted(set(data) - set(_TABLES))
     if unknown:
@@ -142,63 +235,99 @@ def load_config(path: str | Path | None) -> ExperimentConfig:
             raise ConfigError(f"parameters file {str(p)!r}: [{name}] must be a table")
     cfg = ExperimentConfig()
     changes: dict[str, Any] = {}
-    where = f"{p}"
+    where = f"parameters file {str(p)!r}"
     for name in ("plant", "model"):
         if name in data:
+            w = f"{where} [{name}]"
             try:
-                changes[name] = PlantParams.from_flat(data[name])
+                changes[name] = PlantParams.from_flat(_plant_table(data[name], w))
             except (ParameterError, TypeError) as exc:
-                raise ConfigError(f"{where} [{name}]: {exc}") from None
+                raise ConfigError(f"{w}: {exc}") from None
     if "initial" in data:
-        changes["initial"] = _build_dc(InitialState, InitialState(), data["initial"],
-                                       f"{where} [initial]")
+        changes["initial"] = schema.build(InitialState, data["initial"], f"{where} [initial]",
+                                          ConfigError, units=_INITIAL_UNITS)
+        try:
+            changes["initial"].check(changes.get("plant", cfg.plant))
+        except ParameterError as exc:
+            raise ConfigError(f"{where} [initial]: {exc}") from None
     if "sensors" in data:
-        changes["sensors"] = _build_dc(SensorConfig, cfg.sensors, data["sensors"],
-                                       f"{where} [sensors]")
+        changes["sensors"] = schema.build(SensorConfig, data["sensors"], f"{where} [sensors]",
+                                          ConfigError, base=cfg.sensors, ranges=_SENSOR_RANGES)
     if "smc3" in data:
-        changes["smc3"] = _build_dc(Smc3Config, cfg.smc3, data["smc3"], f"{where} [smc3]")
+        changes["smc3"] = schema.build(Smc3Config, data["smc3"], f"{where} [smc3]", ConfigError,
+                                       base=cfg.smc3)
     for name in ("dvmpc1", "dvmpc2"):
         if name in data:
-            changes[name] = _build_dc(DvmpcConfig, getattr(cfg, name), data[name],
-                                      f"{where} [{name}]")
+            changes[name] = schema.build(DvmpcConfig, data[name], f"{where} [{name}]",
+                                         ConfigError, base=getattr(cfg, name))
     if "trajectory" in data:
         table = dict(data["trajectory"])
         if "file" in table and isinstance(table["file"], str):
             table["file"] = str((p.parent / table["file"]).resolve())
-        spec = _build_dc(TrajectorySpec, cfg.trajectory, table, f"{where} [trajectory]")
-        if spec.kind not in TRAJECTORY_KINDS:
-            raise ConfigError(f"{where} [trajectory]: kind = {spec.kind!r}, expected one of "
-                              f"{TRAJECTORY_KINDS}")
+        spec = schema.build(TrajectorySpec, table, f"{where} [trajectory]", ConfigError,
+                            base=cfg.trajectory)
+        stroke = changes.get("plant", cfg.plant).cylinder.stroke
+        try:  # built once now: a bad or oversized reference fails before any run
+            spec.build(TS, stroke)
+        except ReferenceError as exc:
+            raise ConfigError(f"{where} [trajectory]: {exc}") from None
         changes["trajectory"] = spec
     return dataclasses.replace(cfg, **changes)
 
 
-def trajectory_from_spec(spec: str | None, base: TrajectorySpec) -> TrajectorySpec:
+TRAJECTORY_GRAMMAR = ("'multistep', 'multistep:S1,S2,...' (steps in mm, 1 s each), "
+                      "'sine[:AMPLITUDE_M[:FREQ_HZ]]' (centred on [trajectory] offset, "
+                      "0.3 m = mid-stroke by default) or an existing CSV file with columns "
+                      "t (s), y_ref (m)")
+
+
+def _spec_number(spec: str, text: str, what: str, lo: float, strict: bool,
+                 option: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v) or v < lo or (strict and v == lo):
+        op = ">" if strict else ">="
+        raise ConfigError(f"{option} {spec!r}: {what} = {text!r}: expected a finite number "
+                          f"{op} {lo:g}; the grammar is {TRAJECTORY_GRAMMAR}")
+    return v
+
+
+def trajectory_from_spec(spec: str | None, base: TrajectorySpec,
+                         option: str = "--trajectory") -> TrajectorySpec:
     """Apply a ``--trajectory`` option to ``base``.
 
-    ``spec`` is ``multistep``, ``sine[:AMPLITUDE_M[:FREQ_HZ]]`` or the path of a CSV
-    file; ``None`` keeps ``base``. Raises :class:`ConfigError` for anything else.
+    ``spec`` is ``multistep``, ``multistep:S1,S2,...`` (steps in mm, 1 s each),
+    ``sine[:AMPLITUDE_M[:FREQ_HZ]]`` (centred on ``base.offset``) or the path of a CSV
+    file; ``None`` keeps ``base``. Anything else (``sinex``, ``sine:0.1:``,
+    ``sine:1:2:3``, ``sine:nan``, a negative frequency...) raises :class:`ConfigError`
+    naming ``option``.
     """
     if spec is None:
         return base
-    if spec == "multistep":
-        return dataclasses.replace(base, kind="multistep")
-    if spec.startswith("sine"):
-        parts = spec.split(":")
-        if len(parts) > 3:
-            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ")
+    head, sep, rest = spec.partition(":")
+    if head == "multistep":
+        if not sep:
+            return dataclasses.replace(base, kind="multistep")
+        steps = tuple(_spec_number(spec, v, "step", -math.inf, False, option)
+                      for v in rest.split(","))
+        return dataclasses.replace(base, kind="multistep", steps_mm=steps, step_period=1.0)
+    if head == "sine":
         values: dict[str, float] = {}
-        try:
-            if len(parts) > 1:
-                values["amplitude"] = float(parts[1])
+        if sep:
+            parts = rest.split(":")
             if len(parts) > 2:
-                values["frequency_hz"] = float(parts[2])
-        except ValueError:
-            raise ConfigError(f"--trajectory {spec!r}: expected sine:AMPLITUDE_M:FREQ_HZ "
-                              "with numbers") from None
+                raise ConfigError(f"{option} {spec!r}: too many fields; the grammar is "
+                                  f"{TRAJECTORY_GRAMMAR}")
+            values["amplitude"] = _spec_number(spec, parts[0], "AMPLITUDE_M", 0.0, False,
+                                               option)
+            if len(parts) > 1:
+                values["frequency_hz"] = _spec_number(spec, parts[1], "FREQ_HZ", 0.0, True,
+                                                      option)
         return dataclasses.replace(base, kind="sine", **values)
     p = Path(spec)
     if not p.is_file():
-        raise ConfigError(f"--trajectory {spec!r}: expected 'multistep', 'sine[:A:F]' or "
-                          "an existing CSV file")
+        raise ConfigError(f"{option} {spec!r}: unknown trajectory (no such file either); "
+                          f"expected {TRAJECTORY_GRAMMAR}")
     return dataclasses.replace(base, kind="csv", file=str(p))

@@ -37,9 +37,54 @@ from .base import check_int, check_positive
 from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
 from .plant import Measurement
 from .references import Reference
+from .schema import bounds
 
 SEARCHES = ("sdfs", "exhaustive")
 LYAPUNOV_REFERENCES = ("time", "terminal")
+
+#: Worst-case Euler steps of one solve (both searches); a configuration that could
+#: need more is refused before the run. The prediction costs about 20-30 ns per Euler
+#: step here (``benchmarks/solve_work.py``), so the bound is a worst case of about
+#: 50 ms per solve, and a 4 s Section 4 run (1000 solves) of at most about a minute of
+#: search. The paper's DVMPC2 (N_m = 4, N_delta = 32) needs 3,840 and the largest
+#: point of the tuning space (N_m = 6, N_delta = 64) 69,888.
+MAX_EULER_STEPS_PER_SOLVE = 2_000_000
+#: N_m above this is refused outright (3^64 sequences is far beyond any budget).
+MAX_MOVES = 64
+
+
+def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str) -> tuple[int, int]:
+    """``(nodes, Euler steps)`` of one solve in the worst case (exact integers).
+
+    SDFS: every node of the tree, ``M + M^2 + ... + M^Nm`` block predictions of
+    N_delta steps each (what it visits when (38) is infeasible and nothing is cut).
+    Exhaustive: ``M^Nm`` sequences, each predicted over the whole horizon
+    ``Nm N_delta`` from scratch.
+    """
+    if search == "exhaustive":
+        seqs = n_modes ** n_moves
+        return seqs, seqs * n_moves * n_delta
+    nodes = sum(n_modes ** i for i in range(1, n_moves + 1))
+    return nodes, nodes * n_delta
+
+
+def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
+               owner: str = "DvmpcConfig") -> None:
+    """ValueError unless one solve's worst case fits :data:`MAX_EULER_STEPS_PER_SOLVE`."""
+    nodes, steps = worst_case_work(n_moves, n_delta, n_modes, search)
+    if steps > MAX_EULER_STEPS_PER_SOLVE:
+        m = n_modes
+        if search == "exhaustive":
+            work = (f"{m}^{n_moves} = {float(nodes):.3g} sequences x {n_moves} x {n_delta} "
+                    "Euler steps")
+        else:
+            work = (f"{m} + ... + {m}^{n_moves} = {float(nodes):.3g} nodes x {n_delta} "
+                    "Euler steps")
+        raise ValueError(
+            f"{owner}: n_moves = {n_moves}, n_delta = {n_delta} ({search}, {m} modes): "
+            f"{work} = {float(steps):.3g} Euler steps per solve in the worst case; expected "
+            f"at most {MAX_EULER_STEPS_PER_SOLVE:.0e} (about 50 ms per solve at 25 ns per "
+            "step; the paper's N_m = 4, N_delta = 32 needs 3840): lower n_moves or n_delta")
 
 
 @dataclass(frozen=True)
@@ -81,8 +126,8 @@ class DvmpcConfig:
         kept). Off by default: on the Section 4 run it did not reduce the work.
     """
 
-    n_moves: int = 4
-    n_delta: int = 32
+    n_moves: int = field(default=4, metadata=bounds(1, MAX_MOVES, unit="moves"))
+    n_delta: int = field(default=32, metadata=bounds(1, unit="samples"))
     lambda1: float = 0.0269
     lambda2: float = 2.50
     constrained: bool = True
@@ -90,7 +135,7 @@ class DvmpcConfig:
     d_s2: float = 1.94e-5
     preview: bool = True
     search: str = "sdfs"
-    hold_samples: int | None = None
+    hold_samples: int | None = field(default=None, metadata=bounds(1, unit="samples"))
     nominal_mass: float = 2.14
     warm_start: bool = False
     lyapunov_reference: str = "time"
@@ -98,6 +143,9 @@ class DvmpcConfig:
     def __post_init__(self) -> None:
         check_int("DvmpcConfig", "n_moves", self.n_moves)
         check_int("DvmpcConfig", "n_delta", self.n_delta)
+        if self.n_moves > MAX_MOVES:
+            raise ValueError(f"DvmpcConfig.n_moves = {self.n_moves!r}: expected an integer "
+                             f"<= {MAX_MOVES} (the search grows as 3^n_moves)")
         for name in ("lambda1", "lambda2"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
@@ -117,6 +165,9 @@ class DvmpcConfig:
                                  "true or false")
         if self.hold_samples is not None:
             check_int("DvmpcConfig", "hold_samples", self.hold_samples)
+        # the paper's three modes: the fewest a DVMPC mode set has (Dvmpc re-checks
+        # with its own mode set), so a file is refused before any run starts
+        check_work(self.n_moves, self.n_delta, len(PAPER_THREE_MODES.valves), self.search)
 
     @property
     def horizon(self) -> int:
@@ -172,6 +223,8 @@ class Dvmpc:
         self.name = name
         self.ts = check_positive("Dvmpc", "ts", ts, "s")
         base = model if model is not None else PlantParams()
+        check_work(self.config.n_moves, self.config.n_delta, len(mode_set.table()),
+                   self.config.search, owner=f"Dvmpc({name})")
         self.model = base.with_values(mass=self.config.nominal_mass)
         self.prm = self.model.vector()
         v = self.model.valves

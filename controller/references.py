@@ -16,6 +16,18 @@ import numpy as np
 
 PAD = 4096  # samples of preview held past the end of a trajectory
 
+#: Longest experiment (samples). What a sample costs: the reference keeps 16 bytes
+#: (y_d, dy_d/dt), a run keeps about 100 bytes in memory (run_closed_loop's arrays)
+#: and writes about 150 bytes of timeseries.csv, and takes 10-100 us to simulate.
+#: 600,000 samples (600 s at Ts = 1 ms) is then about 70 MB of memory, 90 MB of CSV
+#: and at most a minute of simulation, or 10 minutes on the rig in real time.
+MAX_SAMPLES = 600_000
+#: Most samples one command simulates in all (compare's seeds, tune's evaluations, a
+#: sweep's runs): 10-100 us each, so 1e8 samples is 20 minutes to 3 hours of work.
+MAX_TOTAL_SAMPLES = 100_000_000
+#: Most rows a trajectory CSV may have (one per 0.1 ms over the longest experiment).
+MAX_CSV_ROWS = 10 * MAX_SAMPLES
+
 
 class ReferenceError(ValueError):
     """A trajectory definition or file is invalid."""
@@ -75,11 +87,45 @@ class Reference:
         return self.pos[k:end], self.vel[k:end]
 
 
-def _grid(duration: float, ts: float) -> tuple[int, np.ndarray]:
-    if not (math.isfinite(duration) and duration > 0):
-        raise ReferenceError(f"duration = {duration!r}: expected a finite number > 0 (s)")
-    n = int(round(duration / ts))
+def check_samples(duration: float, ts: float, what: str = "duration") -> int:
+    """The number of samples of a ``duration`` (s) at ``ts`` (s); ReferenceError if it is
+    not a finite positive time or needs more than :data:`MAX_SAMPLES` samples."""
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not (
+            math.isfinite(duration) and duration > 0):
+        raise ReferenceError(f"{what} = {duration!r}: expected a finite number > 0 (s)")
+    n = duration / ts
+    if n > MAX_SAMPLES:
+        raise ReferenceError(
+            f"{what} = {duration!r} s at Ts = {ts:g} s is {n:.3g} samples; expected at most "
+            f"{MAX_SAMPLES} ({MAX_SAMPLES * ts:g} s): each sample keeps about 100 bytes in "
+            "memory and writes about 150 bytes of timeseries.csv")
+    n_int = int(round(n))
+    if n_int < 1:
+        raise ReferenceError(f"{what} = {duration!r} s: shorter than one sample (Ts = {ts:g} s)")
+    return n_int
+
+
+def _grid(duration: float, ts: float, what: str = "duration") -> tuple[int, np.ndarray]:
+    n = check_samples(duration, ts, what)
     return n, np.arange(n + 1 + PAD) * ts
+
+
+def check_range(ref: Reference, lo: float, hi: float, limits: str) -> None:
+    """ReferenceError unless every sample of ``ref.pos`` lies in ``[lo, hi]`` (m).
+
+    ``limits`` names the interval in the message (``"the stroke"``, ``"the soft
+    limits safety.stroke_min_m..stroke_max_m"``).
+    """
+    pos = ref.pos[: ref.n + 1]
+    if not np.all(np.isfinite(pos)):
+        raise ReferenceError(f"trajectory {ref.name!r}: y_d is not finite")
+    k_lo, k_hi = int(np.argmin(pos)), int(np.argmax(pos))
+    for k in (k_lo, k_hi):
+        if not lo <= pos[k] <= hi:
+            raise ReferenceError(
+                f"trajectory {ref.name!r}: y_d = {pos[k]:.4f} m at t = {k * ref.ts:g} s is "
+                f"outside {limits} [{lo:g}, {hi:g}] m (its range is [{pos[k_lo]:.4f}, "
+                f"{pos[k_hi]:.4f}] m)")
 
 
 def multistep(y_start: float = 0.2, steps_mm: tuple[float, ...] = (200.0, -200.0, 100.0, 10.0),
@@ -94,12 +140,22 @@ def multistep(y_start: float = 0.2, steps_mm: tuple[float, ...] = (200.0, -200.0
     """
     if not steps_mm:
         raise ReferenceError("steps_mm: expected at least one step")
-    n, t = _grid(len(steps_mm) * step_period, ts)
+    if not all(math.isfinite(v) for v in (y_start, step_period, *steps_mm)):
+        raise ReferenceError(f"multistep: y_start = {y_start!r}, step_period = "
+                             f"{step_period!r}, steps_mm = {list(steps_mm)!r}: expected "
+                             "finite numbers")
+    if not step_period > 0:
+        raise ReferenceError(f"step_period = {step_period!r}: expected a finite number > 0 (s)")
+    if not 0.0 <= y_start <= stroke:
+        raise ReferenceError(f"y_start = {y_start!r} m is outside the stroke [0, {stroke}] m")
+    n, t = _grid(len(steps_mm) * step_period, ts,
+                 f"duration (len(steps_mm) = {len(steps_mm)} x step_period)")
     levels = y_start + np.cumsum(np.asarray(steps_mm, dtype=float)) * 1e-3
-    for lv in levels:
+    for i, lv in enumerate(levels):
         if not 0.0 <= lv <= stroke:
-            raise ReferenceError(f"multistep: level {lv:.4f} m is outside the stroke "
-                                 f"[0, {stroke}] m (y_start = {y_start!r})")
+            raise ReferenceError(f"multistep: level {lv:.4f} m after step {i + 1} "
+                                 f"({steps_mm[i]!r} mm) is outside the stroke [0, {stroke}] m "
+                                 f"(y_start = {y_start!r} m)")
     seg = np.minimum((t / step_period + 1e-9).astype(int), len(steps_mm) - 1)
     pos = levels[seg]
     times = tuple(i * step_period for i in range(len(steps_mm)))
@@ -111,6 +167,10 @@ def sinusoid(offset: float = 0.3, amplitude: float = 0.1, frequency_hz: float = 
     """``y_d = offset + amplitude sin(2 pi f t)`` (m); held after ``duration``."""
     if not (math.isfinite(frequency_hz) and frequency_hz > 0):
         raise ReferenceError(f"frequency_hz = {frequency_hz!r}: expected a number > 0 (Hz)")
+    if not (math.isfinite(amplitude) and amplitude >= 0):
+        raise ReferenceError(f"amplitude = {amplitude!r}: expected a finite number >= 0 (m)")
+    if not math.isfinite(offset):
+        raise ReferenceError(f"offset = {offset!r}: expected a finite number (m)")
     n, t = _grid(duration, ts)
     w = 2.0 * math.pi * frequency_hz
     tt = np.minimum(t, n * ts)
@@ -129,23 +189,42 @@ def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
     the velocity is zero on it.
     """
     p = Path(path)
+    where = f"trajectory file {str(p)!r}"
+    tl: list[float] = []
+    yl: list[float] = []
     try:
-        with p.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        with p.open(newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            if reader.fieldnames is None or "t" not in reader.fieldnames or (
+                    "y_ref" not in reader.fieldnames):
+                raise ReferenceError(f"{where}: expected a header with columns 't' (s) and "
+                                     f"'y_ref' (m), got {reader.fieldnames!r}")
+            for r in reader:
+                if len(tl) >= MAX_CSV_ROWS:
+                    raise ReferenceError(f"{where}: more than {MAX_CSV_ROWS} rows; expected at "
+                                         f"most that many (one per 0.1 ms over the longest "
+                                         f"experiment, {MAX_SAMPLES} samples)")
+                try:
+                    tl.append(float(r["t"]))
+                    yl.append(float(r["y_ref"]))
+                except (TypeError, ValueError):
+                    raise ReferenceError(
+                        f"{where}, line {reader.line_num}: t = {r.get('t')!r}, y_ref = "
+                        f"{r.get('y_ref')!r}: expected numbers (s, m)") from None
     except OSError as exc:
-        raise ReferenceError(f"trajectory file {str(p)!r}: {exc.strerror}") from None
-    if not rows or "t" not in rows[0] or "y_ref" not in rows[0]:
-        raise ReferenceError(f"trajectory file {str(p)!r}: expected a header with columns "
-                             "'t' (s) and 'y_ref' (m)")
-    try:
-        tt = np.array([float(r["t"]) for r in rows])
-        yy = np.array([float(r["y_ref"]) for r in rows])
-    except (TypeError, ValueError) as exc:
-        raise ReferenceError(f"trajectory file {str(p)!r}: non-numeric value ({exc})") from None
-    if tt.size < 2 or tt[0] != 0.0 or np.any(np.diff(tt) <= 0) or not np.all(np.isfinite(yy)):
-        raise ReferenceError(f"trajectory file {str(p)!r}: expected at least 2 rows, t "
-                             "starting at 0 and strictly increasing, finite y_ref")
-    n, t = _grid(float(tt[-1]), ts)
+        raise ReferenceError(f"{where}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ReferenceError(f"{where}: not a UTF-8 text CSV file ({exc.reason} at byte "
+                             f"{exc.start})") from None
+    except csv.Error as exc:
+        raise ReferenceError(f"{where}: not a valid CSV file ({exc})") from None
+    tt = np.array(tl)
+    yy = np.array(yl)
+    if tt.size < 2 or tt[0] != 0.0 or np.any(np.diff(tt) <= 0) or not np.all(
+            np.isfinite(yy)) or not np.all(np.isfinite(tt)):
+        raise ReferenceError(f"{where}: expected at least 2 rows, t starting at 0 and "
+                             "strictly increasing, finite t and y_ref")
+    n, t = _grid(float(tt[-1]), ts, f"{where}: last t")
     pos = np.interp(t, tt, yy)
     vel = np.gradient(pos, ts)
     vel[n:] = 0.0

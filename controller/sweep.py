@@ -38,6 +38,10 @@ from .tuning.space import CONTROLLERS, TuningInputError, parse_bound
 METRICS: dict[str, str] = {"itae_s_mm": "ITAE (s mm)", "rmse_mm": "RMSE (mm)",
                            "os_mm": "OS (mm)", "sse_mm": "SSE (mm)", "sps_per_s": "SPS (1/s)"}
 
+#: Most levels of one --grid factor (the product over factors is bounded by the
+#: sample budget of ``controller.references.MAX_TOTAL_SAMPLES`` in the CLI).
+MAX_LEVELS = 10_000
+
 #: The paper's total masses (kg): nominal, +57 %, -56 %.
 PAPER_MASSES = (0.95, 2.14, 3.36)
 
@@ -52,13 +56,23 @@ def parse_levels(text: str) -> tuple[str, list[float]]:
         if ":" in rest:
             lo_s, hi_s, n_s = rest.split(":")
             lo, hi, n = float(lo_s), float(hi_s), int(n_s)
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise TuningInputError(f"--grid {text!r}: LO and HI must be finite numbers")
+            if n > MAX_LEVELS:
+                raise TuningInputError(f"--grid {text!r}: N = {n}; expected at most "
+                                       f"{MAX_LEVELS} levels per factor (each level is a "
+                                       "run per controller and per other level)")
             if not lo < hi:
                 raise TuningInputError(f"--grid {text!r}: bounds in the wrong order (LO = "
                                        f"{lo!r} is not below HI = {hi!r})")
             if n < 2:
                 raise TuningInputError(f"--grid {text!r}: N must be >= 2")
             return name, [float(v) for v in np.linspace(lo, hi, n)]
-        return name, [float(v) for v in rest.split(",")]
+        values = [float(v) for v in rest.split(",")]
+        if len(values) > MAX_LEVELS or not all(math.isfinite(v) for v in values):
+            raise TuningInputError(f"--grid {text!r}: expected at most {MAX_LEVELS} finite "
+                                   "numbers")
+        return name, values
     except ValueError as exc:
         if isinstance(exc, TuningInputError):
             raise

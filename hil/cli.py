@@ -21,19 +21,29 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from controller.cli import positive_float
 from controller.config import (
+    TRAJECTORY_GRAMMAR,
     ConfigError,
     ExperimentConfig,
+    list_presets,
     load_config,
     trajectory_from_spec,
 )
 from controller.metrics import compute_metrics
 from controller.plant import Measurement
-from controller.references import PAD, Reference, ReferenceError
+from controller.references import (
+    MAX_SAMPLES,
+    PAD,
+    Reference,
+    ReferenceError,
+    check_range,
+    check_samples,
+)
 from controller.sensors import SensorConfig, SensorLayer
 from plant_fmu.params import InitialState, ParameterError
 
@@ -65,13 +75,16 @@ def _parser() -> argparse.ArgumentParser:
                    help="rig configuration (channels, scaling, limits, loop; default: the "
                         "paper's testbed, hil/testbed.toml)")
     r.add_argument("--params", type=Path, metavar="FILE",
-                   help="pneumatic-servo parameters file (controller gains, model, "
-                        "trajectory; [plant] applies to the virtual rig only)")
+                   help="pneumatic-servo parameters file or preset name "
+                        f"({', '.join(list_presets())}): controller gains, model, "
+                        "trajectory; [plant] applies to the virtual rig only")
     r.add_argument("--trajectory", metavar="SPEC",
-                   help="'multistep' (default), 'sine[:AMPLITUDE_M:FREQ_HZ]' or a CSV file "
-                        "with columns t (s), y_ref (m)")
+                   help=f"{TRAJECTORY_GRAMMAR}; default 'multistep'. It must stay within "
+                        "the rig's soft limits [safety] stroke_min_m..stroke_max_m "
+                        "(0.01..0.59 m on the testbed)")
     r.add_argument("--duration", type=positive_float, metavar="S",
-                   help="run length (s); a trajectory shorter than this holds its last value")
+                   help="run length (s); a trajectory shorter than this holds its last "
+                        f"value; at most {MAX_SAMPLES} samples (600 s at 1 kHz)")
     r.add_argument("--out", type=Path, default=Path("out/hil"), metavar="DIR",
                    help="output directory (default out/hil)")
     r.add_argument("--mass", type=positive_float, metavar="KG",
@@ -96,9 +109,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def with_duration(ref: Reference, duration: float) -> Reference:
     """``ref`` cut or extended (holding its last value) to ``duration`` (s)."""
-    n = int(round(duration / ref.ts))
-    if n < 1:
-        raise ReferenceError(f"--duration {duration!r} s: shorter than one sample")
+    n = check_samples(duration, ref.ts, "--duration")
     total = n + 1 + PAD
     pos = ref.pos[: min(ref.n + 1, total)]
     vel = ref.vel[: min(ref.n + 1, total)]
@@ -107,6 +118,29 @@ def with_duration(ref: Reference, duration: float) -> Reference:
         vel = np.concatenate([vel, np.zeros(total - vel.size)])
     steps = tuple(s for s in ref.step_times if s < n * ref.ts) or (0.0,)
     return Reference(ref.name, ref.ts, n, pos, vel, steps, ref.y_start)
+
+
+def _reference(args: argparse.Namespace, exp: ExperimentConfig, rig_cfg: Any,
+               stroke: float, ts: float) -> Reference:
+    """The reference of the run, checked before the rig is touched: its grammar, its
+    length (``--duration`` included) and that it stays within the soft limits."""
+    opt = " ".join(f"{o} {v!r}" for o, v in (("--trajectory", args.trajectory),
+                                             ("--duration", args.duration)) if v is not None)
+    if args.duration is not None:
+        check_samples(args.duration, ts, "--duration")
+    spec = trajectory_from_spec(args.trajectory, exp.trajectory)
+    if args.duration is not None and spec.kind == "sine":
+        spec = dataclasses.replace(spec, duration=args.duration)
+    try:
+        ref = spec.build(ts, stroke)
+        if args.duration is not None:
+            ref = with_duration(ref, args.duration)
+        s = rig_cfg.safety
+        check_range(ref, s.stroke_min_m, s.stroke_max_m,
+                    "the soft limits [safety] stroke_min_m..stroke_max_m")
+    except ReferenceError as exc:
+        raise ReferenceError(f"{opt}: {exc}" if opt else f"[trajectory]: {exc}") from None
+    return ref
 
 
 def _json_default(o: object) -> object:
@@ -175,14 +209,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
             rig_cfg.safety, max_lateness_s=args.max_lateness))
     if args.no_realtime:
         rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
-    plant_params = exp.plant if args.mass is None else exp.plant.with_values(mass=args.mass)
+    try:
+        plant_params = (exp.plant if args.mass is None
+                        else exp.plant.with_values(mass=args.mass))
+    except ParameterError as exc:
+        raise ConfigError(f"--mass {args.mass!r}: {exc}") from None
     ts = rig_cfg.device.ts
-    spec = trajectory_from_spec(args.trajectory, exp.trajectory)
-    if args.duration is not None and spec.kind == "sine":
-        spec = dataclasses.replace(spec, duration=args.duration)
-    ref = spec.build(ts, plant_params.cylinder.stroke)
-    if args.duration is not None:
-        ref = with_duration(ref, args.duration)
+    ref = _reference(args, exp, rig_cfg, plant_params.cylinder.stroke, ts)
     controller = make_controller(args.controller, exp, ts)
     # warm-up outside the loop (numba loads/compiles the predictor on first use)
     warm = Measurement(0.0, ref.y_start, 1.0e5, 1.0e5, plant_params.supply.p_supply)

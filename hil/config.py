@@ -28,10 +28,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from controller import schema
 from controller.config import read_toml
 
 PSI_PA = 6894.757293168361  # Pa per psi (1 lbf/in^2)
@@ -491,20 +492,9 @@ class RigConfig:
 
 
 def _build(cls: type, table: dict[str, Any], where: str) -> Any:
-    if not isinstance(table, dict):
-        raise RigConfigError(f"{where}: expected a table")
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(table) - names)
-    if unknown:
-        raise RigConfigError(f"{where}: unknown key(s) {unknown}; expected some of "
-                             f"{sorted(names)}")
-    values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in table.items()}
-    try:
-        return cls(**values)
-    except RigConfigError as exc:
-        raise RigConfigError(f"{where}: {exc}") from None
-    except TypeError as exc:
-        raise RigConfigError(f"{where}: {exc}") from None
+    """``cls`` from a TOML table: keys and types by :mod:`controller.schema` (the rule of
+    every table), ranges by the dataclass's own checks."""
+    return schema.build(cls, table, where, RigConfigError)
 
 
 def config_from_dict(data: dict[str, Any], where: str = "rig config") -> RigConfig:

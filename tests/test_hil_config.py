@@ -63,7 +63,7 @@ def test_absolute_variant() -> None:
     ({"sensors": {"pa": {"v_at_full": 0.5}}}, ["sensors.pa", "v_at_full"]),
     ({"sensors": {"pa": {"fault_high_v": 4.0}}}, ["fault band", "4.0"]),
     ({"sensors": {"pc": {}}}, ["unknown sensor", "pc"]),
-    ({"valves": {"lines": ["a", "b", "c"]}}, ["valves.lines", "4 line names"]),
+    ({"valves": {"lines": ["a", "b", "c"]}}, ["[valves]", "lines", "an array of 4 strings"]),
     ({"valves": {"lines": ["a", "a", "b", "c"]}}, ["used twice"]),
     ({"valves": {"safe_state": "open"}}, ["safe_state", "open"]),
     ({"safety": {"stroke_min_m": 0.5, "stroke_max_m": 0.4}}, ["stroke_max_m", "0.4"]),

@@ -18,15 +18,40 @@ end failed. Until then: ``python -m controller.tuning.cli tune|sweep ...``.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from controller.cli import int_in, positive_float, seed_int
+from controller.references import MAX_TOTAL_SAMPLES
+
 from .space import CONTROLLERS, SPACES, TuningInputError, parse_assignment, parse_bound
 
 EXIT_INPUT, EXIT_INFEASIBLE, EXIT_FAILED = 2, 3, 4
+
+#: Worker processes at most per core: each is a Python process with numba and the
+#: plant loaded (about 200 MB), and more than a few per core only adds memory.
+WORKERS_PER_CORE = 4
+#: NOMAD restarts at most: each is a new NOMAD child process that re-reads the history.
+MAX_RESTARTS = 100
+#: Largest N of --random (each point is one run per controller).
+MAX_RANDOM = 100_000
+
+
+def _cores() -> int:
+    return os.cpu_count() or 1
+
+
+def _budget(runs: int, samples: int, option: str) -> None:
+    """TuningInputError if ``runs`` simulations of ``samples`` samples exceed the budget."""
+    if runs * samples > MAX_TOTAL_SAMPLES:
+        raise TuningInputError(
+            f"{option}: {runs} runs x {samples} samples = {runs * samples:.3g} simulated "
+            f"samples; expected at most {MAX_TOTAL_SAMPLES:.0e} (10-100 us each: 20 min to "
+            f"3 h), i.e. at most {MAX_TOTAL_SAMPLES // samples} runs of this trajectory")
 
 
 def _bounds_table() -> str:
@@ -42,13 +67,16 @@ def _bounds_table() -> str:
 
 def _add_backend(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("where evaluations run")
-    g.add_argument("--workers", type=int, default=None, metavar="N",
+    g.add_argument("--workers", type=int_in(0, WORKERS_PER_CORE * _cores(),
+                                            f"{WORKERS_PER_CORE} per core, each a process "
+                                            "of about 200 MB"),
+                   default=None, metavar="N",
                    help=f"worker processes (default: all cores, here {os.cpu_count()}); 0 = "
                         "in this process")
     g.add_argument("--dask", metavar="ADDRESS",
                    help="run evaluations on this Dask scheduler (e.g. tcp://host:8786) "
                         "instead of local processes")
-    g.add_argument("--dask-timeout", type=float, default=10.0, metavar="S",
+    g.add_argument("--dask-timeout", type=positive_float, default=10.0, metavar="S",
                    help="seconds to try connecting to the Dask scheduler (default 10)")
 
 
@@ -56,7 +84,8 @@ def _add_plant(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trajectory", default="multistep", metavar="SPEC",
                    help="'multistep' (Section 4, default), 'multistep:S1,S2,...' (steps in "
                         "mm, 1 s each), 'short' (200, -200 mm, 0.5 s each), "
-                        "'sine[:AMPLITUDE_M[:FREQ_HZ]]' or a CSV file (t, y_ref)")
+                        "'sine[:AMPLITUDE_M[:FREQ_HZ]]' (centred on 0.3 m, mid-stroke) or a "
+                        "CSV file (t, y_ref); it must stay within the stroke [0, 0.6 m]")
 
 
 def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -72,11 +101,14 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                     "point so far, nothing is recomputed.",
         epilog="bounds (override with --bound NAME=LO:HI):\n" + _bounds_table())
     p.add_argument("--controller", required=True, choices=CONTROLLERS)
-    p.add_argument("--sps-max", type=float, default=15.0, metavar="PER_S",
+    p.add_argument("--sps-max", type=positive_float, default=15.0, metavar="PER_S",
                    help="SPS_max of (42), valve switches per second per valve (default 15)")
-    p.add_argument("--max-evals", type=int, default=500, metavar="N",
-                   help="simulations to run (default 500)")
-    p.add_argument("--seed", type=int, default=0, help="NOMAD seed (default 0)")
+    p.add_argument("--max-evals", type=int_in(1, MAX_TOTAL_SAMPLES, "see the sample budget"),
+                   default=500, metavar="N",
+                   help="simulations to run (default 500; at most "
+                        f"{MAX_TOTAL_SAMPLES:.0e} simulated samples in all)")
+    p.add_argument("--seed", type=seed_int, default=0,
+                   help="NOMAD seed (an integer >= 0, default 0)")
     _add_plant(p)
     p.add_argument("--out", type=Path, metavar="FILE",
                    help="result parameters file (TOML, for run/compare --params; default "
@@ -92,8 +124,8 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--plant", action="append", default=[], metavar="NAME=VALUE",
                    help="plant condition to tune on, e.g. mass=3.36, friction_scale=1.2 "
                         "(repeatable; default Table 1)")
-    p.add_argument("--max-restarts", type=int, default=3,
-                   help="NOMAD restarts after crashes (default 3)")
+    p.add_argument("--max-restarts", type=int_in(0, MAX_RESTARTS), default=3, metavar="N",
+                   help=f"NOMAD restarts after crashes (default 3, at most {MAX_RESTARTS})")
     p.add_argument("--no-fmu-check", action="store_true",
                    help="skip re-running the best point through the FMU")
     p.add_argument("--nomad", action="append", default=[], metavar="'NAME VALUE'",
@@ -123,12 +155,13 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "preset name such as sim-sps15); default Section 4")
     p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2|LO:HI:N",
                    help="grid factor (repeatable; full factorial)")
-    p.add_argument("--random", type=int, metavar="N",
+    p.add_argument("--random", type=int_in(1, MAX_RANDOM), metavar="N",
                    help="N random points over the --range factors instead of a grid")
     p.add_argument("--range", action="append", default=[], metavar="NAME=LO:HI",
                    help="random-sampling factor range (repeatable)")
-    p.add_argument("--sample-seed", type=int, default=0, help="seed of --random (default 0)")
-    p.add_argument("--noise-seeds", type=int, default=0, metavar="N",
+    p.add_argument("--sample-seed", type=seed_int, default=0,
+                   help="seed of --random (default 0)")
+    p.add_argument("--noise-seeds", type=int_in(0, 10_000), default=0, metavar="N",
                    help="cross every point with sensor-noise seeds 0..N-1 (default 0: no "
                         "noise)")
     _add_plant(p)
@@ -143,8 +176,6 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
 def _evaluator(args: argparse.Namespace) -> Any:
     from .evaluators import make_evaluator
 
-    if args.workers is not None and args.workers < 0:
-        raise TuningInputError(f"--workers {args.workers}: expected an integer >= 0")
     return make_evaluator(args.workers, args.dask, args.dask_timeout)
 
 
@@ -154,6 +185,17 @@ def _plant(items: Sequence[str]) -> dict[str, float]:
         k, v = parse_assignment(it, "--plant")
         out[k] = v
     return out
+
+
+def _check_tune_inputs(args: argparse.Namespace, plant: dict[str, float]) -> None:
+    """The plant values, the trajectory (within the plant's stroke) and the budget, all
+    checked before NOMAD starts (a bad plant would otherwise fail every evaluation and
+    look like an SPS bound too tight)."""
+    from .objective import check_plant_values, check_reference
+
+    params = check_plant_values(plant)
+    ref = check_reference(args.trajectory, params.cylinder.stroke)
+    _budget(args.max_evals, ref.n, f"--max-evals {args.max_evals}")
 
 
 def _fmt(v: float) -> str:
@@ -171,6 +213,7 @@ def run_tune(args: argparse.Namespace) -> int:
         bounds = dict(parse_bound(b) for b in args.bound)
         x0 = dict(parse_assignment(a) for a in args.x0)
         plant = _plant(args.plant)
+        _check_tune_inputs(args, plant)
         ev = _evaluator(args)
     except (TuningInputError, EvaluatorError) as exc:
         print(f"pneumatic-servo tune: error: {exc}", file=sys.stderr)
@@ -246,20 +289,35 @@ def run_sweep(args: argparse.Namespace) -> int:
             for c in controllers:
                 if c in data:
                     params[c] = load_controller_params(args.params, c)
+        from .objective import check_plant_values, check_reference
+
         if args.random is not None:
             if args.grid:
                 raise TuningInputError("--random and --grid exclude each other")
             if not args.range:
                 raise TuningInputError("--random needs at least one --range NAME=LO:HI")
-            points = random_points(dict(parse_range(r) for r in args.range), args.random,
-                                   args.sample_seed)
+            ranges = dict(parse_range(r) for r in args.range)
+            for k, (lo, hi) in ranges.items():  # the plant's ranges are intervals
+                for v in (lo, hi):
+                    check_plant_values({k: v}, f"--range {k}={lo!r}:{hi!r}:")
+            n_points = args.random
         else:
             if args.range:
                 raise TuningInputError("--range needs --random N")
             levels = dict(parse_levels(g) for g in args.grid) or {"mass": list(PAPER_MASSES)}
+            for k, vs in levels.items():
+                for v in vs:
+                    check_plant_values({k: v}, f"--grid {k}:")
+            n_points = math.prod(len(v) for v in levels.values())
+        stroke = check_plant_values({}).cylinder.stroke
+        ref = check_reference(args.trajectory, stroke)
+        runs = n_points * max(1, args.noise_seeds) * len(controllers)
+        _budget(runs, ref.n, f"{len(controllers)} controller(s) x {n_points} point(s) x "
+                f"{max(1, args.noise_seeds)} noise seed(s)")
+        if args.random is not None:
+            points = random_points(ranges, args.random, args.sample_seed)
+        else:
             points = grid_points(levels)
-        if args.noise_seeds < 0:
-            raise TuningInputError(f"--noise-seeds {args.noise_seeds}: expected >= 0")
         points = with_noise_seeds(points, args.noise_seeds)
         ev = _evaluator(args)
     except (TuningInputError, EvaluatorError) as exc:

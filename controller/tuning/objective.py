@@ -89,13 +89,10 @@ def make_reference(spec: str) -> Any:
 
     if spec in _REF_CACHE:
         return _REF_CACHE[spec]
-    head, _, arg = spec.partition(":")
     try:
-        if head == "multistep" and arg:
-            ref = refs.multistep(steps_mm=tuple(float(v) for v in arg.split(",")))
-        elif head == "short":
+        if spec == "short":
             ref = refs.multistep(steps_mm=(200.0, -200.0), step_period=0.5)
-        else:
+        else:  # the one grammar of every --trajectory (multistep:S1,... included)
             ref = trajectory_from_spec(spec, TrajectorySpec()).build(1.0e-3, 0.6)
     except ValueError as exc:
         msg = str(exc) if str(exc).startswith("--trajectory") else (
@@ -103,6 +100,43 @@ def make_reference(spec: str) -> Any:
         raise TuningInputError(f"{msg} (tune and sweep also take multistep:S1,S2,... with "
                                "steps in mm, and short)") from None
     _REF_CACHE[spec] = ref
+    return ref
+
+
+def check_plant_values(cond: Mapping[str, float], option: str = "--plant") -> Any:
+    """The plant of a plant-condition dict, every value checked before any run.
+
+    Names and types (finite numbers; ``noise_seed`` an integer) and the plant's own
+    ranges (:class:`~plant_fmu.params.PlantParams`): a bad value is a TuningInputError
+    naming ``option``, the key and the value, not a failed evaluation.
+    """
+    from plant_fmu.params import ParameterError
+
+    check_conditions(cond)
+    for k, v in cond.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise TuningInputError(f"{option} {k}={v!r}: expected a finite number")
+        if k == "noise_seed" and v != int(v):
+            raise TuningInputError(f"{option} {k}={v!r}: expected an integer")
+        if k in ("friction_scale", "valve_delay_scale", "pressure_noise_pa") and v < 0:
+            raise TuningInputError(f"{option} {k}={v!r}: expected a number >= 0")
+    try:
+        return make_plant_params(cond)
+    except (ParameterError, TypeError, ValueError) as exc:
+        shown = ", ".join(f"{k}={v!r}" for k, v in cond.items())
+        raise TuningInputError(f"{option} {shown}: {exc}") from None
+
+
+def check_reference(spec: str, stroke: float) -> Any:
+    """The reference of ``spec``, refused (naming ``--trajectory``) if it leaves the
+    stroke ``[0, stroke]`` (m) of the plant it will run on."""
+    from controller.references import ReferenceError, check_range
+
+    ref = make_reference(spec)
+    try:
+        check_range(ref, 0.0, stroke, "the stroke")
+    except ReferenceError as exc:
+        raise TuningInputError(f"--trajectory {spec!r}: {exc}") from None
     return ref
 
 

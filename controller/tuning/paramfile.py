@@ -19,24 +19,26 @@ table per controller, keys = config fields; a missing key keeps the Section 4 de
 A file may hold one, two or all three controller tables (``compare`` uses all).
 The keys of ``[smc3]`` are the fields of :class:`controller.smc.Smc3Config`, those of
 ``[dvmpc1]``/``[dvmpc2]`` the fields of :class:`controller.dvmpc.DvmpcConfig`.
-Shipped presets live in ``controller/presets`` and :func:`resolve` finds them by name.
+Shipped presets live in ``controller/presets`` and :func:`resolve` finds them by name
+(the one resolver, :func:`controller.config.resolve_params`, that every ``--params``
+uses). Values are checked by :mod:`controller.schema`, as ``load_config`` checks them.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from .space import CONTROLLERS, TuningInputError
+from controller import schema
+from controller.config import PRESET_DIR, list_presets, read_toml, resolve_params
 
-try:
-    import tomllib
-except ImportError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
+from .space import CONTROLLERS, SPACES, TuningInputError
 
-PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
+__all__ = ["PRESET_DIR", "dumps", "list_presets", "load_controller_params", "read", "resolve",
+           "write"]
 
 
 def _toml_value(v: object) -> str:
@@ -80,26 +82,13 @@ def write(path: str | Path, data: Mapping[str, Any], comment: str = "") -> Path:
 
 
 def read(path: str | Path) -> dict[str, Any]:
-    """Parse a parameters file; TuningInputError for a missing or malformed file."""
-    p = resolve(path)
-    try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except OSError as exc:
-        raise TuningInputError(f"parameters file {str(p)!r}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise TuningInputError(f"parameters file {str(p)!r}: not valid TOML ({exc})") from None
+    """Parse a parameters file or preset; TuningInputError for a missing or malformed one."""
+    return read_toml(resolve(path), "parameters file", TuningInputError)
 
 
 def resolve(path: str | Path) -> Path:
     """``path`` itself, or the shipped preset of that name (``sim-sps15`` etc.)."""
-    p = Path(path)
-    if p.is_file():
-        return p
-    preset = PRESET_DIR / (p.name if p.suffix == ".toml" else p.name + ".toml")
-    if not p.parent.parts and preset.is_file():
-        return preset
-    return p
+    return resolve_params(path)
 
 
 def load_controller_params(path: str | Path, controller: str) -> dict[str, Any]:
@@ -107,7 +96,8 @@ def load_controller_params(path: str | Path, controller: str) -> dict[str, Any]:
 
     Raises TuningInputError if the table is missing or holds an unknown key.
     """
-    from .objective import config_fields
+    from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, DvmpcConfig
+    from controller.smc import Smc3Config
 
     if controller not in CONTROLLERS:
         raise TuningInputError(f"unknown controller {controller!r}: expected one of "
@@ -118,14 +108,16 @@ def load_controller_params(path: str | Path, controller: str) -> dict[str, Any]:
         have = [k for k in data if k in CONTROLLERS]
         raise TuningInputError(f"parameters file {str(path)!r} has no [{controller}] table "
                                f"(it has {have})")
-    unknown = sorted(set(table) - set(config_fields(controller)))
-    if unknown:
-        raise TuningInputError(f"parameters file {str(path)!r}, [{controller}]: unknown "
-                               f"key(s) {unknown}; expected names from "
-                               f"{config_fields(controller)}")
-    return dict(table)
-
-
-def list_presets() -> list[str]:
-    """Names of the shipped presets (``controller/presets/*.toml``)."""
-    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
+    cls = Smc3Config if controller == "smc3" else DvmpcConfig
+    where = f"parameters file {str(resolve(path))!r} [{controller}]"
+    values = schema.check_table(cls, table, where, TuningInputError)
+    try:  # the config's own checks (ranges, the search's size) before any run
+        if controller == "smc3":
+            Smc3Config(**values)
+        elif controller == "dvmpc1":  # over the same base as objective.make_controller
+            replace(DVMPC1_DEFAULT, **{**dict(SPACES["dvmpc1"].fixed), **values})
+        else:
+            replace(DVMPC2_DEFAULT, **values)
+    except ValueError as exc:
+        raise TuningInputError(f"{where}: {exc}") from None
+    return values

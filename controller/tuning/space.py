@@ -257,6 +257,8 @@ def parse_bound(text: str, option: str = "--bound",
         lo, hi = float(parts[0]), float(parts[1])
     except ValueError:
         raise TuningInputError(f"{option} {text!r}: LO and HI must be numbers") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise TuningInputError(f"{option} {text!r}: LO and HI must be finite numbers")
     if not lo < hi:
         raise TuningInputError(f"{option} {text!r}: bounds in the wrong order (LO = {lo!r} is "
                                f"not below HI = {hi!r})")
@@ -269,6 +271,9 @@ def parse_assignment(text: str, what: str = "--x0") -> tuple[str, float]:
     if not sep or not name.strip():
         raise TuningInputError(f"{what} {text!r}: expected NAME=VALUE")
     try:
-        return name.strip(), float(val)
+        v = float(val)
     except ValueError:
         raise TuningInputError(f"{what} {text!r}: VALUE must be a number") from None
+    if not math.isfinite(v):
+        raise TuningInputError(f"{what} {text!r}: VALUE must be a finite number")
+    return name.strip(), v
