@@ -187,6 +187,52 @@ def _plant(items: Sequence[str]) -> dict[str, float]:
     return out
 
 
+_NOMAD_PROBE = """
+import json, sys
+import PyNomad
+def bb(x):
+    x.setBBO(str(x.get_coord(0) ** 2).encode())
+    return 1
+r = PyNomad.optimize(bb, [0.5], [-1.0], [1.0], ["BB_OUTPUT_TYPE OBJ", "MAX_BB_EVAL 3",
+                     "DISPLAY_DEGREE 0", *json.loads(sys.argv[1])])
+print("NOMAD-PROBE-OK" if r.get("nb_evals", 0) > 0 else "NOMAD-PROBE-NO-EVAL")
+"""
+
+#: Parameters the tuner sets itself (a --nomad line may not override them).
+_NOMAD_OWN = ("BB_OUTPUT_TYPE", "BB_INPUT_TYPE", "MAX_BB_EVAL", "SEED", "BB_MAX_BLOCK_SIZE",
+              "DIMENSION", "LOWER_BOUND", "UPPER_BOUND", "X0", "BB_EXE")
+
+
+def check_nomad_lines(lines: Sequence[str]) -> None:
+    """TuningInputError unless NOMAD accepts every ``--nomad`` line.
+
+    PyNomad reports a bad parameter as an exception on its console (or segfaults),
+    which would otherwise look like a NOMAD crash and be restarted: each line is tried
+    on a three-evaluation toy problem in a child process first (about 1 s).
+    """
+    import json
+    import subprocess
+
+    for line in lines:
+        words = line.split()
+        if len(words) < 2 or not words[0].replace("_", "").isalnum():
+            raise TuningInputError(f"--nomad {line!r}: expected 'NAME VALUE', e.g. "
+                                   "'DIRECTION_TYPE ORTHO 2N'")
+        if words[0].upper() in _NOMAD_OWN:
+            raise TuningInputError(f"--nomad {line!r}: {words[0]} is set by the tuner (use "
+                                   "its own option, e.g. --max-evals, --seed, --bound)")
+        try:
+            res = subprocess.run([sys.executable, "-c", _NOMAD_PROBE, json.dumps([line])],
+                                 capture_output=True, text=True, timeout=60)
+        except subprocess.TimeoutExpired:
+            raise TuningInputError(f"--nomad {line!r}: NOMAD did not finish a 3-evaluation "
+                                   "problem with it in 60 s") from None
+        if res.returncode != 0 or "NOMAD-PROBE-OK" not in res.stdout:
+            why = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+            raise TuningInputError(f"--nomad {line!r}: NOMAD refuses it ("
+                                   f"{why[-1] if why else f'exit status {res.returncode}'})")
+
+
 def _check_tune_inputs(args: argparse.Namespace, plant: dict[str, float]) -> None:
     """The plant values, the trajectory (within the plant's stroke) and the budget, all
     checked before NOMAD starts (a bad plant would otherwise fail every evaluation and
@@ -196,6 +242,7 @@ def _check_tune_inputs(args: argparse.Namespace, plant: dict[str, float]) -> Non
     params = check_plant_values(plant)
     ref = check_reference(args.trajectory, params.cylinder.stroke)
     _budget(args.max_evals, ref.n, f"--max-evals {args.max_evals}")
+    check_nomad_lines(args.nomad)
 
 
 def _fmt(v: float) -> str:
