@@ -119,6 +119,9 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="continue an existing history of the same problem")
     p.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
                    help="override a parameter's bounds (repeatable)")
+    p.add_argument("--params", metavar="FILE",
+                   help="start from the [controller] table of this parameters file or "
+                        "preset (e.g. sim-sps15); --x0 overrides single values")
     p.add_argument("--x0", action="append", default=[], metavar="NAME=VALUE",
                    help="starting value (default: the paper's optimum; repeatable)")
     p.add_argument("--plant", action="append", default=[], metavar="NAME=VALUE",
@@ -233,6 +236,28 @@ def check_nomad_lines(lines: Sequence[str]) -> None:
                                    f"{why[-1] if why else f'exit status {res.returncode}'})")
 
 
+def _start_from_params(args: argparse.Namespace) -> dict[str, float]:
+    """``--params``: the tuned parameters of the file's [controller] table as the start.
+
+    A key the tuner does not tune must equal its fixed setting (or be absent): it would
+    otherwise be silently dropped from the result.
+    """
+    if not getattr(args, "params", None):
+        return {}
+    from .paramfile import load_controller_params
+
+    sp = SPACES[args.controller]
+    table = load_controller_params(args.params, args.controller)
+    fixed = dict(sp.fixed)
+    for k, v in table.items():
+        if k not in sp.names and (k not in fixed or fixed[k] != v):
+            keep = f"keeps it at {fixed[k]!r}" if k in fixed else "uses its default"
+            raise TuningInputError(f"--params {args.params!r} [{args.controller}]: {k} = "
+                                   f"{v!r} is not tuned (the tuner {keep}); tuned: "
+                                   f"{list(sp.names)}")
+    return {k: float(v) for k, v in table.items() if k in sp.names}
+
+
 def _check_tune_inputs(args: argparse.Namespace, plant: dict[str, float]) -> None:
     """The plant values, the trajectory (within the plant's stroke) and the budget, all
     checked before NOMAD starts (a bad plant would otherwise fail every evaluation and
@@ -258,7 +283,7 @@ def run_tune(args: argparse.Namespace) -> int:
     history = args.history or out.with_suffix(".history.jsonl")
     try:
         bounds = dict(parse_bound(b) for b in args.bound)
-        x0 = dict(parse_assignment(a) for a in args.x0)
+        x0 = {**_start_from_params(args), **dict(parse_assignment(a) for a in args.x0)}
         plant = _plant(args.plant)
         _check_tune_inputs(args, plant)
         ev = _evaluator(args)
