@@ -43,12 +43,13 @@ SEARCHES = ("sdfs", "exhaustive")
 LYAPUNOV_REFERENCES = ("time", "terminal")
 
 #: Worst-case Euler steps of one solve (both searches); a configuration that could
-#: need more is refused before the run. The prediction costs about 20-30 ns per Euler
-#: step here (``benchmarks/solve_work.py``), so the bound is a worst case of about
-#: 50 ms per solve, and a 4 s Section 4 run (1000 solves) of at most about a minute of
-#: search. The paper's DVMPC2 (N_m = 4, N_delta = 32) needs 3,840 and the largest
-#: point of the tuning space (N_m = 6, N_delta = 64) 69,888.
-MAX_EULER_STEPS_PER_SOLVE = 2_000_000
+#: need more is refused before the run. An Euler step of the search costs 30-50 ns
+#: (SDFS) to 100-150 ns (exhaustive, which also evaluates the cost of every sequence)
+#: on the 2-core development VM (``python benchmarks/solve_work.py``), so the bound
+#: is a worst case of 30-150 ms per solve; a 4 s Section 4 run (1000 solves) then
+#: takes at most a few minutes. The paper's DVMPC2 (N_m = 4, N_delta = 32, SDFS) needs 3,840,
+#: the largest point of the tuning space (N_m = 6, N_delta = 64) 69,888.
+MAX_EULER_STEPS_PER_SOLVE = 1_000_000
 #: N_m above this is refused outright (3^64 sequences is far beyond any budget).
 MAX_MOVES = 64
 
@@ -83,8 +84,9 @@ def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
         raise ValueError(
             f"{owner}: n_moves = {n_moves}, n_delta = {n_delta} ({search}, {m} modes): "
             f"{work} = {float(steps):.3g} Euler steps per solve in the worst case; expected "
-            f"at most {MAX_EULER_STEPS_PER_SOLVE:.0e} (about 50 ms per solve at 25 ns per "
-            "step; the paper's N_m = 4, N_delta = 32 needs 3840): lower n_moves or n_delta")
+            f"at most {MAX_EULER_STEPS_PER_SOLVE:.0e} (30-150 ms per solve at 30-150 ns per "
+            "step, against 3840 for the paper's N_m = 4, N_delta = 32 and its 4 ms hold): "
+            "lower n_moves or n_delta")
 
 
 @dataclass(frozen=True)
