@@ -95,16 +95,9 @@ class TrajectorySpec:
     file: str = ""
 
     def __post_init__(self) -> None:
+        schema.check_fields(self, "TrajectorySpec", ConfigError)
         if self.kind not in TRAJECTORY_KINDS:
             raise ConfigError(f"kind = {self.kind!r}: expected one of {TRAJECTORY_KINDS}")
-        for f in dataclasses.fields(self):
-            if f.name in ("kind", "file"):
-                continue
-            v = getattr(self, f.name)
-            tp = tuple[float, ...] if f.name == "steps_mm" else float
-            v = schema.check_value("TrajectorySpec", f.name, v, tp, f.metadata.get("unit", ""),
-                                   f.metadata.get("range"), error=ConfigError)
-            object.__setattr__(self, f.name, v)
         if self.kind == "multistep" and not self.steps_mm:
             raise ConfigError("steps_mm = []: expected at least one step (mm)")
 

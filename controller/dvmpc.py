@@ -128,7 +128,9 @@ class DvmpcConfig:
         kept). Off by default: on the Section 4 run it did not reduce the work.
     """
 
-    n_moves: int = field(default=4, metadata=bounds(1, MAX_MOVES, unit="moves"))
+    n_moves: int = field(default=4, metadata=bounds(
+        1, MAX_MOVES, unit="moves", why=f"the search grows as 3^n_moves: 3^{MAX_MOVES} = "
+                                        f"{3.0 ** MAX_MOVES:.1e} leaves"))
     n_delta: int = field(default=32, metadata=bounds(1, unit="samples"))
     lambda1: float = 0.0269
     lambda2: float = 2.50

@@ -144,15 +144,20 @@ def _range_text(lo: float | None, hi: float | None, strict_lo: bool) -> str:
 def check_value(where: str, key: str, value: object, tp: Any, unit: str = "",
                 rng: tuple[float | None, float | None, bool] | None = None,
                 why: str = "", error: Callable[[str], Exception] = ValueError) -> object:
-    """One value checked against its type and range; ``error(message)`` if it fails."""
+    """One value checked against its type and range; ``error(message)`` if it fails.
+
+    Returns the value converted to the type (an int for a float field becomes a
+    float, an integral float for an int field an int, an array a tuple).
+    """
     u = f" ({unit})" if unit else ""
+    where = f"{where}: " if where else ""
     try:
         v = coerce(tp, value)
     except _BadTypeError:
         got = _kind(value)
         if isinstance(value, float) and not math.isfinite(value):
             got = "not finite"
-        raise error(f"{where}: {key} = {value!r}: expected {_describe(tp)}{u}, got {got}"
+        raise error(f"{where}{key} = {value!r}: expected {_describe(tp)}{u}, got {got}"
                     ) from None
     if rng is not None:
         lo, hi, strict_lo = rng
@@ -162,9 +167,24 @@ def check_value(where: str, key: str, value: object, tp: Any, unit: str = "",
                     (lo is not None and (x < lo or (strict_lo and x == lo)))
                     or (hi is not None and x > hi)):
                 w = f"; {why}" if why else ""
-                raise error(f"{where}: {key} = {value!r}: expected {_describe(tp)} "
+                raise error(f"{where}{key} = {value!r}: expected {_describe(tp)} "
                             f"{_range_text(lo, hi, strict_lo)}{u}{w}")
     return v
+
+
+def check_fields(obj: Any, owner: str, error: Callable[[str], Exception] = ValueError,
+                 skip: tuple[str, ...] = ()) -> None:
+    """Check (and convert in place) every field of a frozen dataclass instance against
+    its declared type and :func:`bounds`; for ``__post_init__``, so values built in code
+    obey the same rule as a file. Messages name ``owner.field``."""
+    hints = get_type_hints(type(obj))
+    for f in dataclasses.fields(obj):
+        if f.name in skip:
+            continue
+        v = check_value("", f"{owner}.{f.name}", getattr(obj, f.name), hints[f.name],
+                        f.metadata.get("unit", ""), f.metadata.get("range"),
+                        f.metadata.get("why", ""), error)
+        object.__setattr__(obj, f.name, v)
 
 
 def check_table(cls: type, table: Mapping[str, Any], where: str,

@@ -27,7 +27,6 @@ pulse, the safe state, on-demand digital outputs) are in docs/hil.md.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,17 +42,7 @@ class RigConfigError(ValueError):
     """A rig configuration file or value is invalid (names the table, key and value)."""
 
 
-def _finite(owner: str, name: str, value: object, lo: float | None = None,
-            hi: float | None = None, strict_lo: bool = False, unit: str = "") -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise RigConfigError(f"{owner}.{name} = {value!r}: expected a finite number ({unit})")
-    v = float(value)
-    if lo is not None and (v < lo or (strict_lo and v == lo)):
-        op = ">" if strict_lo else ">="
-        raise RigConfigError(f"{owner}.{name} = {value!r}: expected a number {op} {lo} ({unit})")
-    if hi is not None and v > hi:
-        raise RigConfigError(f"{owner}.{name} = {value!r}: expected a number <= {hi} ({unit})")
-    return v
+_b = schema.bounds  # a field's range, checked by schema.check_fields in __post_init__
 
 
 def _choice(owner: str, name: str, value: object, choices: tuple[str, ...]) -> str:
@@ -82,23 +71,20 @@ class DeviceConfig:
     """
 
     name: str = "Dev1"
-    rate_hz: float = 1000.0
+    rate_hz: float = field(default=1000.0, metadata=_b(1.0, 1.0e5, unit="Hz"))
     ai_terminal: str = "RSE"
-    ai_min_v: float = 0.0
-    ai_max_v: float = 5.0
-    read_timeout_s: float = 0.1
+    ai_min_v: float = field(default=0.0, metadata=_b(-10.0, 10.0, unit="V"))
+    ai_max_v: float = field(default=5.0, metadata=_b(-10.0, 10.0, unit="V"))
+    read_timeout_s: float = field(default=0.1, metadata=_b(0.0, unit="s", strict_lo=True))
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
+        schema.check_fields(self, "device", RigConfigError)
+        if not self.name:
             raise RigConfigError(f"device.name = {self.name!r}: expected a device name")
-        _finite("device", "rate_hz", self.rate_hz, 1.0, 1.0e5, unit="Hz")
         _choice("device", "ai_terminal", self.ai_terminal, ("RSE", "NRSE", "DIFF", "DEFAULT"))
-        _finite("device", "ai_min_v", self.ai_min_v, -10.0, 10.0, unit="V")
-        _finite("device", "ai_max_v", self.ai_max_v, -10.0, 10.0, unit="V")
         if self.ai_max_v <= self.ai_min_v:
             raise RigConfigError(f"device.ai_max_v = {self.ai_max_v!r}: expected > ai_min_v = "
                                  f"{self.ai_min_v!r} (V)")
-        _finite("device", "read_timeout_s", self.read_timeout_s, 0.0, strict_lo=True, unit="s")
 
     @property
     def ts(self) -> float:
@@ -133,15 +119,14 @@ class EncoderConfig:
 
     counter: str = "Dev1/ctr0"
     decoding: str = "X4"
-    resolution_m: float = 1.0e-5
-    initial_position_m: float = 0.0
+    resolution_m: float = field(default=1.0e-5, metadata=_b(0.0, 1e-2, unit="m", strict_lo=True))
+    initial_position_m: float = field(default=0.0, metadata=_b(unit="m"))
     direction: int = 1
 
     def __post_init__(self) -> None:
+        schema.check_fields(self, "encoder", RigConfigError)
         _choice("encoder", "decoding", self.decoding, tuple(ENCODER_EDGES))
-        _finite("encoder", "resolution_m", self.resolution_m, 0.0, 1e-2, strict_lo=True, unit="m")
-        _finite("encoder", "initial_position_m", self.initial_position_m, unit="m")
-        if self.direction not in (1, -1) or isinstance(self.direction, bool):
+        if self.direction not in (1, -1):
             raise RigConfigError(f"encoder.direction = {self.direction!r}: expected 1 or -1")
 
     @property
@@ -184,31 +169,26 @@ class PressureSensorConfig:
     """
 
     channel: str = "Dev1/ai0"
-    range_psi: float = 100.0
+    range_psi: float = field(default=100.0, metadata=_b(0.0, unit="psi", strict_lo=True))
     reference: str = "gauge"
-    v_at_zero: float = 0.5
-    v_at_full: float = 4.5
-    fault_low_v: float = 0.25
-    fault_high_v: float = 4.75
-    noise_v: float = 0.0058
+    v_at_zero: float = field(default=0.5, metadata=_b(-10.0, 10.0, unit="V"))
+    v_at_full: float = field(default=4.5, metadata=_b(-10.0, 10.0, unit="V"))
+    fault_low_v: float = field(default=0.25, metadata=_b(-10.0, 10.0, unit="V"))
+    fault_high_v: float = field(default=4.75, metadata=_b(-10.0, 10.0, unit="V"))
+    noise_v: float = field(default=0.0058, metadata=_b(0.0, unit="V"))
 
     def __post_init__(self) -> None:
         where = f"sensors[{self.channel}]"
-        _finite(where, "range_psi", self.range_psi, 0.0, strict_lo=True, unit="psi")
+        schema.check_fields(self, where, RigConfigError)
         _choice(where, "reference", self.reference, ("gauge", "absolute"))
-        _finite(where, "v_at_zero", self.v_at_zero, -10.0, 10.0, unit="V")
-        _finite(where, "v_at_full", self.v_at_full, -10.0, 10.0, unit="V")
         if self.v_at_full == self.v_at_zero:
             raise RigConfigError(f"{where}.v_at_full = {self.v_at_full!r}: must differ from "
                                  "v_at_zero (V)")
-        _finite(where, "fault_low_v", self.fault_low_v, -10.0, 10.0, unit="V")
-        _finite(where, "fault_high_v", self.fault_high_v, -10.0, 10.0, unit="V")
         lo, hi = sorted((self.v_at_zero, self.v_at_full))
         if not self.fault_low_v < lo or not self.fault_high_v > hi:
             raise RigConfigError(
                 f"{where}: fault band [{self.fault_low_v!r}, {self.fault_high_v!r}] V must "
                 f"enclose the output span [{lo!r}, {hi!r}] V")
-        _finite(where, "noise_v", self.noise_v, 0.0, unit="V")
 
     @property
     def offset_pa(self) -> float:
@@ -286,16 +266,13 @@ class ValvesConfig:
     safe_state: str = "closed"
 
     def __post_init__(self) -> None:
-        lines = tuple(self.lines)
-        if len(lines) != 4 or not all(isinstance(s, str) and s for s in lines):
+        schema.check_fields(self, "valves", RigConfigError)
+        lines = self.lines
+        if not all(lines):
             raise RigConfigError(f"valves.lines = {self.lines!r}: expected 4 line names "
                                  "(V1..V4)")
         if len(set(lines)) != 4:
             raise RigConfigError(f"valves.lines = {self.lines!r}: a line is used twice")
-        object.__setattr__(self, "lines", lines)
-        if not isinstance(self.active_high, bool):
-            raise RigConfigError(f"valves.active_high = {self.active_high!r}: expected true "
-                                 "or false")
         _choice("valves", "do_timing", self.do_timing, ("on_demand", "hw_timed"))
         _choice("valves", "safe_state", self.safe_state, tuple(SAFE_STATES))
 
@@ -339,38 +316,22 @@ class SafetyConfig:
         measured position is further than this from ``initial.y0`` (m).
     """
 
-    stroke_min_m: float = 0.01
-    stroke_max_m: float = 0.59
-    max_speed_m_per_s: float = 3.0
-    min_supply_pa: float = 4.0e5
-    max_lateness_s: float = 0.005
-    max_consecutive_overruns: int = 5
-    watchdog_timeout_s: float = 0.02
+    stroke_min_m: float = field(default=0.01, metadata=_b(unit="m"))
+    stroke_max_m: float = field(default=0.59, metadata=_b(unit="m"))
+    max_speed_m_per_s: float = field(default=3.0, metadata=_b(0.0, unit="m/s", strict_lo=True))
+    min_supply_pa: float = field(default=4.0e5, metadata=_b(0.0, unit="Pa"))
+    max_lateness_s: float = field(default=0.005, metadata=_b(0.0, unit="s", strict_lo=True))
+    max_consecutive_overruns: int = field(default=5, metadata=_b(0))
+    watchdog_timeout_s: float = field(default=0.02, metadata=_b(0.0, unit="s", strict_lo=True))
     device_watchdog: bool = True
     device_watchdog_required: bool = False
-    reset_tolerance_m: float = 0.005
+    reset_tolerance_m: float = field(default=0.005, metadata=_b(0.0, unit="m"))
 
     def __post_init__(self) -> None:
-        _finite("safety", "stroke_min_m", self.stroke_min_m, unit="m")
-        _finite("safety", "stroke_max_m", self.stroke_max_m, unit="m")
+        schema.check_fields(self, "safety", RigConfigError)
         if self.stroke_max_m <= self.stroke_min_m:
             raise RigConfigError(f"safety.stroke_max_m = {self.stroke_max_m!r}: expected > "
                                  f"stroke_min_m = {self.stroke_min_m!r} (m)")
-        _finite("safety", "max_speed_m_per_s", self.max_speed_m_per_s, 0.0, strict_lo=True,
-                unit="m/s")
-        _finite("safety", "min_supply_pa", self.min_supply_pa, 0.0, unit="Pa")
-        _finite("safety", "max_lateness_s", self.max_lateness_s, 0.0, strict_lo=True, unit="s")
-        n = self.max_consecutive_overruns
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise RigConfigError(f"safety.max_consecutive_overruns = {n!r}: expected an "
-                                 "integer >= 0")
-        _finite("safety", "watchdog_timeout_s", self.watchdog_timeout_s, 0.0, strict_lo=True,
-                unit="s")
-        _finite("safety", "reset_tolerance_m", self.reset_tolerance_m, 0.0, unit="m")
-        for name in ("device_watchdog", "device_watchdog_required"):
-            if not isinstance(getattr(self, name), bool):
-                raise RigConfigError(f"safety.{name} = {getattr(self, name)!r}: expected true "
-                                     "or false")
 
 
 @dataclass(frozen=True)
@@ -402,25 +363,16 @@ class LoopConfig:
     """
 
     realtime: bool = True
-    priority: int = 80
-    cpu: int = -1
+    priority: int = field(default=80, metadata=_b(1, 99, why="SCHED_FIFO priorities"))
+    cpu: int = field(default=-1, metadata=_b(-1, why="a CPU number, or -1"))
     mlock: bool = True
     disable_gc: bool = True
-    spin_s: float = 2.0e-4
+    spin_s: float = field(default=2.0e-4, metadata=_b(0.0, 0.01, unit="s"))
     idle_poll: str = "loop_cpu"
 
     def __post_init__(self) -> None:
-        p = self.priority
-        if isinstance(p, bool) or not isinstance(p, int) or not 1 <= p <= 99:
-            raise RigConfigError(f"loop.priority = {p!r}: expected an integer in 1..99")
-        if isinstance(self.cpu, bool) or not isinstance(self.cpu, int) or self.cpu < -1:
-            raise RigConfigError(f"loop.cpu = {self.cpu!r}: expected a CPU number or -1")
-        _finite("loop", "spin_s", self.spin_s, 0.0, 0.01, unit="s")
+        schema.check_fields(self, "loop", RigConfigError)
         _choice("loop", "idle_poll", self.idle_poll, ("loop_cpu", "all", "none"))
-        for name in ("realtime", "mlock", "disable_gc"):
-            if not isinstance(getattr(self, name), bool):
-                raise RigConfigError(f"loop.{name} = {getattr(self, name)!r}: expected true "
-                                     "or false")
 
 
 @dataclass(frozen=True)
@@ -443,16 +395,12 @@ class VirtualConfig:
 
     plant: str = "inprocess"
     noise: bool = True
-    filter_hz: float = 95.0
-    seed: int = 0
+    filter_hz: float = field(default=95.0, metadata=_b(0.0, unit="Hz"))
+    seed: int = field(default=0, metadata=_b(0, 2**32 - 1, why="numpy's seed"))
 
     def __post_init__(self) -> None:
+        schema.check_fields(self, "virtual", RigConfigError)
         _choice("virtual", "plant", self.plant, ("inprocess", "fmu"))
-        _finite("virtual", "filter_hz", self.filter_hz, 0.0, unit="Hz")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise RigConfigError(f"virtual.seed = {self.seed!r}: expected an integer")
-        if not isinstance(self.noise, bool):
-            raise RigConfigError(f"virtual.noise = {self.noise!r}: expected true or false")
 
 
 @dataclass(frozen=True)
@@ -466,11 +414,11 @@ class LogConfig:
         file holds every sample up to this long before the kill.
     """
 
-    flush_interval_s: float = 0.05
+    flush_interval_s: float = field(default=0.05, metadata=_b(0.0, 0.1, unit="s",
+                                                              strict_lo=True))
 
     def __post_init__(self) -> None:
-        _finite("log", "flush_interval_s", self.flush_interval_s, 0.0, 0.1, strict_lo=True,
-                unit="s")
+        schema.check_fields(self, "log", RigConfigError)
 
 
 @dataclass(frozen=True)

@@ -68,7 +68,7 @@ def test_absolute_variant() -> None:
     ({"valves": {"safe_state": "open"}}, ["safe_state", "open"]),
     ({"safety": {"stroke_min_m": 0.5, "stroke_max_m": 0.4}}, ["stroke_max_m", "0.4"]),
     ({"safety": {"max_consecutive_overruns": 1.5}}, ["max_consecutive_overruns", "1.5"]),
-    ({"loop": {"priority": 120}}, ["loop.priority", "120"]),
+    ({"loop": {"priority": 120}}, ["[loop]", "priority = 120", "[1, 99]"]),
     ({"loop": {"idle_poll": "cpu0"}}, ["loop.idle_poll", "cpu0"]),
     ({"log": {"flush_interval_s": 0.5}}, ["flush_interval_s", "0.5"]),
     ({"device": {"sample_rate": 1000}}, ["unknown key", "sample_rate"]),
