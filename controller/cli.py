@@ -90,8 +90,9 @@ def check_fmu_file(path: Path | None, option: str = "--fmu") -> None:
     import zipfile
 
     if not path.is_file():
-        raise ConfigError(f"{option} {str(path)!r}: no such file; expected a "
-                          "PneumaticCylinder.fmu (pneumatic-plant build)")
+        what = "a directory" if path.is_dir() else "no such file"
+        raise ConfigError(f"{option} {str(path)!r}: {what}; expected a "
+                          "PneumaticCylinder.fmu file (pneumatic-plant build)")
     try:
         with zipfile.ZipFile(path) as zf:
             ok = "modelDescription.xml" in zf.namelist()

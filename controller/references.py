@@ -193,7 +193,7 @@ def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
     tl: list[float] = []
     yl: list[float] = []
     try:
-        with p.open(newline="", encoding="utf-8") as fh:
+        with p.open(newline="", encoding="utf-8-sig") as fh:
             reader = csv.DictReader(fh)
             if reader.fieldnames is None or "t" not in reader.fieldnames or (
                     "y_ref" not in reader.fieldnames):

@@ -107,8 +107,9 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                    default=500, metavar="N",
                    help="simulations to run (default 500; at most "
                         f"{MAX_TOTAL_SAMPLES:.0e} simulated samples in all)")
-    p.add_argument("--seed", type=seed_int, default=0,
-                   help="NOMAD seed (an integer >= 0, default 0)")
+    p.add_argument("--seed", type=int_in(0, 2**31 - 1 - MAX_RESTARTS,
+                                         "NOMAD's SEED is an int32 and each restart adds 1"),
+                   default=0, help="NOMAD seed (an integer >= 0, default 0)")
     _add_plant(p)
     p.add_argument("--out", type=Path, metavar="FILE",
                    help="result parameters file (TOML, for run/compare --params; default "
@@ -258,12 +259,40 @@ def _start_from_params(args: argparse.Namespace) -> dict[str, float]:
     return {k: float(v) for k, v in table.items() if k in sp.names}
 
 
+def _check_search_bounds(args: argparse.Namespace) -> None:
+    """The largest search NOMAD may propose within the (--bound) bounds must fit the
+    DVMPC work bound; otherwise every point past it would fail as an evaluation."""
+    from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, MAX_MOVES, check_work
+
+    if args.controller == "smc3":
+        return
+    sp = SPACES[args.controller].with_bounds(dict(parse_bound(b) for b in args.bound))
+    base = DVMPC1_DEFAULT if args.controller == "dvmpc1" else DVMPC2_DEFAULT
+    corner = {"n_moves": base.n_moves, "n_delta": base.n_delta, "search": base.search,
+              **dict(sp.fixed)}
+    for p in sp.params:
+        if p.name in ("n_moves", "n_delta"):
+            corner[p.name] = int(p.upper)
+            if p.lower < 1:
+                raise TuningInputError(f"--bound {p.name}={p.lower:g}:{p.upper:g}: expected "
+                                       f"{p.name} >= 1")
+    if corner["n_moves"] > MAX_MOVES:
+        raise TuningInputError(f"--bound n_moves: upper bound {corner['n_moves']} is above "
+                               f"{MAX_MOVES} (the search grows as 3^n_moves)")
+    try:
+        check_work(int(corner["n_moves"]), int(corner["n_delta"]), 3, str(corner["search"]),
+                   owner=f"--bound: the largest {args.controller} in the bounds")
+    except ValueError as exc:
+        raise TuningInputError(str(exc)) from None
+
+
 def _check_tune_inputs(args: argparse.Namespace, plant: dict[str, float]) -> None:
     """The plant values, the trajectory (within the plant's stroke) and the budget, all
     checked before NOMAD starts (a bad plant would otherwise fail every evaluation and
     look like an SPS bound too tight)."""
     from .objective import check_plant_values, check_reference
 
+    _check_search_bounds(args)
     params = check_plant_values(plant)
     ref = check_reference(args.trajectory, params.cylinder.stroke)
     _budget(args.max_evals, ref.n, f"--max-evals {args.max_evals}")
