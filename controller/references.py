@@ -111,7 +111,8 @@ def _grid(duration: float, ts: float, what: str = "duration") -> tuple[int, np.n
 
 
 def check_range(ref: Reference, lo: float, hi: float, limits: str) -> None:
-    """ReferenceError unless every sample of ``ref.pos`` lies in ``[lo, hi]`` (m).
+    """ReferenceError unless the start position and every sample of ``ref.pos`` lie in
+    ``[lo, hi]`` (m).
 
     ``limits`` names the interval in the message (``"the stroke"``, ``"the soft
     limits safety.stroke_min_m..stroke_max_m"``).
@@ -119,6 +120,9 @@ def check_range(ref: Reference, lo: float, hi: float, limits: str) -> None:
     pos = ref.pos[: ref.n + 1]
     if not np.all(np.isfinite(pos)):
         raise ReferenceError(f"trajectory {ref.name!r}: y_d is not finite")
+    if not lo <= ref.y_start <= hi:
+        raise ReferenceError(f"trajectory {ref.name!r}: start position y_start = "
+                             f"{ref.y_start:.4f} m is outside {limits} [{lo:g}, {hi:g}] m")
     k_lo, k_hi = int(np.argmin(pos)), int(np.argmax(pos))
     for k in (k_lo, k_hi):
         if not lo <= pos[k] <= hi:

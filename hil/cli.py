@@ -139,7 +139,9 @@ def _reference(args: argparse.Namespace, exp: ExperimentConfig, rig_cfg: Any,
         check_range(ref, s.stroke_min_m, s.stroke_max_m,
                     "the soft limits [safety] stroke_min_m..stroke_max_m")
     except ReferenceError as exc:
-        raise ReferenceError(f"{opt}: {exc}" if opt else f"[trajectory]: {exc}") from None
+        if args.trajectory is None and args.params is not None:
+            opt = f"parameters file {str(args.params)!r} [trajectory] {opt}".rstrip()
+        raise ReferenceError(f"{opt or 'the default trajectory'}: {exc}") from None
     return ref
 
 

@@ -172,6 +172,16 @@ def test_hil_refuses_a_reference_outside_the_soft_limits(
     assert "soft limits" in line and "stroke_min_m" in line and "sine:0.295" in line
 
 
+def test_hil_refuses_a_start_outside_the_soft_limits(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    p = _write(tmp_path, "ys.toml", "[trajectory]\ny_start = 0.005\nsteps_mm = [100.0]\n")
+    code, err = _call(hil_main, ["run", "--rig", "virtual", "--controller", "smc3", "--params",
+                                 str(p), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2
+    line = _one_error_line(err)
+    assert str(p) in line and "y_start = 0.0050" in line and "soft limits" in line
+
+
 @pytest.mark.parametrize("spec", ["sinex", "sine:", "sine:0.1:", "sine:0.1:1:2",
                                   "sine:nan", "sine:inf", "sine:0.1:-1", "sine:0.1:0",
                                   "sine:-0.1", "sine:abc", "multistep:", "multistep:1,,2",
