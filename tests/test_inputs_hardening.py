@@ -85,7 +85,7 @@ def test_the_work_bound_is_the_solvers_own_count(search: str, nm: int, nd: int) 
     ("[dvmpc1]\nn_delta = 1e8\n", ["[dvmpc1]", "n_delta", "Euler steps", "1e+06"]),
     ("[dvmpc2]\nn_moves = 1000000000000\n", ["[dvmpc2]", "n_moves", "[1, 64]", "3^64"]),
     ("[dvmpc2]\nsearch = \"exhaustive\"\nn_moves = 12\n", ["3^12", "sequences", "1e+06"]),
-])
+], ids=["n_moves-50", "n_delta-1e8-int", "n_delta-1e8-float", "n_moves-1e12", "exhaustive-12"])
 def test_oversized_searches_are_refused_at_load(tmp_path: Path, table: str,
                                                 words: list[str]) -> None:
     p = _write(tmp_path, "big.toml", table)
@@ -143,7 +143,7 @@ def test_run_refuses_references_outside_the_stroke(tmp_path: Path, spec: str,
     ('kind = "multistep"\ny_start = 0.7\nsteps_mm = [-200.0]\n', ["y_start", "0.7"]),
     ('kind = "multistep"\nsteps_mm = [300.0, 300.0]\n', ["step 2", "stroke"]),
     ('kind = "csv"\nfile = "high.csv"\n', ["0.7", "stroke"]),
-])
+], ids=["sine", "multistep-start", "multistep-level", "csv"])
 def test_every_kind_in_a_file_is_checked_against_the_stroke(tmp_path: Path, table: str,
                                                             words: list[str]) -> None:
     _write(tmp_path, "high.csv", "t,y_ref\n0,0.3\n1,0.7\n")
