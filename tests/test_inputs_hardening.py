@@ -353,6 +353,7 @@ _SERVO_CASES = [
     (SWEEP + ["--grid", "mass=1:3:200", "--grid", "p_supply=4e5:7e5:200"],
      ["40000 point(s)", "simulated samples"]),
     (SWEEP + ["--random", "0", "--range", "mass=1:2"], ["--random", "0"]),
+    (SWEEP + ["--grid", "stroke=0.3,0.6"], ["--grid stroke=0.3", "stroke [0, 0.3]"]),
     (SWEEP + ["--random", "3", "--range", "mass=-1:2"], ["--range", "mass"]),
     (SWEEP + ["--noise-seeds", "-1"], ["--noise-seeds", "-1"]),
     (SWEEP + ["--sample-seed", "-1"], ["--sample-seed", "-1"]),

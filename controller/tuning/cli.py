@@ -363,6 +363,15 @@ def run_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reference_at(spec: str, params: Any, where: str) -> None:
+    from .objective import check_reference
+
+    try:
+        check_reference(spec, params.cylinder.stroke)
+    except TuningInputError as exc:
+        raise TuningInputError(f"{where}: {exc}") from None
+
+
 def run_sweep(args: argparse.Namespace) -> int:
     """The ``sweep`` command (returns the exit code)."""
     from ..sweep import (
@@ -400,7 +409,8 @@ def run_sweep(args: argparse.Namespace) -> int:
             ranges = dict(parse_range(r) for r in args.range)
             for k, (lo, hi) in ranges.items():  # the plant's ranges are intervals
                 for v in (lo, hi):
-                    check_plant_values({k: v}, f"--range {k}={lo!r}:{hi!r}:")
+                    pp = check_plant_values({k: v}, f"--range {k}={lo!r}:{hi!r}:")
+                    _reference_at(args.trajectory, pp, f"--range {k}={lo!r}:{hi!r}")
             n_points = args.random
         else:
             if args.range:
@@ -408,7 +418,8 @@ def run_sweep(args: argparse.Namespace) -> int:
             levels = dict(parse_levels(g) for g in args.grid) or {"mass": list(PAPER_MASSES)}
             for k, vs in levels.items():
                 for v in vs:
-                    check_plant_values({k: v}, f"--grid {k}:")
+                    pp = check_plant_values({k: v}, f"--grid {k}:")
+                    _reference_at(args.trajectory, pp, f"--grid {k}={v!r}")
             n_points = math.prod(len(v) for v in levels.values())
         stroke = check_plant_values({}).cylinder.stroke
         ref = check_reference(args.trajectory, stroke)

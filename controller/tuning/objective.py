@@ -197,6 +197,9 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
     cond = dict(task.get("plant", {}))
     ref = make_reference(str(task.get("trajectory", "multistep")))
     params = make_plant_params(cond)
+    from controller.references import check_range
+
+    check_range(ref, 0.0, params.cylinder.stroke, "the stroke of this plant")
     ctrl = make_controller(controller, dict(task.get("params", {})), ts=ref.ts)
     backend = str(task.get("backend", "inprocess"))
     from plant_fmu.params import InitialState
