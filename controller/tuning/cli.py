@@ -20,16 +20,41 @@ evaluation back end failed. Until then: ``python -m controller.tuning.cli tune|s
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from controller.cli import int_in, positive_float, seed_int
+from controller.references import MAX_TOTAL_SAMPLES
+
 from ..outputs import message
 from .space import CONTROLLERS, SPACES, TuningInputError, parse_assignment, parse_bound
 
 EXIT_INPUT, EXIT_INFEASIBLE, EXIT_FAILED = 2, 3, 4
+
+#: Worker processes at most per core: each is a Python process with numba and the
+#: plant loaded (about 200 MB), and more than a few per core only adds memory.
+WORKERS_PER_CORE = 4
+#: NOMAD restarts at most: each is a new NOMAD child process that re-reads the history.
+MAX_RESTARTS = 100
+#: Largest N of --random (each point is one run per controller).
+MAX_RANDOM = 100_000
+
+
+def _cores() -> int:
+    return os.cpu_count() or 1
+
+
+def _budget(runs: int, samples: int, option: str) -> None:
+    """TuningInputError if ``runs`` simulations of ``samples`` samples exceed the budget."""
+    if runs * samples > MAX_TOTAL_SAMPLES:
+        raise TuningInputError(
+            f"{option}: {runs} runs x {samples} samples = {runs * samples:.3g} simulated "
+            f"samples; expected at most {MAX_TOTAL_SAMPLES:.0e} (10-100 us each: 20 min to "
+            f"3 h), i.e. at most {MAX_TOTAL_SAMPLES // samples} runs of this trajectory")
 
 
 def _bounds_table() -> str:
@@ -45,13 +70,16 @@ def _bounds_table() -> str:
 
 def _add_backend(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("where evaluations run")
-    g.add_argument("--workers", type=int, default=None, metavar="N",
+    g.add_argument("--workers", type=int_in(0, WORKERS_PER_CORE * _cores(),
+                                            f"{WORKERS_PER_CORE} per core, each a process "
+                                            "of about 200 MB"),
+                   default=None, metavar="N",
                    help=f"worker processes (default: all cores, here {os.cpu_count()}); 0 = "
                         "in this process")
     g.add_argument("--dask", metavar="ADDRESS",
                    help="run evaluations on this Dask scheduler (e.g. tcp://host:8786) "
                         "instead of local processes")
-    g.add_argument("--dask-timeout", type=float, default=10.0, metavar="S",
+    g.add_argument("--dask-timeout", type=positive_float, default=10.0, metavar="S",
                    help="seconds to try connecting to the Dask scheduler (default 10)")
 
 
@@ -59,7 +87,8 @@ def _add_plant(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trajectory", default="multistep", metavar="SPEC",
                    help="'multistep' (Section 4, default), 'multistep:S1,S2,...' (steps in "
                         "mm, 1 s each), 'short' (200, -200 mm, 0.5 s each), "
-                        "'sine[:AMPLITUDE_M[:FREQ_HZ]]' or a CSV file (t, y_ref)")
+                        "'sine[:AMPLITUDE_M[:FREQ_HZ]]' (centred on 0.3 m, mid-stroke) or a "
+                        "CSV file (t, y_ref); it must stay within the stroke [0, 0.6 m]")
 
 
 def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -75,11 +104,15 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                     "point so far, nothing is recomputed.",
         epilog="bounds (override with --bound NAME=LO:HI):\n" + _bounds_table())
     p.add_argument("--controller", required=True, choices=CONTROLLERS)
-    p.add_argument("--sps-max", type=float, default=15.0, metavar="PER_S",
+    p.add_argument("--sps-max", type=positive_float, default=15.0, metavar="PER_S",
                    help="SPS_max of (42), valve switches per second per valve (default 15)")
-    p.add_argument("--max-evals", type=int, default=500, metavar="N",
-                   help="simulations to run (default 500)")
-    p.add_argument("--seed", type=int, default=0, help="NOMAD seed (default 0)")
+    p.add_argument("--max-evals", type=int_in(1, MAX_TOTAL_SAMPLES, "see the sample budget"),
+                   default=500, metavar="N",
+                   help="simulations to run (default 500; at most "
+                        f"{MAX_TOTAL_SAMPLES:.0e} simulated samples in all)")
+    p.add_argument("--seed", type=int_in(0, 2**31 - 1 - MAX_RESTARTS,
+                                         "NOMAD's SEED is an int32 and each restart adds 1"),
+                   default=0, help="NOMAD seed (an integer >= 0, default 0)")
     _add_plant(p)
     p.add_argument("--out", type=Path, metavar="FILE",
                    help="result parameters file (TOML, for run/compare --params; default "
@@ -90,13 +123,16 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="continue an existing history of the same problem")
     p.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
                    help="override a parameter's bounds (repeatable)")
+    p.add_argument("--params", metavar="FILE",
+                   help="start from the [controller] table of this parameters file or "
+                        "preset (e.g. sim-sps15); --x0 overrides single values")
     p.add_argument("--x0", action="append", default=[], metavar="NAME=VALUE",
                    help="starting value (default: the paper's optimum; repeatable)")
     p.add_argument("--plant", action="append", default=[], metavar="NAME=VALUE",
                    help="plant condition to tune on, e.g. mass=3.36, friction_scale=1.2 "
                         "(repeatable; default Table 1)")
-    p.add_argument("--max-restarts", type=int, default=3,
-                   help="NOMAD restarts after crashes (default 3)")
+    p.add_argument("--max-restarts", type=int_in(0, MAX_RESTARTS), default=3, metavar="N",
+                   help=f"NOMAD restarts after crashes (default 3, at most {MAX_RESTARTS})")
     p.add_argument("--no-fmu-check", action="store_true",
                    help="skip re-running the best point through the FMU")
     p.add_argument("--nomad", action="append", default=[], metavar="'NAME VALUE'",
@@ -126,12 +162,13 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "preset name such as sim-sps15); default Section 4")
     p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2|LO:HI:N",
                    help="grid factor (repeatable; full factorial)")
-    p.add_argument("--random", type=int, metavar="N",
+    p.add_argument("--random", type=int_in(1, MAX_RANDOM), metavar="N",
                    help="N random points over the --range factors instead of a grid")
     p.add_argument("--range", action="append", default=[], metavar="NAME=LO:HI",
                    help="random-sampling factor range (repeatable)")
-    p.add_argument("--sample-seed", type=int, default=0, help="seed of --random (default 0)")
-    p.add_argument("--noise-seeds", type=int, default=0, metavar="N",
+    p.add_argument("--sample-seed", type=seed_int, default=0,
+                   help="seed of --random (default 0)")
+    p.add_argument("--noise-seeds", type=int_in(0, 10_000), default=0, metavar="N",
                    help="cross every point with sensor-noise seeds 0..N-1 (default 0: no "
                         "noise)")
     _add_plant(p)
@@ -146,8 +183,6 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
 def _evaluator(args: argparse.Namespace) -> Any:
     from .evaluators import make_evaluator
 
-    if args.workers is not None and args.workers < 0:
-        raise TuningInputError(f"--workers {args.workers}: expected an integer >= 0")
     return make_evaluator(args.workers, args.dask, args.dask_timeout)
 
 
@@ -157,6 +192,114 @@ def _plant(items: Sequence[str]) -> dict[str, float]:
         k, v = parse_assignment(it, "--plant")
         out[k] = v
     return out
+
+
+_NOMAD_PROBE = """
+import json, sys
+import PyNomad
+def bb(x):
+    x.setBBO(str(x.get_coord(0) ** 2).encode())
+    return 1
+r = PyNomad.optimize(bb, [0.5], [-1.0], [1.0], ["BB_OUTPUT_TYPE OBJ", "MAX_BB_EVAL 3",
+                     "DISPLAY_DEGREE 0", *json.loads(sys.argv[1])])
+print("NOMAD-PROBE-OK" if r.get("nb_evals", 0) > 0 else "NOMAD-PROBE-NO-EVAL")
+"""
+
+#: Parameters the tuner sets itself (a --nomad line may not override them).
+_NOMAD_OWN = ("BB_OUTPUT_TYPE", "BB_INPUT_TYPE", "MAX_BB_EVAL", "SEED", "BB_MAX_BLOCK_SIZE",
+              "DIMENSION", "LOWER_BOUND", "UPPER_BOUND", "X0", "BB_EXE")
+
+
+def check_nomad_lines(lines: Sequence[str]) -> None:
+    """TuningInputError unless NOMAD accepts every ``--nomad`` line.
+
+    PyNomad reports a bad parameter as an exception on its console (or segfaults),
+    which would otherwise look like a NOMAD crash and be restarted: each line is tried
+    on a three-evaluation toy problem in a child process first (about 1 s).
+    """
+    import json
+    import subprocess
+
+    for line in lines:
+        words = line.split()
+        if len(words) < 2 or not words[0].replace("_", "").isalnum():
+            raise TuningInputError(f"--nomad {line!r}: expected 'NAME VALUE', e.g. "
+                                   "'DIRECTION_TYPE ORTHO 2N'")
+        if words[0].upper() in _NOMAD_OWN:
+            raise TuningInputError(f"--nomad {line!r}: {words[0]} is set by the tuner (use "
+                                   "its own option, e.g. --max-evals, --seed, --bound)")
+        try:
+            res = subprocess.run([sys.executable, "-c", _NOMAD_PROBE, json.dumps([line])],
+                                 capture_output=True, text=True, timeout=60)
+        except subprocess.TimeoutExpired:
+            raise TuningInputError(f"--nomad {line!r}: NOMAD did not finish a 3-evaluation "
+                                   "problem with it in 60 s") from None
+        if res.returncode != 0 or "NOMAD-PROBE-OK" not in res.stdout:
+            why = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+            raise TuningInputError(f"--nomad {line!r}: NOMAD refuses it ("
+                                   f"{why[-1] if why else f'exit status {res.returncode}'})")
+
+
+def _start_from_params(args: argparse.Namespace) -> dict[str, float]:
+    """``--params``: the tuned parameters of the file's [controller] table as the start.
+
+    A key the tuner does not tune must equal its fixed setting (or be absent): it would
+    otherwise be silently dropped from the result.
+    """
+    if not getattr(args, "params", None):
+        return {}
+    from .paramfile import load_controller_params
+
+    sp = SPACES[args.controller]
+    table = load_controller_params(args.params, args.controller)
+    fixed = dict(sp.fixed)
+    for k, v in table.items():
+        if k not in sp.names and (k not in fixed or fixed[k] != v):
+            keep = f"keeps it at {fixed[k]!r}" if k in fixed else "uses its default"
+            raise TuningInputError(f"--params {args.params!r} [{args.controller}]: {k} = "
+                                   f"{v!r} is not tuned (the tuner {keep}); tuned: "
+                                   f"{list(sp.names)}")
+    return {k: float(v) for k, v in table.items() if k in sp.names}
+
+
+def _check_search_bounds(args: argparse.Namespace) -> None:
+    """The largest search NOMAD may propose within the (--bound) bounds must fit the
+    DVMPC work bound; otherwise every point past it would fail as an evaluation."""
+    from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, MAX_MOVES, check_work
+
+    if args.controller == "smc3":
+        return
+    sp = SPACES[args.controller].with_bounds(dict(parse_bound(b) for b in args.bound))
+    base = DVMPC1_DEFAULT if args.controller == "dvmpc1" else DVMPC2_DEFAULT
+    corner = {"n_moves": base.n_moves, "n_delta": base.n_delta, "search": base.search,
+              **dict(sp.fixed)}
+    for p in sp.params:
+        if p.name in ("n_moves", "n_delta"):
+            corner[p.name] = int(p.upper)
+            if p.lower < 1:
+                raise TuningInputError(f"--bound {p.name}={p.lower:g}:{p.upper:g}: expected "
+                                       f"{p.name} >= 1")
+    if corner["n_moves"] > MAX_MOVES:
+        raise TuningInputError(f"--bound n_moves: upper bound {corner['n_moves']} is above "
+                               f"{MAX_MOVES} (the search grows as 3^n_moves)")
+    try:
+        check_work(int(corner["n_moves"]), int(corner["n_delta"]), 3, str(corner["search"]),
+                   owner=f"--bound: the largest {args.controller} in the bounds")
+    except ValueError as exc:
+        raise TuningInputError(str(exc)) from None
+
+
+def _check_tune_inputs(args: argparse.Namespace, plant: dict[str, float]) -> None:
+    """The plant values, the trajectory (within the plant's stroke) and the budget, all
+    checked before NOMAD starts (a bad plant would otherwise fail every evaluation and
+    look like an SPS bound too tight)."""
+    from .objective import check_plant_values, check_reference
+
+    _check_search_bounds(args)
+    params = check_plant_values(plant)
+    ref = check_reference(args.trajectory, params.cylinder.stroke)
+    _budget(args.max_evals, ref.n, f"--max-evals {args.max_evals}")
+    check_nomad_lines(args.nomad)
 
 
 def _fmt(v: float) -> str:
@@ -172,8 +315,9 @@ def run_tune(args: argparse.Namespace) -> int:
     history = args.history or out.with_suffix(".history.jsonl")
     try:
         bounds = dict(parse_bound(b) for b in args.bound)
-        x0 = dict(parse_assignment(a) for a in args.x0)
+        x0 = {**_start_from_params(args), **dict(parse_assignment(a) for a in args.x0)}
         plant = _plant(args.plant)
+        _check_tune_inputs(args, plant)
         ev = _evaluator(args)
     except (TuningInputError, EvaluatorError) as exc:
         print(f"pneumatic-servo tune: error: {exc}", file=sys.stderr)
@@ -225,6 +369,15 @@ def run_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reference_at(spec: str, params: Any, where: str) -> None:
+    from .objective import check_reference
+
+    try:
+        check_reference(spec, params.cylinder.stroke)
+    except TuningInputError as exc:
+        raise TuningInputError(f"{where}: {exc}") from None
+
+
 def run_sweep(args: argparse.Namespace) -> int:
     """The ``sweep`` command (returns the exit code)."""
     from ..sweep import (
@@ -252,20 +405,37 @@ def run_sweep(args: argparse.Namespace) -> int:
             for c in controllers:
                 if c in data:
                     params[c] = load_controller_params(args.params, c)
+        from .objective import check_plant_values, check_reference
+
         if args.random is not None:
             if args.grid:
                 raise TuningInputError("--random and --grid exclude each other")
             if not args.range:
                 raise TuningInputError("--random needs at least one --range NAME=LO:HI")
-            points = random_points(dict(parse_range(r) for r in args.range), args.random,
-                                   args.sample_seed)
+            ranges = dict(parse_range(r) for r in args.range)
+            for k, (lo, hi) in ranges.items():  # the plant's ranges are intervals
+                for v in (lo, hi):
+                    pp = check_plant_values({k: v}, f"--range {k}={lo!r}:{hi!r}:")
+                    _reference_at(args.trajectory, pp, f"--range {k}={lo!r}:{hi!r}")
+            n_points = args.random
         else:
             if args.range:
                 raise TuningInputError("--range needs --random N")
             levels = dict(parse_levels(g) for g in args.grid) or {"mass": list(PAPER_MASSES)}
+            for k, vs in levels.items():
+                for v in vs:
+                    pp = check_plant_values({k: v}, f"--grid {k}:")
+                    _reference_at(args.trajectory, pp, f"--grid {k}={v!r}")
+            n_points = math.prod(len(v) for v in levels.values())
+        stroke = check_plant_values({}).cylinder.stroke
+        ref = check_reference(args.trajectory, stroke)
+        runs = n_points * max(1, args.noise_seeds) * len(controllers)
+        _budget(runs, ref.n, f"{len(controllers)} controller(s) x {n_points} point(s) x "
+                f"{max(1, args.noise_seeds)} noise seed(s)")
+        if args.random is not None:
+            points = random_points(ranges, args.random, args.sample_seed)
+        else:
             points = grid_points(levels)
-        if args.noise_seeds < 0:
-            raise TuningInputError(f"--noise-seeds {args.noise_seeds}: expected >= 0")
         points = with_noise_seeds(points, args.noise_seeds)
         ev = _evaluator(args)
     except (TuningInputError, EvaluatorError) as exc:
