@@ -159,7 +159,14 @@ def check_value(where: str, key: str, value: object, tp: Any, unit: str = "",
             got = "not finite"
         raise error(f"{where}{key} = {value!r}: expected {_describe(tp)}{u}, got {got}"
                     ) from None
-    if rng is not None:
+    if rng is not None and hasattr(rng, "contains"):  # a plant_fmu.params.Range
+        for x in (v if isinstance(v, tuple) else (v,)):
+            if isinstance(x, (int, float)) and not isinstance(x, bool) \
+                    and not rng.contains(float(x)):
+                w = f"; {rng.why}" if rng.why else ""
+                raise error(f"{where}{key} = {value!r}: expected {_describe(tp)} in "
+                            f"{rng.text()}{u}{w}")
+    elif rng is not None:
         lo, hi, strict_lo = rng
         items = v if isinstance(v, tuple) else (v,)
         for x in items:
