@@ -323,9 +323,9 @@ def test_a_run_dying_while_writing_leaves_the_previous_files(
             self.w.writerow(row)
 
     monkeypatch.setattr(csv, "writer", Dying)
-    with pytest.raises(KeyboardInterrupt):
-        servo_main(["run", "--controller", "dvmpc1", "--backend", "inprocess", "--out",
-                    str(out)])
+    # an interrupt is reported as one line and exit 130 (the CLI catches it)
+    assert servo_main(["run", "--controller", "dvmpc1", "--backend", "inprocess", "--out",
+                       str(out)]) == 130
     after = {p.name: p.read_bytes() for p in out.iterdir() if not p.name.startswith(".")}
     assert after == before  # the old run's files, whole; no temporary left visible
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
