@@ -1,0 +1,574 @@
+"""Fit the plant's parameters to rig logs (multiple shooting, least squares).
+
+The logged valve commands are replayed through the plant core
+(:mod:`plant_fmu.replay` calls :func:`plant_fmu.core.step_with_commands`, the code
+the FMU runs) in short windows; each window restarts from the state estimated from
+the log at its first sample, so one bad stretch cannot drift the whole run.
+``scipy.optimize.least_squares`` (trust region reflective, bounds) minimises the
+weighted errors in y, pa and pb.
+
+Measurement model (the testbed's, docs/identification.md):
+
+* ``y``: encoder, quantised (0.01 mm); compared directly.
+* ``pa``, ``pb``: sensor noise, then a first-order low-pass (95 Hz on the testbed)
+  discretised at Ts, ``z[k] = z[k-1] + a (p[k] - z[k-1])``. The fit inverts it,
+  ``p^[k] = (z[k] - (1 - a) z[k-1]) / a``, which turns the filtered (coloured) noise
+  back into white noise, and compares ``p^`` with the simulated pressure (exactly the
+  whitened error of the filtered comparison). ``--sensor-filter-hz 0`` for logs of
+  unfiltered pressures.
+
+The valve delays enter least squares like the other parameters: the core cuts every
+step at the instants ``command change + tau`` (no sampling of the delay), so the
+simulated response is continuous and piecewise smooth in ``tau_open``/``tau_close``
+and finite differences of a few microseconds see it.
+
+Standard errors come from the Jacobian at the solution, clustered by window (the
+errors within a window are correlated through its estimated initial state), and a
+parameter counts as *identified* only if three standard errors lie within the
+tolerance (5 % of its value, 0.2 ms for the delays). Parameters that fail are
+reported with the reason and kept at their start values, and the fit is repeated
+without them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import core, replay
+from .fitlog import GridLog, LogError, check_period, read_log
+from .params import PARAMETER_INFO, ParameterError, PlantParams
+
+#: flat parameter name -> index in the core's parameter vector
+INDEX: dict[str, int] = {
+    "area_a": core.P_AREA_A, "area_b": core.P_AREA_B, "stroke": core.P_STROKE,
+    "temperature": core.P_TEMPERATURE, "p_supply": core.P_SUPPLY, "p_atm": core.P_ATM,
+    "mass": core.P_MASS, "tau_open": core.P_TAU_OPEN, "tau_close": core.P_TAU_CLOSE,
+    "c_fill": core.P_C_FILL, "c_dis": core.P_C_DIS, "c_choked": core.P_C_CHOKED,
+    "f_static_pos": core.P_FS_POS, "f_static_neg": core.P_FS_NEG,
+    "f_coulomb_pos": core.P_FC_POS, "f_coulomb_neg": core.P_FC_NEG,
+    "c_viscous_pos": core.P_CV_POS, "c_viscous_neg": core.P_CV_NEG,
+    "v_stribeck_pos": core.P_VS_POS, "v_stribeck_neg": core.P_VS_NEG,
+    "dead_volume_a": core.P_DEAD_VOLUME_A, "dead_volume_b": core.P_DEAD_VOLUME_B,
+    "critical_ratio": core.P_CRITICAL_RATIO,
+}
+
+#: The default free set: every parameter a valve/position/pressure log can inform.
+#: Not in it: the geometry (area, stroke: measured with a calliper; the area only
+#: scales forces against mass and friction), the temperature (it multiplies every
+#: flow, like the flow coefficients), supply and atmospheric pressure (measured),
+#: gamma, R, the critical ratio (gas properties), the sub-step (numerics).
+DEFAULT_FREE = ("mass", "tau_open", "tau_close", "c_fill", "c_dis", "c_choked",
+                "f_static_pos", "f_static_neg", "f_coulomb_pos", "f_coulomb_neg",
+                "c_viscous_pos", "c_viscous_neg", "v_stribeck_pos", "v_stribeck_neg",
+                "dead_volume_a", "dead_volume_b")
+#: What ``--free`` may name.
+FITTABLE = tuple(INDEX)
+DELAYS = ("tau_open", "tau_close")
+DELAY_MAX_S = 0.02  # s, upper bound of the delays (replay.HISTORY_S must exceed it)
+DELAY_TOL_S = 2.0e-4  # s, identification tolerance of the delays
+SIGMA_Y_M = 2.0e-4  # m, position weight: the drift of an estimated start velocity
+SIGMA_P_PA = 1.0e3  # Pa, weight of the pressure error (about the testbed's noise)
+_EST_HALF = 8  # samples either side used to estimate a window's initial state
+_FAIL_RESIDUAL = 1.0e3  # weighted residual of a sample whose window failed
+
+
+class FitError(ValueError):
+    """The fit cannot run on this input (names the option, file or key)."""
+
+
+def _rel_bounds(name: str, ref: float) -> tuple[float, float]:
+    if name in DELAYS:
+        return 0.0, DELAY_MAX_S
+    if name == "critical_ratio":
+        return 0.3, 0.7
+    if name == "mass":
+        return 0.02 * ref, 50.0 * ref
+    rule_positive = name in ("v_stribeck_pos", "v_stribeck_neg", "area_a", "area_b",
+                             "stroke", "temperature", "p_supply", "p_atm")
+    return (1e-3 * ref if rule_positive else 0.0), 20.0 * ref
+
+
+def bounds_of(name: str, start: PlantParams) -> tuple[float, float]:
+    """Physical bounds (SI) of a free parameter: a wide box around Table 1."""
+    ref = PARAMETER_INFO[name][0]
+    lo, hi = _rel_bounds(name, ref)
+    v = start.flat()[name]
+    return lo, max(hi, 2.0 * v)
+
+
+def parse_free(spec: str | None) -> tuple[str, ...]:
+    """``--free NAME,...`` (None: :data:`DEFAULT_FREE`)."""
+    if spec is None:
+        return DEFAULT_FREE
+    names = tuple(s.strip() for s in spec.split(",") if s.strip())
+    if not names:
+        raise FitError(f"--free {spec!r}: expected a comma-separated list of parameters")
+    bad = [n for n in names if n not in FITTABLE]
+    if bad:
+        raise FitError(f"--free: unknown or unfittable parameter(s) {bad}; expected names "
+                       f"from {list(FITTABLE)}")
+    if len(set(names)) != len(names):
+        raise FitError(f"--free {spec!r}: a parameter is named twice")
+    return names
+
+
+def read_start(path: str | Path | None) -> PlantParams:
+    """The start parameters: the ``[plant]`` table of a parameters file (other tables
+    are ignored), Table 1 for the rest; None: Table 1."""
+    if path is None:
+        return PlantParams()
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise FitError(f"--params {str(p)!r}: no such file") from None
+    except OSError as exc:
+        raise FitError(f"--params {str(p)!r}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise FitError(f"--params {str(p)!r}: not valid TOML ({exc})") from None
+    table = data.get("plant", {})
+    if not isinstance(table, dict):
+        raise FitError(f"--params {str(p)!r}: [plant] must be a table")
+    for k, v in table.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise FitError(f"--params {str(p)!r} [plant] {k} = {v!r}: expected a number")
+    try:
+        return PlantParams.from_flat(table)
+    except ParameterError as exc:
+        raise FitError(f"--params {str(p)!r} [plant]: {exc}") from None
+
+
+# ============================================================================
+# Windows and residuals
+# ============================================================================
+def pressure_estimate(z: np.ndarray, present: np.ndarray, alpha: float) -> np.ndarray:
+    """The unfiltered pressure ``p^`` from the filtered log (NaN where it needs a
+    missing sample)."""
+    if alpha >= 1.0:
+        return np.where(present, z, np.nan)
+    out = np.full(z.size, np.nan)
+    ok = present[1:] & present[:-1]
+    out[1:][ok] = (z[1:][ok] - (1.0 - alpha) * z[:-1][ok]) / alpha
+    return out
+
+
+def _local_fit(vals: np.ndarray, k0: int) -> tuple[float, float] | None:
+    """Value and slope (per sample) at ``k0`` of a quadratic through the finite
+    samples ``k0 - _EST_HALF .. k0 + _EST_HALF``; None if too few."""
+    a = max(k0 - _EST_HALF, 0)
+    seg = vals[a:k0 + _EST_HALF + 1]
+    j = np.arange(a, a + seg.size) - k0
+    ok = np.isfinite(seg)
+    if ok.sum() < 7:
+        return None
+    c = np.polyfit(j[ok].astype(float), seg[ok], 2)
+    return float(c[2]), float(c[1])
+
+
+@dataclass
+class Windows:
+    """The replay windows of one log and the measurements they are compared with."""
+
+    log: GridLog
+    starts: np.ndarray  # grid sample of each window's initial state
+    lengths: np.ndarray  # steps simulated per window
+    x0s: np.ndarray  # (n_windows, 4) initial states
+    offsets: np.ndarray  # first row of each window in the replay buffer
+    # residual selections: buffer rows and measured values
+    y_rows: np.ndarray
+    y_meas: np.ndarray
+    y_win: np.ndarray
+    p_rows: np.ndarray
+    pa_meas: np.ndarray
+    pb_meas: np.ndarray
+    p_win: np.ndarray
+    z0: np.ndarray  # (n_windows, 2) logged (filtered) pressures at each start
+    rows: int = 0
+
+    @property
+    def n_windows(self) -> int:
+        return int(self.starts.size)
+
+
+def make_windows(log: GridLog, window_s: float, alpha: float, stroke: float) -> Windows:
+    """Cut ``log`` into windows of ``window_s`` and estimate each initial state.
+
+    A window starts where the command has not changed for 20 ms before and 8
+    samples after (the pressures then follow a smooth curve that the local fit of
+    the initial state can follow), if there is such a sample in its first quarter.
+    """
+    ts = log.ts
+    w = int(round(window_s / ts))
+    lead = int(math.ceil(replay.HISTORY_S / ts)) + _EST_HALF
+    if w < 4 * _EST_HALF:
+        raise FitError(f"--window {window_s!r} s: expected at least {4 * _EST_HALF} samples "
+                       f"({4 * _EST_HALF * ts:g} s)")
+    if log.n < lead + w + 1:
+        raise FitError(f"log {log.path!r}: {log.n} samples, fewer than one window "
+                       f"({w} samples of --window {window_s:g} s plus {lead} of lead-in); "
+                       "use a longer log or a shorter --window")
+    pa_hat = pressure_estimate(log.pa, log.present, alpha)
+    pb_hat = pressure_estimate(log.pb, log.present, alpha)
+    change = np.zeros(log.n, dtype=bool)
+    change[1:] = (log.cmd[1:] != log.cmd[:-1]).any(axis=1)
+    csum = np.concatenate([[0], np.cumsum(change)])
+    quiet_before = 20
+    starts, lengths, x0s, z0 = [], [], [], []
+    s = lead
+    while s + w <= log.n - 1:
+        end = s + w
+        chosen = None
+        fallback = None
+        for k0 in range(s, s + w // 4):
+            if not log.present[max(k0 - _EST_HALF, 0):k0 + _EST_HALF + 1].all():
+                continue
+            if fallback is None:
+                fallback = k0
+            a = max(k0 - quiet_before, 0)
+            if csum[k0 + _EST_HALF + 1] - csum[a + 1] == 0:
+                chosen = k0
+                break
+        k0 = chosen if chosen is not None else fallback
+        s = end
+        if k0 is None:
+            continue
+        fy = _local_fit(log.y, k0)
+        fa = _local_fit(pa_hat, k0)
+        fb = _local_fit(pb_hat, k0)
+        if fy is None or fa is None or fb is None:
+            continue
+        seg = log.y[k0 - _EST_HALF:k0 + _EST_HALF + 1]
+        at_rest = bool(np.nanmax(seg) == np.nanmin(seg))
+        y0 = min(max(fy[0], 0.0), stroke)
+        ydot0 = 0.0 if at_rest else fy[1] / ts
+        x0 = [y0, ydot0, max(fa[0], 1.0), max(fb[0], 1.0)]
+        starts.append(k0)
+        lengths.append(end - k0)
+        x0s.append(x0)
+        z0.append([log.pa[k0], log.pb[k0]])
+    if not starts:
+        raise FitError(f"log {log.path!r}: no window with enough samples around its start "
+                       "(too many missed samples?)")
+    starts_a = np.asarray(starts, dtype=np.int64)
+    lengths_a = np.asarray(lengths, dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths_a + 1)[:-1]]).astype(np.int64)
+    y_rows, y_meas, y_win, p_rows, pa_m, pb_m, p_win = [], [], [], [], [], [], []
+    for i, (k0, n) in enumerate(zip(starts_a, lengths_a, strict=True)):
+        ks = np.arange(k0 + 1, k0 + n + 1)
+        rows = offsets[i] + (ks - k0)
+        okp = log.present[ks]
+        y_rows.append(rows[okp])
+        y_meas.append(log.y[ks][okp])
+        y_win.append(np.full(int(okp.sum()), i))
+        okq = np.isfinite(pa_hat[ks]) & np.isfinite(pb_hat[ks])
+        p_rows.append(rows[okq])
+        pa_m.append(pa_hat[ks][okq])
+        pb_m.append(pb_hat[ks][okq])
+        p_win.append(np.full(int(okq.sum()), i))
+    return Windows(log, starts_a, lengths_a, np.asarray(x0s, dtype=float), offsets,
+                   np.concatenate(y_rows), np.concatenate(y_meas), np.concatenate(y_win),
+                   np.concatenate(p_rows), np.concatenate(pa_m), np.concatenate(pb_m),
+                   np.concatenate(p_win), np.asarray(z0, dtype=float),
+                   int((lengths_a + 1).sum()))
+
+
+class Replayer:
+    """Residuals of a parameter vector over a set of windows (counts its work)."""
+
+    def __init__(self, windows: Sequence[Windows]) -> None:
+        self.windows = list(windows)
+        self.buffers = [np.empty((w.rows, core.N_STATE)) for w in self.windows]
+        self.status = [np.zeros(w.n_windows, dtype=np.int64) for w in self.windows]
+        self.evaluations = 0
+        self.steps = 0
+        self.failed_windows = 0
+        self.window_ids = np.concatenate(self._cluster_ids())
+
+    def _cluster_ids(self) -> list[np.ndarray]:
+        out, base = [], 0
+        for w in self.windows:
+            out.append(np.concatenate([w.y_win, w.p_win, w.p_win]) + base)
+            base += w.n_windows
+        return out
+
+    def simulate(self, prm: np.ndarray) -> None:
+        for w, buf, st in zip(self.windows, self.buffers, self.status, strict=True):
+            replay.replay_windows(prm, w.log.cmd, w.log.ts, w.starts, w.lengths, w.x0s,
+                                  w.offsets, buf, st)
+            self.steps += int(w.lengths.sum())
+        self.evaluations += 1
+
+    def residuals(self, prm: np.ndarray) -> np.ndarray:
+        """Weighted residuals: y (per SIGMA_Y_M), then pa, pb (per SIGMA_P_PA)."""
+        self.simulate(prm)
+        parts = []
+        for w, buf in zip(self.windows, self.buffers, strict=True):
+            parts.append((buf[w.y_rows, core.X_Y] - w.y_meas) / SIGMA_Y_M)
+            parts.append((buf[w.p_rows, core.X_PA] - w.pa_meas) / SIGMA_P_PA)
+            parts.append((buf[w.p_rows, core.X_PB] - w.pb_meas) / SIGMA_P_PA)
+        r = np.concatenate(parts)
+        bad = ~np.isfinite(r)
+        if bad.any():
+            r[bad] = _FAIL_RESIDUAL
+        self.failed_windows = int(sum((st != core.OK).sum() for st in self.status))
+        return r
+
+
+# ============================================================================
+# The fit
+# ============================================================================
+@dataclass
+class ParamResult:
+    name: str
+    unit: str
+    start: float
+    estimate: float
+    se: float
+    identified: bool
+    reason: str = ""
+    max_corr: float = 0.0
+    corr_with: str = ""
+    lower: float = 0.0
+    upper: float = 0.0
+
+
+@dataclass
+class FitResult:
+    params: PlantParams
+    start: PlantParams
+    table: list[ParamResult]
+    passes: list[dict[str, Any]] = field(default_factory=list)
+    evaluations: int = 0
+    steps: int = 0
+    wall_s: float = 0.0
+    windows: int = 0
+    samples: int = 0
+    rms_start: dict[str, float] = field(default_factory=dict)
+    rms_fit: dict[str, float] = field(default_factory=dict)
+
+    def fitted_values(self) -> dict[str, float]:
+        return {p.name: p.estimate for p in self.table if p.identified}
+
+
+def _tolerance(name: str, value: float, rel_tol: float) -> float:
+    return DELAY_TOL_S if name in DELAYS else rel_tol * abs(value)
+
+
+def _covariance(J: np.ndarray, r: np.ndarray, clusters: np.ndarray) -> np.ndarray:
+    """Cluster-robust (sandwich) covariance of least squares, clusters = windows."""
+    JtJ = J.T @ J
+    try:
+        bread = np.linalg.pinv(JtJ, rcond=1e-12, hermitian=True)
+    except np.linalg.LinAlgError:
+        return np.full(JtJ.shape, np.inf)
+    g = J * r[:, None]
+    n_cl = int(clusters.max()) + 1
+    S = np.zeros((n_cl, J.shape[1]))
+    np.add.at(S, clusters, g)
+    meat = S.T @ S
+    m, p = J.shape
+    corr = (n_cl / max(n_cl - 1, 1)) * ((m - 1) / max(m - p, 1))
+    cov = corr * bread @ meat @ bread
+    # a direction the data does not see (a null column) has no finite error
+    col = np.sqrt(np.diag(JtJ))
+    dead = col <= 1e-9 * max(col.max(), 1e-300)
+    cov[dead, :] = np.inf
+    cov[:, dead] = np.inf
+    return cov
+
+
+def rms_by_channel(rep: Replayer, r: np.ndarray) -> dict[str, float]:
+    """RMS of the unweighted errors: y (mm) and the unfiltered pressures (kPa)."""
+    out_y, out_p = [], []
+    k = 0
+    for w in rep.windows:  # residuals() lays out [y, pa, pb] per log
+        out_y.append(r[k:k + w.y_rows.size] * SIGMA_Y_M)
+        k += w.y_rows.size
+        out_p.append(r[k:k + 2 * w.p_rows.size] * SIGMA_P_PA)
+        k += 2 * w.p_rows.size
+    yy = np.concatenate(out_y)
+    pp = np.concatenate(out_p)
+    return {"y_mm": float(np.sqrt(np.mean(yy ** 2)) * 1e3),
+            "p_kpa": float(np.sqrt(np.mean(pp ** 2)) / 1e3)}
+
+
+def fit(logs: Sequence[GridLog], start: PlantParams, free: Sequence[str],
+        window_s: float = 0.5, sensor_filter_hz: float = 95.0, rel_tol: float = 0.05,
+        max_nfev: int = 60, max_passes: int = 3,
+        progress: Any = None) -> FitResult:
+    """Fit ``free`` to ``logs`` from ``start``; see the module docstring."""
+    from scipy.optimize import least_squares
+
+    ts = check_period(list(logs))
+    alpha = 1.0 - math.exp(-2.0 * math.pi * sensor_filter_hz * ts) if sensor_filter_hz > 0 \
+        else 1.0
+    stroke = start.cylinder.stroke
+    wins = [make_windows(g, window_s, alpha, stroke) for g in logs]
+    rep = Replayer(wins)
+    base = start.vector()
+    flat0 = start.flat()
+    t_wall = time.perf_counter()
+    r0 = rep.residuals(base)
+    rms_start = rms_by_channel(rep, r0)
+    active = list(free)
+    fixed: dict[str, str] = {}
+    results: dict[str, ParamResult] = {}
+    current = dict(flat0)
+    passes: list[dict[str, Any]] = []
+    for _pass in range(max_passes):
+        if not active:
+            break
+        refs = np.array([PARAMETER_INFO[n][0] or 1.0 for n in active])
+        lo = np.array([bounds_of(n, start)[0] for n in active]) / refs
+        hi = np.array([bounds_of(n, start)[1] for n in active]) / refs
+        for n, a, b, ref in zip(active, lo, hi, refs, strict=True):
+            v = flat0[n]
+            if not a * ref <= v <= b * ref:
+                raise FitError(f"start value {n} = {v!r} is outside the fit's bounds "
+                               f"[{a * ref:g}, {b * ref:g}] {PARAMETER_INFO[n][1]}")
+        theta0 = np.clip(np.array([current[n] for n in active]) / refs, lo, hi)
+        idx = np.array([INDEX[n] for n in active])
+
+        def prm_of(theta: np.ndarray, idx: np.ndarray = idx,
+                   refs: np.ndarray = refs) -> np.ndarray:
+            p = base.copy()
+            for n, v in fixed.items():
+                del v
+                p[INDEX[n]] = flat0[n]
+            p[idx] = theta * refs
+            return p
+
+        def fun(theta: np.ndarray) -> np.ndarray:
+            return rep.residuals(prm_of(theta))
+
+        ev0 = rep.evaluations
+        sol = least_squares(fun, theta0, bounds=(lo, hi), method="trf", x_scale="jac",
+                            diff_step=1e-4, max_nfev=max_nfev, xtol=1e-8, ftol=1e-8)
+        J = sol.jac
+        r = sol.fun
+        cov = _covariance(J, r, rep.window_ids)
+        se = np.sqrt(np.abs(np.diag(cov))) * refs
+        est = sol.x * refs
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = np.sqrt(np.abs(np.diag(cov)))
+            corr = cov / np.outer(d, d)
+        new_flags = []
+        for i, n in enumerate(active):
+            c = np.abs(np.nan_to_num(corr[i], nan=0.0, posinf=0.0))
+            c[i] = 0.0
+            j = int(np.argmax(c)) if c.size > 1 else 0
+            tol = _tolerance(n, est[i], rel_tol)
+            reason = ""
+            at_bound = (sol.active_mask[i] != 0)
+            if not math.isfinite(se[i]):
+                reason = "no information: the residuals do not depend on it"
+            elif at_bound:
+                reason = f"at its bound ({est[i]:.4g})"
+            elif 3.0 * se[i] > tol:
+                what = (f"3 SE = {3e3 * se[i]:.3g} ms > {1e3 * tol:.3g} ms" if n in DELAYS
+                        else f"3 SE = {300 * se[i] / max(abs(est[i]), 1e-300):.3g} % > "
+                             f"{100 * rel_tol:g} %")
+                reason = what
+                if c.size > 1 and c[j] > 0.9:
+                    reason += f"; correlated with {active[j]} (r = {corr[i, j]:+.3f})"
+            results[n] = ParamResult(n, PARAMETER_INFO[n][1], flat0[n], float(est[i]),
+                                     float(se[i]), not reason, reason,
+                                     float(c[j]) if c.size > 1 else 0.0,
+                                     active[j] if c.size > 1 else "",
+                                     float(lo[i] * refs[i]), float(hi[i] * refs[i]))
+            if reason:
+                new_flags.append(n)
+        passes.append({"free": list(active), "evaluations": rep.evaluations - ev0,
+                       "cost": float(sol.cost), "status": int(sol.status),
+                       "message": str(sol.message), "flagged": list(new_flags)})
+        if progress is not None:
+            progress(f"pass {len(passes)}: {len(active)} free, {rep.evaluations - ev0} "
+                     f"evaluations, flagged {new_flags or 'none'}")
+        for n in active:
+            current[n] = results[n].estimate
+        if not new_flags:
+            break
+        for n in new_flags:
+            fixed[n] = results[n].reason
+            current[n] = flat0[n]
+        active = [n for n in active if n not in new_flags]
+    # parameters flagged in an earlier pass keep that pass's row (estimate shown,
+    # not used); the identified ones come from the last pass
+    values = {n: results[n].estimate for n in free if results[n].identified}
+    fitted = start.with_values(**values) if values else start
+    r1 = rep.residuals(fitted.vector())
+    table = [results[n] for n in free]
+    return FitResult(fitted, start, table, passes, rep.evaluations, rep.steps,
+                     time.perf_counter() - t_wall, sum(w.n_windows for w in wins),
+                     int(sum(g.present.sum() for g in logs)), rms_start,
+                     rms_by_channel(rep, r1))
+
+
+# ============================================================================
+# Validation: replay with restarts, RMSE per window
+# ============================================================================
+def filtered(sim: np.ndarray, z0: float, alpha: float) -> np.ndarray:
+    """The sensor filter applied to a simulated pressure, started at the logged value."""
+    out = np.empty(sim.size)
+    z = z0
+    out[0] = z
+    for i in range(1, sim.size):
+        z = z + alpha * (sim[i] - z)
+        out[i] = z
+    return out
+
+
+def window_errors(log: GridLog, params: PlantParams, window_s: float = 0.5,
+                  sensor_filter_hz: float = 95.0) -> dict[str, Any]:
+    """Position RMSE (mm) and pressure RMSE (kPa, pa and pb together, against the
+    logged filtered pressures) per window and overall, windows restarted from the
+    logged state."""
+    alpha = 1.0 - math.exp(-2.0 * math.pi * sensor_filter_hz * log.ts) \
+        if sensor_filter_hz > 0 else 1.0
+    w = make_windows(log, window_s, alpha, params.cylinder.stroke)
+    rep = Replayer([w])
+    rep.simulate(params.vector())
+    buf = rep.buffers[0]
+    per_y, per_p, sy, sp, ny, npp = [], [], 0.0, 0.0, 0, 0
+    traces = []
+    for i, (k0, n) in enumerate(zip(w.starts, w.lengths, strict=True)):
+        rows = slice(w.offsets[i], w.offsets[i] + n + 1)
+        ks = np.arange(k0, k0 + n + 1)
+        sim = buf[rows]
+        fa = filtered(sim[:, core.X_PA], w.z0[i, 0], alpha)
+        fb = filtered(sim[:, core.X_PB], w.z0[i, 1], alpha)
+        ok = log.present[ks]
+        ok[0] = False
+        ey = sim[ok, core.X_Y] - log.y[ks][ok]
+        ep = np.concatenate([fa[ok] - log.pa[ks][ok], fb[ok] - log.pb[ks][ok]])
+        if not (np.isfinite(ey).all() and np.isfinite(ep).all()):
+            ey = np.full(max(ey.size, 1), np.inf)
+            ep = np.full(max(ep.size, 1), np.inf)
+        per_y.append(float(np.sqrt(np.mean(ey ** 2)) * 1e3))
+        per_p.append(float(np.sqrt(np.mean(ep ** 2)) / 1e3))
+        sy += float(np.sum(ey ** 2))
+        sp += float(np.sum(ep ** 2))
+        ny += ey.size
+        npp += ep.size
+        traces.append((ks, sim[:, core.X_Y], fa, fb))
+    return {"windows": len(per_y), "window_s": window_s,
+            "position_rmse_mm": math.sqrt(sy / ny) * 1e3,
+            "pressure_rmse_kpa": math.sqrt(sp / npp) / 1e3,
+            "per_window_position_rmse_mm": per_y, "per_window_pressure_rmse_kpa": per_p,
+            "_traces": traces}
+
+
+__all__ = ["DEFAULT_FREE", "FITTABLE", "FitError", "FitResult", "LogError", "fit",
+           "parse_free", "read_log", "read_start", "window_errors"]

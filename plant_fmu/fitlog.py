@@ -1,0 +1,166 @@
+"""Rig and simulation logs for identification: reading, checking, the sample grid.
+
+A log is a CSV with at least the columns ``t`` (s, a fixed period), ``y`` (m), ``pa``,
+``pb`` (Pa absolute) and ``v1``..``v4`` (0/1, the command applied over
+``[t_k, t_k + Ts)``); other columns are ignored. ``pneumatic-servo run`` and
+``pneumatic-hil run``/``identify`` write such logs.
+
+Missed samples (the rig's loop skipped a sample clock, so ``t`` jumps by several
+periods) are kept as gaps on the sample grid: the valves held their last command
+over the gap (that is what the rig's outputs did), and the samples in it are not
+measured. A command is never interpolated.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REQUIRED = ("t", "y", "pa", "pb", "v1", "v2", "v3", "v4")
+
+
+class LogError(ValueError):
+    """A log cannot be used (names the file, the column and the row)."""
+
+
+@dataclass(frozen=True)
+class GridLog:
+    """A log on its sample grid ``t_k = t_0 + k Ts``, ``k = 0..n-1``.
+
+    ``present[k]`` is False inside a gap; ``y``, ``pa``, ``pb`` are NaN there.
+    ``cmd[k]`` (0.0/1.0, shape (n, 4)) is the command over ``[t_k, t_k + Ts)``, held
+    over a gap.
+    """
+
+    path: str
+    ts: float
+    t0: float
+    y: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    cmd: np.ndarray
+    present: np.ndarray
+    rows: int
+
+    @property
+    def n(self) -> int:
+        return int(self.y.size)
+
+    @property
+    def gaps(self) -> int:
+        """Number of missed samples."""
+        return int(self.n - self.present.sum())
+
+
+def read_log(path: str | Path) -> GridLog:
+    """Read and check one log; :class:`LogError` for anything unusable."""
+    p = Path(path)
+    name = str(p)
+    try:
+        with p.open(newline="") as fh:
+            text = fh.read()
+    except FileNotFoundError:
+        raise LogError(f"log {name!r}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LogError(f"log {name!r}: cannot read it ({exc})") from None
+    lines = text.split("\n")
+    if lines and lines[-1] != "":
+        lines = lines[:-1]  # a last row cut by a kill
+    rows = list(csv.reader([ln for ln in lines if ln.strip()]))
+    if not rows:
+        raise LogError(f"log {name!r}: empty file, expected a CSV header with columns "
+                       f"{list(REQUIRED)}")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in REQUIRED if c not in header]
+    if missing:
+        raise LogError(f"log {name!r}: missing column(s) {missing}; expected at least "
+                       f"{list(REQUIRED)} (t in s, y in m, pa/pb in Pa absolute, v1..v4 0/1)")
+    idx = {c: header.index(c) for c in REQUIRED}
+    body = rows[1:]
+    if not body:
+        raise LogError(f"log {name!r}: no data rows")
+    cols: dict[str, np.ndarray] = {}
+    for c in REQUIRED:
+        j = idx[c]
+        vals = np.empty(len(body))
+        for i, r in enumerate(body):
+            try:
+                vals[i] = float(r[j])
+            except (IndexError, ValueError):
+                cell = r[j] if j < len(r) else "<missing>"
+                raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {cell!r} is not a "
+                               "number") from None
+        bad = ~np.isfinite(vals)
+        if bad.any():
+            i = int(np.nonzero(bad)[0][0])
+            raise LogError(f"log {name!r}, column {c!r}: {int(bad.sum())} non-finite value(s), "
+                           f"first at row {i + 2} ({body[i][j]!r}); expected finite numbers")
+        cols[c] = vals
+    for c in ("v1", "v2", "v3", "v4"):
+        bad = (cols[c] != 0.0) & (cols[c] != 1.0)
+        if bad.any():
+            i = int(np.nonzero(bad)[0][0])
+            raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {cols[c][i]!r}; "
+                           "expected 0 or 1")
+    for c in ("pa", "pb"):
+        if (cols[c] <= 0.0).any():
+            i = int(np.nonzero(cols[c] <= 0.0)[0][0])
+            raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {cols[c][i]!r} Pa; "
+                           "expected an absolute pressure > 0 Pa")
+    return to_grid(name, cols)
+
+
+def to_grid(name: str, cols: dict[str, np.ndarray]) -> GridLog:
+    """Put checked columns on the sample grid (gaps where ``t`` jumps)."""
+    t = cols["t"]
+    if t.size < 2:
+        raise LogError(f"log {name!r}: {t.size} row(s); expected many samples")
+    dt = np.diff(t)
+    if (dt <= 0.0).any():
+        i = int(np.nonzero(dt <= 0.0)[0][0])
+        raise LogError(f"log {name!r}, column 't': not increasing at row {i + 3} "
+                       f"(t = {t[i + 1]!r} s after {t[i]!r} s); expected one run with "
+                       "monotonic time")
+    ts = float(np.median(dt))
+    steps = dt / ts
+    k_step = np.rint(steps)
+    # the run log writes t with 6 decimals: allow that rounding, nothing more
+    tol = max(1e-3, 2e-6 / ts)
+    off = np.abs(steps - k_step) > tol
+    if off.any() or (k_step < 1).any():
+        i = int(np.nonzero(off | (k_step < 1))[0][0])
+        raise LogError(f"log {name!r}, column 't': non-uniform sampling at row {i + 3} "
+                       f"(step {dt[i]!r} s, the period is {ts!r} s); expected every step a "
+                       "whole number of periods (gaps of missed samples are allowed)")
+    k = np.concatenate([[0], np.cumsum(k_step.astype(np.int64))])
+    n = int(k[-1]) + 1
+    present = np.zeros(n, dtype=bool)
+    present[k] = True
+    y = np.full(n, np.nan)
+    pa = np.full(n, np.nan)
+    pb = np.full(n, np.nan)
+    y[k] = cols["y"]
+    pa[k] = cols["pa"]
+    pb[k] = cols["pb"]
+    cmd_rows = np.stack([cols[f"v{i}"] for i in range(1, 5)], axis=1)
+    # hold: grid sample j takes the command of the last row at or before it
+    row = np.searchsorted(k, np.arange(n), side="right") - 1
+    cmd = np.ascontiguousarray(cmd_rows[row])
+    if not cmd.any():
+        raise LogError(f"log {name!r}: every valve is off in every row; nothing to identify "
+                       "(the valves must move the piston or the pressures)")
+    return GridLog(name, ts, float(t[0]), y, pa, pb, cmd, present, int(t.size))
+
+
+def check_period(logs: list[GridLog]) -> float:
+    """The common sample period of ``logs`` (LogError if they differ)."""
+    ts = logs[0].ts
+    for g in logs[1:]:
+        if not math.isclose(g.ts, ts, rel_tol=1e-6):
+            raise LogError(f"log {g.path!r}: period {g.ts!r} s differs from {ts!r} s of "
+                           f"{logs[0].path!r}")
+    return ts
