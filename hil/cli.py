@@ -91,6 +91,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="override safety.max_lateness_s (a sample later than this after its "
                         "deadline trips the run; e.g. 1.0 for long virtual runs on a shared "
                         "VM whose host steals the CPU for milliseconds)")
+    from .identify import add_identify_parser
+
+    add_identify_parser(sub)
     return ap
 
 
@@ -275,6 +278,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "identify":
+            from .identify import cmd_identify
+
+            return cmd_identify(args)
     except (ConfigError, RigConfigError, ReferenceError, ParameterError, ValueError) as exc:
         print(f"pneumatic-hil: error: {exc}", file=sys.stderr)
         return 2

@@ -309,3 +309,82 @@ def run_identify(rig: str, rig_cfg: object, plant_params: object, duration: floa
     if stopped is not None:
         raise stopped
     return summary
+
+
+def add_identify_parser(sub: object) -> None:
+    """The ``pneumatic-hil identify`` subcommand."""
+    from pathlib import Path
+
+    from controller.cli import positive_float
+
+    r = sub.add_parser(  # type: ignore[attr-defined]
+        "identify", help="the identification experiment on a rig",
+        description="Run the designed excitation (every valve alone and the paper's "
+                    "modes, pulses from below tau_open - tau_close to long, pushes in "
+                    "both directions, breakaway ramps, PRBS), recentering with SMC3 "
+                    "between segments, through the same bridge, safety and log as run. "
+                    "Writes timeseries.csv (for pneumatic-plant fit) and identify.json.")
+    r.add_argument("--rig", required=True, choices=("virtual", "nidaq"))
+    r.add_argument("--config", type=Path, metavar="RIG.TOML",
+                   help="rig configuration (default: the paper's testbed)")
+    r.add_argument("--params", type=Path, metavar="FILE",
+                   help="virtual rig: its plant from the [plant] table of a parameters "
+                        "file (e.g. a perturbed truth)")
+    r.add_argument("--duration", type=positive_float, default=60.0, metavar="S",
+                   help="experiment length (s, default %(default)s)")
+    r.add_argument("--seed", type=int, default=0, help="seed of the PRBS segments")
+    r.add_argument("--arm", action="store_true",
+                   help="nidaq rig: arm the valves (without it: a dry run)")
+    r.add_argument("--out", type=Path, default=Path("out/identify"), metavar="DIR")
+    r.add_argument("--noise", choices=("on", "off"), help="virtual rig: sensor noise")
+    r.add_argument("--free-run", action="store_true",
+                   help="virtual rig: no pacing, as fast as the machine allows (same "
+                        "samples; the timing figures are then meaningless)")
+    r.add_argument("--no-realtime", action="store_true",
+                   help="skip SCHED_FIFO, mlockall, pinning, idle polling, GC freeze")
+    r.add_argument("--max-lateness", type=positive_float, metavar="S",
+                   help="override safety.max_lateness_s")
+
+
+def cmd_identify(args: object) -> int:
+    """The ``pneumatic-hil identify`` command (exit codes as ``run``'s)."""
+    import sys
+
+    from controller.config import load_config
+    from plant_fmu.fileio import check_output_dir
+
+    from .bridge import ArmingError, SafetyTrip
+    from .config import load_rig_config
+
+    a = args
+    rig_cfg = load_rig_config(a.config)  # type: ignore[attr-defined]
+    exp = load_config(a.params)  # type: ignore[attr-defined]
+    if a.noise is not None:  # type: ignore[attr-defined]
+        rig_cfg = rig_cfg.replace(virtual=dataclasses.replace(
+            rig_cfg.virtual, noise=a.noise == "on"))  # type: ignore[attr-defined]
+    if a.max_lateness is not None:  # type: ignore[attr-defined]
+        rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
+            rig_cfg.safety, max_lateness_s=a.max_lateness))  # type: ignore[attr-defined]
+    if a.no_realtime:  # type: ignore[attr-defined]
+        rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
+    if a.free_run and a.rig != "virtual":  # type: ignore[attr-defined]
+        raise ValueError("--free-run: only for --rig virtual")
+    check_output_dir(a.out, "--out")  # type: ignore[attr-defined]
+    if a.rig == "nidaq" and not a.arm:  # type: ignore[attr-defined]
+        print("nidaq rig NOT armed (no --arm): the valves stay in the safe state (dry run)")
+    print(f"identify on the {a.rig} rig, {a.duration:g} s")  # type: ignore[attr-defined]
+    try:
+        s = run_identify(a.rig, rig_cfg, exp.plant, a.duration, a.seed,  # type: ignore
+                         a.out, arm=bool(a.arm),  # type: ignore[attr-defined]
+                         pacing="free" if a.free_run else "realtime")  # type: ignore
+    except (SafetyTrip, ArmingError) as exc:
+        print(f"  STOPPED in the safe state: {exc}", file=sys.stderr)
+        return 3
+    segs = s["segments"]
+    assert isinstance(segs, list)
+    done = sum(1 for r in segs if r["t_end"] == r["t_end"])
+    cut = sum(1 for r in segs if r["cut_short"])
+    print(f"  {done} of {len(segs)} segments played ({cut} cut short by the guard)")
+    print(f"  wrote {a.out}/timeseries.csv, {a.out}/identify.json "  # type: ignore
+          f"(next: pneumatic-plant fit {a.out}/timeseries.csv)")  # type: ignore
+    return 0

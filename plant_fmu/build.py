@@ -109,9 +109,12 @@ def source_digest() -> str:
     return h.hexdigest()[:12]
 
 
-def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
+def build_fmu(dest: str | Path = DEFAULT_FMU, params: object | None = None) -> Path:
     """Build ``PneumaticCylinder.fmu`` at ``dest`` (a ``.fmu`` path or a folder).
 
+    ``params`` (a :class:`plant_fmu.params.PlantParams`) become the FMU's parameter
+    defaults (its start values); the runtime package's name then also carries a
+    digest of them, so FMUs with different defaults never share a module.
     Returns the path of the FMU written.
     """
     import pythonfmu.builder as pythonfmu_builder
@@ -121,6 +124,12 @@ def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
         dest = dest / "PneumaticCylinder.fmu"
     dest.parent.mkdir(parents=True, exist_ok=True)
     digest = source_digest()
+    baked = ""
+    if params is not None:
+        flat = params.flat()  # type: ignore[attr-defined]
+        baked = "DEFAULTS = {\n" + "".join(f"    {k!r}: {float(v)!r},\n"
+                                            for k, v in flat.items()) + "}\n"
+        digest = hashlib.sha256((digest + baked).encode()).hexdigest()[:12]
     package = f"pneumatic_cylinder_rt_{digest}"
     with tempfile.TemporaryDirectory(prefix="pneumatic_fmu_") as tmp:
         tmpdir = Path(tmp)
@@ -128,6 +137,9 @@ def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
         pkg.mkdir()
         for name in RUNTIME_MODULES:
             shutil.copy2(HERE / name, pkg / name)
+        if baked:
+            (pkg / "baked.py").write_text('"""Parameter defaults baked in by build --params."""'
+                                          "\n\n" + baked)
         script = tmpdir / f"pneumatic_cylinder_{digest}.py"
         text = (HERE / "fmu_slave.py").read_text()
         marker = 'RUNTIME_PACKAGE = "plant_fmu"  # replaced by the build'

@@ -10,7 +10,12 @@ from pathlib import Path
 def _cmd_build(args: argparse.Namespace) -> int:
     from .build import build_fmu
 
-    path = build_fmu(args.out)
+    baked = None
+    if args.params is not None:
+        from .fit import read_start
+
+        baked = read_start(args.params)
+    path = build_fmu(args.out, params=baked)
     print(f"built {path}")
     return 0
 
@@ -31,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
                        description="Build PneumaticCylinder.fmu with pythonfmu.")
     b.add_argument("--out", default="dist/PneumaticCylinder.fmu",
                    help="FMU path or folder (default: %(default)s)")
+    b.add_argument("--params", type=Path, metavar="FILE.toml",
+                   help="bake the [plant] table of a parameters file (e.g. fit's "
+                        "fitted.toml) into the FMU's parameter defaults")
     b.set_defaults(func=_cmd_build)
     d = sub.add_parser("demo", help="open-loop demo through fmpy",
                        description="Build the FMU if needed, drive it open loop through "
@@ -39,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
                    "(built if missing; default: %(default)s)")
     d.add_argument("--out", default="out/demo", help="output folder (default: %(default)s)")
     d.set_defaults(func=_cmd_demo)
+    from .fitcli import add_fit_parser
+
+    add_fit_parser(sub)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

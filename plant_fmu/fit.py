@@ -26,8 +26,10 @@ Standard errors come from the Jacobian at the solution, clustered by window (the
 errors within a window are correlated through its estimated initial state), and a
 parameter counts as *identified* only if three standard errors lie within the
 tolerance (5 % of its value, 0.2 ms for the delays). Parameters that fail are
-reported with the reason and kept at their start values, and the fit is repeated
-without them.
+reported with the reason and kept at their start values in the fitted plant. The
+identified estimates and their errors are those of the joint fit with every free
+parameter free (a refit with the others fixed at start values that may be wrong
+biases the rest and understates their errors; ``max_passes > 1`` does it anyway).
 """
 
 from __future__ import annotations
@@ -98,9 +100,8 @@ def _rel_bounds(name: str, ref: float) -> tuple[float, float]:
 def bounds_of(name: str, start: PlantParams) -> tuple[float, float]:
     """Physical bounds (SI) of a free parameter: a wide box around Table 1."""
     ref = PARAMETER_INFO[name][0]
-    lo, hi = _rel_bounds(name, ref)
-    v = start.flat()[name]
-    return lo, max(hi, 2.0 * v)
+    del start
+    return _rel_bounds(name, ref)
 
 
 def parse_free(spec: str | None) -> tuple[str, ...]:
@@ -406,11 +407,17 @@ def rms_by_channel(rep: Replayer, r: np.ndarray) -> dict[str, float]:
 
 def fit(logs: Sequence[GridLog], start: PlantParams, free: Sequence[str],
         window_s: float = 0.5, sensor_filter_hz: float = 95.0, rel_tol: float = 0.05,
-        max_nfev: int = 60, max_passes: int = 3,
+        max_nfev: int = 60, max_passes: int = 1,
         progress: Any = None) -> FitResult:
     """Fit ``free`` to ``logs`` from ``start``; see the module docstring."""
     from scipy.optimize import least_squares
 
+    flat_start = start.flat()
+    for n in free:
+        a, b = bounds_of(n, start)
+        if not a <= flat_start[n] <= b:
+            raise FitError(f"start value {n} = {flat_start[n]!r} is outside the fit's bounds "
+                           f"[{a:g}, {b:g}] {PARAMETER_INFO[n][1]}")
     ts = check_period(list(logs))
     alpha = 1.0 - math.exp(-2.0 * math.pi * sensor_filter_hz * ts) if sensor_filter_hz > 0 \
         else 1.0
@@ -474,6 +481,9 @@ def fit(logs: Sequence[GridLog], start: PlantParams, free: Sequence[str],
             at_bound = (sol.active_mask[i] != 0)
             if not math.isfinite(se[i]):
                 reason = "no information: the residuals do not depend on it"
+            elif sol.status == 0:
+                reason = (f"the fit did not converge within --max-nfev {max_nfev} "
+                          "(its errors are not meaningful)")
             elif at_bound:
                 reason = f"at its bound ({est[i]:.4g})"
             elif 3.0 * se[i] > tol:

@@ -26,8 +26,18 @@ class Variable:
     start: float | bool | None = None  # inputs and parameters only
 
 
+def _baked_defaults() -> dict[str, float]:
+    """Parameter defaults baked into an FMU (``build --params``), else none."""
+    try:
+        from .baked import DEFAULTS  # type: ignore[import-not-found]
+    except ImportError:
+        return {}
+    return dict(DEFAULTS)
+
+
 def _build() -> tuple[Variable, ...]:
     v: list[Variable] = []
+    baked = _baked_defaults()
     for i in range(1, 5):
         role = {1: "fills chamber A", 2: "exhausts chamber A", 3: "fills chamber B",
                 4: "exhausts chamber B"}[i]
@@ -56,7 +66,7 @@ def _build() -> tuple[Variable, ...]:
                       "pneumatic force pa A_a - pb A_b [N]"))
     for name, (default, unit, doc) in PARAMETER_INFO.items():
         v.append(Variable(name, "Real", "parameter", "fixed", _fmi_unit(unit),
-                          f"{doc} [{unit}]", default))
+                          f"{doc} [{unit}]", baked.get(name, default)))
     init = InitialState()
     v += [
         Variable("y0", "Real", "parameter", "fixed", "m",

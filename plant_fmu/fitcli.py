@@ -1,0 +1,207 @@
+"""``pneumatic-plant fit``: rig logs -> ``fitted.toml`` (a ``[plant]`` table), a
+``fit.json`` report and ``fit.png`` (measured against simulated y, pa, pb).
+
+Every input is checked before the fit runs, and the outputs are written atomically
+(:mod:`plant_fmu.fileio`) after it succeeded, ``fitted.toml`` last: a failed or
+interrupted fit leaves no partial ``fitted.toml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from .fileio import OutputError, atomic_path, atomic_write_text, write_json
+
+EXIT_INPUT = 2
+
+
+def add_fit_parser(sub: Any) -> None:
+    f = sub.add_parser(
+        "fit", help="fit the plant's parameters to rig logs",
+        description="Replay the logged valve commands through the plant core in short "
+                    "windows restarted from the logged state (multiple shooting) and fit "
+                    "the parameters by least squares. Writes fitted.toml ([plant], for "
+                    "run/compare/tune/sweep --params and build --params), fit.json and "
+                    "fit.png beside it.")
+    f.add_argument("logs", nargs="+", type=Path, metavar="LOG.csv",
+                   help="logs with columns t (s), y (m), pa, pb (Pa abs), v1..v4 (0/1)")
+    f.add_argument("--params", type=Path, metavar="START.toml",
+                   help="start values: the [plant] table of a parameters file "
+                        "(default Table 1)")
+    f.add_argument("--free", metavar="NAME,...",
+                   help="parameters to fit (default: every one a log can inform)")
+    f.add_argument("--validate", type=Path, action="append", default=[], metavar="LOG.csv",
+                   help="a log not fitted: RMSE per 0.5 s window, fitted and start "
+                        "parameters (repeatable)")
+    f.add_argument("--out", type=Path, default=Path("out/fit/fitted.toml"),
+                   metavar="fitted.toml", help="result file (default %(default)s)")
+    f.add_argument("--window", type=float, default=0.5, metavar="S",
+                   help="multiple-shooting window (s, default %(default)s)")
+    f.add_argument("--sensor-filter-hz", type=float, default=95.0, metavar="HZ",
+                   help="cut-off of the first-order filter in front of the logged "
+                        "pressures (the testbed's 95 Hz, default); 0 for unfiltered "
+                        "pressures, e.g. pneumatic-servo run logs with default sensors")
+    f.add_argument("--tolerance", type=float, default=0.05, metavar="FRACTION",
+                   help="a parameter is identified if 3 standard errors are within this "
+                        "fraction of it (delays: 0.2 ms; default %(default)s)")
+    f.add_argument("--max-nfev", type=int, default=60, metavar="N",
+                   help="least-squares iterations per pass (default %(default)s)")
+    f.add_argument("--no-plots", action="store_true", help="skip fit.png")
+    f.set_defaults(func=cmd_fit)
+
+
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
+def fitted_toml(res: Any, command: str) -> str:
+    """The result file: provenance comments and the ``[plant]`` table."""
+    from .params import PlantParams
+
+    lines = [f"# {command}",
+             "# fitted by multiple-shooting least squares (pneumatic-plant fit); "
+             "[plant] holds every value",
+             "# that differs from Table 1: the identified estimates and the start values "
+             "of the rest.",
+             "#", f"# {'parameter':<16} {'start':>12} {'estimate':>12} {'SE':>10}  status"]
+    for p in res.table:
+        st = "identified" if p.identified else f"NOT identified ({p.reason}); start kept"
+        lines.append(f"# {p.name:<16} {p.start:>12.5g} {p.estimate:>12.5g} {p.se:>10.3g}  "
+                     f"{st}")
+    base = PlantParams().flat()
+    flat = res.params.flat()
+    lines += ["", "[plant]"]
+    for k, v in flat.items():
+        if v != base[k]:
+            lines.append(f"{k} = {_num(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def _report(res: Any, validation: list[dict[str, Any]], command: str) -> dict[str, Any]:
+    return {
+        "command": command,
+        "parameters": [vars(p) for p in res.table],
+        "fitted_plant": res.params.flat(),
+        "start_plant": res.start.flat(),
+        "passes": res.passes, "residual_evaluations": res.evaluations,
+        "simulated_steps": res.steps, "wall_s": res.wall_s, "windows": res.windows,
+        "samples": res.samples,
+        "rms_start": res.rms_start, "rms_fitted": res.rms_fit,
+        "validation": [{k: v for k, v in d.items() if not k.startswith("_")}
+                       for d in validation],
+    }
+
+
+def plot(path: Path, log: Any, errs: dict[str, Any], title: str) -> None:
+    """Measured against simulated (windows restarted) y, pa, pb and the residuals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(6, 1, figsize=(11, 13), sharex=True)
+    t = log.t0 + np.arange(log.n) * log.ts
+    ax[0].plot(t, log.y * 1e3, "k", lw=0.6, label="measured")
+    ax[2].plot(t, log.pa / 1e3, "k", lw=0.6)
+    ax[4].plot(t, log.pb / 1e3, "k", lw=0.6)
+    for j, (ks, y, pa, pb) in enumerate(errs["_traces"]):
+        lab = "simulated (restarted each window)" if j == 0 else None
+        ax[0].plot(t[ks], y * 1e3, "r", lw=0.6, label=lab)
+        ax[1].plot(t[ks], (y - log.y[ks]) * 1e3, "r", lw=0.5)
+        ax[2].plot(t[ks], pa / 1e3, "r", lw=0.6)
+        ax[3].plot(t[ks], (pa - log.pa[ks]) / 1e3, "r", lw=0.5)
+        ax[4].plot(t[ks], pb / 1e3, "r", lw=0.6)
+        ax[5].plot(t[ks], (pb - log.pb[ks]) / 1e3, "r", lw=0.5)
+    for a, lab in zip(ax, ("y (mm)", "y error (mm)", "pa (kPa abs)", "pa error (kPa)",
+                           "pb (kPa abs)", "pb error (kPa)"), strict=True):
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+    ax[0].legend(loc="upper right")
+    ax[-1].set_xlabel("t (s)")
+    ax[0].set_title(title)
+    fig.tight_layout()
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+    plt.close(fig)
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    from . import fit as fitmod
+
+    command = "pneumatic-plant fit " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+        if sys.argv[1:2] == ["fit"] else "pneumatic-plant fit"
+    try:
+        if not (math.isfinite(args.window) and args.window > 0):
+            raise fitmod.FitError(f"--window {args.window!r}: expected a duration > 0 s")
+        if not (math.isfinite(args.sensor_filter_hz) and args.sensor_filter_hz >= 0):
+            raise fitmod.FitError(f"--sensor-filter-hz {args.sensor_filter_hz!r}: expected >= 0")
+        if not (0 < args.tolerance < 1):
+            raise fitmod.FitError(f"--tolerance {args.tolerance!r}: expected a fraction in (0, 1)")
+        if args.max_nfev < 1:
+            raise fitmod.FitError(f"--max-nfev {args.max_nfev!r}: expected an integer >= 1")
+        out: Path = args.out
+        if out.suffix != ".toml":
+            raise fitmod.FitError(f"--out {str(out)!r}: expected a .toml file name")
+        if out.is_dir():
+            raise fitmod.FitError(f"--out {str(out)!r} is a folder; expected a .toml file name")
+        free = fitmod.parse_free(args.free)
+        start = fitmod.read_start(args.params)
+        logs = [fitmod.read_log(p) for p in args.logs]
+        vlogs = [fitmod.read_log(p) for p in args.validate]
+        from .fileio import check_output_dir
+
+        check_output_dir(out.parent if str(out.parent) else ".", "--out")
+        res = fitmod.fit(logs, start, free, window_s=args.window,
+                    sensor_filter_hz=args.sensor_filter_hz, rel_tol=args.tolerance,
+                    max_nfev=args.max_nfev,
+                    progress=lambda s: print(f"  {s}", file=sys.stderr, flush=True))
+        validation = []
+        for g in vlogs:
+            ef = fitmod.window_errors(g, res.params, 0.5, args.sensor_filter_hz)
+            es = fitmod.window_errors(g, start, 0.5, args.sensor_filter_hz)
+            validation.append({"log": g.path, "fitted": {k: v for k, v in ef.items()
+                                                         if not k.startswith("_")},
+                               "start": {k: v for k, v in es.items() if not k.startswith("_")},
+                               "_traces": ef})
+    except (fitmod.FitError, fitmod.LogError, OutputError, ValueError) as exc:
+        print(f"pneumatic-plant fit: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    print(f"{len(logs)} log(s), {res.samples} samples, {res.windows} windows of "
+          f"{args.window:g} s; {res.evaluations} residual evaluations, {res.steps} "
+          f"simulated steps, {res.wall_s:.1f} s")
+    print(f"{'parameter':<16}{'unit':<12}{'start':>12}{'estimate':>12}{'SE':>11}  status")
+    for p in res.table:
+        st = "identified" if p.identified else f"NOT identified: {p.reason}"
+        print(f"{p.name:<16}{p.unit:<12}{p.start:>12.5g}{p.estimate:>12.5g}{p.se:>11.3g}  "
+              f"{st}")
+    print(f"fit logs, unfiltered errors: start y {res.rms_start['y_mm']:.3f} mm, p "
+          f"{res.rms_start['p_kpa']:.3f} kPa; fitted y {res.rms_fit['y_mm']:.3f} mm, p "
+          f"{res.rms_fit['p_kpa']:.3f} kPa")
+    for v in validation:
+        f, s = v["fitted"], v["start"]
+        print(f"validation {v['log']}: {f['windows']} windows of 0.5 s, position RMSE "
+              f"{f['position_rmse_mm']:.3f} mm (start {s['position_rmse_mm']:.3f}), "
+              f"pressure RMSE {f['pressure_rmse_kpa']:.3f} kPa (start "
+              f"{s['pressure_rmse_kpa']:.3f})")
+    try:
+        folder = out.parent
+        if not args.no_plots:
+            errs = fitmod.window_errors(logs[0], res.params, args.window, args.sensor_filter_hz)
+            plot(folder / "fit.png", logs[0], errs, f"fit: {logs[0].path}")
+            for i, v in enumerate(validation):
+                plot(folder / f"validate{i + 1}.png", vlogs[i], v["_traces"],
+                     f"validation: {vlogs[i].path}")
+        write_json(folder / "fit.json", _report(res, validation, command))
+        atomic_write_text(out, fitted_toml(res, command))
+    except OSError as exc:
+        print(f"pneumatic-plant fit: error: cannot write the results: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    print(f"wrote {out}, {out.parent / 'fit.json'}"
+          + ("" if args.no_plots else f", {out.parent / 'fit.png'}"))
+    return 0

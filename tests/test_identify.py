@@ -1,0 +1,250 @@
+"""Identification: log checks, replay through the core, the fit, identify on the virtual rig."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant_fmu import core, replay
+from plant_fmu.cli import main as plant_main
+from plant_fmu.fit import fit, read_log, read_start, window_errors
+from plant_fmu.params import InitialState, PlantParams
+
+DATA = Path(__file__).parent / "data"
+TRUTH_TOML = DATA / "perturbed_truth.toml"
+COLS = ("t", "y", "pa", "pb", "v1", "v2", "v3", "v4")
+
+
+def _sim_log(path: Path, params: PlantParams, cmds: np.ndarray, y0: float = 0.3,
+             drop: tuple[int, ...] = (), quantise: bool = True) -> Path:
+    """A log of the in-process core (no filter, no noise), rows ``drop`` missing."""
+    n = cmds.shape[0]
+    out = np.zeros((n + 1, core.N_STATE + core.N_AUX))
+    x0 = InitialState(y0=y0).vector()
+    assert core.simulate(x0, cmds.astype(float), np.zeros(n), 0.0, 1e-3, params.vector(),
+                         out) == core.OK
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(("t", "y", "pa", "pb", "v1", "v2", "v3", "v4", "extra"))
+        for k in range(n):
+            if k in drop:
+                continue
+            y = round(out[k, 0] / 1e-5) * 1e-5 if quantise else out[k, 0]
+            w.writerow([f"{k * 1e-3:.6f}", repr(float(y)), repr(float(out[k, 2])),
+                        repr(float(out[k, 3])),
+                        *(int(v) for v in cmds[k]), "ignored"])
+    return path
+
+
+def _square_cmds(n: int, period: int = 400) -> np.ndarray:
+    m1, m2 = (1, 0, 0, 1), (0, 1, 1, 0)
+    return np.array([m1 if (k // period) % 2 == 0 else m2 for k in range(n)], dtype=np.int64)
+
+
+# ---------------------------------------------------------------------------
+# replay through the core
+# ---------------------------------------------------------------------------
+def test_replay_from_the_true_state_repeats_the_continuous_run() -> None:
+    """A window restarted from the exact state, with the delay history refilled, is the
+    continuous simulation (same compiled step), bit for bit."""
+    prm = PlantParams().with_values(tau_open=0.006, tau_close=0.002).vector()
+    n = 1200
+    cmds = _square_cmds(n, 37).astype(float)
+    out = np.zeros((n + 1, core.N_STATE + core.N_AUX))
+    assert core.simulate(InitialState(y0=0.3).vector(), cmds, np.zeros(n), 0.0, 1e-3, prm,
+                         out) == core.OK
+    k0, steps = 703, 300  # a command changed 2 samples before k0: history matters
+    win = np.empty((steps + 1, 4))
+    st = replay.replay_window(prm, cmds, 1e-3, k0, steps, max(k0 - 25, 0),
+                              out[k0, :4].copy(), win)
+    assert st == core.OK
+    assert np.array_equal(win, out[k0:k0 + steps + 1, :4])
+    # without the history the valves would start closed: a different trajectory
+    st = replay.replay_window(prm, cmds, 1e-3, k0, steps, k0, out[k0, :4].copy(), win)
+    assert not np.array_equal(win, out[k0:k0 + steps + 1, :4])
+
+
+# ---------------------------------------------------------------------------
+# bad input: clear errors, no fitted.toml
+# ---------------------------------------------------------------------------
+def _write(path: Path, header: tuple[str, ...], rows: list[list[object]]) -> Path:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    return path
+
+
+def _rows(n: int = 3000) -> list[list[object]]:
+    cm = _square_cmds(n)
+    return [[f"{k * 1e-3:.6f}", 0.3, 2e5, 2e5, *cm[k]] for k in range(n)]
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("missing", "missing column(s) ['pb']"),
+    ("backwards", "column 't': not increasing"),
+    ("nonuniform", "non-uniform sampling"),
+    ("nan", "column 'pa': 1 non-finite"),
+    ("short", "fewer than one window"),
+    ("all_off", "every valve is off"),
+    ("valve", "expected 0 or 1"),
+    ("unknown_free", "--free: unknown or unfittable parameter(s) ['masss']"),
+    ("start_range", "[plant]: PlantParams.mass = -1.0"),
+    ("start_bounds", "start value tau_open = 0.5"),
+])
+def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, case: str,
+                                                        needle: str) -> None:
+    rows = _rows()
+    header = COLS
+    extra: list[str] = []
+    if case == "missing":
+        header = tuple(c for c in COLS if c != "pb")
+        rows = [r[:3] + r[4:] for r in rows]
+    elif case == "backwards":
+        rows[100][0], rows[101][0] = rows[101][0], rows[100][0]
+    elif case == "nonuniform":
+        rows[500][0] = f"{0.5004:.6f}"
+    elif case == "nan":
+        rows[7][2] = "nan"
+    elif case == "short":
+        rows = rows[:300]
+    elif case == "all_off":
+        rows = [r[:4] + [0, 0, 0, 0] for r in rows]
+    elif case == "valve":
+        rows[10][5] = 0.5
+    elif case == "unknown_free":
+        extra = ["--free", "mass,masss"]
+    elif case == "start_range":
+        (tmp_path / "s.toml").write_text("[plant]\nmass = -1.0\n")
+        extra = ["--params", str(tmp_path / "s.toml")]
+    elif case == "start_bounds":
+        (tmp_path / "s.toml").write_text("[plant]\ntau_open = 0.5\n")
+        extra = ["--params", str(tmp_path / "s.toml")]
+    log = _write(tmp_path / "log.csv", header, rows)
+    out = tmp_path / "res" / "fitted.toml"
+    code = plant_main(["fit", str(log), "--out", str(out), "--no-plots", "--max-nfev", "2",
+                       *extra])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert needle in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    if case not in ("unknown_free", "start_range", "start_bounds"):
+        assert "log.csv" in err  # names the file
+    assert not out.exists()
+    assert not list(tmp_path.glob("res/*fitted*"))
+
+
+def test_gaps_hold_the_command_and_are_not_measured(tmp_path: Path) -> None:
+    cmds = _square_cmds(2000)
+    path = _sim_log(tmp_path / "g.csv", PlantParams(), cmds, drop=(398, 399, 400, 401))
+    g = read_log(path)
+    assert g.n == 2000 and g.gaps == 4
+    assert not g.present[398:402].any() and g.present[397] and g.present[402]
+    # the commands over the gap are those of the row before it (397: mode 1), not
+    # the logged change at 400 (that row is missing): hold, never interpolate
+    assert (g.cmd[398:402] == np.array([1, 0, 0, 1])).all()
+    assert np.isnan(g.y[398:402]).all()
+
+
+def test_fit_recovers_a_changed_plant_with_gaps_and_an_end_stop(tmp_path: Path) -> None:
+    """Quantised y, unfiltered pressures, missed samples and a long rest at the end
+    stop: the flow and mass parameters come back; friction at the stop is not
+    claimed from the stop."""
+    truth = PlantParams().with_values(c_fill=2.0e-6, c_dis=5.0e-9, mass=2.5)
+    n = 6000
+    cmds = _square_cmds(n, 180)
+    cmds[4000:] = (1, 0, 0, 1)  # drives to the end stop and rests there
+    drop = tuple(range(1500, 1503)) + (2600,)
+    g = read_log(_sim_log(tmp_path / "a.csv", truth, cmds, drop=drop))
+    assert g.gaps == 4
+    res = fit([g], PlantParams(), ("c_fill", "c_dis", "mass"), window_s=0.4,
+              sensor_filter_hz=0.0, max_nfev=30)
+    tv = truth.flat()
+    for p in res.table:
+        assert p.identified, p
+        assert abs(p.estimate - tv[p.name]) <= 0.02 * tv[p.name], p
+    # only a rest at the end stop, pushed into it: no information on friction
+    g2 = read_log(_sim_log(tmp_path / "b.csv", truth, np.tile((1, 0, 0, 1), (3000, 1)),
+                           y0=0.6))
+    res2 = fit([g2], PlantParams(), ("f_static_pos", "f_coulomb_pos", "c_fill"),
+               window_s=0.5, sensor_filter_hz=0.0, max_nfev=60)
+    by = {p.name: p for p in res2.table}
+    for name in ("f_static_pos", "f_coulomb_pos"):
+        assert not by[name].identified and "no information" in by[name].reason
+    assert by["c_fill"].identified  # the pressures still inform the flow
+    assert abs(by["c_fill"].estimate - 2.0e-6) < 0.02 * 2.0e-6
+
+
+# ---------------------------------------------------------------------------
+# the payoff path: identify on a virtual rig with a perturbed truth, then fit
+# ---------------------------------------------------------------------------
+def _rig_cfg(noise: bool = True):  # noqa: ANN202
+    from hil.config import load_rig_config
+
+    cfg = load_rig_config(None)
+    cfg = cfg.replace(loop=dataclasses.replace(cfg.loop, realtime=False))
+    return cfg.replace(virtual=dataclasses.replace(cfg.virtual, noise=noise))
+
+
+@pytest.mark.slow
+def test_identify_then_fit_recovers_the_perturbed_truth(tmp_path: Path, capsys) -> None:
+    from hil.cli import main as hil_main
+
+    code = hil_main(["identify", "--rig", "virtual", "--params", str(TRUTH_TOML),
+                     "--free-run", "--no-realtime", "--duration", "60",
+                     "--out", str(tmp_path / "id")])
+    assert code == 0
+    out = tmp_path / "fit" / "fitted.toml"
+    code = plant_main(["fit", str(tmp_path / "id" / "timeseries.csv"), "--out", str(out),
+                       "--no-plots"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    import json
+
+    rep = json.loads((out.parent / "fit.json").read_text())
+    truth = read_start(TRUTH_TOML).flat()
+    identified = [p for p in rep["parameters"] if p["identified"]]
+    assert len(identified) >= 10  # the design informs most of Table 1
+    for p in identified:
+        tv = truth[p["name"]]
+        tol = 2e-4 if p["name"].startswith("tau_") else 0.05 * abs(tv)
+        assert abs(p["estimate"] - tv) <= tol, p
+        assert abs(p["estimate"] - tv) <= 3.0 * p["se"], p
+    for name in ("mass", "tau_open", "tau_close", "c_fill", "c_dis", "c_choked"):
+        assert name in {p["name"] for p in identified}
+    # fitted.toml is a parameters file the other tools read
+    from controller.config import load_config
+
+    cfg = load_config(out)
+    assert math.isclose(cfg.plant.mass, truth["mass"], rel_tol=0.05)
+    unident = {p["name"] for p in rep["parameters"] if not p["identified"]}
+    for name in unident:  # kept at the start value (Table 1), not the noisy estimate
+        assert cfg.plant.flat()[name] == PlantParams().flat()[name]
+
+
+def test_validation_errors_are_smaller_with_the_truth(tmp_path: Path) -> None:
+    truth = read_start(TRUTH_TOML)
+    g = read_log(_sim_log(tmp_path / "v.csv", truth, _square_cmds(3000, 150)))
+    e_true = window_errors(g, truth, 0.5, 0.0)
+    e_start = window_errors(g, PlantParams(), 0.5, 0.0)
+    assert e_true["windows"] == len(e_true["per_window_position_rmse_mm"]) >= 4
+    assert e_true["position_rmse_mm"] < 1.0  # the issue's bound; only the start estimate errs
+    assert e_start["position_rmse_mm"] > 10 * e_true["position_rmse_mm"]
+    assert e_start["pressure_rmse_kpa"] > 10 * e_true["pressure_rmse_kpa"]
+
+
+@pytest.mark.slow
+def test_build_params_bakes_the_fitted_values(tmp_path: Path) -> None:
+    from fmpy import read_model_description
+
+    fmu = tmp_path / "P.fmu"
+    assert plant_main(["build", "--params", str(TRUTH_TOML), "--out", str(fmu)]) == 0
+    md = read_model_description(str(fmu))
+    start = {v.name: v.start for v in md.modelVariables}
+    assert float(start["mass"]) == 2.6 and float(start["tau_open"]) == 0.005
+    assert float(start["area_a"]) == PlantParams().cylinder.area_a
