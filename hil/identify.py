@@ -369,6 +369,10 @@ def cmd_identify(args: object) -> int:
         rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
     if a.free_run and a.rig != "virtual":  # type: ignore[attr-defined]
         raise ValueError("--free-run: only for --rig virtual")
+    if a.free_run:  # type: ignore[attr-defined]
+        # no pacing: wall-clock watchdogs would only measure the host's scheduling
+        rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
+            rig_cfg.safety, watchdog_timeout_s=max(rig_cfg.safety.watchdog_timeout_s, 1.0)))
     check_output_dir(a.out, "--out")  # type: ignore[attr-defined]
     if a.rig == "nidaq" and not a.arm:  # type: ignore[attr-defined]
         print("nidaq rig NOT armed (no --arm): the valves stay in the safe state (dry run)")
