@@ -105,6 +105,7 @@ def with_noise_seeds(points: Sequence[Mapping[str, float]],
 
 def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
           params: Mapping[str, Mapping[str, object]] | None = None,
+          base_plant: Mapping[str, float] | None = None,
           trajectory: str = "multistep", evaluator: Any = None,
           out_dir: str | Path = "out/sweep", plots: bool = True,
           progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
@@ -118,6 +119,9 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
         Plant conditions (see the module docstring).
     params : mapping, optional
         ``controller -> config values`` (Section 4 defaults for a missing one).
+    base_plant : mapping, optional
+        Plant conditions every point starts from (e.g. the ``[plant]`` table of a
+        fitted plant); a point's own factors override them. Not sweep factors.
     trajectory : str
         Reference spec.
     evaluator : optional
@@ -143,12 +147,14 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
                                f"{list(CONTROLLERS)}")
     if not points:
         raise TuningInputError("sweep: no points to run")
+    base = dict(base_plant or {})
+    check_conditions(base)
     for p in points:
         check_conditions(p)
     make_reference(trajectory)
     params = dict(params or {})
     factors = list(dict.fromkeys(k for p in points for k in p))
-    tasks = [{"controller": c, "params": dict(params.get(c, {})), "plant": dict(p),
+    tasks = [{"controller": c, "params": dict(params.get(c, {})), "plant": {**base, **p},
               "trajectory": trajectory, "backend": "inprocess"}
              for c in controllers for p in points]
     out = Path(out_dir)

@@ -248,3 +248,37 @@ def test_build_params_bakes_the_fitted_values(tmp_path: Path) -> None:
     start = {v.name: v.start for v in md.modelVariables}
     assert float(start["mass"]) == 2.6 and float(start["tau_open"]) == 0.005
     assert float(start["area_a"]) == PlantParams().cylinder.area_a
+
+
+# ---------------------------------------------------------------------------
+# fitted.toml in the other tools
+# ---------------------------------------------------------------------------
+def test_tune_and_sweep_take_the_plant_table_of_a_fitted_file(tmp_path: Path) -> None:
+    from controller.config import load_config
+    from controller.sweep import sweep
+    from controller.tuning.cli import _plant
+    from controller.tuning.objective import make_plant_params
+
+    f = tmp_path / "fitted.toml"
+    f.write_text("# fitted\n[plant]\nmass = 2.6\nc_fill = 1.9e-06\n")
+    assert load_config(f).plant.mass == 2.6  # run / compare / hil run --params
+    cond = _plant([str(f), "mass=3.0"])  # tune --plant FILE.toml, later ones win
+    assert cond == {"mass": 3.0, "c_fill": 1.9e-06}
+    assert make_plant_params(cond).valves.c_fill == 1.9e-06
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.tasks: list[dict] = []
+
+        def map_unordered(self, tasks):  # noqa: ANN001, ANN201
+            self.tasks = list(tasks)
+            for i, _ in enumerate(self.tasks):
+                yield i, {"ok": False, "error": "not run"}
+
+    ev = Recorder()
+    sweep(["smc3"], [{"mass": 0.95}, {"mass": 3.36}], base_plant={"mass": 2.6, "c_fill": 1.9e-6},
+          evaluator=ev, out_dir=tmp_path / "sw", plots=False)
+    assert [t["plant"] for t in ev.tasks] == [{"mass": 0.95, "c_fill": 1.9e-6},
+                                              {"mass": 3.36, "c_fill": 1.9e-6}]
+    header = (tmp_path / "sw" / "results.csv").read_text().splitlines()[0]
+    assert "c_fill" not in header  # the base plant is not a sweep factor

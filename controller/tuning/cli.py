@@ -90,8 +90,9 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--x0", action="append", default=[], metavar="NAME=VALUE",
                    help="starting value (default: the paper's optimum; repeatable)")
     p.add_argument("--plant", action="append", default=[], metavar="NAME=VALUE",
-                   help="plant condition to tune on, e.g. mass=3.36, friction_scale=1.2 "
-                        "(repeatable; default Table 1)")
+                   help="plant condition to tune on, e.g. mass=3.36, friction_scale=1.2, "
+                        "or FILE.toml for its [plant] table, e.g. fit's fitted.toml "
+                        "(repeatable, later ones win; default Table 1)")
     p.add_argument("--max-restarts", type=int, default=3,
                    help="NOMAD restarts after crashes (default 3)")
     p.add_argument("--no-fmu-check", action="store_true",
@@ -120,7 +121,9 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="comma-separated controllers (default all three)")
     p.add_argument("--params", metavar="FILE",
                    help="controller parameters (TOML with [smc3]/[dvmpc1]/[dvmpc2], or a "
-                        "preset name such as sim-sps15); default Section 4")
+                        "preset name such as sim-sps15); default Section 4. Its [plant] "
+                        "table (e.g. fit's fitted.toml) is the plant every point starts "
+                        "from")
     p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2|LO:HI:N",
                    help="grid factor (repeatable; full factorial)")
     p.add_argument("--random", type=int, metavar="N",
@@ -148,9 +151,29 @@ def _evaluator(args: argparse.Namespace) -> Any:
     return make_evaluator(args.workers, args.dask, args.dask_timeout)
 
 
+def plant_table(path: str | Path, option: str) -> dict[str, float]:
+    """The ``[plant]`` table of a parameters file (e.g. ``pneumatic-plant fit``'s
+    ``fitted.toml``) as plant conditions; {} if it has none."""
+    from .paramfile import read
+
+    table = read(path).get("plant", {})
+    if not isinstance(table, dict):
+        raise TuningInputError(f"{option} {str(path)!r}: [plant] must be a table")
+    out = {}
+    for k, v in table.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise TuningInputError(f"{option} {str(path)!r} [plant] {k} = {v!r}: expected a "
+                                   "number")
+        out[k] = float(v)
+    return out
+
+
 def _plant(items: Sequence[str]) -> dict[str, float]:
     out = {}
     for it in items:
+        if "=" not in it and it.endswith(".toml"):  # a file's [plant] table
+            out.update(plant_table(it, "--plant"))
+            continue
         k, v = parse_assignment(it, "--plant")
         out[k] = v
     return out
@@ -241,11 +264,13 @@ def run_sweep(args: argparse.Namespace) -> int:
             raise TuningInputError(f"--controller {args.controller!r}: unknown {bad}; expected "
                                    f"a comma-separated subset of {list(CONTROLLERS)}")
         params: dict[str, dict[str, Any]] = {}
+        base_plant: dict[str, float] = {}
         if args.params:
             data = read(args.params)
             for c in controllers:
                 if c in data:
                     params[c] = load_controller_params(args.params, c)
+            base_plant = plant_table(args.params, "--params")
         if args.random is not None:
             if args.grid:
                 raise TuningInputError("--random and --grid exclude each other")
@@ -266,7 +291,8 @@ def run_sweep(args: argparse.Namespace) -> int:
         print(f"pneumatic-servo sweep: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     try:
-        rows = sweep(controllers, points, params=params, trajectory=args.trajectory,
+        rows = sweep(controllers, points, params=params, base_plant=base_plant,
+                     trajectory=args.trajectory,
                      evaluator=ev, out_dir=args.out, plots=not args.no_plots,
                      progress=lambda s: print(s, file=sys.stderr, flush=True))
     except TuningInputError as exc:
