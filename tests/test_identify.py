@@ -96,6 +96,11 @@ def _rows(n: int = 3000) -> list[list[object]]:
     ("unknown_free", "--free: unknown or unfittable parameter(s) ['masss']"),
     ("start_range", "[plant]: PlantParams.mass = -1.0"),
     ("start_bounds", "start value tau_open = 0.5"),
+    ("no_file", "no such file"),
+    ("header_only", "no data rows"),
+    ("empty_cell", "column 'y': '' is not a number"),
+    ("zero_dt", "column 't': not increasing"),
+    ("bad_validate", "missing column(s)"),
 ])
 def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, case: str,
                                                         needle: str) -> None:
@@ -125,8 +130,21 @@ def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, 
     elif case == "start_bounds":
         (tmp_path / "s.toml").write_text("[plant]\ntau_open = 0.5\n")
         extra = ["--params", str(tmp_path / "s.toml")]
+    elif case == "header_only":
+        rows = []
+    elif case == "empty_cell":
+        rows[20][1] = ""
+    elif case == "zero_dt":
+        rows[30][0] = rows[29][0]
+    elif case == "bad_validate":
+        _write(tmp_path / "v_log.csv", ("t", "y", "pa"), [[0.0, 0.3, 1e5]])
+        extra = ["--validate", str(tmp_path / "v_log.csv")]
     log = _write(tmp_path / "log.csv", header, rows)
+    if case == "no_file":
+        log.unlink()
     out = tmp_path / "res" / "fitted.toml"
+    out.parent.mkdir()
+    out.write_text("# an earlier result\n")  # must survive a refused fit unchanged
     code = plant_main(["fit", str(log), "--out", str(out), "--no-plots", "--max-nfev", "2",
                        *extra])
     err = capsys.readouterr().err
@@ -135,8 +153,8 @@ def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, 
     assert err.count("\n") == 1 and "Traceback" not in err
     if case not in ("unknown_free", "start_range", "start_bounds"):
         assert "log.csv" in err  # names the file
-    assert not out.exists()
-    assert not list(tmp_path.glob("res/*fitted*"))
+    assert out.read_text() == "# an earlier result\n"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["fitted.toml"]
 
 
 def test_gaps_hold_the_command_and_are_not_measured(tmp_path: Path) -> None:
