@@ -72,6 +72,13 @@ def design(duration: float = 60.0, seed: int = 0, stroke: float = 0.6) -> list[S
                         ((0.2, VENT),) + _pulses(CHARGE, short, 40.0)))
     segs.append(Segment("vent pulses", "delays, c_dis, c_choked, dead volumes", mid,
                         ((0.25, CHARGE),) + _pulses(VENT, short, 40.0)))
+    # the same near each end: one chamber small, so its dead volume weighs in (8)-(9)
+    ends = (0.17 * stroke, 0.83 * stroke)
+    for y0 in ends:
+        segs.append(Segment(f"charge pulses at {y0:.2f} m", "dead volumes, c_fill, c_choked",
+                            y0, ((0.2, VENT),) + _pulses(CHARGE, short[4:], 40.0)))
+        segs.append(Segment(f"vent pulses at {y0:.2f} m", "dead volumes, c_dis, c_choked",
+                            y0, ((0.25, CHARGE),) + _pulses(VENT, short[4:], 40.0)))
     # every valve alone, from vented (fill) or charged (exhaust) chambers, at three
     # positions (the chamber volumes differ, so the dead volumes separate from flow)
     for y0 in (lo, hi):

@@ -300,3 +300,32 @@ def test_tune_and_sweep_take_the_plant_table_of_a_fitted_file(tmp_path: Path) ->
                                               {"mass": 3.36, "c_fill": 1.9e-6}]
     header = (tmp_path / "sw" / "results.csv").read_text().splitlines()[0]
     assert "c_fill" not in header  # the base plant is not a sweep factor
+
+
+def test_identify_design_covers_the_groups_and_stays_off_the_end_stops(tmp_path: Path) -> None:
+    from hil.cli import main as hil_main
+    from hil.identify import design
+    from plant_fmu.fitlog import read_log as read_grid
+
+    segs = design(60.0, 0)
+    valves = {v for s in segs for _, v in s.pattern}
+    for alone in ((1, 0, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1)):
+        assert alone in valves
+    assert (1, 0, 0, 1) in valves and (0, 1, 1, 0) in valves  # the paper's modes
+    widths = [d for s in segs if "pulses" in s.name for d, v in s.pattern if v != (0, 0, 0, 0)
+              and d < 0.05]
+    assert min(widths) < 0.003 < max(widths)  # below and above tau_open - tau_close
+    assert {round(s.y_start, 2) for s in segs} >= {0.1, 0.15, 0.3, 0.45, 0.5}
+    code = hil_main(["identify", "--rig", "virtual", "--params", str(TRUTH_TOML),
+                     "--free-run", "--no-realtime", "--duration", "25",
+                     "--out", str(tmp_path / "id")])
+    assert code == 0
+    g = read_grid(tmp_path / "id" / "timeseries.csv")
+    assert g.gaps == 0 and g.n == 25001
+    # inside the soft limits (0.01, 0.59 m) the whole time: never at an end stop
+    assert float(np.nanmin(g.y)) > 0.01 and float(np.nanmax(g.y)) < 0.59
+    import json
+
+    rep = json.loads((tmp_path / "id" / "identify.json").read_text())
+    assert rep["stopped_by"] is None
+    assert sum(1 for r in rep["segments"] if r["t_end"] is not None) >= 15
