@@ -22,8 +22,10 @@ step at the instants ``command change + tau`` (no sampling of the delay), so the
 simulated response is continuous and piecewise smooth in ``tau_open``/``tau_close``
 and finite differences of a few microseconds see it.
 
-Standard errors come from the Jacobian at the solution, clustered by window (the
-errors within a window are correlated through its estimated initial state), and a
+Standard errors come from the Jacobian at the solution: the larger of the
+cluster-robust one (clusters = windows: the errors within a window are correlated
+through its estimated initial state) and the classical ``s^2 (J^T J)^-1``; with fewer
+windows than twice the free parameters no error estimate is trusted at all. A
 parameter counts as *identified* only if three standard errors lie within the
 tolerance (5 % of its value, 0.2 ms for the delays). Parameters that fail are
 reported with the reason and kept at their start values in the fitted plant. The
@@ -367,27 +369,36 @@ def _tolerance(name: str, value: float, rel_tol: float) -> float:
     return DELAY_TOL_S if name in DELAYS else rel_tol * abs(value)
 
 
-def _covariance(J: np.ndarray, r: np.ndarray, clusters: np.ndarray) -> np.ndarray:
-    """Cluster-robust (sandwich) covariance of least squares, clusters = windows."""
+def _covariance(J: np.ndarray, r: np.ndarray, clusters: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Covariances of the least-squares estimate: ``(cluster_robust, classical)``.
+
+    The cluster-robust (sandwich) one takes the windows as clusters, whose errors
+    are correlated through each window's estimated start state; the classical one
+    is ``s^2 (J^T J)^-1``. A direction the data does not see (a null column of J)
+    gets an infinite variance in both.
+    """
     JtJ = J.T @ J
+    m, p = J.shape
     try:
         bread = np.linalg.pinv(JtJ, rcond=1e-12, hermitian=True)
     except np.linalg.LinAlgError:
-        return np.full(JtJ.shape, np.inf)
+        inf = np.full(JtJ.shape, np.inf)
+        return inf, inf
     g = J * r[:, None]
     n_cl = int(clusters.max()) + 1
     S = np.zeros((n_cl, J.shape[1]))
     np.add.at(S, clusters, g)
     meat = S.T @ S
-    m, p = J.shape
     corr = (n_cl / max(n_cl - 1, 1)) * ((m - 1) / max(m - p, 1))
-    cov = corr * bread @ meat @ bread
-    # a direction the data does not see (a null column) has no finite error
+    robust = corr * bread @ meat @ bread
+    classical = float(r @ r) / max(m - p, 1) * bread
     col = np.sqrt(np.diag(JtJ))
     dead = col <= 1e-9 * max(col.max(), 1e-300)
-    cov[dead, :] = np.inf
-    cov[:, dead] = np.inf
-    return cov
+    for cov in (robust, classical):
+        cov[dead, :] = np.inf
+        cov[:, dead] = np.inf
+    return robust, classical
 
 
 def rms_by_channel(rep: Replayer, r: np.ndarray) -> dict[str, float]:
@@ -465,8 +476,11 @@ def fit(logs: Sequence[GridLog], start: PlantParams, free: Sequence[str],
                             diff_step=1e-4, max_nfev=max_nfev, xtol=1e-8, ftol=1e-8)
         J = sol.jac
         r = sol.fun
-        cov = _covariance(J, r, rep.window_ids)
-        se = np.sqrt(np.abs(np.diag(cov))) * refs
+        cov, cov_classical = _covariance(J, r, rep.window_ids)
+        # the larger of the two: neither is allowed to flatter the estimate
+        se = np.sqrt(np.maximum(np.abs(np.diag(cov)), np.abs(np.diag(cov_classical)))) * refs
+        n_clusters = int(np.unique(rep.window_ids).size)
+        few = n_clusters < 2 * len(active)
         est = sol.x * refs
         with np.errstate(invalid="ignore", divide="ignore"):
             d = np.sqrt(np.abs(np.diag(cov)))
@@ -481,6 +495,10 @@ def fit(logs: Sequence[GridLog], start: PlantParams, free: Sequence[str],
             at_bound = (sol.active_mask[i] != 0)
             if not math.isfinite(se[i]):
                 reason = "no information: the residuals do not depend on it"
+            elif few:
+                reason = (f"only {n_clusters} windows for {len(active)} free parameters: too "
+                          f"few to estimate the errors (need >= {2 * len(active)}; use a "
+                          "longer log, a shorter --window or fewer --free)")
             elif sol.status == 0:
                 reason = (f"the fit did not converge within --max-nfev {max_nfev} "
                           "(its errors are not meaningful)")

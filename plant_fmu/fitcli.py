@@ -189,6 +189,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
               f"{f['position_rmse_mm']:.3f} mm (start {s['position_rmse_mm']:.3f}), "
               f"pressure RMSE {f['pressure_rmse_kpa']:.3f} kPa (start "
               f"{s['pressure_rmse_kpa']:.3f})")
+        for key, unit in (("position_rmse_mm", "mm"), ("pressure_rmse_kpa", "kPa")):
+            pairs = zip(f[f"per_window_{key}"], s[f"per_window_{key}"], strict=True)
+            print(f"  per window, {unit} (fitted/start): "
+                  + " ".join(f"{a:.2f}/{b:.2f}" for a, b in pairs))
     try:
         folder = out.parent
         if not args.no_plots:

@@ -190,7 +190,7 @@ def test_fit_recovers_a_changed_plant_with_gaps_and_an_end_stop(tmp_path: Path) 
     g2 = read_log(_sim_log(tmp_path / "b.csv", truth, np.tile((1, 0, 0, 1), (3000, 1)),
                            y0=0.6))
     res2 = fit([g2], PlantParams(), ("f_static_pos", "f_coulomb_pos", "c_fill"),
-               window_s=0.5, sensor_filter_hz=0.0, max_nfev=60)
+               window_s=0.25, sensor_filter_hz=0.0, max_nfev=60)
     by = {p.name: p for p in res2.table}
     for name in ("f_static_pos", "f_coulomb_pos"):
         assert not by[name].identified and "no information" in by[name].reason
@@ -243,6 +243,21 @@ def test_identify_then_fit_recovers_the_perturbed_truth(tmp_path: Path, capsys) 
     unident = {p["name"] for p in rep["parameters"] if not p["identified"]}
     for name in unident:  # kept at the start value (Table 1), not the noisy estimate
         assert cfg.plant.flat()[name] == PlantParams().flat()[name]
+
+
+def test_too_few_windows_claim_nothing(tmp_path: Path) -> None:
+    """With fewer windows than twice the free parameters the errors cannot be
+    estimated (the clustered covariance has rank <= windows): nothing is claimed, even
+    where the estimate happens to be good."""
+    truth = PlantParams().with_values(c_fill=2.0e-6, c_dis=5.0e-9)
+    g = read_log(_sim_log(tmp_path / "f.csv", truth, _square_cmds(1600, 180)))
+    res = fit([g], PlantParams(), ("c_fill", "c_dis"), window_s=0.5, sensor_filter_hz=0.0)
+    assert res.windows == 3
+    for p in res.table:
+        assert not p.identified and "only 3 windows for 2 free parameters" in p.reason
+    assert res.params == PlantParams()  # start values kept
+    res = fit([g], PlantParams(), ("c_fill", "c_dis"), window_s=0.2, sensor_filter_hz=0.0)
+    assert res.windows >= 4 and all(p.identified for p in res.table)
 
 
 def test_validation_errors_are_smaller_with_the_truth(tmp_path: Path) -> None:
