@@ -1,5 +1,8 @@
 #!/bin/bash
-cd /work/wt/ident && . .venv/bin/activate
+# The closed-loop table of docs/identification.md: presets and re-tuned controllers on
+# Table 1, the fitted plant and the truth, 5 noise seeds each. Expects the files of the
+# commands in docs/identification.md under /tmp/pay2 (fit/fitted.toml, tune/*.toml).
+cd "$(dirname "$0")/.." || exit 1
 R=/tmp/pay2/runs; mkdir -p $R
 plant_of() { case $1 in table1) echo "";; fitted) sed -n '/^\[plant\]/,$p' /tmp/pay2/fit/fitted.toml;; truth) sed -n '/^\[plant\]/,$p' tests/data/perturbed_truth.toml;; esac; }
 ctrl_of() { case $1 in preset) sed -n '/^\[/,$p' controller/presets/sim-sps15-$2.toml;; retuned) awk '/^\[plant\]/{skip=1} /^\[/{if($0!="[plant]")skip=0} !skip' /tmp/pay2/tune/$2.toml | sed -n '/^\[/,$p';; esac; }
