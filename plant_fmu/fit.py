@@ -180,6 +180,22 @@ def _local_fit(vals: np.ndarray, k0: int) -> tuple[float, float] | None:
     return float(c[2]), float(c[1])
 
 
+def check_units(log: GridLog, stroke: float) -> None:
+    """Refuse a log whose ``y`` or pressures are not in the SI units the fit expects
+    (e.g. millimetres, bar or gauge pressures): FitError naming the column."""
+    y = log.y[log.present]
+    margin = 0.1 * stroke
+    if y.min() < -margin or y.max() > stroke + margin:
+        raise FitError(f"log {log.path!r}, column 'y': values from {y.min():g} to {y.max():g}; "
+                       f"expected metres within the stroke [0, {stroke:g}] m (+-10 %)")
+    for c in ("pa", "pb"):
+        v = getattr(log, c)[log.present]
+        if v.min() < 1.0e4 or v.max() > 5.0e6:
+            raise FitError(f"log {log.path!r}, column {c!r}: values from {v.min():g} to "
+                           f"{v.max():g}; expected absolute pressures in Pa (about 1e5 to "
+                           "1e6)")
+
+
 @dataclass
 class Windows:
     """The replay windows of one log and the measurements they are compared with."""
@@ -222,6 +238,7 @@ def make_windows(log: GridLog, window_s: float, alpha: float, stroke: float) -> 
         raise FitError(f"log {log.path!r}: {log.n} samples, fewer than one window "
                        f"({w} samples of --window {window_s:g} s plus {lead} of lead-in); "
                        "use a longer log or a shorter --window")
+    check_units(log, stroke)
     pa_hat = pressure_estimate(log.pa, log.present, alpha)
     pb_hat = pressure_estimate(log.pb, log.present, alpha)
     change = np.zeros(log.n, dtype=bool)

@@ -125,7 +125,11 @@ def to_grid(name: str, cols: dict[str, np.ndarray]) -> GridLog:
         raise LogError(f"log {name!r}, column 't': not increasing at row {i + 3} "
                        f"(t = {t[i + 1]!r} s after {t[i]!r} s); expected one run with "
                        "monotonic time")
-    ts = float(np.median(dt))
+    # the logs write t in decimal (6 places in run's): the period to 1 ns
+    ts = round(float(np.median(dt)), 9)
+    if ts <= 0.0:
+        raise LogError(f"log {name!r}, column 't': sample period {np.median(dt)!r} s; "
+                       "expected at least 1 ns")
     steps = dt / ts
     k_step = np.rint(steps)
     # the run log writes t with 6 decimals: allow that rounding, nothing more
@@ -134,7 +138,7 @@ def to_grid(name: str, cols: dict[str, np.ndarray]) -> GridLog:
     if off.any() or (k_step < 1).any():
         i = int(np.nonzero(off | (k_step < 1))[0][0])
         raise LogError(f"log {name!r}, column 't': non-uniform sampling at row {i + 3} "
-                       f"(step {dt[i]!r} s, the period is {ts!r} s); expected every step a "
+                       f"(step {dt[i]:g} s, the period is {ts:g} s); expected every step a "
                        "whole number of periods (gaps of missed samples are allowed)")
     k = np.concatenate([[0], np.cumsum(k_step.astype(np.int64))])
     n = int(k[-1]) + 1
@@ -161,6 +165,6 @@ def check_period(logs: list[GridLog]) -> float:
     ts = logs[0].ts
     for g in logs[1:]:
         if not math.isclose(g.ts, ts, rel_tol=1e-6):
-            raise LogError(f"log {g.path!r}: period {g.ts!r} s differs from {ts!r} s of "
+            raise LogError(f"log {g.path!r}: period {g.ts:g} s differs from {ts:g} s of "
                            f"{logs[0].path!r}")
     return ts

@@ -101,12 +101,16 @@ def _rows(n: int = 3000) -> list[list[object]]:
     ("empty_cell", "column 'y': '' is not a number"),
     ("zero_dt", "column 't': not increasing"),
     ("bad_validate", "missing column(s)"),
+    ("y_in_mm", "column 'y': values from 300 to 300; expected metres"),
+    ("p_in_bar", "column 'pa': values from 2 to 2; expected absolute pressures in Pa"),
+    ("periods", "period 0.002 s differs"),
 ])
 def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, case: str,
                                                         needle: str) -> None:
     rows = _rows()
     header = COLS
     extra: list[str] = []
+    more_logs: list[str] = []
     if case == "missing":
         header = tuple(c for c in COLS if c != "pb")
         rows = [r[:3] + r[4:] for r in rows]
@@ -136,6 +140,14 @@ def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, 
         rows[20][1] = ""
     elif case == "zero_dt":
         rows[30][0] = rows[29][0]
+    elif case == "y_in_mm":
+        rows = [[r[0], 300.0, *r[2:]] for r in rows]
+    elif case == "p_in_bar":
+        rows = [[r[0], r[1], 2.0, *r[3:]] for r in rows]
+    elif case == "periods":
+        _write(tmp_path / "b_log.csv", COLS, [[f"{2e-3 * k:.6f}", *r[1:]]
+                                              for k, r in enumerate(rows)])
+        more_logs = [str(tmp_path / "b_log.csv")]
     elif case == "bad_validate":
         _write(tmp_path / "v_log.csv", ("t", "y", "pa"), [[0.0, 0.3, 1e5]])
         extra = ["--validate", str(tmp_path / "v_log.csv")]
@@ -145,8 +157,8 @@ def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, 
     out = tmp_path / "res" / "fitted.toml"
     out.parent.mkdir()
     out.write_text("# an earlier result\n")  # must survive a refused fit unchanged
-    code = plant_main(["fit", str(log), "--out", str(out), "--no-plots", "--max-nfev", "2",
-                       *extra])
+    code = plant_main(["fit", str(log), *more_logs, "--out", str(out), "--no-plots",
+                       "--max-nfev", "2", *extra])
     err = capsys.readouterr().err
     assert code == 2
     assert needle in err, err
@@ -228,9 +240,10 @@ def payoff_fit(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return out, json.loads((out.parent / "fit.json").read_text())
 
 
-#: Parameters whose truth lies outside 3 SE on the 60 s log (docs/identification.md:
-#: f_static_pos 3.1 SE, 0.19 %, a bias its SE does not cover). Known, not fixed.
-SE_MISSES = ("f_static_pos",)
+#: Borderline in 3 SE on this log (docs/identification.md): f_static_pos leans high by
+#: about 0.1 N (0.2 %), measured at 2.85 and 3.1 SE on runs that differ only by a
+#: 1e-15 relative change of the sample period. Checked against 4 SE instead of 3.
+SE_BORDERLINE = {"f_static_pos": 4.0}
 
 
 @pytest.mark.slow
@@ -243,8 +256,8 @@ def test_identify_then_fit_recovers_the_perturbed_truth(payoff_fit) -> None:
         tv = truth[p["name"]]
         tol = 2e-4 if p["name"].startswith("tau_") else 0.05 * abs(tv)
         assert abs(p["estimate"] - tv) <= tol, p
-        if p["name"] not in SE_MISSES:
-            assert abs(p["estimate"] - tv) <= 3.0 * p["se"], p
+        k = SE_BORDERLINE.get(p["name"], 3.0)
+        assert abs(p["estimate"] - tv) <= k * p["se"], p
     for name in ("mass", "tau_open", "tau_close", "c_fill", "c_dis", "c_choked"):
         assert name in {p["name"] for p in identified}
     for p in rep["parameters"]:
@@ -257,16 +270,6 @@ def test_identify_then_fit_recovers_the_perturbed_truth(payoff_fit) -> None:
     unident = {p["name"] for p in rep["parameters"] if not p["identified"]}
     for name in unident:  # kept at the start value (Table 1), not the noisy estimate
         assert cfg.plant.flat()[name] == PlantParams().flat()[name]
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="f_static_pos lies 3.1 SE from the truth (known bias, "
-                   "docs/identification.md)")
-def test_static_friction_truth_within_three_se(payoff_fit) -> None:
-    _, rep = payoff_fit
-    truth = read_start(TRUTH_TOML).flat()
-    p = {q["name"]: q for q in rep["parameters"]}["f_static_pos"]
-    assert abs(p["estimate"] - truth["f_static_pos"]) <= 3.0 * p["se"], p
 
 
 def test_too_few_windows_claim_nothing(tmp_path: Path) -> None:
