@@ -27,7 +27,7 @@ def _sim_log(path: Path, params: PlantParams, cmds: np.ndarray, y0: float = 0.3,
     out = np.zeros((n + 1, core.N_STATE + core.N_AUX))
     x0 = InitialState(y0=y0).vector()
     assert core.simulate(x0, cmds.astype(float), np.zeros(n), 0.0, 1e-3, params.vector(),
-                         out) == core.OK
+                         out)[0] == core.OK
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(("t", "y", "pa", "pb", "v1", "v2", "v3", "v4", "extra"))
@@ -57,7 +57,7 @@ def test_replay_from_the_true_state_repeats_the_continuous_run() -> None:
     cmds = _square_cmds(n, 37).astype(float)
     out = np.zeros((n + 1, core.N_STATE + core.N_AUX))
     assert core.simulate(InitialState(y0=0.3).vector(), cmds, np.zeros(n), 0.0, 1e-3, prm,
-                         out) == core.OK
+                         out)[0] == core.OK  # (status, samples done)
     k0, steps = 703, 300  # a command changed 2 samples before k0: history matters
     win = np.empty((steps + 1, 4))
     st = replay.replay_window(prm, cmds, 1e-3, k0, steps, max(k0 - 25, 0),
@@ -95,7 +95,7 @@ def _rows(n: int = 3000) -> list[list[object]]:
     ("valve", "expected 0 or 1"),
     ("unknown_free", "--free: unknown or unfittable parameter(s) ['masss']"),
     ("start_range", "[plant]: PlantParams.mass = -1.0"),
-    ("start_bounds", "start value tau_open = 0.5"),
+    ("start_bounds", "start value tau_open = 0.05"),
     ("no_file", "no such file"),
     ("header_only", "no data rows"),
     ("empty_cell", "column 'y': '' is not a number"),
@@ -132,7 +132,7 @@ def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, 
         (tmp_path / "s.toml").write_text("[plant]\nmass = -1.0\n")
         extra = ["--params", str(tmp_path / "s.toml")]
     elif case == "start_bounds":
-        (tmp_path / "s.toml").write_text("[plant]\ntau_open = 0.5\n")
+        (tmp_path / "s.toml").write_text("[plant]\ntau_open = 0.05\n")  # plant range ok, fit bound not
         extra = ["--params", str(tmp_path / "s.toml")]
     elif case == "header_only":
         rows = []
