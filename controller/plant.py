@@ -21,10 +21,7 @@ Time is counted as ``n * ts`` (no accumulated drift). Units: s, m, Pa absolute.
 
 from __future__ import annotations
 
-import fcntl
 import math
-import os
-import tempfile
 import threading
 import zipfile
 from collections.abc import Sequence
@@ -199,36 +196,17 @@ _EXTRACTED: dict[str, str] = {}
 
 
 def default_fmu_path() -> Path:
-    """Path of a ``PneumaticCylinder.fmu`` built from the current plant sources.
-
-    ``$PNEUMATIC_SERVO_FMU`` overrides it. Otherwise the FMU is built once with
-    :func:`plant_fmu.build.build_fmu` into a temporary cache directory keyed by
-    :func:`plant_fmu.build.source_digest` (so a changed plant is rebuilt).
-    """
-    env = os.environ.get("PNEUMATIC_SERVO_FMU")
-    if env:
-        p = Path(env)
-        if not p.is_file():
-            raise PlantError(f"PNEUMATIC_SERVO_FMU = {env!r}: no such FMU file")
-        return p
+    """:func:`plant_fmu.build.default_fmu_path` (the cached build of the current plant
+    sources, ``$PNEUMATIC_SERVO_FMU`` overriding it), a failure as :class:`PlantError`."""
     try:
-        from plant_fmu.build import build_fmu, source_digest
-    except ImportError as exc:  # the FMU build is not available yet
+        from plant_fmu.build import BuildError
+        from plant_fmu.build import default_fmu_path as build_default
+    except ImportError as exc:  # pythonfmu (the FMU build) is not installed
         raise PlantError(f"cannot build the plant FMU: {exc}") from exc
-    cache = Path(tempfile.gettempdir()) / f"pneumatic-servo-fmu-{source_digest()}"
-    target = cache / "PneumaticCylinder.fmu"
-    with _FMU_LOCK:
-        if target.is_file():
-            return target
-        cache.mkdir(parents=True, exist_ok=True)
-        # one build across processes too (tuning workers start together)
-        with open(cache / ".lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            if not target.is_file():
-                with tempfile.TemporaryDirectory(dir=cache) as tmp:
-                    built = Path(build_fmu(Path(tmp)))
-                    os.replace(built, target)
-    return target
+    try:
+        return build_default()
+    except BuildError as exc:
+        raise PlantError(str(exc)) from exc
 
 
 class FmuPlant(_Base):

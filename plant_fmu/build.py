@@ -10,6 +10,7 @@ name). ``resources/requirements.txt`` lists the runtime requirements for
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import importlib.metadata
 import os
@@ -18,6 +19,7 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import threading
 import warnings
 import zipfile
 from pathlib import Path
@@ -30,6 +32,9 @@ from .fileio import OutputError, atomic_path, check_output_dir
 HERE = Path(__file__).resolve().parent
 RUNTIME_MODULES = ("__init__.py", "core.py", "params.py", "model.py", "interface.py")
 DEFAULT_FMU = Path("dist") / "PneumaticCylinder.fmu"
+#: Environment variable naming an FMU to use instead of the cached build.
+FMU_ENV = "PNEUMATIC_SERVO_FMU"
+_CACHE_LOCK = threading.Lock()
 
 
 class BuildError(RuntimeError):
@@ -232,3 +237,37 @@ def build_fmu(dest: str | Path = DEFAULT_FMU) -> Path:
             raise BuildError(f"--out {str(dest)!r}: cannot write the FMU "
                              f"({exc.strerror or exc})") from None
     return dest
+
+
+def default_fmu_path() -> Path:
+    """Path of a ``PneumaticCylinder.fmu`` built from the current plant sources.
+
+    ``$PNEUMATIC_SERVO_FMU`` overrides it. Otherwise the FMU is built once with
+    :func:`build_fmu` into a temporary cache folder keyed by :func:`source_digest`
+    (so a changed plant is rebuilt); a file lock in that folder makes processes that
+    start together (tuning workers) build it once.
+
+    Raises
+    ------
+    BuildError
+        ``$PNEUMATIC_SERVO_FMU`` names no file, or the build failed.
+    """
+    env = os.environ.get(FMU_ENV)
+    if env:
+        p = Path(env)
+        if not p.is_file():
+            raise BuildError(f"{FMU_ENV} = {env!r}: no such FMU file")
+        return p
+    cache = Path(tempfile.gettempdir()) / f"pneumatic-servo-fmu-{source_digest()}"
+    target = cache / "PneumaticCylinder.fmu"
+    with _CACHE_LOCK:
+        if target.is_file():
+            return target
+        cache.mkdir(parents=True, exist_ok=True)
+        with open(cache / ".lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not target.is_file():
+                with tempfile.TemporaryDirectory(dir=cache) as tmp:
+                    built = Path(build_fmu(Path(tmp)))
+                    os.replace(built, target)
+    return target

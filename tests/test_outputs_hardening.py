@@ -182,12 +182,12 @@ def no_simulation(monkeypatch: pytest.MonkeyPatch) -> list[str]:
         raise RuntimeError("a simulation ran although --out was refused")
 
     # imported first: a module imported while patched would keep the fake for good
-    import controller.sweep
     import controller.tuning.evaluators as ev
     import controller.tuning.objective as obj
+    import controller.tuning.sweep
     import controller.tuning.tuner as tuner
 
-    assert controller.sweep
+    assert controller.tuning.sweep
     monkeypatch.setattr(ccli, "run_one", fail)
     monkeypatch.setattr(ccli, "run_grid", fail)
     for mod in (obj, ev, tuner):
@@ -455,7 +455,7 @@ class _FailingEvaluator:
 
 
 def test_sweep_csv_writes_no_nan(tmp_path: Path) -> None:
-    from controller.sweep import sweep
+    from controller.tuning.sweep import sweep
 
     rows = sweep(["smc3"], [{"mass": 2.14}, {"mass": 3.36}], trajectory="short",
                  evaluator=_FailingEvaluator(), out_dir=tmp_path, plots=False)
@@ -544,7 +544,7 @@ def test_a_cold_cache_run_says_it_compiles_and_a_warm_one_does_not(tmp_path: Pat
 
 
 def test_sweep_reports_progress_per_point(tmp_path: Path) -> None:
-    from controller.sweep import sweep
+    from controller.tuning.sweep import sweep
 
     lines: list[str] = []
     sweep(["smc3"], [{"mass": 2.14}], trajectory="short", evaluator=InlineEvaluator(),

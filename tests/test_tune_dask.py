@@ -9,9 +9,9 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from controller.sweep import sweep  # noqa: E402
 from controller.tuning.evaluators import DaskEvaluator, InlineEvaluator  # noqa: E402
 from controller.tuning.history import read_history  # noqa: E402
+from controller.tuning.sweep import sweep  # noqa: E402
 from controller.tuning.tuner import tune  # noqa: E402
 
 
@@ -53,8 +53,15 @@ def test_dask_tune_matches_inline(client, tmp_path) -> None:
 
 def test_dask_worker_death_is_reported_and_the_rest_finish(client) -> None:
     tasks = [{"controller": "smc3", "trajectory": "short"} for _ in range(3)]
-    tasks[1] = {**tasks[1], "_test_exit": 3}
-    ev = DaskEvaluator(client=client)
+    from controller.tuning.objective import evaluate
+
+    def exit_if_marked(task):  # local: cloudpickle sends it to the workers by value
+        if "exit_code" in task:
+            os._exit(int(task["exit_code"]))
+        return evaluate(task)
+
+    tasks[1] = {**tasks[1], "exit_code": 3}
+    ev = DaskEvaluator(client=client, evaluate=exit_if_marked)
     res = dict(ev.map_unordered(tasks))
     assert [res[i]["ok"] for i in range(3)] == [True, False, True]
     assert res[1]["worker_died"] and "Dask worker died" in res[1]["error"]

@@ -5,14 +5,80 @@ Every tune here uses the 1 s ``short`` trajectory and a few dozen evaluations.
 
 from __future__ import annotations
 
+import functools
 import json
+import os
+import signal
+from pathlib import Path
+from typing import Any
 
 import pytest
 
 from controller.tuning.evaluators import InlineEvaluator, PoolEvaluator
 from controller.tuning.history import read_history
+from controller.tuning.nomad_child import child_main
+from controller.tuning.objective import evaluate
 from controller.tuning.space import TuningInputError, get_space
 from controller.tuning.tuner import NoFeasiblePointError, OptimizerCrashError, tune
+
+
+# Faults are injected from here, through the tuner's and the evaluators' own seams
+# (the NOMAD process's target, the evaluation callable): production code has no
+# test-only arguments or task keys. These are module-level so that the spawned
+# processes can import them.
+class _SegfaultBeforeBlock:
+    """A connection that kills its process with SIGSEGV before sending block ``at``
+    (0-based) to the tuner, as a native NOMAD crash would."""
+
+    def __init__(self, conn: Any, at: int) -> None:
+        self._conn, self._at, self._blocks = conn, at, 0
+
+    def send_bytes(self, data: bytes) -> None:
+        if json.loads(data)["type"] == "block":
+            if self._blocks == self._at:
+                os.kill(os.getpid(), signal.SIGSEGV)
+            self._blocks += 1
+        self._conn.send_bytes(data)
+
+    def recv_bytes(self) -> bytes:
+        return self._conn.recv_bytes()
+
+    def close(self) -> None:
+        self._conn.close()
+
+
+def crashing_nomad(conn: Any, spec_json: str, plan: tuple[int | None, ...]) -> None:
+    """The NOMAD child, crashing at block ``plan[attempt]`` of each attempt."""
+    a = json.loads(spec_json)["attempt"]
+    at = plan[a] if a < len(plan) else None
+    child_main(conn if at is None else _SegfaultBeforeBlock(conn, at), spec_json)
+
+
+def exit_if_marked(task: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate, but end the worker with ``os._exit`` for a task carrying ``exit_code``."""
+    if "exit_code" in task:
+        os._exit(int(task["exit_code"]))
+    return evaluate(task)
+
+
+def exit_at_call(task: dict[str, Any], n: int, folder: str) -> dict[str, Any]:
+    """Evaluate, but the ``n``-th call (0-based, over all workers) ends its worker with
+    ``os._exit(3)``, and so does every later call with that same task (its retry)."""
+    key = json.dumps(task, sort_keys=True)
+    doomed = Path(folder) / "doomed.json"
+    if doomed.exists() and doomed.read_text() == key:
+        os._exit(3)
+    i = 0
+    while True:  # the first free ticket: O_EXCL makes the count race-free
+        try:
+            os.close(os.open(Path(folder) / f"call-{i}", os.O_CREAT | os.O_EXCL))
+            break
+        except FileExistsError:
+            i += 1
+    if i == n:
+        doomed.write_text(key)
+        os._exit(3)
+    return evaluate(task)
 
 QUICK = dict(trajectory="short", fmu_check=False, compare_paper=False, progress=None)
 
@@ -65,7 +131,8 @@ def test_fmu_rerun_of_the_best_point(tmp_path) -> None:
 
 def test_injected_segfault_loses_nothing_and_recomputes_nothing(tmp_path) -> None:
     lines: list[str] = []
-    res = _tune(tmp_path, max_evals=30, _test_crash_at=[3], progress=lines.append)
+    res = _tune(tmp_path, max_evals=30, progress=lines.append,
+                nomad_target=functools.partial(crashing_nomad, plan=(3,)))
     _, recs = read_history(tmp_path / "h.jsonl")
     assert len(res.attempts) == 2
     assert "SIGSEGV" in res.attempts[0].exit and res.attempts[1].exit == "finished"
@@ -83,7 +150,8 @@ def test_injected_segfault_loses_nothing_and_recomputes_nothing(tmp_path) -> Non
 
 def test_repeated_crashes_give_up_with_the_history_kept(tmp_path) -> None:
     with pytest.raises(OptimizerCrashError, match="crashed 2 times.*--resume"):
-        _tune(tmp_path, max_evals=30, max_restarts=1, _test_crash_at=[2, 2])
+        _tune(tmp_path, max_evals=30, max_restarts=1,
+              nomad_target=functools.partial(crashing_nomad, plan=(2, 2)))
     _, recs = read_history(tmp_path / "h.jsonl")
     att = [r["attempt"] for r in recs]
     assert att.count(0) > 0 and att.count(1) > 0 and len(recs) < 30
@@ -140,8 +208,8 @@ def test_same_seed_same_points_on_one_or_two_worker_processes(tmp_path) -> None:
 
 def test_a_dying_worker_fails_only_its_point() -> None:
     tasks = [{"controller": "smc3", "trajectory": "short"} for _ in range(4)]
-    tasks[2] = {**tasks[2], "_test_exit": 7}
-    ev = PoolEvaluator(2)
+    tasks[2] = {**tasks[2], "exit_code": 7}
+    ev = PoolEvaluator(2, evaluate=exit_if_marked)
     try:
         res = dict(ev.map_unordered(tasks))
         again = dict(ev.map_unordered(tasks[:1]))  # the pool works after the death
@@ -155,10 +223,11 @@ def test_a_dying_worker_fails_only_its_point() -> None:
 
 def test_a_worker_dying_during_a_tune_is_reported_and_the_tune_goes_on(tmp_path) -> None:
     lines: list[str] = []
-    ev = PoolEvaluator(2)
+    (tmp_path / "calls").mkdir()
+    ev = PoolEvaluator(2, evaluate=functools.partial(exit_at_call, n=3,
+                                                     folder=str(tmp_path / "calls")))
     try:
-        res = _tune(tmp_path, max_evals=14, evaluator=ev, _test_worker_exit_at=3,
-                    progress=lines.append)
+        res = _tune(tmp_path, max_evals=14, evaluator=ev, progress=lines.append)
     finally:
         ev.close()
     _, recs = read_history(tmp_path / "h.jsonl")
@@ -167,6 +236,19 @@ def test_a_worker_dying_during_a_tune_is_reported_and_the_tune_goes_on(tmp_path)
     assert sum(r["ok"] for r in recs) == 13  # every other evaluation finished and is kept
     assert any("worker process died" in s for s in lines)
     assert res.evaluations == 14
+
+
+def test_no_test_hook_in_the_production_signatures() -> None:
+    import inspect
+
+    import controller.tuning.evaluators as evs
+    import controller.tuning.tuner as tuner
+
+    for fn in (tune, tuner._tune_claimed, evaluate, child_main, evs.PoolEvaluator,
+               evs.DaskEvaluator, evs.InlineEvaluator):
+        assert not [n for n in inspect.signature(fn).parameters if n.startswith("_test")]
+    # a task key no longer ends a worker: it is an ordinary (ignored) key
+    assert evaluate({"controller": "smc3", "trajectory": "short", "_test_exit": 3})["ok"]
 
 
 def test_a_torn_last_history_line_is_ignored(tmp_path) -> None:

@@ -6,11 +6,11 @@ import csv
 
 import pytest
 
-from controller.sweep import grid_points, parse_levels, parse_range, random_points, sweep
 from controller.tuning.cli import main
 from controller.tuning.evaluators import InlineEvaluator
 from controller.tuning.objective import make_plant_params
 from controller.tuning.space import TuningInputError
+from controller.tuning.sweep import grid_points, parse_levels, parse_range, random_points, sweep
 
 
 def test_designs() -> None:

@@ -380,7 +380,9 @@ def _reference_at(spec: str, params: Any, where: str) -> None:
 
 def run_sweep(args: argparse.Namespace) -> int:
     """The ``sweep`` command (returns the exit code)."""
-    from ..sweep import (
+    from .evaluators import EvaluatorError
+    from .paramfile import load_controller_params, read
+    from .sweep import (
         PAPER_MASSES,
         grid_points,
         parse_levels,
@@ -390,8 +392,6 @@ def run_sweep(args: argparse.Namespace) -> int:
         sweep,
         with_noise_seeds,
     )
-    from .evaluators import EvaluatorError
-    from .paramfile import load_controller_params, read
 
     try:
         controllers = [c.strip() for c in args.controller.split(",") if c.strip()]

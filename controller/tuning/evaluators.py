@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -29,6 +29,9 @@ from ..progress import announce_compilation
 from .objective import evaluate
 
 Task = Mapping[str, Any]
+#: What an evaluator runs per task: :func:`controller.tuning.objective.evaluate`, or
+#: another module-level callable (a pool or Dask worker must be able to import it).
+Evaluate = Callable[[dict[str, Any]], dict[str, Any]]
 
 
 class EvaluatorError(RuntimeError):
@@ -40,15 +43,18 @@ def _died(message: str) -> dict[str, Any]:
 
 
 class InlineEvaluator:
-    """Evaluate in the calling process, one task at a time."""
+    """Evaluate in the calling process, one task at a time (``evaluate`` per task)."""
 
     label = "inline"
     n_workers = 1
 
+    def __init__(self, evaluate: Evaluate = evaluate) -> None:
+        self._evaluate = evaluate
+
     def map_unordered(self, tasks: Sequence[Task]) -> Iterator[tuple[int, dict[str, Any]]]:
         """Yield ``(i, evaluate(tasks[i]))`` in order."""
         for i, t in enumerate(tasks):
-            yield i, evaluate(t)
+            yield i, self._evaluate(dict(t))
 
     def close(self) -> None:
         """Nothing to release."""
@@ -60,10 +66,11 @@ class PoolEvaluator:
     If a worker dies (segfault, ``os._exit``, OOM kill) the pool breaks; the finished
     results are kept, a fresh pool is started and the unfinished tasks are retried
     one at a time, so the task that kills its worker again is identified and
-    reported as failed while every other one is evaluated.
+    reported as failed while every other one is evaluated. ``evaluate`` is what a
+    worker runs per task (a module-level callable: it travels to the workers by name).
     """
 
-    def __init__(self, n_workers: int | None = None) -> None:
+    def __init__(self, n_workers: int | None = None, evaluate: Evaluate = evaluate) -> None:
         n = n_workers if n_workers is not None else (os.cpu_count() or 1)
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"n_workers = {n_workers!r}: expected an integer >= 1")
@@ -71,6 +78,7 @@ class PoolEvaluator:
         self.label = f"pool({n})"
         self._ctx = mp.get_context("spawn")
         self._pool: ProcessPoolExecutor | None = None
+        self._evaluate = evaluate
 
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
@@ -93,7 +101,8 @@ class PoolEvaluator:
     def map_unordered(self, tasks: Sequence[Task]) -> Iterator[tuple[int, dict[str, Any]]]:
         """Yield ``(i, result)`` as tasks finish (any order)."""
         ex = self._executor()
-        futures: dict[Future, int] = {ex.submit(evaluate, dict(t)): i for i, t in enumerate(tasks)}
+        futures: dict[Future, int] = {ex.submit(self._evaluate, dict(t)): i
+                                      for i, t in enumerate(tasks)}
         lost: list[int] = []
         pending = set(futures)
         while pending:
@@ -109,7 +118,7 @@ class PoolEvaluator:
         self._reset()
         for i in sorted(lost):
             try:
-                res = self._executor().submit(evaluate, dict(tasks[i])).result()
+                res = self._executor().submit(self._evaluate, dict(tasks[i])).result()
             except BrokenProcessPool as exc:
                 self._reset()
                 res = _died(f"worker process died while evaluating this point ({exc}); "
@@ -147,6 +156,8 @@ class DaskEvaluator:
         An existing client (e.g. on a LocalCluster).
     timeout_s : float
         How long to try to connect to ``address`` (s).
+    evaluate : callable
+        What a worker runs per task.
 
     A task whose worker dies is re-run by the scheduler on another worker up to
     ``distributed.scheduler.allowed-failures`` times; after that it is reported as
@@ -154,7 +165,7 @@ class DaskEvaluator:
     """
 
     def __init__(self, address: str | None = None, client: Any = None,
-                 timeout_s: float = 10.0) -> None:
+                 timeout_s: float = 10.0, evaluate: Evaluate = evaluate) -> None:
         try:
             from distributed import Client
         except ImportError as exc:
@@ -170,6 +181,7 @@ class DaskEvaluator:
                 raise EvaluatorError(f"--dask {address!r}: cannot connect to the Dask "
                                      f"scheduler ({exc})") from None
         self.client = client
+        self._evaluate = evaluate
         self.n_workers = max(1, sum(w.get("nthreads", 1)
                                     for w in client.scheduler_info()["workers"].values()))
         self.label = f"dask({client.scheduler.address}, {self.n_workers} threads)"
@@ -179,7 +191,7 @@ class DaskEvaluator:
         from distributed import as_completed
         from distributed.scheduler import KilledWorker
 
-        futures = [self.client.submit(evaluate, dict(t), pure=False) for t in tasks]
+        futures = [self.client.submit(self._evaluate, dict(t), pure=False) for t in tasks]
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             for f in as_completed(futures):

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 from multiprocessing.connection import Connection
 from typing import Any
@@ -44,9 +43,8 @@ def child_main(conn: Connection, spec_json: str) -> None:
     """Entry point of the spawned NOMAD process.
 
     ``spec_json`` holds ``x0``, ``lb``, ``ub`` (NOMAD coordinates), ``params`` (NOMAD
-    parameter lines) and, for tests only, ``crash_at_call``: kill this process with
-    SIGSEGV at NOMAD's blackbox call number ``crash_at_call`` (0-based; one call is one
-    block of points), before the block reaches the parent.
+    parameter lines), ``attempt`` (0 for the first NOMAD process of a tune, +1 per
+    restart) and ``parent_pid``.
     """
     spec = json.loads(spec_json)
     if spec.get("parent_pid") is not None:
@@ -55,15 +53,9 @@ def child_main(conn: Connection, spec_json: str) -> None:
     # the tuner's stdout for its results
     sys.stdout.flush()
     os.dup2(2, 1)
-    crash_at = spec.get("crash_at_call")
-    calls = [0]
-
     def blackbox(block: Any) -> list[int]:
         xs = [block.get_x(k) for k in range(block.size())]
         points = [[x.get_coord(i) for i in range(x.size())] for x in xs]
-        if crash_at is not None and calls[0] == crash_at:
-            os.kill(os.getpid(), signal.SIGSEGV)
-        calls[0] += 1
         conn.send_bytes(json.dumps({"type": "block", "points": points}).encode())
         reply = json.loads(conn.recv_bytes())
         if reply["type"] == "stop":

@@ -219,13 +219,7 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def evaluate(task: Mapping[str, Any]) -> dict[str, Any]:
-    """Evaluate one task; never raises for a bad point (``ok = False`` and ``error``).
-
-    Test-only hook: ``task["_test_exit"] = code`` ends the worker process with
-    ``os._exit(code)`` before simulating (a worker that dies).
-    """
-    if "_test_exit" in task:
-        os._exit(int(task["_test_exit"]))
+    """Evaluate one task; never raises for a bad point (``ok = False`` and ``error``)."""
     t0 = time.perf_counter()
     out: dict[str, Any] = {"ok": True, "error": "", "pid": os.getpid()}
     try:

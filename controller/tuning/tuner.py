@@ -286,8 +286,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
          progress_every_s: float = 2.0, fmu_check: bool = True, compare_paper: bool = True,
          out: str | Path | None = None, extra_nomad: Sequence[str] = (),
          block_size: int | None = None,
-         _test_crash_at: Sequence[int | None] = (),
-         _test_worker_exit_at: int | None = None) -> TuneResult:
+         nomad_target: Callable[[Any, str], None] = child_main) -> TuneResult:
     """Tune one controller with NOMAD; see the module docstring.
 
     Parameters
@@ -329,12 +328,10 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
         More NOMAD parameter lines.
     block_size : int, optional
         BB_MAX_BLOCK_SIZE (default ``2 * dimension``, at least 2).
-    _test_crash_at : sequence
-        Test only: per attempt, the 0-based NOMAD blackbox call (block) at which the
-        child kills itself with SIGSEGV (None = no crash).
-    _test_worker_exit_at : int, optional
-        Test only: the worker evaluating this run's evaluation number
-        ``_test_worker_exit_at`` (0-based) dies with ``os._exit(3)``.
+    nomad_target : callable
+        The NOMAD process's entry point, ``target(connection, spec_json)``
+        (:func:`~controller.tuning.nomad_child.child_main`); a module-level callable,
+        since the process is spawned. Where evaluations run is ``evaluator``'s choice.
 
     Raises
     ------
@@ -399,7 +396,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
             progress_every_s=progress_every_s, fmu_check=fmu_check,
             compare_paper=compare_paper, out=out, extra_nomad=extra_nomad,
             block_size=block_size, t_start=t_start, x0_coords=x0_coords,
-            _test_crash_at=_test_crash_at, _test_worker_exit_at=_test_worker_exit_at)
+            nomad_target=nomad_target)
     finally:
         for c in claims:
             c.release()
@@ -412,8 +409,8 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
                   progress: Callable[[str], None] | None, progress_every_s: float,
                   fmu_check: bool, compare_paper: bool, out: str | Path | None,
                   extra_nomad: Sequence[str], block_size: int | None, t_start: float,
-                  x0_coords: list[float], _test_crash_at: Sequence[int | None],
-                  _test_worker_exit_at: int | None) -> TuneResult:
+                  x0_coords: list[float],
+                  nomad_target: Callable[[Any, str], None]) -> TuneResult:
     """:func:`tune` once its outputs are claimed and the history is open."""
     if progress is not None:
         announce_compilation(progress)  # the in-process paper run and re-runs compile here
@@ -464,13 +461,12 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
                     # history, not counted): give it slack, this loop enforces the budget
                     "params": nomad_params(space, 2 * (max_evals - new_evals) + len(history),
                                            s, block, extra_nomad),
-                    "crash_at_call": (_test_crash_at[a] if a < len(_test_crash_at) else None),
-                    "parent_pid": os.getpid()}
+                    "attempt": a, "parent_pid": os.getpid()}
             if a > 0 and progress is not None:
                 progress(f"[tune {controller}] restarting NOMAD (attempt {a + 1}) from "
                          f"{att.start}, seed {s}")
             parent_conn, child_conn = ctx.Pipe()
-            proc = ctx.Process(target=child_main, args=(child_conn, json.dumps(spec)),
+            proc = ctx.Process(target=nomad_target, args=(child_conn, json.dumps(spec)),
                                name=f"nomad-{controller}-{a}", daemon=True)
             proc.start()
             child_conn.close()
@@ -503,9 +499,6 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
                     todo = todo[: max_evals - new_evals]
                     tuned = [space.decode(points[i]) for i in todo]
                     tasks = [task(t) for t in tuned]
-                    if _test_worker_exit_at is not None and 0 <= (
-                            _test_worker_exit_at - new_evals) < len(tasks):
-                        tasks[_test_worker_exit_at - new_evals]["_test_exit"] = 3
                     for j, res in evaluator.map_unordered(tasks):
                         i = todo[j]
                         ok = bool(res.get("ok"))

@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from .outputs import atomic_open, claim_dir, csv_field, writing
-from .tuning.objective import check_conditions, make_reference
-from .tuning.space import CONTROLLERS, TuningInputError, parse_bound
+from ..outputs import atomic_open, claim_dir, csv_field, writing
+from .objective import check_conditions, make_reference
+from .space import CONTROLLERS, TuningInputError, parse_bound
 
 #: Metric columns of the results table (paper units) and their axis labels.
 METRICS: dict[str, str] = {"itae_s_mm": "ITAE (s mm)", "rmse_mm": "RMSE (mm)",
@@ -157,7 +157,7 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     list of dict
         One row per run (controller, factors, metrics, ok, error), in task order.
     """
-    from .tuning.evaluators import PoolEvaluator
+    from .evaluators import PoolEvaluator
 
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad or not controllers:
@@ -179,7 +179,7 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     try:
         out = claim.path
         if progress is not None:  # an inline evaluator compiles here (pool workers say so too)
-            from .progress import announce_compilation
+            from ..progress import announce_compilation
 
             announce_compilation(progress)
         columns = ["run", "controller", *factors, "ok", *METRICS, "itae_t0_s_mm", "eval_s",
