@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.compare import make_controller
 from controller.config import ExperimentConfig
 from controller.experiment import run_closed_loop
+from controller.factory import make_controller
 from controller.plant import Measurement
 from controller.references import sinusoid
 from controller.sensors import SensorConfig, SensorLayer

@@ -7,20 +7,17 @@ is the mean over several seeds (the paper averaged five experiments).
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from .base import Controller
-from .config import ConfigError, ExperimentConfig
-from .dvmpc import DvmpcConfig, make_dvmpc1, make_dvmpc2
+from .config import ExperimentConfig
 from .experiment import RunResult, run_closed_loop
+from .factory import CONTROLLERS, make_controller
 from .plant import Plant, make_plant
 from .sensors import SensorLayer
 
-CONTROLLERS = ("smc3", "dvmpc1", "dvmpc2")
 MASSES = (2.14, 3.36, 0.95)
 METRICS = ("sps", "rmse", "itae", "sse", "os")
 METRIC_UNITS = {"sps": "1/s", "rmse": "mm", "itae": "s mm", "sse": "mm", "os": "mm"}
@@ -37,38 +34,6 @@ PAPER_TABLE2: dict[tuple[str, float], dict[str, float]] = {
     ("dvmpc1", 0.95): dict(sps=36.23, rmse=48.5, itae=6.78, sse=0.968, os=0.67),
     ("dvmpc2", 0.95): dict(sps=5.15, rmse=26.7, itae=2.34, sse=0.782, os=1.03),
 }
-
-
-def _model_mass(name: str, nominal_mass: float, model_mass: float) -> float:
-    """The DVMPC model's mass (kg): ``[<name>] nominal_mass`` when it was changed from
-    its default, else ``[model] mass``; both changed and different is an error."""
-    default = DvmpcConfig().nominal_mass
-    if nominal_mass != default and model_mass != default and nominal_mass != model_mass:
-        raise ConfigError(f"[{name}] nominal_mass = {nominal_mass!r} kg conflicts with "
-                          f"[model] mass = {model_mass!r} kg: set one of them")
-    return nominal_mass if nominal_mass != default else model_mass
-
-
-def make_controller(name: str, cfg: ExperimentConfig, ts: float = 1.0e-3,
-                    preview: bool | None = None) -> Controller:
-    """``"smc3"``, ``"dvmpc1"`` or ``"dvmpc2"`` from the configuration.
-
-    ``preview`` overrides the DVMPC configs' ``preview`` flag when given.
-    """
-    from .smc import Smc3
-
-    if name == "smc3":
-        return Smc3(cfg.smc3, ts=ts)
-    if name in ("dvmpc1", "dvmpc2"):
-        dc = getattr(cfg, name)
-        if preview is not None:
-            dc = dataclasses.replace(dc, preview=preview)
-        model = cfg.model
-        dc = dataclasses.replace(dc, nominal_mass=_model_mass(name, dc.nominal_mass,
-                                                               model.mass))
-        make = make_dvmpc1 if name == "dvmpc1" else make_dvmpc2
-        return make(dc, model=model, ts=ts)
-    raise ValueError(f"controller = {name!r}: expected one of {CONTROLLERS}")
 
 
 def run_one(name: str, cfg: ExperimentConfig, mass: float | None = None, backend: str = "fmu",

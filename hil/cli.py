@@ -188,8 +188,8 @@ def _print_timing(tm: dict[str, object]) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from controller.compare import make_controller
     from controller.experiment import run_closed_loop
+    from controller.factory import make_controller
 
     from .bridge import ArmingError, RigPlant, SafetyTrip
     from .log import on_sample_grid, read_log

@@ -139,8 +139,8 @@ def test_compare_writes_the_grid(tmp_path: Path, capsys: pytest.CaptureFixture) 
 
 
 def test_nominal_mass_from_the_file_reaches_the_dvmpc_model(tmp_path):
-    from controller.compare import make_controller
     from controller.config import ConfigError, load_config
+    from controller.factory import make_controller
 
     f = tmp_path / "p.toml"
     f.write_text("[dvmpc2]\nnominal_mass = 3.0\n")

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.compare import make_controller
 from controller.config import ExperimentConfig
 from controller.experiment import TIMESERIES_COLUMNS, run_closed_loop
+from controller.factory import make_controller
 from controller.metrics import compute_metrics
 from controller.plant import FmuPlant
 from controller.references import multistep

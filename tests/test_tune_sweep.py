@@ -83,11 +83,11 @@ def test_sweep_cli(tmp_path, capsys) -> None:
 
 
 def test_a_params_file_overrides_dvmpc1_defaults_like_run_does(tmp_path) -> None:
-    from controller.tuning.objective import make_controller
+    from controller.factory import make_controller
 
-    c = make_controller("dvmpc1", {"n_delta": 30, "n_moves": 2})
+    c = make_controller("dvmpc1", params={"n_delta": 30, "n_moves": 2})
     assert (c.config.n_moves, c.config.n_delta, c.config.search) == (2, 30, "exhaustive")
-    assert make_controller("dvmpc1", {}).config.n_delta == 61
+    assert make_controller("dvmpc1", params={}).config.n_delta == 61
 
 
 def test_a_bad_parameter_value_is_a_failed_run_not_a_crash() -> None:

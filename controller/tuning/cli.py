@@ -381,7 +381,7 @@ def _reference_at(spec: str, params: Any, where: str) -> None:
 def run_sweep(args: argparse.Namespace) -> int:
     """The ``sweep`` command (returns the exit code)."""
     from .evaluators import EvaluatorError
-    from .paramfile import load_controller_params, read
+    from .paramfile import load_controller_params, load_model, read
     from .sweep import (
         PAPER_MASSES,
         grid_points,
@@ -400,11 +400,13 @@ def run_sweep(args: argparse.Namespace) -> int:
             raise TuningInputError(f"--controller {args.controller!r}: unknown {bad}; expected "
                                    f"a comma-separated subset of {list(CONTROLLERS)}")
         params: dict[str, dict[str, Any]] = {}
+        model: dict[str, float] = {}
         if args.params:
             data = read(args.params)
             for c in controllers:
                 if c in data:
                     params[c] = load_controller_params(args.params, c)
+            model = load_model(args.params)
         from .objective import check_plant_values, check_reference
 
         if args.random is not None:
@@ -442,7 +444,8 @@ def run_sweep(args: argparse.Namespace) -> int:
         print(f"pneumatic-servo sweep: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     try:
-        rows = sweep(controllers, points, params=params, trajectory=args.trajectory,
+        rows = sweep(controllers, points, params=params, model=model,
+                     trajectory=args.trajectory,
                      evaluator=ev, out_dir=args.out, plots=not args.no_plots,
                      progress=lambda s: print(s, file=sys.stderr, flush=True))
     except TuningInputError as exc:

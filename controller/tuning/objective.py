@@ -1,15 +1,16 @@
 """The one adapter between tuning/sweeps and the controller package.
 
-Everything that knows how :mod:`controller.experiment`, :mod:`controller.smc`,
-:mod:`controller.dvmpc`, :mod:`controller.plant`, :mod:`controller.sensors` and
-:mod:`controller.references` are called lives here, so an API change there is fixed
-in one place.
+Everything that knows how :mod:`controller.experiment`, :mod:`controller.plant`,
+:mod:`controller.sensors` and :mod:`controller.references` are called lives here, so an
+API change there is fixed in one place; the controller comes from the one factory of
+every command, :func:`controller.factory.make_controller`.
 
 An *evaluation* is a JSON-able task dict (so it travels to a process pool or a Dask
 worker without pickling any project object)::
 
     {"controller": "dvmpc2", "params": {"n_moves": 4, ...},
      "plant": {"mass": 2.14, "friction_scale": 1.0, ...},
+     "model": {"mass": 2.5, ...},  # optional: the DVMPCs' [model], flat plant names
      "trajectory": "multistep", "backend": "inprocess"}
 
 and :func:`evaluate` returns a JSON-able dict with the metrics (paper units) or
@@ -22,7 +23,6 @@ import math
 import os
 import time
 from collections.abc import Mapping
-from dataclasses import fields, replace
 from typing import Any
 
 from .space import TuningInputError, get_space
@@ -140,43 +140,6 @@ def check_reference(spec: str, stroke: float) -> Any:
     return ref
 
 
-def config_fields(controller: str) -> list[str]:
-    """Field names of the controller's config dataclass."""
-    from controller.dvmpc import DvmpcConfig
-    from controller.smc import Smc3Config
-
-    get_space(controller)
-    cls = Smc3Config if controller == "smc3" else DvmpcConfig
-    return [f.name for f in fields(cls)]
-
-
-def make_controller(controller: str, params: Mapping[str, object], ts: float = 1.0e-3) -> Any:
-    """The controller ``controller`` with ``params`` over its Section 4 defaults.
-
-    ``params`` holds config-field names (any subset); for DVMPC1 the one-move settings
-    of its search space are the base. Raises TuningInputError for an unknown name or a
-    bad value.
-    """
-    from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, make_dvmpc1, make_dvmpc2
-    from controller.smc import Smc3, Smc3Config
-
-    space = get_space(controller)
-    unknown = sorted(set(params) - set(config_fields(controller)))
-    if unknown:
-        raise TuningInputError(f"unknown parameter(s) {unknown} for {controller}: expected "
-                               f"names from {config_fields(controller)}")
-    values = dict(space.fixed)  # DVMPC1's one-move settings, unless params say otherwise
-    values.update(params)
-    try:
-        if controller == "smc3":
-            return Smc3(Smc3Config(**values), ts=ts)
-        if controller == "dvmpc1":
-            return make_dvmpc1(replace(DVMPC1_DEFAULT, **values), ts=ts)
-        return make_dvmpc2(replace(DVMPC2_DEFAULT, **values), ts=ts)
-    except ValueError as exc:
-        raise TuningInputError(f"{controller}: {exc}") from None
-
-
 def make_sensors(cond: Mapping[str, float], ts: float) -> Any:
     """The sensor layer of a plant-condition dict."""
     from controller.sensors import SensorConfig, SensorLayer
@@ -200,7 +163,14 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
     from controller.references import check_range
 
     check_range(ref, 0.0, params.cylinder.stroke, "the stroke of this plant")
-    ctrl = make_controller(controller, dict(task.get("params", {})), ts=ref.ts)
+    from controller.config import ExperimentConfig
+    from controller.factory import make_controller
+    from plant_fmu.params import PlantParams
+
+    get_space(controller)
+    model = dict(task.get("model") or {})
+    cfg = ExperimentConfig(model=PlantParams.from_flat(model)) if model else None
+    ctrl = make_controller(controller, cfg, ts=ref.ts, params=dict(task.get("params", {})))
     backend = str(task.get("backend", "inprocess"))
     from plant_fmu.params import InitialState
 

@@ -28,14 +28,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from controller import schema
 from controller.config import PRESET_DIR, list_presets, read_toml, resolve_params
 
-from .space import CONTROLLERS, SPACES, TuningInputError
+from .space import CONTROLLERS, TuningInputError
 
 __all__ = ["PRESET_DIR", "dumps", "list_presets", "load_controller_params", "read", "resolve",
            "write"]
@@ -92,13 +91,34 @@ def resolve(path: str | Path) -> Path:
     return resolve_params(path)
 
 
+def load_model(path: str | Path) -> dict[str, float]:
+    """The ``[model]`` table of a parameters file (the DVMPCs' prediction model: the
+    flat plant names that differ from Table 1; empty without one), checked as ``run
+    --params`` checks it, its mass reconciled with each DVMPC table's ``nominal_mass``
+    as :func:`controller.factory.model_mass` does for every command."""
+    from controller.config import ConfigError, load_config
+    from controller.factory import model_mass
+    from plant_fmu.params import PlantParams
+
+    if "model" not in read(path):
+        return {}
+    try:
+        cfg = load_config(resolve(path))
+        for name in ("dvmpc1", "dvmpc2"):
+            model_mass(name, getattr(cfg, name).nominal_mass, cfg.model.mass)
+    except ConfigError as exc:
+        raise TuningInputError(str(exc)) from None
+    base = PlantParams().flat()
+    return {k: v for k, v in cfg.model.flat().items() if v != base[k]}
+
+
 def load_controller_params(path: str | Path, controller: str) -> dict[str, Any]:
     """The ``[controller]`` table of a parameters file, keys checked against the config.
 
     Raises TuningInputError if the table is missing or holds an unknown key.
     """
-    from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, DvmpcConfig
-    from controller.smc import Smc3Config
+    from controller.config import ConfigError
+    from controller.factory import config_class, controller_config
 
     if controller not in CONTROLLERS:
         raise TuningInputError(f"unknown controller {controller!r}: expected one of "
@@ -109,16 +129,10 @@ def load_controller_params(path: str | Path, controller: str) -> dict[str, Any]:
         have = [k for k in data if k in CONTROLLERS]
         raise TuningInputError(f"parameters file {str(path)!r} has no [{controller}] table "
                                f"(it has {have})")
-    cls = Smc3Config if controller == "smc3" else DvmpcConfig
     where = f"parameters file {str(resolve(path))!r} [{controller}]"
-    values = schema.check_table(cls, table, where, TuningInputError)
-    try:  # the config's own checks (ranges, the search's size) before any run
-        if controller == "smc3":
-            Smc3Config(**values)
-        elif controller == "dvmpc1":  # over the same base as objective.make_controller
-            replace(DVMPC1_DEFAULT, **{**dict(SPACES["dvmpc1"].fixed), **values})
-        else:
-            replace(DVMPC2_DEFAULT, **values)
-    except ValueError as exc:
+    values = schema.check_table(config_class(controller), table, where, TuningInputError)
+    try:  # the config's own checks (ranges, the search's size) before any run, over
+        controller_config(controller, params=values)  # the base every evaluation uses
+    except ConfigError as exc:
         raise TuningInputError(f"{where}: {exc}") from None
     return values

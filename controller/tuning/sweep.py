@@ -127,7 +127,8 @@ def with_noise_seeds(points: Sequence[Mapping[str, float]],
 
 def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
           params: Mapping[str, Mapping[str, object]] | None = None,
-          trajectory: str = "multistep", evaluator: Any = None,
+          model: Mapping[str, float] | None = None, trajectory: str = "multistep",
+          evaluator: Any = None,
           out_dir: str | Path = "out/sweep", plots: bool = True,
           progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
     """Run every controller at every plant condition; write the CSV and the plots.
@@ -140,6 +141,9 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
         Plant conditions (see the module docstring).
     params : mapping, optional
         ``controller -> config values`` (Section 4 defaults for a missing one).
+    model : mapping, optional
+        The DVMPCs' prediction model (flat plant names, the ``[model]`` table of
+        ``run --params``); Table 1 by default. It stays fixed over the sweep.
     trajectory : str
         Reference spec.
     evaluator : optional
@@ -171,7 +175,8 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     params = dict(params or {})
     factors = list(dict.fromkeys(k for p in points for k in p))
     tasks = [{"controller": c, "params": dict(params.get(c, {})), "plant": dict(p),
-              "trajectory": trajectory, "backend": "inprocess"}
+              "trajectory": trajectory, "backend": "inprocess",
+              **({"model": dict(model)} if model else {})}
              for c in controllers for p in points]
     # before any run: refused while another sweep writes it
     claim = claim_dir(out_dir, files=("results.csv", "results.partial.csv",
