@@ -33,7 +33,6 @@ A parameters file is a path or the name of a shipped preset (:func:`resolve_para
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,6 +71,18 @@ PRESET_DIR = Path(__file__).resolve().parent / "presets"
 TS = 1.0e-3
 
 
+#: The fields each trajectory kind uses.
+_KIND_FIELDS = {"multistep": ("y_start", "steps_mm", "step_period"),
+                "sine": ("offset", "amplitude", "frequency_hz", "duration"),
+                "csv": ("file",)}
+
+
+def _num(v: float) -> str:
+    """``v`` as text that reads back as exactly ``v`` (``repr``, without a bare ``.0``)."""
+    r = repr(float(v))
+    return r[:-2] if r.endswith(".0") else r
+
+
 @dataclass(frozen=True)
 class TrajectorySpec:
     """How to build the desired trajectory (see the module docstring).
@@ -100,6 +111,60 @@ class TrajectorySpec:
             raise ConfigError(f"kind = {self.kind!r}: expected one of {TRAJECTORY_KINDS}")
         if self.kind == "multistep" and not self.steps_mm:
             raise ConfigError("steps_mm = []: expected at least one step (mm)")
+
+    @classmethod
+    def parse(cls, spec: str, base: TrajectorySpec | None = None,
+              option: str = "--trajectory") -> TrajectorySpec:
+        """``spec`` in the trajectory grammar over ``base`` (the defaults):
+        :func:`trajectory_from_spec`."""
+        return trajectory_from_spec(spec, base if base is not None else cls(), option)
+
+    def fields_used(self) -> tuple[str, ...]:
+        """The fields that shape this kind's reference (the others are ignored)."""
+        return _KIND_FIELDS[self.kind]
+
+    def to_spec(self) -> str:
+        """This trajectory in the grammar of :func:`trajectory_from_spec`: parsing it
+        over the defaults gives back every field this kind uses (:meth:`fields_used`;
+        all fields when the others are the defaults, as a parsed spec's are)."""
+        d = TrajectorySpec()
+        if self.kind == "csv":
+            return self.file
+        parts = [self.kind]
+        if self.kind == "multistep":
+            if self.steps_mm != d.steps_mm or self.step_period != d.step_period:
+                parts.append(",".join(_num(v) for v in self.steps_mm))
+                if self.step_period != 1.0:  # the grammar's steps are 1 s each
+                    parts.append(f"step_period={_num(self.step_period)}")
+            if self.y_start != d.y_start:
+                parts.append(f"y_start={_num(self.y_start)}")
+        else:
+            if self.amplitude != d.amplitude or self.frequency_hz != d.frequency_hz:
+                parts.append(_num(self.amplitude))
+            if self.frequency_hz != d.frequency_hz:
+                parts.append(_num(self.frequency_hz))
+            parts += [f"{k}={_num(getattr(self, k))}" for k in ("offset", "duration")
+                      if getattr(self, k) != getattr(d, k)]
+        return ":".join(parts)
+
+    def __str__(self) -> str:
+        return self.to_spec()
+
+    def table(self) -> dict[str, Any]:
+        """The ``[trajectory]`` TOML table of this spec: the fields its kind uses that
+        differ from the defaults, with ``kind`` (empty for the Section 4 default); a CSV
+        file as an absolute path."""
+        if self == TrajectorySpec():
+            return {}
+        if self.kind == "csv":
+            return {"kind": "csv", "file": str(Path(self.file).resolve())}
+        d = TrajectorySpec()
+        out: dict[str, Any] = {"kind": self.kind}
+        for k in self.fields_used():
+            v = getattr(self, k)
+            if v != getattr(d, k):
+                out[k] = list(v) if isinstance(v, tuple) else v
+        return out
 
     def build(self, ts: float, stroke: float) -> Reference:
         """The sampled reference; ReferenceError if it leaves the stroke ``[0, stroke]``
@@ -268,59 +333,80 @@ def load_config(path: str | Path | None) -> ExperimentConfig:
     return dataclasses.replace(cfg, **changes)
 
 
-TRAJECTORY_GRAMMAR = ("'multistep', 'multistep:S1,S2,...' (steps in mm, 1 s each), "
-                      "'sine[:AMPLITUDE_M[:FREQ_HZ]]' (centred on [trajectory] offset, "
-                      "0.3 m = mid-stroke by default) or an existing CSV file with columns "
-                      "t (s), y_ref (m)")
+TRAJECTORY_GRAMMAR = ("'multistep[:S1,S2,...]' (steps in mm, 1 s each), 'short' (steps of "
+                      "200 and -200 mm, 0.5 s each), 'sine[:AMPLITUDE_M[:FREQ_HZ]]' "
+                      "(centred on offset, 0.3 m = mid-stroke by default), each optionally "
+                      "followed by ':NAME=VALUE' fields of [trajectory] (multistep: "
+                      "y_start, step_period; sine: offset, duration), or an existing CSV "
+                      "file with columns t (s), y_ref (m)")
+
+#: Per kind: the fields given by position, and the fields that may be named.
+_POSITIONAL = {"multistep": ("steps_mm",), "sine": ("amplitude", "frequency_hz")}
+_NAMED = {"multistep": ("y_start", "step_period"),
+          "sine": ("amplitude", "frequency_hz", "offset", "duration")}
+#: ``short``: the tests' and quick tunes' trajectory, as a multistep.
+_SHORT = {"steps_mm": (200.0, -200.0), "step_period": 0.5}
 
 
-def _spec_number(spec: str, text: str, what: str, lo: float, strict: bool,
-                 option: str) -> float:
+def _number_or_text(text: str) -> object:
+    """``text`` as a float where it reads as one (the schema then rules on it)."""
     try:
-        v = float(text)
+        return float(text)
     except ValueError:
-        v = math.nan
-    if not math.isfinite(v) or v < lo or (strict and v == lo):
-        op = ">" if strict else ">="
-        raise ConfigError(f"{option} {spec!r}: {what} = {text!r}: expected a finite number "
-                          f"{op} {lo:g}; the grammar is {TRAJECTORY_GRAMMAR}")
-    return v
+        return text
 
 
 def trajectory_from_spec(spec: str | None, base: TrajectorySpec,
                          option: str = "--trajectory") -> TrajectorySpec:
-    """Apply a ``--trajectory`` option to ``base``.
+    """Apply a ``--trajectory`` option to ``base``: the one trajectory grammar
+    (:data:`TRAJECTORY_GRAMMAR`) of run, compare, tune, sweep and the HIL CLI.
 
-    ``spec`` is ``multistep``, ``multistep:S1,S2,...`` (steps in mm, 1 s each),
-    ``sine[:AMPLITUDE_M[:FREQ_HZ]]`` (centred on ``base.offset``) or the path of a CSV
-    file; ``None`` keeps ``base``. Anything else (``sinex``, ``sine:0.1:``,
-    ``sine:1:2:3``, ``sine:nan``, a negative frequency...) raises :class:`ConfigError`
-    naming ``option``.
+    ``spec`` is ``multistep`` (``base``'s steps), ``multistep:S1,S2,...`` (steps in
+    mm, 1 s each unless ``step_period=`` is named), ``short``, ``sine[:A[:F]]``
+    (centred on ``base.offset``), any of these with ``:NAME=VALUE`` fields, or the
+    path of a CSV file; ``None`` keeps ``base``. Values obey the ``[trajectory]``
+    table's own types and ranges (:mod:`controller.schema`). Anything else
+    (``sinex``, ``sine:0.1:``, ``sine:1:2:3``, ``sine:nan``, a negative frequency,
+    an unknown or repeated name...) raises :class:`ConfigError` naming ``option``.
+    :meth:`TrajectorySpec.to_spec` writes a spec back in this grammar.
     """
     if spec is None:
         return base
+    where = f"{option} {spec!r}"
+    grammar = f"; the grammar is {TRAJECTORY_GRAMMAR}"
     head, sep, rest = spec.partition(":")
-    if head == "multistep":
-        if not sep:
-            return dataclasses.replace(base, kind="multistep")
-        steps = tuple(_spec_number(spec, v, "step", -math.inf, False, option)
-                      for v in rest.split(","))
-        return dataclasses.replace(base, kind="multistep", steps_mm=steps, step_period=1.0)
-    if head == "sine":
-        values: dict[str, float] = {}
+    if head == "short":
         if sep:
-            parts = rest.split(":")
-            if len(parts) > 2:
-                raise ConfigError(f"{option} {spec!r}: too many fields; the grammar is "
-                                  f"{TRAJECTORY_GRAMMAR}")
-            values["amplitude"] = _spec_number(spec, parts[0], "AMPLITUDE_M", 0.0, False,
-                                               option)
-            if len(parts) > 1:
-                values["frequency_hz"] = _spec_number(spec, parts[1], "FREQ_HZ", 0.0, True,
-                                                      option)
-        return dataclasses.replace(base, kind="sine", **values)
-    p = Path(spec)
-    if not p.is_file():
-        raise ConfigError(f"{option} {spec!r}: unknown trajectory (no such file either); "
-                          f"expected {TRAJECTORY_GRAMMAR}")
-    return dataclasses.replace(base, kind="csv", file=str(p))
+            raise ConfigError(f"{where}: 'short' takes no fields{grammar}")
+        return dataclasses.replace(base, kind="multistep", **_SHORT)
+    if head not in _POSITIONAL:
+        p = Path(spec)
+        if not p.is_file():
+            raise ConfigError(f"{where}: unknown trajectory (no such file either); "
+                              f"expected {TRAJECTORY_GRAMMAR}")
+        return dataclasses.replace(base, kind="csv", file=str(p))
+    table: dict[str, object] = {}
+    positional = list(_POSITIONAL[head])
+    for part in rest.split(":") if sep else []:
+        name, eq, text = part.partition("=")
+        if eq:
+            if name not in _NAMED[head]:
+                raise ConfigError(f"{where}: unknown field {name!r} for {head}; expected "
+                                  f"one of {list(_NAMED[head])}{grammar}")
+        elif positional:
+            name, text = positional.pop(0), part
+        else:
+            raise ConfigError(f"{where}: too many fields{grammar}")
+        if name in table:
+            raise ConfigError(f"{where}: {name} given twice{grammar}")
+        table[name] = ([_number_or_text(v) for v in text.split(",")] if name == "steps_mm"
+                       else _number_or_text(text))
+        if name in positional:  # named before its turn: later positions move on
+            positional.remove(name)
+    try:
+        values = schema.check_table(TrajectorySpec, table, where, ConfigError)
+        if "steps_mm" in values and "step_period" not in values:
+            values["step_period"] = 1.0  # the grammar's steps are 1 s each
+        return dataclasses.replace(base, kind=head, **values)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}{grammar}") from None

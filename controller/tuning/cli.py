@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.cli import int_in, positive_float, seed_int
+from controller.config import TRAJECTORY_GRAMMAR
 from controller.references import MAX_TOTAL_SAMPLES
 
 from ..outputs import message
@@ -85,10 +86,8 @@ def _add_backend(p: argparse.ArgumentParser) -> None:
 
 def _add_plant(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trajectory", default="multistep", metavar="SPEC",
-                   help="'multistep' (Section 4, default), 'multistep:S1,S2,...' (steps in "
-                        "mm, 1 s each), 'short' (200, -200 mm, 0.5 s each), "
-                        "'sine[:AMPLITUDE_M[:FREQ_HZ]]' (centred on 0.3 m, mid-stroke) or a "
-                        "CSV file (t, y_ref); it must stay within the stroke [0, 0.6 m]")
+                   help=f"{TRAJECTORY_GRAMMAR}; default 'multistep' (Section 4). It must "
+                        "stay within the plant's stroke (Table 1: [0, 0.6 m])")
 
 
 def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -293,11 +292,11 @@ def _check_tune_inputs(args: argparse.Namespace, plant: dict[str, float]) -> Non
     """The plant values, the trajectory (within the plant's stroke) and the budget, all
     checked before NOMAD starts (a bad plant would otherwise fail every evaluation and
     look like an SPS bound too tight)."""
-    from .objective import check_plant_values, check_reference
+    from .objective import check_plant_values, make_reference
 
     _check_search_bounds(args)
     params = check_plant_values(plant)
-    ref = check_reference(args.trajectory, params.cylinder.stroke)
+    ref = make_reference(args.trajectory, params.cylinder.stroke)
     _budget(args.max_evals, ref.n, f"--max-evals {args.max_evals}")
     check_nomad_lines(args.nomad)
 
@@ -370,10 +369,10 @@ def run_tune(args: argparse.Namespace) -> int:
 
 
 def _reference_at(spec: str, params: Any, where: str) -> None:
-    from .objective import check_reference
+    from .objective import make_reference
 
     try:
-        check_reference(spec, params.cylinder.stroke)
+        make_reference(spec, params.cylinder.stroke)
     except TuningInputError as exc:
         raise TuningInputError(f"{where}: {exc}") from None
 
@@ -407,7 +406,7 @@ def run_sweep(args: argparse.Namespace) -> int:
                 if c in data:
                     params[c] = load_controller_params(args.params, c)
             model = load_model(args.params)
-        from .objective import check_plant_values, check_reference
+        from .objective import check_plant_values, make_reference
 
         if args.random is not None:
             if args.grid:
@@ -430,7 +429,7 @@ def run_sweep(args: argparse.Namespace) -> int:
                     _reference_at(args.trajectory, pp, f"--grid {k}={v!r}")
             n_points = math.prod(len(v) for v in levels.values())
         stroke = check_plant_values({}).cylinder.stroke
-        ref = check_reference(args.trajectory, stroke)
+        ref = make_reference(args.trajectory, stroke)
         runs = n_points * max(1, args.noise_seeds) * len(controllers)
         _budget(runs, ref.n, f"{len(controllers)} controller(s) x {n_points} point(s) x "
                 f"{max(1, args.noise_seeds)} noise seed(s)")

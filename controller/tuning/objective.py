@@ -39,7 +39,7 @@ CONDITION_KEYS: dict[str, str] = {
 _FRICTION_FORCES = ("f_static_pos", "f_static_neg", "f_coulomb_pos", "f_coulomb_neg",
                     "c_viscous_pos", "c_viscous_neg")
 
-_REF_CACHE: dict[str, Any] = {}
+_REF_CACHE: dict[tuple[str, float], Any] = {}
 
 
 def plant_keys() -> list[str]:
@@ -76,31 +76,31 @@ def make_plant_params(cond: Mapping[str, float]) -> Any:
     return base.with_values(**flat) if flat else base
 
 
-def make_reference(spec: str) -> Any:
-    """A reference trajectory from its text spec (cached per process).
+def trajectory_spec(spec: str) -> Any:
+    """The :class:`~controller.config.TrajectorySpec` of a ``--trajectory`` text, in
+    the one grammar of every command (:func:`controller.config.trajectory_from_spec`)."""
+    from controller.config import ConfigError, TrajectorySpec
 
-    The specs of ``run --trajectory`` (:func:`controller.config.trajectory_from_spec`:
-    ``multistep``, ``sine[:AMPLITUDE_M[:FREQ_HZ]]`` or a CSV file with columns
-    ``t, y_ref``) plus two for tuning: ``multistep:S1,S2,...`` (custom steps in mm,
-    1 s each) and ``short`` (steps of 200 and -200 mm, 0.5 s each, for tests).
-    """
-    from controller import references as refs
-    from controller.config import TrajectorySpec, trajectory_from_spec
-
-    if spec in _REF_CACHE:
-        return _REF_CACHE[spec]
     try:
-        if spec == "short":
-            ref = refs.multistep(steps_mm=(200.0, -200.0), step_period=0.5)
-        else:  # the one grammar of every --trajectory (multistep:S1,... included)
-            ref = trajectory_from_spec(spec, TrajectorySpec()).build(1.0e-3, 0.6)
-    except ValueError as exc:
-        msg = str(exc) if str(exc).startswith("--trajectory") else (
-            f"--trajectory {spec!r}: {exc}")
-        raise TuningInputError(f"{msg} (tune and sweep also take multistep:S1,S2,... with "
-                               "steps in mm, and short)") from None
-    _REF_CACHE[spec] = ref
-    return ref
+        return TrajectorySpec.parse(spec)
+    except ConfigError as exc:
+        raise TuningInputError(str(exc)) from None
+
+
+def make_reference(spec: str, stroke: float) -> Any:
+    """The reference of a ``--trajectory`` text on a plant of stroke ``stroke`` (m),
+    sampled at 1 ms (cached per process). TuningInputError (naming ``--trajectory``)
+    for a bad text or a reference that leaves ``[0, stroke]``."""
+    from controller.config import TS
+    from controller.references import ReferenceError
+
+    key = (spec, float(stroke))
+    if key not in _REF_CACHE:
+        try:
+            _REF_CACHE[key] = trajectory_spec(spec).build(TS, stroke)
+        except ReferenceError as exc:
+            raise TuningInputError(f"--trajectory {spec!r}: {exc}") from None
+    return _REF_CACHE[key]
 
 
 def check_plant_values(cond: Mapping[str, float], option: str = "--plant") -> Any:
@@ -127,19 +127,6 @@ def check_plant_values(cond: Mapping[str, float], option: str = "--plant") -> An
         raise TuningInputError(f"{option} {shown}: {exc}") from None
 
 
-def check_reference(spec: str, stroke: float) -> Any:
-    """The reference of ``spec``, refused (naming ``--trajectory``) if it leaves the
-    stroke ``[0, stroke]`` (m) of the plant it will run on."""
-    from controller.references import ReferenceError, check_range
-
-    ref = make_reference(spec)
-    try:
-        check_range(ref, 0.0, stroke, "the stroke")
-    except ReferenceError as exc:
-        raise TuningInputError(f"--trajectory {spec!r}: {exc}") from None
-    return ref
-
-
 def make_sensors(cond: Mapping[str, float], ts: float) -> Any:
     """The sensor layer of a plant-condition dict."""
     from controller.sensors import SensorConfig, SensorLayer
@@ -158,11 +145,8 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
 
     controller = str(task["controller"])
     cond = dict(task.get("plant", {}))
-    ref = make_reference(str(task.get("trajectory", "multistep")))
     params = make_plant_params(cond)
-    from controller.references import check_range
-
-    check_range(ref, 0.0, params.cylinder.stroke, "the stroke of this plant")
+    ref = make_reference(str(task.get("trajectory", "multistep")), params.cylinder.stroke)
     from controller.config import ExperimentConfig
     from controller.factory import make_controller
     from plant_fmu.params import PlantParams

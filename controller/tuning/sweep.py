@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..outputs import atomic_open, claim_dir, csv_field, writing
-from .objective import check_conditions, make_reference
+from .objective import check_conditions, make_plant_params, make_reference
 from .space import CONTROLLERS, TuningInputError, parse_bound
 
 #: Metric columns of the results table (paper units) and their axis labels.
@@ -169,9 +169,13 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
                                f"{list(CONTROLLERS)}")
     if not points:
         raise TuningInputError("sweep: no points to run")
-    for p in points:
+    for p in points:  # the reference on the stroke of every plant it will run on
         check_conditions(p)
-    make_reference(trajectory)
+        try:
+            stroke = make_plant_params(p).cylinder.stroke
+        except ValueError:  # a plant the run refuses: that run fails and says why
+            continue
+        make_reference(trajectory, stroke)
     params = dict(params or {})
     factors = list(dict.fromkeys(k for p in points for k in p))
     tasks = [{"controller": c, "params": dict(params.get(c, {})), "plant": dict(p),

@@ -53,7 +53,13 @@ from . import paramfile
 from .evaluators import InlineEvaluator, PoolEvaluator
 from .history import History
 from .nomad_child import child_main
-from .objective import check_conditions, evaluate, make_reference
+from .objective import (
+    check_plant_values,
+    evaluate,
+    make_plant_params,
+    make_reference,
+    trajectory_spec,
+)
 from .space import SearchSpace, TuningInputError, get_space
 
 
@@ -173,8 +179,6 @@ def condition_tables(cond: Mapping[str, float]) -> dict[str, dict[str, Any]]:
     plant-condition dict."""
     from plant_fmu.params import PlantParams
 
-    from .objective import make_plant_params
-
     out: dict[str, dict[str, Any]] = {}
     if not cond:
         return out
@@ -192,22 +196,9 @@ def condition_tables(cond: Mapping[str, float]) -> dict[str, dict[str, Any]]:
 
 def trajectory_table(spec: str) -> dict[str, Any]:
     """The ``[trajectory]`` table of ``controller.config`` for a trajectory spec
-    (empty for the Section 4 default)."""
-    head, _, arg = spec.partition(":")
-    if head == "multistep":
-        return {} if not arg else {"kind": "multistep",
-                                   "steps_mm": [float(s) for s in arg.split(",")]}
-    if head == "short":
-        return {"kind": "multistep", "steps_mm": [200.0, -200.0], "step_period": 0.5}
-    if head == "sine":
-        parts = [float(v) for v in arg.split(":")] if arg else []
-        t: dict[str, Any] = {"kind": "sine"}
-        if parts:
-            t["amplitude"] = parts[0]
-        if len(parts) > 1:
-            t["frequency_hz"] = parts[1]
-        return t
-    return {"kind": "csv", "file": str(Path(spec).resolve())}
+    (empty for the Section 4 default): :meth:`~controller.config.TrajectorySpec.table`
+    of the one parser's spec."""
+    return trajectory_spec(spec).table()
 
 
 def _outputs(rec: Mapping[str, Any], sps_max: float) -> str | None:
@@ -300,7 +291,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
     seed : int
         NOMAD's seed (restarts use ``seed + attempt``).
     trajectory : str
-        Reference spec (:func:`controller.tuning.objective.make_reference`).
+        Reference spec (the grammar of :func:`controller.config.trajectory_from_spec`).
     plant : mapping, optional
         Plant conditions (e.g. ``{"mass": 2.14}``), Table 1 by default.
     bounds : mapping, optional
@@ -354,8 +345,8 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
     if isinstance(max_evals, bool) or not isinstance(max_evals, int) or max_evals < 1:
         raise TuningInputError(f"--max-evals {max_evals!r}: expected an integer >= 1")
     plant = dict(plant or {})
-    check_conditions(plant)
-    make_reference(trajectory)  # fail early on a bad trajectory
+    stroke = check_plant_values(plant).cylinder.stroke
+    make_reference(trajectory, stroke)  # fail early: the text, and within this stroke
     start = space.paper_point()
     for p in space.params:  # clip the paper's point into user bounds
         start[p.name] = min(max(start[p.name], p.lower), p.upper)
