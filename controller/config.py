@@ -91,7 +91,7 @@ class TrajectorySpec:
     (0.3 m, the middle of the 0.6 m stroke, by default).
     """
 
-    kind: str = "multistep"
+    kind: str = field(default="multistep", metadata=schema.one_of(*TRAJECTORY_KINDS))
     y_start: float = field(default=0.2, metadata=schema.bounds(unit="m"))
     steps_mm: tuple[float, ...] = field(default=(200.0, -200.0, 100.0, 10.0),
                                         metadata=schema.bounds(unit="mm"))
@@ -107,8 +107,6 @@ class TrajectorySpec:
 
     def __post_init__(self) -> None:
         schema.check_fields(self, "TrajectorySpec", ConfigError)
-        if self.kind not in TRAJECTORY_KINDS:
-            raise ConfigError(f"kind = {self.kind!r}: expected one of {TRAJECTORY_KINDS}")
         if self.kind == "multistep" and not self.steps_mm:
             raise ConfigError("steps_mm = []: expected at least one step (mm)")
 

@@ -21,7 +21,6 @@ Time is counted as ``n * ts`` (no accumulated drift). Units: s, m, Pa absolute.
 
 from __future__ import annotations
 
-import math
 import threading
 import zipfile
 from collections.abc import Sequence
@@ -30,6 +29,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Protocol, runtime_checkable
 
+from plant_fmu.checks import Range, check_value
 from plant_fmu.model import PlantModel, PlantStepError
 from plant_fmu.params import InitialState, ParameterError, PlantParams
 
@@ -107,9 +107,9 @@ def check_command(command: Sequence[bool], backend: str) -> tuple[bool, bool, bo
 
 
 def _check_ts(ts: float) -> float:
-    if not (isinstance(ts, (int, float)) and math.isfinite(ts) and ts > 0.0):
-        raise ParameterError(f"ts = {ts!r}: expected a finite sampling period > 0 (s)")
-    return float(ts)
+    """The sampling period (s): a finite number > 0, by the one input rule."""
+    return check_value("", "ts", ts, float, "s", Range(0.0, lo_open=True),  # type: ignore[return-value]
+                       error=ParameterError)
 
 
 class _Base:

@@ -33,22 +33,19 @@ from typing import Any
 
 from controller import schema
 from controller.config import read_toml
+from plant_fmu.params import SupplyParams
 
 PSI_PA = 6894.757293168361  # Pa per psi (1 lbf/in^2)
-P_ATM_PA = 1.0e5  # Pa, atmospheric pressure P_0 of Table 1 (gauge -> absolute)
+#: Pa, the plant's atmospheric pressure P_0 (Table 1): a gauge sensor reads 0 there.
+P_ATM_PA = SupplyParams().p_atm
 
 
 class RigConfigError(ValueError):
     """A rig configuration file or value is invalid (names the table, key and value)."""
 
 
-_b = schema.bounds  # a field's range, checked by schema.check_fields in __post_init__
-
-
-def _choice(owner: str, name: str, value: object, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise RigConfigError(f"{owner}.{name} = {value!r}: expected one of {choices}")
-    return str(value)
+_b = schema.bounds  # a field's range and
+_one_of = schema.one_of  # its choices, both checked by schema.check_fields in __post_init__
 
 
 @dataclass(frozen=True)
@@ -72,7 +69,7 @@ class DeviceConfig:
 
     name: str = "Dev1"
     rate_hz: float = field(default=1000.0, metadata=_b(1.0, 1.0e5, unit="Hz"))
-    ai_terminal: str = "RSE"
+    ai_terminal: str = field(default="RSE", metadata=_one_of("RSE", "NRSE", "DIFF", "DEFAULT"))
     ai_min_v: float = field(default=0.0, metadata=_b(-10.0, 10.0, unit="V"))
     ai_max_v: float = field(default=5.0, metadata=_b(-10.0, 10.0, unit="V"))
     read_timeout_s: float = field(default=0.1, metadata=_b(0.0, unit="s", strict_lo=True))
@@ -81,7 +78,6 @@ class DeviceConfig:
         schema.check_fields(self, "device", RigConfigError)
         if not self.name:
             raise RigConfigError(f"device.name = {self.name!r}: expected a device name")
-        _choice("device", "ai_terminal", self.ai_terminal, ("RSE", "NRSE", "DIFF", "DEFAULT"))
         if self.ai_max_v <= self.ai_min_v:
             raise RigConfigError(f"device.ai_max_v = {self.ai_max_v!r}: expected > ai_min_v = "
                                  f"{self.ai_min_v!r} (V)")
@@ -118,16 +114,13 @@ class EncoderConfig:
     """
 
     counter: str = "Dev1/ctr0"
-    decoding: str = "X4"
+    decoding: str = field(default="X4", metadata=_one_of(*ENCODER_EDGES))
     resolution_m: float = field(default=1.0e-5, metadata=_b(0.0, 1e-2, unit="m", strict_lo=True))
     initial_position_m: float = field(default=0.0, metadata=_b(unit="m"))
-    direction: int = 1
+    direction: int = field(default=1, metadata=_one_of(1, -1))
 
     def __post_init__(self) -> None:
         schema.check_fields(self, "encoder", RigConfigError)
-        _choice("encoder", "decoding", self.decoding, tuple(ENCODER_EDGES))
-        if self.direction not in (1, -1):
-            raise RigConfigError(f"encoder.direction = {self.direction!r}: expected 1 or -1")
 
     @property
     def metres_per_count(self) -> float:
@@ -170,7 +163,7 @@ class PressureSensorConfig:
 
     channel: str = "Dev1/ai0"
     range_psi: float = field(default=100.0, metadata=_b(0.0, unit="psi", strict_lo=True))
-    reference: str = "gauge"
+    reference: str = field(default="gauge", metadata=_one_of("gauge", "absolute"))
     v_at_zero: float = field(default=0.5, metadata=_b(-10.0, 10.0, unit="V"))
     v_at_full: float = field(default=4.5, metadata=_b(-10.0, 10.0, unit="V"))
     fault_low_v: float = field(default=0.25, metadata=_b(-10.0, 10.0, unit="V"))
@@ -180,7 +173,6 @@ class PressureSensorConfig:
     def __post_init__(self) -> None:
         where = f"sensors[{self.channel}]"
         schema.check_fields(self, where, RigConfigError)
-        _choice(where, "reference", self.reference, ("gauge", "absolute"))
         if self.v_at_full == self.v_at_zero:
             raise RigConfigError(f"{where}.v_at_full = {self.v_at_full!r}: must differ from "
                                  "v_at_zero (V)")
@@ -262,8 +254,8 @@ class ValvesConfig:
     lines: tuple[str, str, str, str] = ("Dev1/port0/line0", "Dev1/port0/line1",
                                         "Dev1/port0/line2", "Dev1/port0/line3")
     active_high: bool = True
-    do_timing: str = "on_demand"
-    safe_state: str = "closed"
+    do_timing: str = field(default="on_demand", metadata=_one_of("on_demand", "hw_timed"))
+    safe_state: str = field(default="closed", metadata=_one_of(*SAFE_STATES))
 
     def __post_init__(self) -> None:
         schema.check_fields(self, "valves", RigConfigError)
@@ -273,8 +265,6 @@ class ValvesConfig:
                                  "(V1..V4)")
         if len(set(lines)) != 4:
             raise RigConfigError(f"valves.lines = {self.lines!r}: a line is used twice")
-        _choice("valves", "do_timing", self.do_timing, ("on_demand", "hw_timed"))
-        _choice("valves", "safe_state", self.safe_state, tuple(SAFE_STATES))
 
     @property
     def safe_command(self) -> tuple[bool, bool, bool, bool]:
@@ -368,11 +358,10 @@ class LoopConfig:
     mlock: bool = True
     disable_gc: bool = True
     spin_s: float = field(default=2.0e-4, metadata=_b(0.0, 0.01, unit="s"))
-    idle_poll: str = "loop_cpu"
+    idle_poll: str = field(default="loop_cpu", metadata=_one_of("loop_cpu", "all", "none"))
 
     def __post_init__(self) -> None:
         schema.check_fields(self, "loop", RigConfigError)
-        _choice("loop", "idle_poll", self.idle_poll, ("loop_cpu", "all", "none"))
 
 
 @dataclass(frozen=True)
@@ -393,14 +382,13 @@ class VirtualConfig:
         Noise seed.
     """
 
-    plant: str = "inprocess"
+    plant: str = field(default="inprocess", metadata=_one_of("inprocess", "fmu"))
     noise: bool = True
     filter_hz: float = field(default=95.0, metadata=_b(0.0, unit="Hz"))
     seed: int = field(default=0, metadata=_b(0, 2**32 - 1, why="numpy's seed"))
 
     def __post_init__(self) -> None:
         schema.check_fields(self, "virtual", RigConfigError)
-        _choice("virtual", "plant", self.plant, ("inprocess", "fmu"))
 
 
 @dataclass(frozen=True)
@@ -440,8 +428,9 @@ class RigConfig:
 
 
 def _build(cls: type, table: dict[str, Any], where: str) -> Any:
-    """``cls`` from a TOML table: keys and types by :mod:`controller.schema` (the rule of
-    every table), ranges by the dataclass's own checks."""
+    """``cls`` from a TOML table: keys, types, ranges and choices by
+    :mod:`controller.schema` (the rule of every table); the relations between fields by
+    the dataclass's own checks."""
     return schema.build(cls, table, where, RigConfigError)
 
 

@@ -6,9 +6,11 @@ is unique across the components, so the same names serve as FMU parameter names,
 TOML keys and CSV columns (see :meth:`PlantParams.flat`).
 
 Every parameter and initial-state value has a physical range, declared once in its
-field's metadata (:class:`Range`, with the reason for its bounds) and enforced on
-construction; :func:`range_table` prints them for docs/plant.md. Numbers must be
-numbers: strings (TOML's ``"6e5"``) and booleans are refused, not converted.
+field's metadata (:class:`~plant_fmu.checks.Range`, with the reason for its bounds)
+and enforced on construction by the project's one input rule
+(:func:`plant_fmu.checks.check_fields`); :func:`range_table` prints them for
+docs/plant.md. Numbers must be numbers: strings (TOML's ``"6e5"``) and booleans are
+refused, not converted.
 
 Values that are not in the paper are marked as such: the dead volumes, the
 critical pressure ratio's name (0.53 is the paper's), the sub-step, gamma and R.
@@ -17,7 +19,6 @@ critical pressure ratio's name (0.53 is the paper's), the sub-step, gamma and R.
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
@@ -25,52 +26,15 @@ from typing import Any
 import numpy as np
 
 from . import core
+from .checks import Range, check_fields, is_number
+
+__all__ = ["PARAMETER_INFO", "RANGES", "CylinderParams", "FrictionParams", "GasParams",
+           "InitialState", "ParameterError", "PlantParams", "Range", "SupplyParams",
+           "ValveParams", "is_number", "range_table"]
 
 
 class ParameterError(ValueError):
     """A parameter has a value outside its valid range (names the field and value)."""
-
-
-@dataclass(frozen=True)
-class Range:
-    """The physical range of one parameter, with the reason for its bounds.
-
-    ``lo``/``hi`` in the field's SI unit; ``lo_open``/``hi_open`` make a bound
-    strict. ``why`` is printed in docs/plant.md beside Table 1.
-    """
-
-    lo: float
-    hi: float
-    why: str
-    lo_open: bool = False
-    hi_open: bool = False
-
-    def contains(self, v: float) -> bool:
-        above = v > self.lo if self.lo_open else v >= self.lo
-        below = v < self.hi if self.hi_open else v <= self.hi
-        return above and below
-
-    def text(self) -> str:
-        left = "(" if self.lo_open else "["
-        right = ")" if self.hi_open else "]"
-        return f"{left}{self.lo:g}, {self.hi:g}{right}"
-
-
-def is_number(value: Any) -> bool:
-    """A real number, not a bool or a string (TOML's ``"6e5"`` is refused)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def check_number(owner: str, name: str, value: Any, rng: Range, unit: str) -> float:
-    """``value`` as a float if it is a finite number in ``rng``; else ParameterError."""
-    expected = f"a finite number in {rng.text()} {unit} ({rng.why})"
-    if not is_number(value):
-        raise ParameterError(f"{owner}.{name} = {value!r}: expected {expected}, "
-                             f"not a {type(value).__name__}")
-    number = float(value)
-    if not math.isfinite(number) or not rng.contains(number):
-        raise ParameterError(f"{owner}.{name} = {value!r}: expected {expected}")
-    return number
 
 
 def _field(default: float, unit: str, doc: str, rng: Range) -> Any:
@@ -78,15 +42,11 @@ def _field(default: float, unit: str, doc: str, rng: Range) -> Any:
 
 
 class _Checked:
-    """Mixin: validate every float field against its declared range after construction."""
+    """Mixin: check every field against its declared type and range after construction
+    (:func:`plant_fmu.checks.check_fields`, the rule of every table)."""
 
     def __post_init__(self) -> None:
-        for f in fields(self):  # type: ignore[arg-type]
-            if "range" not in f.metadata:
-                continue
-            number = check_number(type(self).__name__, f.name, getattr(self, f.name),
-                                  f.metadata["range"], f.metadata["unit"])
-            object.__setattr__(self, f.name, number)
+        check_fields(self, type(self).__name__, ParameterError)
 
 
 # Ranges shared by several fields; docs/plant.md ("Physical ranges") prints them all.
@@ -229,14 +189,6 @@ class PlantParams(_Checked):
     substep: float = _field(DEFAULT_SUBSTEP, "s",
                             "largest internal RK4 sub-step (not in the paper)", _SUBSTEP)
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        for comp, cls in zip(_COMPONENTS, _COMPONENT_TYPES, strict=True):
-            value = getattr(self, comp)
-            if not isinstance(value, cls):
-                raise ParameterError(f"PlantParams.{comp} = {value!r}: expected a "
-                                     f"{cls.__name__}")
-
     @property
     def p_max(self) -> float:
         """Pa abs; the highest chamber pressure the plant accepts."""
@@ -321,7 +273,6 @@ class PlantParams(_Checked):
 
 
 _COMPONENTS = ("gas", "supply", "cylinder", "valves", "friction")
-_COMPONENT_TYPES = (GasParams, SupplyParams, CylinderParams, ValveParams, FrictionParams)
 
 
 _PRESSURE0 = Range(0.0, core.P_MAX_FACTOR * 2.0e6,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import pytest
 
@@ -69,7 +70,8 @@ def test_absolute_variant() -> None:
     ({"safety": {"stroke_min_m": 0.5, "stroke_max_m": 0.4}}, ["stroke_max_m", "0.4"]),
     ({"safety": {"max_consecutive_overruns": 1.5}}, ["max_consecutive_overruns", "1.5"]),
     ({"loop": {"priority": 120}}, ["[loop]", "priority = 120", "[1, 99]"]),
-    ({"loop": {"idle_poll": "cpu0"}}, ["loop.idle_poll", "cpu0"]),
+    ({"loop": {"idle_poll": "cpu0"}}, ["[loop]", "idle_poll = 'cpu0'", "expected one of"]),
+    ({"encoder": {"direction": 2}}, ["[encoder]", "direction = 2", "(1, -1)"]),
     ({"log": {"flush_interval_s": 0.5}}, ["flush_interval_s", "0.5"]),
     ({"device": {"sample_rate": 1000}}, ["unknown key", "sample_rate"]),
     ({"daq": {}}, ["unknown table", "daq"]),
@@ -79,6 +81,31 @@ def test_bad_values_name_the_key_and_value(data: dict, words: list[str]) -> None
         config_from_dict(data)
     for w in words:
         assert w in str(exc.value)
+
+
+def test_choices_are_declared_once_and_hold_for_values_built_in_code() -> None:
+    """A choice is field metadata checked by the one rule (plant_fmu.checks), from a
+    file and from code alike; no hand-written check is left beside it."""
+    from hil.config import EncoderConfig, LoopConfig, ValvesConfig
+
+    for cls, kw, words in ((LoopConfig, {"idle_poll": "cpu0"}, "loop.idle_poll = 'cpu0'"),
+                           (EncoderConfig, {"direction": -2}, "encoder.direction = -2"),
+                           (ValvesConfig, {"safe_state": "open"}, "valves.safe_state"),
+                           (PressureSensorConfig, {"reference": "sealed"}, "reference")):
+        with pytest.raises(RigConfigError, match="expected one of") as exc:
+            cls(**kw)
+        assert words in str(exc.value)
+    assert "_choice" not in Path(__file__).resolve().parents[1].joinpath(
+        "hil", "config.py").read_text()
+
+
+def test_the_gauge_offset_is_the_plant_atmospheric_pressure() -> None:
+    from hil import config
+    from plant_fmu.params import SupplyParams
+
+    assert SupplyParams().p_atm == config.P_ATM_PA
+    assert PressureSensorConfig().offset_pa == SupplyParams().p_atm
+    assert PressureSensorConfig(reference="absolute").offset_pa == 0.0
 
 
 def test_partial_sensor_table_keeps_its_channel(tmp_path) -> None:  # noqa: ANN001

@@ -209,7 +209,7 @@ _BAD_VALUES = [
     ("trajectory", "y_start", '"abc"', "'abc'", "got a string"),
     ("trajectory", "steps_mm", '"abc"', "'abc'", "an array of numbers"),
     ("trajectory", "steps_mm", '[100.0, "x"]', "'x'", "an array of numbers"),
-    ("trajectory", "step_period", "-1", "-1", "> 0.0"),
+    ("trajectory", "step_period", "-1", "-1", "> 0 (s)"),
     ("trajectory", "step_period", "true", "True", "got a bool"),
     ("trajectory", "duration", "nan", "nan", "not finite"),
     ("trajectory", "kind", '"sinex"', "'sinex'", "expected one of"),

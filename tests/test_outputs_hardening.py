@@ -323,9 +323,11 @@ def test_a_run_dying_while_writing_leaves_the_previous_files(
             self.w.writerow(row)
 
     monkeypatch.setattr(csv, "writer", Dying)
-    with pytest.raises(KeyboardInterrupt):
-        servo_main(["run", "--controller", "dvmpc1", "--backend", "inprocess", "--out",
-                    str(out)])
+    capsys.readouterr()
+    # the CLI turns the interrupt into one line and exit status 130 (as a shell does)
+    assert servo_main(["run", "--controller", "dvmpc1", "--backend", "inprocess", "--out",
+                       str(out)]) == 130
+    assert capsys.readouterr().err.strip() == "pneumatic-servo run: interrupted"
     after = {p.name: p.read_bytes() for p in out.iterdir() if not p.name.startswith(".")}
     assert after == before  # the old run's files, whole; no temporary left visible
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]

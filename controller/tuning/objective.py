@@ -25,6 +25,8 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
+from plant_fmu.checks import Range, check_value
+
 from .space import TuningInputError, get_space
 
 #: Plant-condition keys that are not flat :class:`~plant_fmu.params.PlantParams` names.
@@ -103,10 +105,21 @@ def make_reference(spec: str, stroke: float) -> Any:
     return _REF_CACHE[key]
 
 
+#: The rule of each plant-condition key that is not a plant parameter (whose rule is
+#: its field's, :mod:`plant_fmu.params`): type and range, as a field declares them.
+_CONDITION_RULES: dict[str, tuple[type, Any]] = {
+    "friction_scale": (float, Range(0.0)),
+    "valve_delay_scale": (float, Range(0.0)),
+    "pressure_noise_pa": (float, Range(0.0)),
+    "noise_seed": (int, Range(-math.inf, 2**32 - 1, "a numpy seed; < 0: no noise")),
+}
+
+
 def check_plant_values(cond: Mapping[str, float], option: str = "--plant") -> Any:
     """The plant of a plant-condition dict, every value checked before any run.
 
-    Names and types (finite numbers; ``noise_seed`` an integer) and the plant's own
+    Names, then each value by the project's one input rule (:mod:`plant_fmu.checks`):
+    a finite number (``noise_seed`` an integer) within its range, then the plant's own
     ranges (:class:`~plant_fmu.params.PlantParams`): a bad value is a TuningInputError
     naming ``option``, the key and the value, not a failed evaluation.
     """
@@ -114,12 +127,8 @@ def check_plant_values(cond: Mapping[str, float], option: str = "--plant") -> An
 
     check_conditions(cond)
     for k, v in cond.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise TuningInputError(f"{option} {k}={v!r}: expected a finite number")
-        if k == "noise_seed" and v != int(v):
-            raise TuningInputError(f"{option} {k}={v!r}: expected an integer")
-        if k in ("friction_scale", "valve_delay_scale", "pressure_noise_pa") and v < 0:
-            raise TuningInputError(f"{option} {k}={v!r}: expected a number >= 0")
+        tp, rng = _CONDITION_RULES.get(k, (float, None))
+        check_value(option, k, v, tp, rng=rng, error=TuningInputError)
     try:
         return make_plant_params(cond)
     except (ParameterError, TypeError, ValueError) as exc:

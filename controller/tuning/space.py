@@ -19,6 +19,8 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
+from plant_fmu.checks import check_value
+
 
 class TuningInputError(ValueError):
     """A tuning or sweep input is invalid (the message names the offending value)."""
@@ -57,10 +59,8 @@ class ParamSpec:
 
     def __post_init__(self) -> None:
         for what in ("lower", "upper"):
-            v = getattr(self, what)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise TuningInputError(f"bound {self.name}.{what} = {v!r}: expected a finite "
-                                       f"number ({self.unit})")
+            check_value("", f"bound {self.name}.{what}", getattr(self, what), float, self.unit,
+                        error=TuningInputError)
         if not self.lower < self.upper:
             raise TuningInputError(
                 f"bounds of {self.name}: lower = {self.lower!r} is not below upper = "
@@ -177,11 +177,9 @@ class SearchSpace:
         if missing:
             raise TuningInputError(f"{self.controller}: missing value(s) for {missing}")
         for p in self.params:
-            v = values[p.name]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise TuningInputError(f"{self.controller}.{p.name} = {v!r}: expected a finite "
-                                       f"number ({p.unit})")
-            if not p.contains(float(v)):
+            v = check_value("", f"{self.controller}.{p.name}", values[p.name], float, p.unit,
+                            error=TuningInputError)
+            if not p.contains(v):  # type: ignore[arg-type]
                 raise TuningInputError(
                     f"{self.controller}.{p.name} = {v!r} {p.unit} is outside its bounds "
                     f"[{p.lower!r}, {p.upper!r}]")

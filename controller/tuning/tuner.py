@@ -47,6 +47,8 @@ from typing import Any
 
 import numpy as np
 
+from plant_fmu.checks import Range, check_value
+
 from ..outputs import OutputError, claim_file, write_json, write_text
 from ..progress import announce_compilation
 from . import paramfile
@@ -61,6 +63,10 @@ from .objective import (
     trajectory_spec,
 )
 from .space import SearchSpace, TuningInputError, get_space
+
+#: SPS_max of (42): SPS is never negative, and 0 would be a controller that never switches.
+_SPS_MAX = Range(0.0, why="SPS is never negative and 0 means a controller that never "
+                 "switches", lo_open=True)
 
 
 class NoFeasiblePointError(RuntimeError):
@@ -337,13 +343,8 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
     space = get_space(controller)
     if bounds:
         space = space.with_bounds(bounds)
-    if isinstance(sps_max, bool) or not isinstance(sps_max, (int, float)) or not (
-            math.isfinite(sps_max) and sps_max > 0):
-        raise TuningInputError(f"--sps-max {sps_max!r}: expected a finite number > 0 (1/s); "
-                               "SPS is never negative and 0 means a controller that never "
-                               "switches")
-    if isinstance(max_evals, bool) or not isinstance(max_evals, int) or max_evals < 1:
-        raise TuningInputError(f"--max-evals {max_evals!r}: expected an integer >= 1")
+    check_value("", "--sps-max", sps_max, float, "1/s", _SPS_MAX, error=TuningInputError)
+    check_value("", "--max-evals", max_evals, int, rng=Range(1), error=TuningInputError)
     plant = dict(plant or {})
     stroke = check_plant_values(plant).cylinder.stroke
     make_reference(trajectory, stroke)  # fail early: the text, and within this stroke
