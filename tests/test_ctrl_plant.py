@@ -126,3 +126,23 @@ def test_fmu_missing_file(tmp_path: Path) -> None:
 def test_step_before_reset_on_fmu(fmu_path: Path) -> None:
     with FmuPlant(fmu_path) as p, pytest.raises(PlantError, match="reset"):
         p.step((False,) * 4)
+
+
+def test_the_fmu_cache_lives_in_the_build(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                          fmu_path: Path) -> None:
+    """plant_fmu.build owns the build cache; controller.plant only turns its errors into
+    PlantError."""
+    import controller.plant as cplant
+    from plant_fmu import build
+
+    monkeypatch.setenv(build.FMU_ENV, str(fmu_path))
+    assert build.default_fmu_path() == fmu_path == cplant.default_fmu_path()
+    monkeypatch.setenv(build.FMU_ENV, str(tmp_path / "none.fmu"))
+    with pytest.raises(build.BuildError, match="PNEUMATIC_SERVO_FMU.*no such FMU file"):
+        build.default_fmu_path()
+    with pytest.raises(PlantError, match="PNEUMATIC_SERVO_FMU.*no such FMU file"):
+        FmuPlant()
+    monkeypatch.delenv(build.FMU_ENV)
+    cached = build.default_fmu_path()  # built once per source digest, then reused
+    assert build.source_digest() in str(cached) and cached.is_file()
+    assert build.default_fmu_path() == cached
