@@ -70,3 +70,16 @@ def test_params_over_the_table_and_bad_names() -> None:
         make_controller("pid")
     with pytest.raises(ConfigError, match="n_moves"):
         make_controller("dvmpc2", params={"n_moves": 0})
+
+
+def test_a_sweep_carries_the_model_to_every_run(tmp_path) -> None:
+    from controller.tuning.evaluators import InlineEvaluator
+    from controller.tuning.sweep import sweep
+
+    rows = sweep(["dvmpc1"], [{"mass": 2.14}], model={"mass": 3.0}, trajectory="short",
+                 evaluator=InlineEvaluator(), out_dir=tmp_path, plots=False)
+    want = evaluate({"controller": "dvmpc1", "trajectory": "short", "params": {},
+                     "plant": {"mass": 2.14}, "model": {"mass": 3.0}})
+    plain = evaluate({"controller": "dvmpc1", "trajectory": "short", "params": {},
+                      "plant": {"mass": 2.14}})
+    assert rows[0]["ok"] and rows[0]["itae_s_mm"] == want["itae_s_mm"] != plain["itae_s_mm"]
