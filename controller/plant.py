@@ -21,10 +21,6 @@ Time is counted as ``n * ts`` (no accumulated drift). Units: s, m, Pa absolute.
 
 from __future__ import annotations
 
-import fcntl
-import math
-import os
-import tempfile
 import threading
 import zipfile
 from collections.abc import Sequence
@@ -33,6 +29,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Protocol, runtime_checkable
 
+from plant_fmu.checks import Range, check_value
 from plant_fmu.model import PlantModel, PlantStepError
 from plant_fmu.params import InitialState, ParameterError, PlantParams
 
@@ -110,9 +107,9 @@ def check_command(command: Sequence[bool], backend: str) -> tuple[bool, bool, bo
 
 
 def _check_ts(ts: float) -> float:
-    if not (isinstance(ts, (int, float)) and math.isfinite(ts) and ts > 0.0):
-        raise ParameterError(f"ts = {ts!r}: expected a finite sampling period > 0 (s)")
-    return float(ts)
+    """The sampling period (s): a finite number > 0, by the one input rule."""
+    return check_value("", "ts", ts, float, "s", Range(0.0, lo_open=True),  # type: ignore[return-value]
+                       error=ParameterError)
 
 
 class _Base:
@@ -199,36 +196,17 @@ _EXTRACTED: dict[str, str] = {}
 
 
 def default_fmu_path() -> Path:
-    """Path of a ``PneumaticCylinder.fmu`` built from the current plant sources.
-
-    ``$PNEUMATIC_SERVO_FMU`` overrides it. Otherwise the FMU is built once with
-    :func:`plant_fmu.build.build_fmu` into a temporary cache directory keyed by
-    :func:`plant_fmu.build.source_digest` (so a changed plant is rebuilt).
-    """
-    env = os.environ.get("PNEUMATIC_SERVO_FMU")
-    if env:
-        p = Path(env)
-        if not p.is_file():
-            raise PlantError(f"PNEUMATIC_SERVO_FMU = {env!r}: no such FMU file")
-        return p
+    """:func:`plant_fmu.build.default_fmu_path` (the cached build of the current plant
+    sources, ``$PNEUMATIC_SERVO_FMU`` overriding it), a failure as :class:`PlantError`."""
     try:
-        from plant_fmu.build import build_fmu, source_digest
-    except ImportError as exc:  # the FMU build is not available yet
+        from plant_fmu.build import BuildError
+        from plant_fmu.build import default_fmu_path as build_default
+    except ImportError as exc:  # pythonfmu (the FMU build) is not installed
         raise PlantError(f"cannot build the plant FMU: {exc}") from exc
-    cache = Path(tempfile.gettempdir()) / f"pneumatic-servo-fmu-{source_digest()}"
-    target = cache / "PneumaticCylinder.fmu"
-    with _FMU_LOCK:
-        if target.is_file():
-            return target
-        cache.mkdir(parents=True, exist_ok=True)
-        # one build across processes too (tuning workers start together)
-        with open(cache / ".lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            if not target.is_file():
-                with tempfile.TemporaryDirectory(dir=cache) as tmp:
-                    built = Path(build_fmu(Path(tmp)))
-                    os.replace(built, target)
-    return target
+    try:
+        return build_default()
+    except BuildError as exc:
+        raise PlantError(str(exc)) from exc
 
 
 class FmuPlant(_Base):

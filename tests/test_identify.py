@@ -132,7 +132,7 @@ def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, 
         (tmp_path / "s.toml").write_text("[plant]\nmass = -1.0\n")
         extra = ["--params", str(tmp_path / "s.toml")]
     elif case == "start_bounds":
-        (tmp_path / "s.toml").write_text("[plant]\ntau_open = 0.05\n")  # plant range ok, fit bound not
+        (tmp_path / "s.toml").write_text("[plant]\ntau_open = 0.05\n")  # > fit bound
         extra = ["--params", str(tmp_path / "s.toml")]
     elif case == "header_only":
         rows = []
@@ -314,8 +314,9 @@ def test_build_params_bakes_the_fitted_values(tmp_path: Path) -> None:
 # fitted.toml in the other tools
 # ---------------------------------------------------------------------------
 def test_tune_and_sweep_take_the_plant_table_of_a_fitted_file(tmp_path: Path) -> None:
-    from controller.config import load_config
     from controller.sweep import sweep
+
+    from controller.config import load_config
     from controller.tuning.cli import _plant
     from controller.tuning.objective import make_plant_params
 

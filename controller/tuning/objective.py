@@ -1,15 +1,16 @@
 """The one adapter between tuning/sweeps and the controller package.
 
-Everything that knows how :mod:`controller.experiment`, :mod:`controller.smc`,
-:mod:`controller.dvmpc`, :mod:`controller.plant`, :mod:`controller.sensors` and
-:mod:`controller.references` are called lives here, so an API change there is fixed
-in one place.
+Everything that knows how :mod:`controller.experiment`, :mod:`controller.plant`,
+:mod:`controller.sensors` and :mod:`controller.references` are called lives here, so an
+API change there is fixed in one place; the controller comes from the one factory of
+every command, :func:`controller.factory.make_controller`.
 
 An *evaluation* is a JSON-able task dict (so it travels to a process pool or a Dask
 worker without pickling any project object)::
 
     {"controller": "dvmpc2", "params": {"n_moves": 4, ...},
      "plant": {"mass": 2.14, "friction_scale": 1.0, ...},
+     "model": {"mass": 2.5, ...},  # optional: the DVMPCs' [model], flat plant names
      "trajectory": "multistep", "backend": "inprocess"}
 
 and :func:`evaluate` returns a JSON-able dict with the metrics (paper units) or
@@ -22,8 +23,9 @@ import math
 import os
 import time
 from collections.abc import Mapping
-from dataclasses import fields, replace
 from typing import Any
+
+from plant_fmu.checks import Range, check_value
 
 from .space import TuningInputError, get_space
 
@@ -39,7 +41,7 @@ CONDITION_KEYS: dict[str, str] = {
 _FRICTION_FORCES = ("f_static_pos", "f_static_neg", "f_coulomb_pos", "f_coulomb_neg",
                     "c_viscous_pos", "c_viscous_neg")
 
-_REF_CACHE: dict[str, Any] = {}
+_REF_CACHE: dict[tuple[str, float], Any] = {}
 
 
 def plant_keys() -> list[str]:
@@ -76,37 +78,48 @@ def make_plant_params(cond: Mapping[str, float]) -> Any:
     return base.with_values(**flat) if flat else base
 
 
-def make_reference(spec: str) -> Any:
-    """A reference trajectory from its text spec (cached per process).
+def trajectory_spec(spec: str) -> Any:
+    """The :class:`~controller.config.TrajectorySpec` of a ``--trajectory`` text, in
+    the one grammar of every command (:func:`controller.config.trajectory_from_spec`)."""
+    from controller.config import ConfigError, TrajectorySpec
 
-    The specs of ``run --trajectory`` (:func:`controller.config.trajectory_from_spec`:
-    ``multistep``, ``sine[:AMPLITUDE_M[:FREQ_HZ]]`` or a CSV file with columns
-    ``t, y_ref``) plus two for tuning: ``multistep:S1,S2,...`` (custom steps in mm,
-    1 s each) and ``short`` (steps of 200 and -200 mm, 0.5 s each, for tests).
-    """
-    from controller import references as refs
-    from controller.config import TrajectorySpec, trajectory_from_spec
-
-    if spec in _REF_CACHE:
-        return _REF_CACHE[spec]
     try:
-        if spec == "short":
-            ref = refs.multistep(steps_mm=(200.0, -200.0), step_period=0.5)
-        else:  # the one grammar of every --trajectory (multistep:S1,... included)
-            ref = trajectory_from_spec(spec, TrajectorySpec()).build(1.0e-3, 0.6)
-    except ValueError as exc:
-        msg = str(exc) if str(exc).startswith("--trajectory") else (
-            f"--trajectory {spec!r}: {exc}")
-        raise TuningInputError(f"{msg} (tune and sweep also take multistep:S1,S2,... with "
-                               "steps in mm, and short)") from None
-    _REF_CACHE[spec] = ref
-    return ref
+        return TrajectorySpec.parse(spec)
+    except ConfigError as exc:
+        raise TuningInputError(str(exc)) from None
+
+
+def make_reference(spec: str, stroke: float) -> Any:
+    """The reference of a ``--trajectory`` text on a plant of stroke ``stroke`` (m),
+    sampled at 1 ms (cached per process). TuningInputError (naming ``--trajectory``)
+    for a bad text or a reference that leaves ``[0, stroke]``."""
+    from controller.config import TS
+    from controller.references import ReferenceError
+
+    key = (spec, float(stroke))
+    if key not in _REF_CACHE:
+        try:
+            _REF_CACHE[key] = trajectory_spec(spec).build(TS, stroke)
+        except ReferenceError as exc:
+            raise TuningInputError(f"--trajectory {spec!r}: {exc}") from None
+    return _REF_CACHE[key]
+
+
+#: The rule of each plant-condition key that is not a plant parameter (whose rule is
+#: its field's, :mod:`plant_fmu.params`): type and range, as a field declares them.
+_CONDITION_RULES: dict[str, tuple[type, Any]] = {
+    "friction_scale": (float, Range(0.0)),
+    "valve_delay_scale": (float, Range(0.0)),
+    "pressure_noise_pa": (float, Range(0.0)),
+    "noise_seed": (int, Range(-math.inf, 2**32 - 1, "a numpy seed; < 0: no noise")),
+}
 
 
 def check_plant_values(cond: Mapping[str, float], option: str = "--plant") -> Any:
     """The plant of a plant-condition dict, every value checked before any run.
 
-    Names and types (finite numbers; ``noise_seed`` an integer) and the plant's own
+    Names, then each value by the project's one input rule (:mod:`plant_fmu.checks`):
+    a finite number (``noise_seed`` an integer) within its range, then the plant's own
     ranges (:class:`~plant_fmu.params.PlantParams`): a bad value is a TuningInputError
     naming ``option``, the key and the value, not a failed evaluation.
     """
@@ -114,67 +127,13 @@ def check_plant_values(cond: Mapping[str, float], option: str = "--plant") -> An
 
     check_conditions(cond)
     for k, v in cond.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise TuningInputError(f"{option} {k}={v!r}: expected a finite number")
-        if k == "noise_seed" and v != int(v):
-            raise TuningInputError(f"{option} {k}={v!r}: expected an integer")
-        if k in ("friction_scale", "valve_delay_scale", "pressure_noise_pa") and v < 0:
-            raise TuningInputError(f"{option} {k}={v!r}: expected a number >= 0")
+        tp, rng = _CONDITION_RULES.get(k, (float, None))
+        check_value(option, k, v, tp, rng=rng, error=TuningInputError)
     try:
         return make_plant_params(cond)
     except (ParameterError, TypeError, ValueError) as exc:
         shown = ", ".join(f"{k}={v!r}" for k, v in cond.items())
         raise TuningInputError(f"{option} {shown}: {exc}") from None
-
-
-def check_reference(spec: str, stroke: float) -> Any:
-    """The reference of ``spec``, refused (naming ``--trajectory``) if it leaves the
-    stroke ``[0, stroke]`` (m) of the plant it will run on."""
-    from controller.references import ReferenceError, check_range
-
-    ref = make_reference(spec)
-    try:
-        check_range(ref, 0.0, stroke, "the stroke")
-    except ReferenceError as exc:
-        raise TuningInputError(f"--trajectory {spec!r}: {exc}") from None
-    return ref
-
-
-def config_fields(controller: str) -> list[str]:
-    """Field names of the controller's config dataclass."""
-    from controller.dvmpc import DvmpcConfig
-    from controller.smc import Smc3Config
-
-    get_space(controller)
-    cls = Smc3Config if controller == "smc3" else DvmpcConfig
-    return [f.name for f in fields(cls)]
-
-
-def make_controller(controller: str, params: Mapping[str, object], ts: float = 1.0e-3) -> Any:
-    """The controller ``controller`` with ``params`` over its Section 4 defaults.
-
-    ``params`` holds config-field names (any subset); for DVMPC1 the one-move settings
-    of its search space are the base. Raises TuningInputError for an unknown name or a
-    bad value.
-    """
-    from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, make_dvmpc1, make_dvmpc2
-    from controller.smc import Smc3, Smc3Config
-
-    space = get_space(controller)
-    unknown = sorted(set(params) - set(config_fields(controller)))
-    if unknown:
-        raise TuningInputError(f"unknown parameter(s) {unknown} for {controller}: expected "
-                               f"names from {config_fields(controller)}")
-    values = dict(space.fixed)  # DVMPC1's one-move settings, unless params say otherwise
-    values.update(params)
-    try:
-        if controller == "smc3":
-            return Smc3(Smc3Config(**values), ts=ts)
-        if controller == "dvmpc1":
-            return make_dvmpc1(replace(DVMPC1_DEFAULT, **values), ts=ts)
-        return make_dvmpc2(replace(DVMPC2_DEFAULT, **values), ts=ts)
-    except ValueError as exc:
-        raise TuningInputError(f"{controller}: {exc}") from None
 
 
 def make_sensors(cond: Mapping[str, float], ts: float) -> Any:
@@ -195,12 +154,16 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
 
     controller = str(task["controller"])
     cond = dict(task.get("plant", {}))
-    ref = make_reference(str(task.get("trajectory", "multistep")))
     params = make_plant_params(cond)
-    from controller.references import check_range
+    ref = make_reference(str(task.get("trajectory", "multistep")), params.cylinder.stroke)
+    from controller.config import ExperimentConfig
+    from controller.factory import make_controller
+    from plant_fmu.params import PlantParams
 
-    check_range(ref, 0.0, params.cylinder.stroke, "the stroke of this plant")
-    ctrl = make_controller(controller, dict(task.get("params", {})), ts=ref.ts)
+    get_space(controller)
+    model = dict(task.get("model") or {})
+    cfg = ExperimentConfig(model=PlantParams.from_flat(model)) if model else None
+    ctrl = make_controller(controller, cfg, ts=ref.ts, params=dict(task.get("params", {})))
     backend = str(task.get("backend", "inprocess"))
     from plant_fmu.params import InitialState
 
@@ -219,13 +182,7 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def evaluate(task: Mapping[str, Any]) -> dict[str, Any]:
-    """Evaluate one task; never raises for a bad point (``ok = False`` and ``error``).
-
-    Test-only hook: ``task["_test_exit"] = code`` ends the worker process with
-    ``os._exit(code)`` before simulating (a worker that dies).
-    """
-    if "_test_exit" in task:
-        os._exit(int(task["_test_exit"]))
+    """Evaluate one task; never raises for a bad point (``ok = False`` and ``error``)."""
     t0 = time.perf_counter()
     out: dict[str, Any] = {"ok": True, "error": "", "pid": os.getpid()}
     try:

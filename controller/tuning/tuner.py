@@ -47,14 +47,26 @@ from typing import Any
 
 import numpy as np
 
+from plant_fmu.checks import Range, check_value
+
 from ..outputs import OutputError, claim_file, write_json, write_text
 from ..progress import announce_compilation
 from . import paramfile
 from .evaluators import InlineEvaluator, PoolEvaluator
 from .history import History
 from .nomad_child import child_main
-from .objective import check_conditions, evaluate, make_reference
+from .objective import (
+    check_plant_values,
+    evaluate,
+    make_plant_params,
+    make_reference,
+    trajectory_spec,
+)
 from .space import SearchSpace, TuningInputError, get_space
+
+#: SPS_max of (42): SPS is never negative, and 0 would be a controller that never switches.
+_SPS_MAX = Range(0.0, why="SPS is never negative and 0 means a controller that never "
+                 "switches", lo_open=True)
 
 
 class NoFeasiblePointError(RuntimeError):
@@ -173,8 +185,6 @@ def condition_tables(cond: Mapping[str, float]) -> dict[str, dict[str, Any]]:
     plant-condition dict."""
     from plant_fmu.params import PlantParams
 
-    from .objective import make_plant_params
-
     out: dict[str, dict[str, Any]] = {}
     if not cond:
         return out
@@ -192,22 +202,9 @@ def condition_tables(cond: Mapping[str, float]) -> dict[str, dict[str, Any]]:
 
 def trajectory_table(spec: str) -> dict[str, Any]:
     """The ``[trajectory]`` table of ``controller.config`` for a trajectory spec
-    (empty for the Section 4 default)."""
-    head, _, arg = spec.partition(":")
-    if head == "multistep":
-        return {} if not arg else {"kind": "multistep",
-                                   "steps_mm": [float(s) for s in arg.split(",")]}
-    if head == "short":
-        return {"kind": "multistep", "steps_mm": [200.0, -200.0], "step_period": 0.5}
-    if head == "sine":
-        parts = [float(v) for v in arg.split(":")] if arg else []
-        t: dict[str, Any] = {"kind": "sine"}
-        if parts:
-            t["amplitude"] = parts[0]
-        if len(parts) > 1:
-            t["frequency_hz"] = parts[1]
-        return t
-    return {"kind": "csv", "file": str(Path(spec).resolve())}
+    (empty for the Section 4 default): :meth:`~controller.config.TrajectorySpec.table`
+    of the one parser's spec."""
+    return trajectory_spec(spec).table()
 
 
 def _outputs(rec: Mapping[str, Any], sps_max: float) -> str | None:
@@ -286,8 +283,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
          progress_every_s: float = 2.0, fmu_check: bool = True, compare_paper: bool = True,
          out: str | Path | None = None, extra_nomad: Sequence[str] = (),
          block_size: int | None = None,
-         _test_crash_at: Sequence[int | None] = (),
-         _test_worker_exit_at: int | None = None) -> TuneResult:
+         nomad_target: Callable[[Any, str], None] = child_main) -> TuneResult:
     """Tune one controller with NOMAD; see the module docstring.
 
     Parameters
@@ -301,7 +297,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
     seed : int
         NOMAD's seed (restarts use ``seed + attempt``).
     trajectory : str
-        Reference spec (:func:`controller.tuning.objective.make_reference`).
+        Reference spec (the grammar of :func:`controller.config.trajectory_from_spec`).
     plant : mapping, optional
         Plant conditions (e.g. ``{"mass": 2.14}``), Table 1 by default.
     bounds : mapping, optional
@@ -329,12 +325,10 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
         More NOMAD parameter lines.
     block_size : int, optional
         BB_MAX_BLOCK_SIZE (default ``2 * dimension``, at least 2).
-    _test_crash_at : sequence
-        Test only: per attempt, the 0-based NOMAD blackbox call (block) at which the
-        child kills itself with SIGSEGV (None = no crash).
-    _test_worker_exit_at : int, optional
-        Test only: the worker evaluating this run's evaluation number
-        ``_test_worker_exit_at`` (0-based) dies with ``os._exit(3)``.
+    nomad_target : callable
+        The NOMAD process's entry point, ``target(connection, spec_json)``
+        (:func:`~controller.tuning.nomad_child.child_main`); a module-level callable,
+        since the process is spawned. Where evaluations run is ``evaluator``'s choice.
 
     Raises
     ------
@@ -349,16 +343,11 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
     space = get_space(controller)
     if bounds:
         space = space.with_bounds(bounds)
-    if isinstance(sps_max, bool) or not isinstance(sps_max, (int, float)) or not (
-            math.isfinite(sps_max) and sps_max > 0):
-        raise TuningInputError(f"--sps-max {sps_max!r}: expected a finite number > 0 (1/s); "
-                               "SPS is never negative and 0 means a controller that never "
-                               "switches")
-    if isinstance(max_evals, bool) or not isinstance(max_evals, int) or max_evals < 1:
-        raise TuningInputError(f"--max-evals {max_evals!r}: expected an integer >= 1")
+    check_value("", "--sps-max", sps_max, float, "1/s", _SPS_MAX, error=TuningInputError)
+    check_value("", "--max-evals", max_evals, int, rng=Range(1), error=TuningInputError)
     plant = dict(plant or {})
-    check_conditions(plant)
-    make_reference(trajectory)  # fail early on a bad trajectory
+    stroke = check_plant_values(plant).cylinder.stroke
+    make_reference(trajectory, stroke)  # fail early: the text, and within this stroke
     start = space.paper_point()
     for p in space.params:  # clip the paper's point into user bounds
         start[p.name] = min(max(start[p.name], p.lower), p.upper)
@@ -399,7 +388,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
             progress_every_s=progress_every_s, fmu_check=fmu_check,
             compare_paper=compare_paper, out=out, extra_nomad=extra_nomad,
             block_size=block_size, t_start=t_start, x0_coords=x0_coords,
-            _test_crash_at=_test_crash_at, _test_worker_exit_at=_test_worker_exit_at)
+            nomad_target=nomad_target)
     finally:
         for c in claims:
             c.release()
@@ -412,8 +401,8 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
                   progress: Callable[[str], None] | None, progress_every_s: float,
                   fmu_check: bool, compare_paper: bool, out: str | Path | None,
                   extra_nomad: Sequence[str], block_size: int | None, t_start: float,
-                  x0_coords: list[float], _test_crash_at: Sequence[int | None],
-                  _test_worker_exit_at: int | None) -> TuneResult:
+                  x0_coords: list[float],
+                  nomad_target: Callable[[Any, str], None]) -> TuneResult:
     """:func:`tune` once its outputs are claimed and the history is open."""
     if progress is not None:
         announce_compilation(progress)  # the in-process paper run and re-runs compile here
@@ -464,13 +453,12 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
                     # history, not counted): give it slack, this loop enforces the budget
                     "params": nomad_params(space, 2 * (max_evals - new_evals) + len(history),
                                            s, block, extra_nomad),
-                    "crash_at_call": (_test_crash_at[a] if a < len(_test_crash_at) else None),
-                    "parent_pid": os.getpid()}
+                    "attempt": a, "parent_pid": os.getpid()}
             if a > 0 and progress is not None:
                 progress(f"[tune {controller}] restarting NOMAD (attempt {a + 1}) from "
                          f"{att.start}, seed {s}")
             parent_conn, child_conn = ctx.Pipe()
-            proc = ctx.Process(target=child_main, args=(child_conn, json.dumps(spec)),
+            proc = ctx.Process(target=nomad_target, args=(child_conn, json.dumps(spec)),
                                name=f"nomad-{controller}-{a}", daemon=True)
             proc.start()
             child_conn.close()
@@ -503,9 +491,6 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
                     todo = todo[: max_evals - new_evals]
                     tuned = [space.decode(points[i]) for i in todo]
                     tasks = [task(t) for t in tuned]
-                    if _test_worker_exit_at is not None and 0 <= (
-                            _test_worker_exit_at - new_evals) < len(tasks):
-                        tasks[_test_worker_exit_at - new_evals]["_test_exit"] = 3
                     for j, res in evaluator.map_unordered(tasks):
                         i = todo[j]
                         ok = bool(res.get("ok"))

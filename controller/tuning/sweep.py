@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from .outputs import atomic_open, claim_dir, csv_field, writing
-from .tuning.objective import check_conditions, make_reference
-from .tuning.space import CONTROLLERS, TuningInputError, parse_bound
+from ..outputs import atomic_open, claim_dir, csv_field, writing
+from .objective import check_conditions, make_plant_params, make_reference
+from .space import CONTROLLERS, TuningInputError, parse_bound
 
 #: Metric columns of the results table (paper units) and their axis labels.
 METRICS: dict[str, str] = {"itae_s_mm": "ITAE (s mm)", "rmse_mm": "RMSE (mm)",
@@ -128,7 +128,8 @@ def with_noise_seeds(points: Sequence[Mapping[str, float]],
 def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
           params: Mapping[str, Mapping[str, object]] | None = None,
           base_plant: Mapping[str, float] | None = None,
-          trajectory: str = "multistep", evaluator: Any = None,
+          model: Mapping[str, float] | None = None, trajectory: str = "multistep",
+          evaluator: Any = None,
           out_dir: str | Path = "out/sweep", plots: bool = True,
           progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
     """Run every controller at every plant condition; write the CSV and the plots.
@@ -144,6 +145,9 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     base_plant : mapping, optional
         Plant conditions every point starts from (e.g. the ``[plant]`` table of a
         fitted plant); a point's own factors override them. Not sweep factors.
+    model : mapping, optional
+        The DVMPCs' prediction model (flat plant names, the ``[model]`` table of
+        ``run --params``); Table 1 by default. It stays fixed over the sweep.
     trajectory : str
         Reference spec.
     evaluator : optional
@@ -161,7 +165,7 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     list of dict
         One row per run (controller, factors, metrics, ok, error), in task order.
     """
-    from .tuning.evaluators import PoolEvaluator
+    from .evaluators import PoolEvaluator
 
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad or not controllers:
@@ -171,13 +175,18 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
         raise TuningInputError("sweep: no points to run")
     base = dict(base_plant or {})
     check_conditions(base)
-    for p in points:
+    for p in points:  # the reference on the stroke of every plant it will run on
         check_conditions(p)
-    make_reference(trajectory)
+        try:
+            stroke = make_plant_params({**base, **p}).cylinder.stroke
+        except ValueError:  # a plant the run refuses: that run fails and says why
+            continue
+        make_reference(trajectory, stroke)
     params = dict(params or {})
     factors = list(dict.fromkeys(k for p in points for k in p))
     tasks = [{"controller": c, "params": dict(params.get(c, {})), "plant": {**base, **p},
-              "trajectory": trajectory, "backend": "inprocess"}
+              "trajectory": trajectory, "backend": "inprocess",
+              **({"model": dict(model)} if model else {})}
              for c in controllers for p in points]
     # before any run: refused while another sweep writes it
     claim = claim_dir(out_dir, files=("results.csv", "results.partial.csv",
@@ -185,7 +194,7 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     try:
         out = claim.path
         if progress is not None:  # an inline evaluator compiles here (pool workers say so too)
-            from .progress import announce_compilation
+            from ..progress import announce_compilation
 
             announce_compilation(progress)
         columns = ["run", "controller", *factors, "ok", *METRICS, "itae_t0_s_mm", "eval_s",
