@@ -314,11 +314,10 @@ def test_build_params_bakes_the_fitted_values(tmp_path: Path) -> None:
 # fitted.toml in the other tools
 # ---------------------------------------------------------------------------
 def test_tune_and_sweep_take_the_plant_table_of_a_fitted_file(tmp_path: Path) -> None:
-    from controller.sweep import sweep
-
     from controller.config import load_config
     from controller.tuning.cli import _plant
     from controller.tuning.objective import make_plant_params
+    from controller.tuning.sweep import sweep
 
     f = tmp_path / "fitted.toml"
     f.write_text("# fitted\n[plant]\nmass = 2.6\nc_fill = 1.9e-06\n")
