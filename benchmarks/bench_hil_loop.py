@@ -82,12 +82,14 @@ def baseline(duration: float, realtime: bool, cpu: int,
     """The pacer alone (no plant, controller, log or threads), same tuning: what the
     machine itself allows; the bridge cannot do better than this."""
     from hil import rt
+    from hil.clock import Pacer
+    from hil.timing import percentiles_us
 
     cfg = RigConfig().loop
     rep = (rt.apply_tuning(cfg.priority, cfg.mlock, cfg.disable_gc, cpu, idle_poll)
            if realtime else None)
     try:
-        p = rt.Pacer(1e-3, cfg.spin_s)
+        p = Pacer(1e-3, cfg.spin_s)
         n = int(round(duration * 1e3))
         lat = np.empty(n)
         skipped = 0
@@ -100,7 +102,7 @@ def baseline(duration: float, realtime: bool, cpu: int,
     finally:
         if rep is not None:
             rt.restore_tuning(rep)
-    return {"lateness_us": rt.percentiles_us(lat), "skipped": skipped, "overruns": overruns,
+    return {"lateness_us": percentiles_us(lat), "skipped": skipped, "overruns": overruns,
             "cycles": n, "late100": int((lat > 1e5).sum())}
 
 

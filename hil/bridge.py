@@ -1,7 +1,19 @@
 """The bridge: a rig (NI card or virtual) presented as a :class:`controller.plant.Plant`.
 
-:class:`RigPlant` converts raw signals to SI (:class:`controller.plant.Measurement`),
-paces the loop at the sample rate, applies the safety logic and logs every sample,
+:class:`RigPlant` only wires the parts, each of which does one job:
+
+* :mod:`hil.scaling`: raw counts and volts <-> SI (:class:`hil.scaling.Scaling`);
+* :mod:`hil.safety`: the pure safety logic (:class:`hil.safety.SafetyMonitor`: sensor
+  faults, encoder jumps, soft stroke limits, arming; :class:`hil.safety.OverrunPolicy`);
+* :mod:`hil.clock`: the sample clock, software-paced (absolute deadlines on a time
+  source) or self-paced (the DAQ's read waits for the card's clock), and the
+  injectable time source (real, or :class:`hil.clock.ManualTime` in tests);
+* :mod:`hil.timing`: lateness, compute time and missed-deadline statistics;
+* :mod:`hil.log`: the streamed ``timeseries.csv`` (:class:`hil.log.LogRow`);
+* :mod:`hil.watchdog` and :mod:`hil.signals`: the software watchdog thread, SIGINT
+  and SIGTERM;
+* :mod:`hil.rt`: the Linux real-time tuning of the process,
+
 so :func:`controller.experiment.run_closed_loop` runs on the rig unchanged.
 
 One sample, inside :meth:`RigPlant.step`:
@@ -10,8 +22,8 @@ One sample, inside :meth:`RigPlant.step`:
 2. unless armed and not tripped, it is replaced by the safe state; the lines are
    written, the card's watchdog and the software watchdog are kicked;
 3. the row of sample k is logged;
-4. wait for the sample clock of k+1 (hardware: blocking HWTSP read; virtual: the
-   plant advances one period, then sleep-and-spin to the absolute deadline);
+4. the sample clock of k+1 (hardware: blocking HWTSP read; virtual: the plant
+   advances one period, then sleep-and-spin to the absolute deadline);
 5. the raw sample is read and converted; the safety checks run on it; a fault
    writes the safe state at once (within the same sample) and raises
    :class:`SafetyTrip`.
@@ -29,12 +41,10 @@ from __future__ import annotations
 
 import atexit
 import math
-import signal
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType, TracebackType
-from typing import Any
+from types import TracebackType
 
 import numpy as np
 
@@ -43,19 +53,16 @@ from controller.plant import Measurement, PlantClosedError, PlantError, check_co
 from controller.references import Reference
 from plant_fmu.params import InitialState
 
+from .clock import SampleClock, Tick, TimeSource, clock_for
 from .config import RigConfig
-from .daq import Daq, RawSample, RigError
-from .log import SampleLog
-from .rt import (
-    Pacer,
-    TuningReport,
-    apply_tuning,
-    leave_loop_cpu,
-    now_ns,
-    percentiles_us,
-    restore_tuning,
-    set_thread_priority,
-)
+from .daq import Daq, RawSample, RigError, check_daq
+from .log import NO_COMMAND, LogRow, SampleLog
+from .rt import TuningReport, apply_tuning, restore_tuning
+from .safety import OverrunPolicy, SafetyMonitor
+from .scaling import Scaling
+from .signals import SignalTrap
+from .timing import TimingStats
+from .watchdog import SoftwareWatchdog
 
 
 class SafetyTrip(PlantError):  # noqa: N818 - a state, not a bug: 'trip' reads right
@@ -72,7 +79,8 @@ class ArmingError(PlantError):
 
 
 class RigPlant:
-    """A rig behind the Plant protocol, with pacing, safety and logging.
+    """A rig behind the Plant protocol: wires the scaling, the sample clock, the safety
+    logic, the timing statistics, the log, the watchdog and the signal handlers.
 
     Parameters
     ----------
@@ -96,13 +104,22 @@ class RigPlant:
         Arm at the end of every :meth:`reset` (after its checks), for experiment code
         that resets the plant itself (:func:`controller.experiment.run_closed_loop`).
         Setting it is the explicit arming step; by default nothing arms.
+    time_source : TimeSource, optional
+        The loop's clock (:data:`hil.clock.REAL_TIME` by default;
+        :class:`hil.clock.ManualTime` for deterministic tests: give the virtual rig
+        the same one).
+    sample_clock : SampleClock, optional
+        How the loop waits for the next sample (by default
+        :func:`hil.clock.clock_for` the DAQ, on ``time_source``).
     """
 
     def __init__(self, daq: Daq, config: RigConfig | None = None,
                  reference: Reference | None = None, mode_set: ModeSet = PAPER_THREE_MODES,
                  log_path: str | Path | None = None, install_signals: bool = True,
                  realtime: bool | None = None, capacity: int = 65536,
-                 arm_after_reset: bool = False) -> None:
+                 arm_after_reset: bool = False, *, time_source: TimeSource | None = None,
+                 sample_clock: SampleClock | None = None) -> None:
+        check_daq(daq)
         self.daq = daq
         self.config = config if config is not None else RigConfig()
         self.ts = self.config.device.ts
@@ -118,51 +135,52 @@ class RigPlant:
         v = self.config.valves
         self.safe_command = v.safe_command
         self._safe_levels = v.line_levels(self.safe_command)
+        # the parts
+        self.clock = (sample_clock if sample_clock is not None else
+                      clock_for(daq, self.ts, self.config.loop.spin_s, time_source))
+        self.time = self.clock.time
+        self.scaling = Scaling(self.config)
+        self.monitor = SafetyMonitor(self.config, self.ts)
+        self.overrun_policy = OverrunPolicy(self.config, int(round(self.ts * 1e9)))
+        self.stats = TimingStats(capacity)
+        self.watchdog = SoftwareWatchdog(self.config.safety.watchdog_timeout_s, self.trip,
+                                         self._watching, self.time)
+        self.signals = SignalTrap(self._on_signal)
+        self.log: SampleLog | None = None
+        self.tuning: TuningReport | None = None
+        # the run's state
         self.armed = False
         self.trip_reason: str | None = None
         self.trip_sample: int | None = None
         self.warnings: list[str] = []
-        self.tuning: TuningReport | None = None
-        self.log: SampleLog | None = None
         self.k = 0
-        self._index0 = -1
-        self._logged_k = -1
         self.applied: tuple[bool, bool, bool, bool] = self.safe_command
-        self._pacer = Pacer(self.ts, self.config.loop.spin_s)
         self._meas: Measurement | None = None
         self._raw: RawSample | None = None
+        self._tick: Tick | None = None  # how the current sample was taken (None: reset)
+        self._t_sample_ns = 0
+        self._k_log0 = 0  # log index of this run's sample 0 (a log spans every reset)
+        self._last_log_k = -1
         self._running = False
         self._closed = False
-        self._heartbeat_ns = 0
-        self._t_sample_ns = 0
-        self._t_prev_ret_ns = 0
-        self._consecutive = 0
         self._lock = threading.RLock()  # re-entered by a signal handler
-        self._wd_thread: threading.Thread | None = None
-        self._wd_stop = threading.Event()
-        self._old_handlers: dict[int, Any] = {}
-        self._pending_signal: str | None = None
-        cap = max(int(capacity), 16)
-        self._lat = np.full(cap, np.nan)
-        self._comp = np.full(cap, np.nan)
-        self._over = np.zeros(cap, dtype=np.int8)
-        self.n_timed = 0
-        self.missed = 0
-        self.overruns = 0
-        self._sample_lat_ns = 0
-        self._sample_missed = 0
-        self._sample_overrun = False
-        self._sample_skipped = 0
-        enc = self.config.encoder
-        self._y0 = enc.initial_position_m
-        self._res = enc.resolution_m
-        self._m_per_count = enc.metres_per_count
-        self._sens = self.config.sensors.all()
-        s = self.config.safety
-        self._max_jump_counts = s.max_speed_m_per_s * self.ts / self._res + 1.0
-        self._max_late_ns = int(s.max_lateness_s * 1e9)
-        self._wd_timeout_ns = int(s.watchdog_timeout_s * 1e9)
         atexit.register(self._atexit)
+
+    # -- figures kept for callers -----------------------------------------------
+    @property
+    def n_timed(self) -> int:
+        """Samples with timing figures in this run (sample 0 included)."""
+        return self.stats.n
+
+    @property
+    def missed(self) -> int:
+        """Deadlines missed in this run."""
+        return self.stats.missed
+
+    @property
+    def overruns(self) -> int:
+        """Cycles of this run that missed at least one deadline."""
+        return self.stats.overruns
 
     # -- context manager --------------------------------------------------------
     def __enter__(self) -> RigPlant:
@@ -174,49 +192,16 @@ class RigPlant:
             self.trip(f"exception: {type(exc).__name__}: {exc}")
         self.close()
 
-    # -- conversion ---------------------------------------------------------------
+    # -- conversion and checks (the parts, with the rig's state) ------------------
     def to_measurement(self, raw: RawSample, k: int) -> Measurement:
         """SI measurement of a raw sample: position (m) and pressures (Pa absolute)."""
-        s = self._sens
-        v = raw.volts
-        return Measurement(k * self.ts, self._y0 + raw.counts * self._m_per_count,
-                           s[0].to_pa(v[0]),
-                           s[1].to_pa(v[1]), s[2].to_pa(v[2]))
+        return self.scaling.to_measurement(raw, k * self.ts)
 
     def check_sample(self, raw: RawSample, meas: Measurement, prev: RawSample | None,
                      gap: int = 1) -> str | None:
-        """The first safety fault of a sample, or None.
-
-        Parameters
-        ----------
-        raw, meas : RawSample, Measurement
-            The sample and its SI conversion.
-        prev : RawSample, optional
-            The previous sample (encoder jump check).
-        gap : int
-            Sample periods since ``prev``.
-        """
-        names = ("pa", "pb", "supply")
-        for i, sc in enumerate(self._sens):
-            v = raw.volts[i]
-            if math.isnan(v) or not sc.in_range(v):
-                why = ("disconnected input or short" if v < sc.fault_low_v
-                       else "pressure beyond the sensor's range or input at the rail")
-                return (f"sensor fault: {names[i]} ({sc.channel}) reads {v:.3f} V, outside "
-                        f"[{sc.fault_low_v}, {sc.fault_high_v}] V ({why})")
-        if prev is not None:
-            jump = abs(raw.counts - prev.counts)
-            if jump > self._max_jump_counts * max(gap, 1):
-                return (f"sensor fault: encoder ({self.config.encoder.counter}) jumped "
-                        f"{jump} counts = {jump * self._res * 1e3:.2f} mm in {gap} sample(s), "
-                        f"faster than max_speed_m_per_s = "
-                        f"{self.config.safety.max_speed_m_per_s} m/s")
-        if self.armed:
-            s = self.config.safety
-            if meas.y < s.stroke_min_m or meas.y > s.stroke_max_m:
-                return (f"soft stroke limit: y = {meas.y:.5f} m outside [{s.stroke_min_m}, "
-                        f"{s.stroke_max_m}] m")
-        return None
+        """The first safety fault of a sample at the current arming state, or None
+        (:meth:`hil.safety.SafetyMonitor.check`)."""
+        return self.monitor.check(raw, meas, prev, self.armed, gap)
 
     # -- arming and the safe state ----------------------------------------------
     def arm(self) -> None:
@@ -228,22 +213,12 @@ class RigPlant:
             Not running (call :meth:`reset` first), tripped, a sensor out of range,
             the piston outside the soft stroke limits or the supply too low.
         """
-        problems: list[str] = []
         if not self._running or self._meas is None or self._raw is None:
             raise ArmingError("RigPlant.arm: call reset() first (the rig is not running)")
+        problems: list[str] = []
         if self.trip_reason is not None:
             problems.append(f"tripped ({self.trip_reason}); call reset() to clear")
-        fault = self.check_sample(self._raw, self._meas, None)
-        if fault:
-            problems.append(fault)
-        s = self.config.safety
-        m = self._meas
-        if not s.stroke_min_m <= m.y <= s.stroke_max_m:
-            problems.append(f"y = {m.y:.5f} m outside the soft stroke limits "
-                            f"[{s.stroke_min_m}, {s.stroke_max_m}] m")
-        if m.p_supply < s.min_supply_pa:
-            problems.append(f"supply pressure {m.p_supply:.0f} Pa < min_supply_pa = "
-                            f"{s.min_supply_pa:.0f} Pa")
+        problems += self.monitor.arming_problems(self._raw, self._meas)
         if problems:
             raise ArmingError("RigPlant.arm refused: " + "; ".join(problems))
         self.armed = True
@@ -277,6 +252,14 @@ class RigPlant:
                 self.applied = self.safe_command
                 self.daq.write(self._safe_levels)
 
+    def _watching(self) -> bool:
+        return self._running and self.armed and self.trip_reason is None
+
+    def _on_signal(self, reason: str, again: bool) -> None:
+        self.trip(reason)
+        if again:
+            raise SafetyTrip(f"{reason} (again)", self.k)
+
     # -- run lifecycle --------------------------------------------------------------
     def _start(self) -> None:
         if self.realtime:
@@ -285,66 +268,54 @@ class RigPlant:
                                        lc.idle_poll)
             self.warnings.extend(self.tuning.notes)
         self.daq.start()
-        notes = getattr(self.daq, "notes", None)
-        if notes:
-            self.warnings.extend(notes)
+        self.warnings.extend(self.daq.notes)
         if self.log_path is not None and self.log is None:
             self.log = SampleLog(self.log_path, self.config.log.flush_interval_s)
-        if self.install_signals and threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
-        self._wd_stop.clear()
-        self._wd_thread = threading.Thread(target=self._watchdog_loop, name="hil-watchdog",
-                                           daemon=True)
+        if self.install_signals:
+            self.signals.install()
         self._running = True
-        self._heartbeat_ns = now_ns()
-        self._wd_thread.start()
+        self.watchdog.start()
 
     def reset(self, initial: InitialState | None = None) -> Measurement:
         """Start (or restart) the run at t = 0, disarmed, and return the first sample.
 
         The virtual rig moves its plant to ``initial``; a real rig cannot, so its
         position is only compared with ``initial.y0`` (a warning beyond
-        ``safety.reset_tolerance_m``). A second ``reset`` keeps the log open (its
-        ``k`` restarts at 0).
+        ``safety.reset_tolerance_m``). A second ``reset`` keeps the log open: the
+        previous run's last sample is logged first, and the log's ``k`` goes on
+        counting (the new run's sample 0 is the row after it), while ``t``, the
+        measurement's time, restarts at 0.
         """
         if self._closed:
             raise PlantClosedError("RigPlant is closed")
         self.armed = False
+        if self._running:
+            self._write(self.safe_command)
+            self._log_row(None, 0)  # the previous run's last sample
+            self._k_log0 = self._last_log_k + 1
         self.trip_reason = None
         self.trip_sample = None
-        self._consecutive = 0
+        self.overrun_policy.reset()
         if not self._running:
             self._start()
         self._write(self.safe_command)
-        if hasattr(self.daq, "reset_plant"):
-            self.daq.reset_plant(initial)
+        moved = self.daq.reset_plant(initial)
         self.k = 0
-        self._logged_k = -1
         # timing figures are per run (a pending SIGINT/SIGTERM is not cleared: a stop
         # request outlives a reset)
-        self.n_timed = 0
-        self.missed = 0
-        self.overruns = 0
-        self._pacer.start()
-        raw = self.daq.read()
-        self._index0 = raw.index
-        t = now_ns()
+        self.stats.reset()
+        raw, t = self.clock.first(self.daq)
         self._t_sample_ns = t
-        self._t_prev_ret_ns = t
-        self._heartbeat_ns = t
-        self._sample_lat_ns = 0
-        self._sample_missed = 0
-        self._sample_overrun = False
-        self._sample_skipped = 0
+        self.watchdog.kick(t)
+        self._tick = None
         meas = self.to_measurement(raw, 0)
         self._raw, self._meas = raw, meas
-        if (initial is not None and not hasattr(self.daq, "reset_plant")
+        if (initial is not None and not moved
                 and abs(meas.y - initial.y0) > self.config.safety.reset_tolerance_m):
             self.warnings.append(f"reset: the piston is at y = {meas.y:.4f} m, not at "
                                  f"initial.y0 = {initial.y0:.4f} m (a real rig cannot be "
                                  "moved by reset)")
-        fault = self.check_sample(raw, meas, None)
+        fault = self.monitor.check(raw, meas, None, self.armed)
         if fault:
             self.trip(fault)
             self._log_row(None, 0)
@@ -361,7 +332,7 @@ class RigPlant:
         SafetyTrip
             The safety logic entered the safe state (fault, overrun, watchdog, signal).
         """
-        t_enter = now_ns()
+        t_enter = self.time.now_ns()
         if self._closed:
             raise PlantClosedError("RigPlant is closed")
         if not self._running or self._meas is None:
@@ -370,172 +341,90 @@ class RigPlant:
         compute = t_enter - self._t_sample_ns
         if self.trip_reason is not None:
             raise SafetyTrip(self.trip_reason, self.trip_sample or self.k)
-        self._heartbeat_ns = t_enter
+        self.watchdog.kick(t_enter)
         self._write(cmd)  # the safe state unless armed and untripped
         self.daq.kick()
         self._log_row(cmd, compute)
-        self._record_timing(compute)
-        # -- wait for the next sample clock
-        daq = self.daq
-        prev = self._raw
-        if daq.hardware_clock:
-            raw = daq.read()
-            t = now_ns()
-            if raw.index >= 0 and self._index0 >= 0:
-                k = raw.index - self._index0
-            else:  # estimate from the time since the previous sample
-                gap_ns = t - self._t_prev_ret_ns
-                k = self.k + max(int(round(gap_ns / self._pacer.period_ns)), 1)
-            k = max(k, self.k + 1)
-            skipped = k - self.k - 1
-            overrun = raw.late or skipped > 0
-            lat = math.nan  # nidaqmx 1.7 cannot tell when the clock edge was
+        tick = self._tick
+        if tick is None:
+            self.stats.record(compute, 0.0, False)
         else:
-            daq.advance(1)
-            k, lat_ns, skipped, overrun = self._pacer.wait()
-            if skipped:
-                daq.advance(skipped)
-            raw = daq.read()
-            t = now_ns()
-            lat = float(lat_ns)
-        self._t_prev_ret_ns = t
-        self._t_sample_ns = t
-        self._heartbeat_ns = t
+            self.stats.record(compute, tick.lateness_ns, bool(tick.skipped or tick.overrun))
+        # -- wait for the next sample clock
+        prev = self._raw
+        raw, tick = self.clock.next(self.daq, self.k)
+        k = tick.k
+        self._t_sample_ns = tick.t_ns
+        self.watchdog.kick(tick.t_ns)
         self.k = k
-        self._sample_lat_ns = lat
-        self._sample_missed = skipped + (1 if overrun and not skipped else 0)
-        self._sample_overrun = bool(overrun)
-        self._sample_skipped = skipped
+        self._tick = tick
         meas = self.to_measurement(raw, k)
         self._raw, self._meas = raw, meas
         # -- safety
         reason = self.trip_reason
-        if reason is None and self._pending_signal is not None:
-            reason = self._pending_signal
+        if reason is None and self.signals.pending is not None:
+            reason = self.signals.pending
         if reason is None:
-            reason = self.check_sample(raw, meas, prev, 1 + skipped)
+            reason = self.monitor.check(raw, meas, prev, self.armed, 1 + tick.skipped)
         if reason is None:
-            if overrun:
-                self.overruns += 1
-                self.missed += max(skipped, 1)
-                self._consecutive += 1
-            else:
-                self._consecutive = 0
-            lim = self.config.safety
-            if self._consecutive > lim.max_consecutive_overruns:
-                reason = (f"overrun: {self._consecutive} consecutive missed deadlines > "
-                          f"max_consecutive_overruns = {lim.max_consecutive_overruns}")
-            else:
-                # hardware clock: lateness unknown, but skipped clocks bound it from below
-                late = lat if lat == lat else float(skipped * self._pacer.period_ns)
-                if late > self._max_late_ns:
-                    reason = (f"overrun: sample {k} taken {late / 1e6:.3f} ms after its "
-                              f"deadline > max_lateness_s = {lim.max_lateness_s} s")
+            if tick.overrun:
+                self.stats.count_overrun(tick.skipped)
+            reason = self.overrun_policy.check(k, tick.overrun, tick.skipped, tick.lateness_ns)
         if reason is not None:
             self.trip(reason)
             self._log_row(None, 0)
             raise SafetyTrip(self.trip_reason or reason, k)
         return meas
 
-    def _record_timing(self, compute_ns: int) -> None:
-        i = self.n_timed
-        if i >= self._lat.size:
-            self._lat = np.concatenate([self._lat, np.full(self._lat.size, np.nan)])
-            self._comp = np.concatenate([self._comp, np.full(self._comp.size, np.nan)])
-            self._over = np.concatenate([self._over, np.zeros(self._over.size, np.int8)])
-        if i > 0:  # sample 0 has no deadline
-            self._lat[i] = self._sample_lat_ns
-            self._over[i] = 1 if self._sample_missed else 0
-        self._comp[i] = compute_ns
-        self.n_timed = i + 1
-
     def _log_row(self, cmd: tuple[bool, bool, bool, bool] | None, compute_ns: int) -> None:
         if self.log is None or self._meas is None or self._raw is None:
             return
-        if self.k == self._logged_k:
+        k_log = self._k_log0 + self.k
+        if k_log <= self._last_log_k:
             return  # this sample's row is already in the log (a trip, then close)
-        self._logged_k = self.k
+        self._last_log_k = k_log
         m, raw = self._meas, self._raw
-        ts = getattr(self.daq, "true_state", None)
+        ts = self.daq.true_state
         if ts is not None:
             y_true, ydot_true = ts[0], ts[1]
         else:
             y_true, ydot_true = m.y, math.nan
         y_ref = self.reference.at(m.t) if self.reference is not None else math.nan
-        lat = self._sample_lat_ns
-        self.log.append(self.k, m.t, self._t_sample_ns, y_ref, m.y, y_true, ydot_true, m.pa,
-                        m.pb, m.p_supply, self.mode_set.mode_of(self.applied), self.applied,
-                        raw.counts, raw.volts, cmd, self.armed,
-                        (self.trip_reason or "").replace(",", ";"),
-                        int(lat) if lat == lat else -1, compute_ns, self._sample_overrun,
-                        self._sample_skipped)
-
-    # -- watchdog and signals ------------------------------------------------------
-    def _watchdog_loop(self) -> None:
-        set_thread_priority(+1)
-        leave_loop_cpu()
-        period = max(self.config.safety.watchdog_timeout_s / 4.0, 5e-4)
-        while not self._wd_stop.wait(period):
-            if not self._running or not self.armed or self.trip_reason is not None:
-                continue
-            stale = now_ns() - self._heartbeat_ns
-            if stale > self._wd_timeout_ns:
-                self.trip(f"software watchdog: no loop cycle for {stale / 1e6:.1f} ms > "
-                          f"watchdog_timeout_s = {self.config.safety.watchdog_timeout_s} s")
-
-    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
-        """Safe state at once; the run ends at the next sample (a second signal: now).
-
-        Not raising on the first signal lets the current sample finish, so the log
-        gets the next sample's row with the valves in the safe state.
-        """
-        name = signal.Signals(signum).name
-        reason = f"{name} received"
-        again = self._pending_signal is not None
-        self.trip(reason)
-        self._pending_signal = reason
-        if again:
-            raise SafetyTrip(f"{reason} (again)", self.k)
+        tick = self._tick
+        if tick is None:  # sample 0 of a run
+            lat, overrun, skipped = 0, False, 0
+        else:
+            lat = int(tick.lateness_ns) if tick.lateness_ns == tick.lateness_ns else math.nan
+            overrun, skipped = tick.overrun, tick.skipped
+        a = self.applied
+        c = NO_COMMAND if cmd is None else (int(cmd[0]), int(cmd[1]), int(cmd[2]), int(cmd[3]))
+        v = raw.volts
+        self.log.append(LogRow(
+            t=m.t, y_ref=y_ref, y=m.y, y_true=y_true, ydot_true=ydot_true, pa=m.pa, pb=m.pb,
+            mode=self.mode_set.mode_of(a), v1=a[0], v2=a[1], v3=a[2], v4=a[3],
+            k=k_log, t_mono_ns=self._t_sample_ns, p_supply=m.p_supply, counts=raw.counts,
+            volts_pa=v[0], volts_pb=v[1], volts_supply=v[2],
+            cmd1=c[0], cmd2=c[1], cmd3=c[2], cmd4=c[3], armed=self.armed,
+            fault=(self.trip_reason or "").replace(",", ";"),
+            lateness_us=lat / 1e3, compute_us=compute_ns / 1e3, overrun=overrun,
+            skipped=skipped))
 
     # -- figures and shutdown ------------------------------------------------------
     def timing(self) -> dict[str, object]:
         """Lateness and compute-time percentiles (us), missed deadlines and overruns."""
-        n = self.n_timed
-        lat = self._lat[1:n]
-        comp = self._comp[:n]
-        cycles = max(n - 1, 0)
-        out: dict[str, object] = {
-            "cycles": cycles,
-            "lateness_us": percentiles_us(lat),
-            "compute_us": percentiles_us(comp),
-            "missed_deadlines": int(self.missed),
-            "missed_fraction": (self.missed / cycles) if cycles else 0.0,
-            "overrun_cycles": int(self.overruns),
-            "hardware_clock": bool(self.daq.hardware_clock),
-        }
+        out = self.stats.summary()
+        out["hardware_clock"] = bool(self.daq.hardware_clock)
         if self.tuning is not None:
             out["tuning"] = self.tuning.as_dict()
         return out
 
     def lateness_ns(self) -> np.ndarray:
         """Per-cycle lateness (ns) of the samples taken so far (NaN where unknown)."""
-        return self._lat[1:self.n_timed].copy()
+        return self.stats.lateness_ns()
 
     def overrun_flags(self) -> np.ndarray:
         """Per cycle (as :meth:`lateness_ns`): 1 where a deadline was missed."""
-        return self._over[1:self.n_timed].copy()
-
-    def _stop_threads_and_signals(self) -> None:
-        self._wd_stop.set()
-        if self._wd_thread is not None and self._wd_thread is not threading.current_thread():
-            self._wd_thread.join(timeout=1.0)
-        self._wd_thread = None
-        for sig, old in self._old_handlers.items():
-            try:
-                signal.signal(sig, old)
-            except (ValueError, TypeError):
-                pass
-        self._old_handlers.clear()
+        return self.stats.overrun_flags()
 
     def close(self) -> None:
         """Safe state, log the last sample, stop the DAQ, restore the process (idempotent)."""
@@ -547,7 +436,8 @@ class RigPlant:
         except RigError as exc:
             self.warnings.append(f"close: writing the safe state failed: {exc}")
         self._running = False
-        self._stop_threads_and_signals()
+        self.watchdog.stop()
+        self.signals.restore()
         try:
             if self.log is not None:
                 self._log_row(None, 0)

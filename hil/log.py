@@ -35,6 +35,7 @@ import os
 import threading
 from collections import deque
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -43,10 +44,52 @@ from controller.outputs import NA, writing
 
 from .rt import leave_loop_cpu, now_ns, set_thread_priority
 
-EXTRA_COLUMNS = ("k", "t_mono_ns", "p_supply", "counts", "volts_pa", "volts_pb",
-                 "volts_supply", "cmd1", "cmd2", "cmd3", "cmd4", "armed", "fault",
-                 "lateness_us", "compute_us", "overrun", "skipped")
-COLUMNS = tuple(TIMESERIES_COLUMNS) + EXTRA_COLUMNS
+
+class LogRow(NamedTuple):
+    """One row of the sample log; its fields, in order, are the log's columns.
+
+    Built by keyword (``LogRow(t=..., pa=..., pb=..., ...)``), so a value cannot land
+    in a neighbour's column unnoticed. SI units (s, m, m/s, Pa absolute) except where
+    the column's name gives the unit.
+    """
+
+    t: float  # s, the run's time k Ts
+    y_ref: float  # m
+    y: float  # m, measured
+    y_true: float  # m, the model's (the measurement on a real rig)
+    ydot_true: float  # m/s, the model's (NaN on a real rig)
+    pa: float  # Pa absolute, measured
+    pb: float  # Pa absolute, measured
+    mode: int  # 1-based mode of the applied valve states (0: none of the mode set)
+    v1: bool  # valve states applied (after arming and safety)
+    v2: bool
+    v3: bool
+    v4: bool
+    k: int  # sample index since the log opened
+    t_mono_ns: int  # when the sample was taken (ns, the loop's clock)
+    p_supply: float  # Pa absolute, measured
+    counts: int  # encoder reading
+    volts_pa: float  # V
+    volts_pb: float  # V
+    volts_supply: float  # V
+    cmd1: int  # the controller's command: 0/1, -1 when it gave none
+    cmd2: int
+    cmd3: int
+    cmd4: int
+    armed: bool
+    fault: str  # why the rig tripped ("" while it has not)
+    lateness_us: float  # after the deadline; NaN where the clock cannot tell (written -0.001)
+    compute_us: float  # from the sample to the command
+    overrun: bool  # the loop reached the deadline late
+    skipped: int  # sample clocks passed without a sample
+
+
+COLUMNS: tuple[str, ...] = LogRow._fields
+EXTRA_COLUMNS = COLUMNS[len(TIMESERIES_COLUMNS):]
+if COLUMNS[:len(TIMESERIES_COLUMNS)] != tuple(TIMESERIES_COLUMNS):  # import-time guard
+    raise ImportError(f"hil.log.LogRow starts with {COLUMNS[:len(TIMESERIES_COLUMNS)]}, "
+                      f"expected pneumatic-servo's columns {tuple(TIMESERIES_COLUMNS)}")
+NO_COMMAND = (-1, -1, -1, -1)
 
 
 def _f(x: float) -> str:
@@ -91,22 +134,20 @@ class SampleLog:
         self._thread = threading.Thread(target=self._writer, name="hil-log", daemon=True)
         self._thread.start()
 
-    def append(self, k: int, t: float, t_mono_ns: int, y_ref: float, y: float, y_true: float,
-               ydot_true: float, pa: float, pb: float, p_supply: float, mode: int,
-               valves: tuple[bool, ...], raw_counts: int, volts: tuple[float, float, float],
-               cmd: tuple[bool, ...] | None, armed: bool, fault: str, lateness_ns: int,
-               compute_ns: int, overrun: bool, skipped: int) -> None:
-        """One sample (SI units; ``cmd`` None when the controller gave none)."""
-        c = ("-1,-1,-1,-1" if cmd is None else
-             f"{int(cmd[0])},{int(cmd[1])},{int(cmd[2])},{int(cmd[3])}")
+    def append(self, row: LogRow) -> None:
+        """One sample (formatted now, written within ``flush_interval_s``)."""
+        fault = row.fault
         if fault:  # one CSV field on one line, whatever the message holds
             fault = fault.replace(",", ";").replace("\n", " ").replace("\r", " ")
+        lat = row.lateness_us
         self._buf.append(
-            f"{t:.6f},{_f(y_ref)},{_f(y)},{_f(y_true)},{_f(ydot_true)},{_f(pa)},{_f(pb)},"
-            f"{mode},{int(valves[0])},{int(valves[1])},{int(valves[2])},{int(valves[3])},"
-            f"{k},{t_mono_ns},{_f(p_supply)},{raw_counts},{_f(volts[0])},{_f(volts[1])},"
-            f"{_f(volts[2])},{c},{int(armed)},{fault},"
-            f"{lateness_ns / 1e3:.3f},{compute_ns / 1e3:.3f},{int(overrun)},{skipped}\n")
+            f"{row.t:.6f},{_f(row.y_ref)},{_f(row.y)},{_f(row.y_true)},{_f(row.ydot_true)},"
+            f"{_f(row.pa)},{_f(row.pb)},{row.mode},{int(row.v1)},{int(row.v2)},{int(row.v3)},"
+            f"{int(row.v4)},{row.k},{row.t_mono_ns},{_f(row.p_supply)},{row.counts},"
+            f"{_f(row.volts_pa)},{_f(row.volts_pb)},{_f(row.volts_supply)},"
+            f"{int(row.cmd1)},{int(row.cmd2)},{int(row.cmd3)},{int(row.cmd4)},"
+            f"{int(row.armed)},{fault},{(lat if lat == lat else -1e-3):.3f},"
+            f"{row.compute_us:.3f},{int(row.overrun)},{row.skipped}\n")
         self.rows += 1
         t_now = now_ns()
         if t_now - self._last_flush >= self._interval_ns:

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from .config import RigConfig
-from .daq import RawSample, RigError
+from .daq import DaqBase, RawSample, RigError
 
 LATE_CODES = (-209800, -209801, -209802, -209803)
 
@@ -80,7 +80,7 @@ def real_api() -> NidaqApi:
                     nidaqmx.errors)
 
 
-class NidaqDaq:
+class NidaqDaq(DaqBase):
     """:class:`hil.daq.Daq` on an NI X Series card through nidaqmx.
 
     Parameters
@@ -92,15 +92,16 @@ class NidaqDaq:
     """
 
     hardware_clock = True
+    self_paced = True  # the blocking HWTSP read waits for the card's sample clock
 
     def __init__(self, config: RigConfig | None = None, api: NidaqApi | None = None) -> None:
+        super().__init__()
         self.config = config if config is not None else RigConfig()
         self.api = api if api is not None else real_api()
         self.ts = self.config.device.ts
         self.tasks: dict[str, Any] = {}
         self.watchdog: Any = None
         self.watchdog_active = False
-        self.notes: list[str] = []
         self.late_reads = 0
         self._last_y = self.config.encoder.initial_position_m  # m, the counter at start
         self._ai_buf = np.zeros(3)
@@ -260,9 +261,6 @@ class NidaqDaq:
         counts = int(math.floor((y - enc.initial_position_m) / enc.resolution_m + 0.5))
         b = self._ai_buf
         return RawSample(counts, (float(b[0]), float(b[1]), float(b[2])), late, index)
-
-    def advance(self, n_samples: int) -> None:
-        """No-op: the card's clock moves on by itself."""
 
     def write(self, levels: tuple[bool, bool, bool, bool]) -> None:
         """Write the four line levels (on-demand: effective immediately)."""

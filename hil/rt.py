@@ -1,4 +1,4 @@
-"""Real-time support on Linux: process tuning, an absolute-deadline pacer, timing stats.
+"""Real-time support on Linux: tuning the process for the loop.
 
 Tuning (:func:`apply_tuning`), each step optional and reported, never fatal:
 
@@ -17,10 +17,8 @@ Tuning (:func:`apply_tuning`), each step optional and reported, never fatal:
   measurements that chose the per-CPU form;
 * optional CPU pinning.
 
-:class:`Pacer` waits for ``t0 + k * period`` (absolute, no drift): it sleeps until
-``spin`` before the deadline, then busy-waits on ``CLOCK_MONOTONIC``. On this
-project's VM as root, that held the p99 lateness under 1 us; a pure busy-wait under
-SCHED_FIFO is throttled by the kernel's RT throttling (about 50 ms lost per second).
+The pacer (absolute deadlines, sleep-then-spin) is :class:`hil.clock.Pacer`; the
+timing statistics are :mod:`hil.timing`.
 """
 
 from __future__ import annotations
@@ -33,8 +31,6 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
-
-import numpy as np
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
@@ -426,77 +422,3 @@ def set_thread_priority(delta: int) -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(max(prio + delta, 1), 99)))
     except OSError:
         pass
-
-
-class Pacer:
-    """Absolute deadlines ``t0 + k * period`` with sleep-then-spin waiting.
-
-    Parameters
-    ----------
-    period_s : float
-        Sample period (s).
-    spin_s : float
-        Busy-wait for the last ``spin_s`` before each deadline (s).
-    """
-
-    def __init__(self, period_s: float, spin_s: float = 2.0e-4) -> None:
-        self.period_ns = int(round(period_s * 1e9))
-        self.spin_ns = int(round(spin_s * 1e9))
-        self.t0_ns = 0
-        self.k = 0
-
-    def start(self, t0_ns: int | None = None) -> None:
-        """Sample 0 is at ``t0_ns`` (now by default)."""
-        self.t0_ns = now_ns() if t0_ns is None else t0_ns
-        self.k = 0
-
-    def deadline_ns(self, k: int) -> int:
-        """Time of sample ``k`` (ns, CLOCK_MONOTONIC)."""
-        return self.t0_ns + k * self.period_ns
-
-    def wait(self) -> tuple[int, int, int, bool]:
-        """Wait for the next sample clock after the current one.
-
-        Returns
-        -------
-        k : int
-            Index of the sample taken now. It is ``previous + 1`` unless the caller
-            arrived after later deadlines had passed: then the latest passed one
-            (the skipped deadlines are never run as a burst).
-        lateness_ns : int
-            Time from the deadline of ``previous + 1`` to now (ns), so a late
-            arrival counts in full.
-        skipped : int
-            Deadlines skipped (0 when on time).
-        overrun : bool
-            The caller arrived after the deadline (a missed deadline).
-        """
-        target = self.k + 1
-        deadline = self.t0_ns + target * self.period_ns
-        t = now_ns()
-        if t < deadline:
-            rest = deadline - t - self.spin_ns
-            if rest > 0:
-                time.sleep(rest * 1e-9)
-            t = now_ns()
-            while t < deadline:
-                t = now_ns()
-            self.k = target
-            return target, t - deadline, 0, False
-        k_now = (t - self.t0_ns) // self.period_ns
-        self.k = int(k_now)
-        return self.k, t - deadline, self.k - target, True
-
-
-def percentiles_us(values_ns: np.ndarray) -> dict[str, float]:
-    """p50, p99, max (and mean) of a nanosecond array, in microseconds."""
-    v = np.asarray(values_ns, dtype=float)
-    if v.size == 0:
-        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"),
-                "mean": float("nan")}
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"),
-                "mean": float("nan")}
-    return {"p50": float(np.percentile(v, 50)) / 1e3, "p99": float(np.percentile(v, 99)) / 1e3,
-            "max": float(v.max()) / 1e3, "mean": float(v.mean()) / 1e3}

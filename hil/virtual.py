@@ -15,14 +15,18 @@
   ``watchdog_timeout_s``, the lines fall to the safe levels;
 * fault injection (:meth:`VirtualDaq.inject`) for the safety tests.
 
-Pacing is the bridge's (``hardware_clock = False``); :meth:`VirtualDaq.advance`
-moves the plant on by whole sample periods with the latched lines, including any
-periods the loop overran, so the virtual world never waits for a late loop.
+The raw signals are made by :class:`hil.scaling.Scaling`, the same formulas the
+bridge inverts. Pacing: ``pacing = "realtime"``: the bridge paces
+(``self_paced = False``); :meth:`VirtualDaq.advance` moves the plant on by whole
+sample periods with the latched lines, including any periods the loop overran, so
+the virtual world never waits for a late loop. ``pacing = "free"``: each read is the
+next sample at once (``self_paced = True``, as fast as the loop goes). Either way
+``hardware_clock = False``: no card's clock is behind the samples. The emulated
+watchdog and the write records use the injected time source (a fake clock in tests).
 """
 
 from __future__ import annotations
 
-import math
 import threading
 from dataclasses import dataclass
 
@@ -32,9 +36,10 @@ from controller.plant import InProcessPlant, Plant
 from controller.sensors import first_order_gain
 from plant_fmu.params import InitialState, PlantParams
 
+from .clock import REAL_TIME, TimeSource
 from .config import RigConfig
-from .daq import RawSample, RigError
-from .rt import now_ns
+from .daq import DaqBase, RawSample, RigError
+from .scaling import Scaling
 
 
 @dataclass(frozen=True)
@@ -47,7 +52,7 @@ class WriteRecord:
     thread: str
 
 
-class VirtualDaq:
+class VirtualDaq(DaqBase):
     """A rig made of a plant model and sensor models.
 
     Parameters
@@ -62,18 +67,26 @@ class VirtualDaq:
         Keep every digital write (:attr:`writes`), for tests.
     pacing : str
         ``realtime`` (default): the bridge sleeps to each deadline. ``free``: no
-        pacing; each :meth:`read` after the first is the next sample at once (the
-        bridge's hardware-clock path, deterministic and fast, for tests).
+        pacing; each :meth:`read` after the first is the next sample at once (a
+        self-paced DAQ, like a card's blocking read but without waiting:
+        deterministic and fast, for tests).
+    time_source : TimeSource, optional
+        The clock of the emulated DO watchdog and of :attr:`writes`
+        (:data:`hil.clock.REAL_TIME` by default); the bridge's, in tests.
     """
+
+    hardware_clock = False
 
     def __init__(self, config: RigConfig | None = None, plant: Plant | None = None,
                  params: PlantParams | None = None, record_writes: bool = False,
-                 pacing: str = "realtime") -> None:
+                 pacing: str = "realtime", time_source: TimeSource | None = None) -> None:
+        super().__init__()
         self.config = config if config is not None else RigConfig()
         if pacing not in ("realtime", "free"):
             raise ValueError(f"VirtualDaq: pacing = {pacing!r}, expected 'realtime' or 'free'")
         self.pacing = pacing
-        self.hardware_clock = pacing == "free"
+        self.self_paced = pacing == "free"
+        self.time = time_source if time_source is not None else REAL_TIME
         self._fresh = True
         self.ts = self.config.device.ts
         if plant is None:
@@ -90,7 +103,8 @@ class VirtualDaq:
         v = self.config.virtual
         fc = v.filter_hz
         self.alpha = first_order_gain(fc, self.ts) if fc > 0 else 1.0
-        self.sensors = self.config.sensors.all()
+        self.scaling = Scaling(self.config)
+        self.sensors = self.scaling.sensors
         self.noise = np.array([s.noise_v if v.noise else 0.0 for s in self.sensors])
         self._rng = np.random.default_rng(v.seed)
         self._safe_levels = self.config.valves.line_levels(self.config.valves.safe_command)
@@ -114,14 +128,15 @@ class VirtualDaq:
         self.reset_plant(None)
 
     # -- virtual-only ---------------------------------------------------------
-    def reset_plant(self, initial: InitialState | None) -> None:
-        """Put the plant at ``initial`` (the virtual rig can; a real one cannot)."""
+    def reset_plant(self, initial: InitialState | None) -> bool:
+        """Put the plant at ``initial`` (the virtual rig can: True)."""
         self._meas = self.plant.reset(initial)
         self.sample = 0
         self._fresh = True
         self._z[:] = self._ideal_volts()
         self._faults.clear()
         self.watchdog_expired = False
+        return True
 
     def inject(self, **faults: object) -> None:
         """Inject faults into the raw signals from the next read on.
@@ -147,15 +162,14 @@ class VirtualDaq:
 
     def _ideal_volts(self) -> np.ndarray:
         m = self._meas
-        s = self.sensors
-        return np.array([s[0].to_volts(m.pa), s[1].to_volts(m.pb), s[2].to_volts(m.p_supply)])
+        return np.array(self.scaling.volts_of(m.pa, m.pb, m.p_supply))
 
     # -- Daq --------------------------------------------------------------------
     def start(self) -> None:
         """Outputs to the safe levels, watchdog armed."""
         self._check_open()
         self.write(self._safe_levels)
-        self._last_kick_ns = now_ns()
+        self._last_kick_ns = self.time.now_ns()
         self.started = True
 
     def _valves(self) -> tuple[bool, bool, bool, bool]:
@@ -166,7 +180,7 @@ class VirtualDaq:
     def advance(self, n_samples: int) -> None:
         """Move the plant on by ``n_samples`` periods with the latched lines."""
         self._check_open()
-        stale = now_ns() - self._last_kick_ns
+        stale = self.time.now_ns() - self._last_kick_ns
         if self._wd_enabled and self.started and stale > self._wd_timeout_ns:
             with self._lock:
                 self.levels = self._safe_levels
@@ -187,13 +201,11 @@ class VirtualDaq:
         advances one sample (it stands for the card's blocking read).
         """
         self._check_open()
-        if self.hardware_clock:
+        if self.self_paced:
             if not self._fresh:
                 self.advance(1)
             self._fresh = False
-        enc = self.config.encoder
-        x = (self._meas.y - enc.initial_position_m) / enc.metres_per_count
-        counts = int(math.floor(x + 0.5))
+        counts = self.scaling.counts_of(self._meas.y)
         z = self._z
         volts = [float(z[0]), float(z[1]), float(z[2])]
         f = self._faults
@@ -214,12 +226,12 @@ class VirtualDaq:
                 lv = self._safe_levels  # an expired watchdog locks the outputs
             self.levels = lv
             if self.record_writes:
-                self.writes.append(WriteRecord(self.sample, now_ns(), lv,
+                self.writes.append(WriteRecord(self.sample, self.time.now_ns(), lv,
                                                threading.current_thread().name))
 
     def kick(self) -> None:
         """Reset the emulated DO watchdog."""
-        self._last_kick_ns = now_ns()
+        self._last_kick_ns = self.time.now_ns()
 
     def stop(self) -> None:
         """Outputs to the safe levels."""

@@ -1,5 +1,5 @@
-"""Real-time helpers: the pacer's deadlines and overrun policy, tuning without root,
-the idle-poll holds."""
+"""Real-time helpers: the pacer's deadlines and overrun policy (on a fake clock, and
+two ``realtime`` tests on the real one), tuning without root, the idle-poll holds."""
 
 from __future__ import annotations
 
@@ -11,38 +11,68 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from hil import rt
+from hil.clock import ManualTime, Pacer
+from hil.timing import percentiles_us
 
 
-def test_pacer_absolute_deadlines_do_not_drift() -> None:
-    p = rt.Pacer(1e-3, spin_s=2e-4)
-    p.start()
-    total_skipped = 0
-    for _ in range(50):
-        k, lat, skipped, overrun = p.wait()
-        total_skipped += skipped
-        assert rt.now_ns() >= p.deadline_ns(k)  # never early
-    # (a stall of this shared machine may skip a deadline; it is then counted)
-    assert k == p.k == 50 + total_skipped
-    # the deadlines are t0 + k Ts: each wake lands after its own deadline and well
-    # before the next one would have been skipped, so no error accumulates
-    assert 0 <= rt.now_ns() - p.deadline_ns(k) < 50_000_000
+def test_pacer_deadlines_do_not_drift_on_a_fake_clock() -> None:
+    # every wake-up 50 us late: an absolute-deadline pacer stays 50 us late; one that
+    # slept a period from each wake-up would be 1000 x 50 us = 50 ms late at the end
+    clock = ManualTime(start_ns=7_000_000_000, wake_late_ns=50_000)
+    p = Pacer(1e-3, time_source=clock)
+    p.start(5_000_000_000)  # an external start time, before now: 2000 deadlines passed
+    k, lat, skipped, overrun = p.wait()
+    assert (k, lat, skipped, overrun) == (2000, 1_999_000_000, 1999, True)
+    out = [p.wait() for _ in range(1000)]
+    assert [o[0] for o in out] == list(range(2001, 3001))
+    assert {o[1:] for o in out} == {(50_000, 0, False)}
+    assert clock.now_ns() == 5_000_000_000 + 3000 * 1_000_000 + 50_000
 
 
 def test_pacer_skips_missed_deadlines_instead_of_bursting() -> None:
-    p = rt.Pacer(1e-3)
+    clock = ManualTime()
+    p = Pacer(1e-3, time_source=clock)
+    p.start()
+    assert p.wait() == (1, 0, 0, False)
+    clock.advance(0.0055)  # the loop overran by 4.5 periods: now at 6.5 ms
+    # the latest passed clock (6), counted late from the missed deadline (2 ms)
+    assert p.wait() == (6, 4_500_000, 4, True)
+    # then back on the grid: sample 7 at 7 ms, not a burst through 2..5
+    assert p.wait() == (7, 0, 0, False)
+    assert clock.now_ns() == p.deadline_ns(7)
+
+
+@pytest.mark.realtime
+def test_pacer_drift_against_an_external_start_time() -> None:
+    """The real clock: lateness measured here against the test's own start time
+    (not the pacer's word); its median must stay small over 500 samples, which a
+    pacer that drifted by even 5 us per sample would not."""
+    t0 = time.perf_counter_ns() + 2_000_000
+    p = Pacer(1e-3, spin_s=2e-4)
+    p.start(t0)
+    late = []
+    for _ in range(500):
+        k, _, _, _ = p.wait()
+        late.append(time.perf_counter_ns() - (t0 + k * 1_000_000))
+    late_us = np.array(late) / 1e3
+    assert late_us.min() >= 0  # never early
+    # a drift of 5 us per sample would put the median at 1250 us
+    assert np.median(late_us) < 200.0, np.percentile(late_us, [50, 90, 99])
+
+
+@pytest.mark.realtime
+def test_pacer_counts_a_real_stall() -> None:
+    p = Pacer(1e-3)
     p.start()
     p.wait()
     time.sleep(0.0055)  # the loop overran by 4.5 periods
     k, lat, skipped, overrun = p.wait()
-    assert overrun
-    assert skipped >= 4 and k == 1 + 1 + skipped
-    assert lat >= 4_000_000  # counted from the missed deadline, not the new one
-    k2, lat2, skipped2, overrun2 = p.wait()
-    # back on the grid with no burst (a host stall may skip more; it is counted)
-    assert k2 == k + 1 + skipped2
+    assert overrun and skipped >= 4 and k == 2 + skipped
+    assert lat >= 4_500_000  # counted from the missed deadline, not the new one
 
 
 def test_tuning_degrades_without_permission(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -248,9 +278,7 @@ def test_quietest_cpu_reads_device_interrupts(tmp_path) -> None:  # noqa: ANN001
 
 
 def test_percentiles() -> None:
-    import numpy as np
-
     v = np.arange(1, 101, dtype=float) * 1000.0  # 1..100 us in ns
-    p = rt.percentiles_us(v)
+    p = percentiles_us(np.r_[v, np.nan])  # NaN (unknown lateness) is left out
     assert p["max"] == 100.0 and p["p50"] == pytest.approx(50.5)
-    assert np.isnan(rt.percentiles_us(np.array([np.nan]))["p99"])
+    assert np.isnan(percentiles_us(np.array([np.nan]))["p99"])
