@@ -4,7 +4,8 @@ SIGKILL gives the process no chance to flush: the log must hold every sample up 
 at most 100 ms before the kill (rows reach the kernel every 50 ms). The rows stream
 to ``timeseries.partial.csv``; the previous run's ``timeseries.csv`` stays whole.
 SIGTERM is handled: valves to the safe state, the log closed and renamed to
-``timeseries.csv``, exit status 128 + 15.
+``timeseries.csv``, exit status 128 + 15. These run the CLI on the real clock
+(``realtime``).
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ def _wait_rows(proc: subprocess.Popen, path: Path, rows: int, lags: list[int]) -
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_sigkill_loses_at_most_100_ms(tmp_path: Path) -> None:
     final = tmp_path / "timeseries.csv"
     old = "t,y\n0.0,0.2\n"  # a previous run's log: a killed rerun must not replace it
@@ -103,6 +105,7 @@ def test_sigkill_loses_at_most_100_ms(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_sigterm_enters_the_safe_state_and_closes_the_log(tmp_path: Path) -> None:
     path = tmp_path / "timeseries.csv"
     proc = _start(tmp_path)

@@ -3,7 +3,9 @@
 The virtual rig here carries the plant FMU behind the raw signals (encoder counts,
 sensor volts through the 95 Hz filter, digital lines) and runs paced in real time
 (4 s of wall time), so this checks the whole bridge: raw-to-SI conversion, the
-pacing, the arming and the logging. The RMSE must agree within 5 %.
+pacing, the arming and the logging. The RMSE must agree within 5 %, and the chamber
+pressures within 1 % (RMS, of the gauge pressure): the RMSE alone would pass a
+few-percent error in the pressure scaling.
 """
 
 from __future__ import annotations
@@ -25,10 +27,20 @@ from hil.bridge import RigPlant
 from hil.config import RigConfig
 from hil.log import on_sample_grid, read_log
 from hil.virtual import VirtualDaq
-from plant_fmu.params import InitialState
+from plant_fmu.params import InitialState, PlantParams
+
+P_ATM = PlantParams().supply.p_atm  # Pa, Table 1's P_0 (the gauge sensors' offset too)
+PRESSURE_TOL = 0.01  # RMS pressure difference / RMS gauge pressure
+
+
+def _pressure_error(p_hil: np.ndarray, p_sim: np.ndarray) -> float:
+    """RMS difference of two pressure traces (Pa) relative to the RMS gauge pressure."""
+    return float(np.sqrt(np.mean((p_hil - p_sim) ** 2))
+                 / np.sqrt(np.mean((p_sim - P_ATM) ** 2)))
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_fmu_backend_and_virtual_rig_agree(fmu_path: Path, tmp_path: Path) -> None:
     ref = multistep()  # Section 4: 0.2 -> 0.4 -> 0.2 -> 0.3 -> 0.31 m, 4 s
     initial = InitialState(y0=ref.y_start)
@@ -76,3 +88,11 @@ def test_fmu_backend_and_virtual_rig_agree(fmu_path: Path, tmp_path: Path) -> No
     assert list(log)[: len(TIMESERIES_COLUMNS)] == list(TIMESERIES_COLUMNS)
     assert log["t"].size >= ref.n
     assert np.all(np.diff(log["k"]) == 1 + log["skipped"][1:])
+    # the pressures, not only the position: a few-percent scaling error in the
+    # volts <-> Pa conversion barely moves the RMSE (it is a position error) but
+    # shows here (measured: 0.03 % for pa, 0.07 % for pb with 20 missed deadlines)
+    for name, p_sim in (("pa", sim.pa), ("pb", sim.pb)):
+        p_hil = g[name][:ref.n]
+        assert _pressure_error(p_hil, p_sim) < PRESSURE_TOL, name
+        # the power of this check: the same data with a 2 % gauge-scale error fails it
+        assert _pressure_error(P_ATM + 1.02 * (p_hil - P_ATM), p_sim) > PRESSURE_TOL
