@@ -3,7 +3,9 @@
 Modules: :mod:`hil.config` (rig TOML, testbed defaults), :mod:`hil.daq` (raw-signal
 interface), :mod:`hil.nidaq` (NI card through nidaqmx 1.7), :mod:`hil.nidaq_double`
 (strict test double of nidaqmx), :mod:`hil.virtual` (the plant behind raw signals),
-:mod:`hil.bridge` (Plant protocol, pacing, safety, watchdog), :mod:`hil.rt` (Linux
-real-time tuning, pacer), :mod:`hil.log` (streamed ``timeseries.csv``),
-:mod:`hil.cli` (``pneumatic-hil``). See docs/hil.md.
+:mod:`hil.bridge` (the Plant protocol on a rig: wiring only), :mod:`hil.scaling`
+(raw <-> SI), :mod:`hil.safety` (pure safety logic), :mod:`hil.clock` (time sources,
+pacer, sample clocks), :mod:`hil.timing` (timing statistics), :mod:`hil.watchdog`,
+:mod:`hil.signals`, :mod:`hil.rt` (Linux real-time tuning), :mod:`hil.log` (streamed
+``timeseries.csv``), :mod:`hil.cli` (``pneumatic-hil``). See docs/hil.md.
 """

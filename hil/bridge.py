@@ -139,6 +139,7 @@ class RigPlant:
         self.clock = (sample_clock if sample_clock is not None else
                       clock_for(daq, self.ts, self.config.loop.spin_s, time_source))
         self.time = self.clock.time
+        self._now_ns = self.time.now_ns  # bound once: called twice per sample
         self.scaling = Scaling(self.config)
         self.monitor = SafetyMonitor(self.config, self.ts)
         self.overrun_policy = OverrunPolicy(self.config, int(round(self.ts * 1e9)))
@@ -332,7 +333,7 @@ class RigPlant:
         SafetyTrip
             The safety logic entered the safe state (fault, overrun, watchdog, signal).
         """
-        t_enter = self.time.now_ns()
+        t_enter = self._now_ns()
         if self._closed:
             raise PlantClosedError("RigPlant is closed")
         if not self._running or self._meas is None:
@@ -346,10 +347,10 @@ class RigPlant:
         self.daq.kick()
         self._log_row(cmd, compute)
         tick = self._tick
-        if tick is None:
+        if tick is None:  # sample 0: no deadline
             self.stats.record(compute, 0.0, False)
         else:
-            self.stats.record(compute, tick.lateness_ns, bool(tick.skipped or tick.overrun))
+            self.stats.record(compute, tick.lateness_ns, tick.overrun)
         # -- wait for the next sample clock
         prev = self._raw
         raw, tick = self.clock.next(self.daq, self.k)
@@ -397,7 +398,7 @@ class RigPlant:
             lat = int(tick.lateness_ns) if tick.lateness_ns == tick.lateness_ns else math.nan
             overrun, skipped = tick.overrun, tick.skipped
         a = self.applied
-        c = NO_COMMAND if cmd is None else (int(cmd[0]), int(cmd[1]), int(cmd[2]), int(cmd[3]))
+        c = NO_COMMAND if cmd is None else cmd  # bools: 0/1 in the log
         v = raw.volts
         self.log.append(LogRow(
             t=m.t, y_ref=y_ref, y=m.y, y_true=y_true, ydot_true=ydot_true, pa=m.pa, pb=m.pb,

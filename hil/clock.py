@@ -23,8 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from .daq import Daq, RawSample
 
@@ -157,8 +156,7 @@ class Pacer:
         return self.k, t - deadline, self.k - target, True
 
 
-@dataclass(frozen=True, slots=True)
-class Tick:
+class Tick(NamedTuple):
     """One sample clock as the loop met it.
 
     Attributes

@@ -136,18 +136,20 @@ class SampleLog:
 
     def append(self, row: LogRow) -> None:
         """One sample (formatted now, written within ``flush_interval_s``)."""
-        fault = row.fault
+        # unpacked once (faster than 29 attribute reads); the names are the fields,
+        # in order (tests/test_hil_bridge.py writes a row of distinct values back)
+        (t, y_ref, y, y_true, ydot_true, pa, pb, mode, v1, v2, v3, v4, k, t_mono_ns,
+         p_supply, counts, volts_pa, volts_pb, volts_supply, cmd1, cmd2, cmd3, cmd4, armed,
+         fault, lateness_us, compute_us, overrun, skipped) = row
         if fault:  # one CSV field on one line, whatever the message holds
             fault = fault.replace(",", ";").replace("\n", " ").replace("\r", " ")
-        lat = row.lateness_us
         self._buf.append(
-            f"{row.t:.6f},{_f(row.y_ref)},{_f(row.y)},{_f(row.y_true)},{_f(row.ydot_true)},"
-            f"{_f(row.pa)},{_f(row.pb)},{row.mode},{int(row.v1)},{int(row.v2)},{int(row.v3)},"
-            f"{int(row.v4)},{row.k},{row.t_mono_ns},{_f(row.p_supply)},{row.counts},"
-            f"{_f(row.volts_pa)},{_f(row.volts_pb)},{_f(row.volts_supply)},"
-            f"{int(row.cmd1)},{int(row.cmd2)},{int(row.cmd3)},{int(row.cmd4)},"
-            f"{int(row.armed)},{fault},{(lat if lat == lat else -1e-3):.3f},"
-            f"{row.compute_us:.3f},{int(row.overrun)},{row.skipped}\n")
+            f"{t:.6f},{_f(y_ref)},{_f(y)},{_f(y_true)},{_f(ydot_true)},{_f(pa)},{_f(pb)},"
+            f"{mode},{int(v1)},{int(v2)},{int(v3)},{int(v4)},{k},{t_mono_ns},{_f(p_supply)},"
+            f"{counts},{_f(volts_pa)},{_f(volts_pb)},{_f(volts_supply)},"
+            f"{int(cmd1)},{int(cmd2)},{int(cmd3)},{int(cmd4)},{int(armed)},{fault},"
+            f"{(lateness_us if lateness_us == lateness_us else -1e-3):.3f},"
+            f"{compute_us:.3f},{int(overrun)},{skipped}\n")
         self.rows += 1
         t_now = now_ns()
         if t_now - self._last_flush >= self._interval_ns:

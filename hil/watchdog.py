@@ -43,9 +43,9 @@ class SoftwareWatchdog:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-    def kick(self, t_ns: int | None = None) -> None:
-        """A loop cycle at ``t_ns`` (now by default)."""
-        self.heartbeat_ns = self.time.now_ns() if t_ns is None else t_ns
+    def kick(self, t_ns: int) -> None:
+        """A loop cycle at ``t_ns`` (ns, on the time source)."""
+        self.heartbeat_ns = t_ns
 
     def poll(self) -> str | None:
         """Check once: the reason of an expiry (after calling ``on_expiry``), or None."""
@@ -68,7 +68,7 @@ class SoftwareWatchdog:
     def start(self) -> None:
         """Start the polling thread (``hil-watchdog``), kicked now."""
         self._stop.clear()
-        self.kick()
+        self.kick(self.time.now_ns())
         self._thread = threading.Thread(target=self._loop, name="hil-watchdog", daemon=True)
         self._thread.start()
 
