@@ -18,6 +18,7 @@ from controller.references import multistep
 from controller.sensors import SensorConfig, SensorLayer
 from controller.smc import Smc3
 from hil.bridge import RigPlant, SafetyTrip
+from hil.clock import ManualTime
 from hil.config import RigConfig
 from hil.daq import RigError
 from hil.log import read_log
@@ -38,7 +39,11 @@ def _cfg(**tables: object) -> RigConfig:
 def _rig(card: FakeCard, cfg: RigConfig | None = None, **kw: object) -> tuple[RigPlant, NidaqDaq]:
     cfg = cfg or _cfg()
     daq = NidaqDaq(cfg, api=card.api())
-    return RigPlant(daq, cfg, install_signals=False, **kw), daq  # type: ignore[arg-type]
+    # the double's clock is its sample count: the bridge's clock (software watchdog,
+    # the time-based skip estimate) is a fake one too, so a stall of this machine
+    # cannot trip the run
+    return RigPlant(daq, cfg, install_signals=False, time_source=ManualTime(),
+                    **kw), daq  # type: ignore[arg-type]
 
 
 def test_channels_units_and_timing() -> None:
@@ -183,7 +188,7 @@ def test_card_watchdog_expires_when_the_loop_stalls() -> None:
 
 def _virtual_world(cfg: RigConfig):  # noqa: ANN202
     """A double's world made of the virtual rig's plant and sensor chain."""
-    vd = VirtualDaq(cfg)
+    vd = VirtualDaq(cfg, time_source=ManualTime())  # its emulated DO watchdog: fake time
     vd.reset_plant(InitialState(y0=0.2))
     vd.start()
     enc = cfg.encoder
@@ -209,9 +214,10 @@ def test_closed_loop_through_the_double_matches_the_virtual_rig(tmp_path) -> Non
     with rig_n:
         res_n = run_closed_loop(rig_n, Smc3(), ref, SensorLayer(SensorConfig(quantise=False)),
                                 InitialState(y0=0.2))
-    vd = VirtualDaq(cfg, pacing="free")
+    clock = ManualTime()
+    vd = VirtualDaq(cfg, pacing="free", time_source=clock)
     rig_v = RigPlant(vd, cfg, reference=ref, log_path=tmp_path / "v.csv",
-                     install_signals=False, arm_after_reset=True)
+                     install_signals=False, arm_after_reset=True, time_source=clock)
     with rig_v:
         res_v = run_closed_loop(rig_v, Smc3(), ref, SensorLayer(SensorConfig(quantise=False)),
                                 InitialState(y0=0.2))

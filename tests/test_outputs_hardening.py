@@ -638,16 +638,20 @@ def test_disk_full_while_writing_is_one_line_naming_the_file(
 
 
 def test_hil_log_streams_to_a_partial_file_and_writes_no_nan(tmp_path: Path) -> None:
-    from hil.log import COLUMNS, SampleLog, read_log
+    from hil.log import COLUMNS, LogRow, SampleLog, read_log
 
     path = tmp_path / "timeseries.csv"
     path.write_text("the previous run\n")
     log = SampleLog(path, flush_interval_s=0.0)
+    nan = float("nan")
     for k in range(3):
-        log.append(k, k * 1e-3, k, 0.3, 0.2, float("nan"), float("nan"), 2e5, 3e5, 6e5, 3,
-                   (False, False, False, False), 100, (1.0, float("nan"), 2.0), None, True,
-                   "trip: y outside [0.01, 0.302] m,\nsecond line" if k == 2 else "", 5, 7,
-                   False, 0)
+        log.append(LogRow(
+            t=k * 1e-3, y_ref=0.3, y=0.2, y_true=nan, ydot_true=nan, pa=2e5, pb=3e5, mode=3,
+            v1=False, v2=False, v3=False, v4=False, k=k, t_mono_ns=k, p_supply=6e5,
+            counts=100, volts_pa=1.0, volts_pb=nan, volts_supply=2.0,
+            cmd1=-1, cmd2=-1, cmd3=-1, cmd4=-1, armed=True,
+            fault="trip: y outside [0.01, 0.302] m,\nsecond line" if k == 2 else "",
+            lateness_us=0.005, compute_us=0.007, overrun=False, skipped=0))
     log.flush()
     assert path.read_text() == "the previous run\n"  # untouched while the run goes on
     log.close()
