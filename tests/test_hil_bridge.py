@@ -203,3 +203,25 @@ def test_a_free_running_virtual_rig_does_not_claim_a_hardware_clock() -> None:
     paced, _, _ = _fake()
     assert isinstance(paced.clock, SoftwarePacedClock) and not paced.daq.self_paced
     paced.close()
+
+
+def test_a_run_on_the_fake_clock_is_reproduced_byte_for_byte(tmp_path) -> None:  # noqa: ANN001
+    def run(path):  # noqa: ANN001, ANN202
+        rig, _, clock = _fake(log_path=path, arm_after_reset=True)
+        with rig:
+            rig.reset(InitialState(y0=0.3))
+            for i in range(60):
+                if i in (20, 21, 40):
+                    clock.advance(0.0023)  # a slow controller: deadlines missed, skipped
+                rig.step(MODE_1)
+            return rig.timing()
+
+    t1, t2 = run(tmp_path / "a.csv"), run(tmp_path / "b.csv")
+    a, b = (tmp_path / "a.csv").read_bytes(), (tmp_path / "b.csv").read_bytes()
+    assert a == b  # nothing from the real clock reaches the log
+    assert t1 == t2
+    # each 2.3 ms delay skips one clock; the second in a row arrives 1.6 ms late
+    assert t1["missed_deadlines"] == 3 and t1["overrun_cycles"] == 3
+    assert t1["lateness_us"]["max"] == 1600.0 and t1["compute_us"]["max"] == 2300.0
+    log = read_log(tmp_path / "a.csv")
+    assert log["skipped"].sum() == 3 and np.all(np.diff(log["k"]) == 1 + log["skipped"][1:])
