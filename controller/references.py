@@ -171,6 +171,12 @@ def sinusoid(offset: float = 0.3, amplitude: float = 0.1, frequency_hz: float = 
     """``y_d = offset + amplitude sin(2 pi f t)`` (m); held after ``duration``."""
     if not (math.isfinite(frequency_hz) and frequency_hz > 0):
         raise ReferenceError(f"frequency_hz = {frequency_hz!r}: expected a number > 0 (Hz)")
+    if frequency_hz > 0.1 / ts:
+        # above a tenth of the sample rate the samples no longer describe the sine (at
+        # the Nyquist rate 0.5/ts they are all equal); no valve plant follows that anyway
+        raise ReferenceError(f"frequency_hz = {frequency_hz!r}: expected at most "
+                             f"{0.1 / ts:g} Hz (a tenth of the {1 / ts:g} Hz sample rate: "
+                             "ten samples per period)")
     if not (math.isfinite(amplitude) and amplitude >= 0):
         raise ReferenceError(f"amplitude = {amplitude!r}: expected a finite number >= 0 (m)")
     if not math.isfinite(offset):

@@ -185,7 +185,8 @@ def test_hil_refuses_a_start_outside_the_soft_limits(
 @pytest.mark.parametrize("spec", ["sinex", "sine:", "sine:0.1:", "sine:0.1:1:2",
                                   "sine:nan", "sine:inf", "sine:0.1:-1", "sine:0.1:0",
                                   "sine:-0.1", "sine:abc", "multistep:", "multistep:1,,2",
-                                  "multistep:nan", "multisteps", "short:1", "nosuch.csv"])
+                                  "multistep:nan", "multisteps", "short:1", "nosuch.csv",
+                                  "sine:0.1:1e9", "sine:0.1:101"])
 def test_the_trajectory_grammar_is_strict(tmp_path: Path, spec: str,
                                           capsys: pytest.CaptureFixture[str]) -> None:
     code, err = _call(servo_main, ["run", "--controller", "smc3", "--backend", "inprocess",
