@@ -32,7 +32,7 @@ class _Recording(Dvmpc):
 
     problems: list[tuple]
 
-    def solve(self, x0, yd, vd, prev_mode):  # noqa: ANN001, ANN201
+    def solve(self, x0, yd, vd, prev_mode):
         if not hasattr(self, "problems"):
             self.problems = []
         self.problems.append((x0.copy(), self._past.copy(), prev_mode - 1, yd.copy(),

@@ -250,7 +250,7 @@ class FmuPlant(_Base):
             with _FMU_LOCK:
                 if key not in _EXTRACTED or not Path(_EXTRACTED[key]).is_dir():
                     _EXTRACTED[key] = extract(key)
-        except Exception as exc:  # fmpy raises plain Exceptions, zipfile and XML errors
+        except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception; zip, XML errors
             raise PlantError(f"FmuPlant: fmu_path = {str(path)!r} cannot be read as an FMU "
                              f"({type(exc).__name__}: {exc}); {expected}") from None
         if md.coSimulation is None:
@@ -277,12 +277,12 @@ class FmuPlant(_Base):
         self._closed = False
         self._instantiated = True
 
-    def _make_callbacks(self):  # noqa: ANN202
+    def _make_callbacks(self):
         """fmpy callbacks whose logger keeps the FMU's error messages (the cause of
         a refused call) instead of only printing them."""
         from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
-        def log(env, instance, status, category, message):  # noqa: ANN001, ANN202
+        def log(env, instance, status, category, message):
             if status >= 3:  # fmi2Error, fmi2Fatal
                 text = message.decode("utf-8", "replace") if message else ""
                 self._messages.append(text)
@@ -302,7 +302,7 @@ class FmuPlant(_Base):
         self._log = log
         return cb
 
-    def _call(self, what: str, fn, *args):  # noqa: ANN001, ANN202
+    def _call(self, what: str, fn, *args):
         """Call the FMU; on a refusal raise PlantError with the FMU's own message.
 
         The first refusal's message is the root cause: it is kept and repeated in

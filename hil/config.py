@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -206,17 +207,16 @@ class PressureSensorConfig:
         return self.fault_low_v <= volts <= self.fault_high_v
 
 
-def _sensor(channel: str) -> Any:
-    return field(default_factory=lambda: PressureSensorConfig(channel=channel))
-
-
 @dataclass(frozen=True)
 class SensorsConfig:
     """The three pressure sensors: chamber A, chamber B, supply (Section 5.1)."""
 
-    pa: PressureSensorConfig = _sensor("Dev1/ai0")
-    pb: PressureSensorConfig = _sensor("Dev1/ai1")
-    supply: PressureSensorConfig = _sensor("Dev1/ai2")
+    pa: PressureSensorConfig = field(
+        default_factory=partial(PressureSensorConfig, channel="Dev1/ai0"))
+    pb: PressureSensorConfig = field(
+        default_factory=partial(PressureSensorConfig, channel="Dev1/ai1"))
+    supply: PressureSensorConfig = field(
+        default_factory=partial(PressureSensorConfig, channel="Dev1/ai2"))
 
     def all(self) -> tuple[PressureSensorConfig, PressureSensorConfig, PressureSensorConfig]:
         """``(pa, pb, supply)``, the order of :attr:`hil.daq.RawSample.volts`."""

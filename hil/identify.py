@@ -305,7 +305,7 @@ def run_identify(rig: str, rig_cfg: object, plant_params: object, duration: floa
             run_closed_loop(plant, ctrl, ref,
                             sensors=SensorLayer(SensorConfig(quantise=False), ts=ts),
                             initial=InitialState(y0=y_mid))
-    except Exception as exc:  # recorded, then re-raised after the summary is written
+    except Exception as exc:  # noqa: BLE001 - re-raised once the summary is written
         stopped = exc
     summary: dict[str, object] = {
         "rig": rig, "duration_s": duration, "seed": seed, "samples": n,

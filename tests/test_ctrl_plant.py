@@ -35,7 +35,7 @@ def test_conformance_detects_a_broken_backend() -> None:
     class Frozen(InProcessPlant):
         """Ignores the valve commands: no flow after tau_open, no fill in mode 1."""
 
-        def step(self, command):  # noqa: ANN001, ANN201
+        def step(self, command):
             super().step(command)
             return Measurement(self._n * self.ts, self.initial.y0, self.initial.pa0,
                                self.initial.pb0, self.params.supply.p_supply)

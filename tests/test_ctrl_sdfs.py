@@ -53,7 +53,7 @@ def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int) -> dict[str, f
     for _ in range(n):
         p = _random_problem(rng, ms, nm, nd)
         c_s, seq_s, st_s = _solve(predict.sdfs_solve, p)
-        c_e, seq_e, st_e = _solve(predict.exhaustive_solve, p)
+        c_e, _seq_e, st_e = _solve(predict.exhaustive_solve, p)
         assert st_s[2] == st_e[2], "feasibility differs"
         assert c_s == pytest.approx(c_e, rel=1e-10, abs=1e-9)
         # the sequence the SDFS returns really has that cost (and is feasible if flagged)

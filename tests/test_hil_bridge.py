@@ -38,7 +38,7 @@ def _fake(pacing: str = "realtime", **kw: object) -> tuple[RigPlant, VirtualDaq,
     return RigPlant(daq, cfg, install_signals=False, time_source=clock, **kw), daq, clock
 
 
-def test_the_log_row_type_is_the_column_order(tmp_path) -> None:  # noqa: ANN001
+def test_the_log_row_type_is_the_column_order(tmp_path) -> None:
     assert LogRow._fields == COLUMNS
     assert COLUMNS[:len(TIMESERIES_COLUMNS)] == tuple(TIMESERIES_COLUMNS)
     # every field a different value: each must come back in its own column
@@ -68,7 +68,7 @@ def test_the_log_row_type_is_the_column_order(tmp_path) -> None:  # noqa: ANN001
             assert got == float(v), name
 
 
-def test_the_log_holds_each_signal_in_its_column(tmp_path) -> None:  # noqa: ANN001
+def test_the_log_holds_each_signal_in_its_column(tmp_path) -> None:
     rig, daq, _ = _fake(log_path=tmp_path / "timeseries.csv")
     ms: list[Measurement] = []
     raws: list[RawSample] = []
@@ -102,7 +102,7 @@ def test_the_log_holds_each_signal_in_its_column(tmp_path) -> None:  # noqa: ANN
     assert log["cmd1"][-1] == -1 and list(log["cmd1"][1:-1]) == [1.0] * 39
 
 
-def test_a_second_reset_continues_the_log(tmp_path) -> None:  # noqa: ANN001
+def test_a_second_reset_continues_the_log(tmp_path) -> None:
     rig, _, _ = _fake(log_path=tmp_path / "timeseries.csv", arm_after_reset=True)
     with rig:
         rig.reset(InitialState(y0=0.3))
@@ -150,7 +150,7 @@ class _BenchDaq(DaqBase):
         pass
 
 
-def test_optional_daq_capabilities_have_protocol_defaults(tmp_path) -> None:  # noqa: ANN001
+def test_optional_daq_capabilities_have_protocol_defaults(tmp_path) -> None:
     daq = _BenchDaq(counts=20_000)  # y = 0.2 m
     clock = ManualTime()
     rig = RigPlant(daq, _cfg(), install_signals=False, time_source=clock,
@@ -205,8 +205,8 @@ def test_a_free_running_virtual_rig_does_not_claim_a_hardware_clock() -> None:
     paced.close()
 
 
-def test_a_run_on_the_fake_clock_is_reproduced_byte_for_byte(tmp_path) -> None:  # noqa: ANN001
-    def run(path):  # noqa: ANN001, ANN202
+def test_a_run_on_the_fake_clock_is_reproduced_byte_for_byte(tmp_path) -> None:
+    def run(path):
         rig, _, clock = _fake(log_path=path, arm_after_reset=True)
         with rig:
             rig.reset(InitialState(y0=0.3))

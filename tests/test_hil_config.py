@@ -108,7 +108,7 @@ def test_the_gauge_offset_is_the_plant_atmospheric_pressure() -> None:
     assert PressureSensorConfig(reference="absolute").offset_pa == 0.0
 
 
-def test_partial_sensor_table_keeps_its_channel(tmp_path) -> None:  # noqa: ANN001
+def test_partial_sensor_table_keeps_its_channel(tmp_path) -> None:
     p = tmp_path / "rig.toml"
     p.write_text('[sensors.pb]\nrange_psi = 150.0\n[device]\nname = "PXI1Slot2"\n')
     c = load_rig_config(p)
@@ -117,7 +117,7 @@ def test_partial_sensor_table_keeps_its_channel(tmp_path) -> None:  # noqa: ANN0
     assert c.device.name == "PXI1Slot2"
 
 
-def test_file_errors(tmp_path) -> None:  # noqa: ANN001
+def test_file_errors(tmp_path) -> None:
     with pytest.raises(RigConfigError, match="no such file"):
         load_rig_config(tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"

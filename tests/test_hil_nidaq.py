@@ -186,14 +186,14 @@ def test_card_watchdog_expires_when_the_loop_stalls() -> None:
         assert card.do_levels(card.tasks["hil_do"].do_lines) == (False,) * 4
 
 
-def _virtual_world(cfg: RigConfig):  # noqa: ANN202
+def _virtual_world(cfg: RigConfig):
     """A double's world made of the virtual rig's plant and sensor chain."""
     vd = VirtualDaq(cfg, time_source=ManualTime())  # its emulated DO watchdog: fake time
     vd.reset_plant(InitialState(y0=0.2))
     vd.start()
     enc = cfg.encoder
 
-    def world(k: int, levels: tuple[bool, bool, bool, bool]):  # noqa: ANN202
+    def world(k: int, levels: tuple[bool, bool, bool, bool]):
         vd.kick()
         vd.write(levels)
         if k > 0:
@@ -204,7 +204,7 @@ def _virtual_world(cfg: RigConfig):  # noqa: ANN202
     return world
 
 
-def test_closed_loop_through_the_double_matches_the_virtual_rig(tmp_path) -> None:  # noqa: ANN001
+def test_closed_loop_through_the_double_matches_the_virtual_rig(tmp_path) -> None:
     cfg = _cfg()
     cfg = cfg.replace(virtual=dataclasses.replace(cfg.virtual, noise=False))
     ref = multistep(steps_mm=(100.0,), step_period=0.6)
@@ -235,7 +235,7 @@ def test_encoder_counting_down_still_gives_plus_y() -> None:
     cfg = cfg.replace(encoder=dataclasses.replace(cfg.encoder, direction=-1,
                                                   initial_position_m=0.1))
     card = FakeCard(world=_virtual_world(cfg))
-    rig, daq = _rig(card, cfg)
+    rig, _daq = _rig(card, cfg)
     with rig:
         m0 = rig.reset()
         assert m0.y == pytest.approx(0.2, abs=1e-9)

@@ -92,13 +92,13 @@ def test_tuning_degrades_without_permission(monkeypatch: pytest.MonkeyPatch) -> 
     assert rep.as_dict()["sched_fifo"] is False
 
 
-def _qos_file(tmp_path, value: str = "0"):  # noqa: ANN001, ANN202
+def _qos_file(tmp_path, value: str = "0"):
     f = tmp_path / "pm_qos_resume_latency_us"
     f.write_text(value)
     return f
 
 
-def _wait_for(f, text: str, timeout: float = 10.0) -> str:  # noqa: ANN001
+def _wait_for(f, text: str, timeout: float = 10.0) -> str:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         got = f.read_text()
@@ -108,7 +108,7 @@ def _wait_for(f, text: str, timeout: float = 10.0) -> str:  # noqa: ANN001
     return f.read_text()
 
 
-def test_per_cpu_idle_poll_is_put_back_on_release(tmp_path) -> None:  # noqa: ANN001
+def test_per_cpu_idle_poll_is_put_back_on_release(tmp_path) -> None:
     f = _qos_file(tmp_path, "25")
     hold, why = rt.hold_idle_poll_cpu(0, str(f))
     assert hold is not None and why == "" and hold.scope == "cpu 0"
@@ -119,7 +119,7 @@ def test_per_cpu_idle_poll_is_put_back_on_release(tmp_path) -> None:  # noqa: AN
     assert f.read_text() == "25"
 
 
-def test_a_cpu_that_already_polls_is_left_to_its_owner(tmp_path) -> None:  # noqa: ANN001
+def test_a_cpu_that_already_polls_is_left_to_its_owner(tmp_path) -> None:
     f = _qos_file(tmp_path, "0")
     first, _ = rt.hold_idle_poll_cpu(0, str(f))
     second, why = rt.hold_idle_poll_cpu(0, str(f))  # a concurrent run, same CPU
@@ -131,7 +131,7 @@ def test_a_cpu_that_already_polls_is_left_to_its_owner(tmp_path) -> None:  # noq
     assert f.read_text() == "0"
 
 
-def test_per_cpu_idle_poll_is_put_back_when_the_run_is_killed(tmp_path) -> None:  # noqa: ANN001
+def test_per_cpu_idle_poll_is_put_back_when_the_run_is_killed(tmp_path) -> None:
     f = _qos_file(tmp_path, "0")
     child = subprocess.Popen(
         [sys.executable, "-c",
@@ -152,7 +152,7 @@ def test_per_cpu_idle_poll_is_put_back_when_the_run_is_killed(tmp_path) -> None:
     assert _wait_for(f, "0") == "0"
 
 
-def test_idle_poll_refused_falls_back_and_says_why(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+def test_idle_poll_refused_falls_back_and_says_why(tmp_path, monkeypatch) -> None:
     missing = tmp_path / "no_such_cpu" / "pm_qos_resume_latency_us"
     hold, why = rt.hold_idle_poll_cpu(3, str(missing))
     assert hold is None and str(missing) in why and "CPU 3" in why
@@ -181,7 +181,7 @@ def test_idle_poll_refused_falls_back_and_says_why(tmp_path, monkeypatch) -> Non
     assert rep._idle_hold is None and rep.as_dict()["idle_poll"] == "all"
 
 
-def test_loop_cpu_mode_pins_and_helpers_leave_that_cpu(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+def test_loop_cpu_mode_pins_and_helpers_leave_that_cpu(tmp_path, monkeypatch) -> None:
     allowed = os.sched_getaffinity(0)
     f = _qos_file(tmp_path, "0")
     monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(f))
@@ -206,7 +206,7 @@ def test_loop_cpu_mode_pins_and_helpers_leave_that_cpu(tmp_path, monkeypatch) ->
     assert seen == [(allowed - {cpu}) or {cpu}]
 
 
-def test_cpu_chosen_only_for_a_refused_hold_is_not_pinned(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+def test_cpu_chosen_only_for_a_refused_hold_is_not_pinned(tmp_path, monkeypatch) -> None:
     allowed = os.sched_getaffinity(0)
     monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(tmp_path / "missing"))
     monkeypatch.setattr(rt, "CPU_DMA_LATENCY", str(tmp_path / "missing_too"))
@@ -220,7 +220,7 @@ def test_cpu_chosen_only_for_a_refused_hold_is_not_pinned(tmp_path, monkeypatch)
         rt.restore_tuning(rep)
 
 
-def test_a_cpu_outside_the_allowed_set_is_reported_not_held(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+def test_a_cpu_outside_the_allowed_set_is_reported_not_held(tmp_path, monkeypatch) -> None:
     allowed = os.sched_getaffinity(0)
     f = _qos_file(tmp_path, "0")
     monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(f))
@@ -235,7 +235,7 @@ def test_a_cpu_outside_the_allowed_set_is_reported_not_held(tmp_path, monkeypatc
     assert f.read_text() == "0" and os.sched_getaffinity(0) == allowed
 
 
-def test_interrupted_tuning_leaves_nothing_behind(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+def test_interrupted_tuning_leaves_nothing_behind(tmp_path, monkeypatch) -> None:
     allowed = os.sched_getaffinity(0)
     f = _qos_file(tmp_path, "0")
     monkeypatch.setattr(rt, "CPU_RESUME_LATENCY", str(f))
@@ -252,7 +252,7 @@ def test_interrupted_tuning_leaves_nothing_behind(tmp_path, monkeypatch) -> None
     assert gc.isenabled() == was and rt._helper_cpus == set()
 
 
-def test_parent_restores_when_the_guard_died_first(tmp_path) -> None:  # noqa: ANN001
+def test_parent_restores_when_the_guard_died_first(tmp_path) -> None:
     f = _qos_file(tmp_path, "12")
     hold, _ = rt.hold_idle_poll_cpu(0, str(f))
     assert hold is not None and hold.guard is not None and f.read_text() == "n/a"
@@ -263,7 +263,7 @@ def test_parent_restores_when_the_guard_died_first(tmp_path) -> None:  # noqa: A
     assert f.read_text() == "12"
 
 
-def test_quietest_cpu_reads_device_interrupts(tmp_path) -> None:  # noqa: ANN001
+def test_quietest_cpu_reads_device_interrupts(tmp_path) -> None:
     f = tmp_path / "interrupts"
     f.write_text("           CPU0       CPU1       CPU2\n"
                  " 36:          0     571436       10  PCI-MSIX  virtio1-req.0\n"

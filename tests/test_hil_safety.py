@@ -65,7 +65,7 @@ def _cfg(**safety: object) -> RigConfig:
     return c
 
 
-def _fake_rig(cfg: RigConfig | None = None, log=None, signals: bool = False,  # noqa: ANN001
+def _fake_rig(cfg: RigConfig | None = None, log=None, signals: bool = False,
               **kw: object) -> tuple[RigPlant, VirtualDaq, ManualTime]:
     """Bridge and virtual rig on one fake clock (no real-time tuning: nothing waits)."""
     cfg = cfg or _cfg()
@@ -77,11 +77,11 @@ def _fake_rig(cfg: RigConfig | None = None, log=None, signals: bool = False,  # 
 
 
 @pytest.fixture
-def armed():  # noqa: ANN201
+def armed():
     """A running, armed virtual rig on a fake clock with valves in mode 1 for 5 samples."""
     made: list[RigPlant] = []
 
-    def make(cfg: RigConfig | None = None, y0: float = 0.3, log=None, signals=False):  # noqa: ANN001, ANN202
+    def make(cfg: RigConfig | None = None, y0: float = 0.3, log=None, signals=False):
         rig, daq, clock = _fake_rig(cfg, log, signals)
         made.append(rig)
         rig.reset(InitialState(y0=y0))
@@ -98,11 +98,11 @@ def armed():  # noqa: ANN201
 
 
 @pytest.fixture
-def armed_rt():  # noqa: ANN201
+def armed_rt():
     """As ``armed``, on the real clock (SCHED_FIFO when permitted)."""
     made: list[RigPlant] = []
 
-    def make(cfg: RigConfig | None = None, signals=False):  # noqa: ANN001, ANN202
+    def make(cfg: RigConfig | None = None, signals=False):
         cfg = cfg or _cfg()
         daq = VirtualDaq(cfg, record_writes=True)
         rig = RigPlant(daq, cfg, install_signals=signals)
@@ -173,7 +173,7 @@ def test_exception_in_the_controller() -> None:
     at_raise: list[int] = []
 
     class Boom(Smc3):
-        def step(self, measurement, reference):  # noqa: ANN001, ANN201
+        def step(self, measurement, reference):
             if measurement.t >= 0.008:
                 at_raise.append(len(daq.writes))
                 raise ZeroDivisionError("controller bug")
@@ -192,7 +192,7 @@ def test_exception_in_the_controller() -> None:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal(armed, sig: signal.Signals) -> None:  # noqa: ANN001
+def test_signal(armed, sig: signal.Signals) -> None:
     before = signal.getsignal(sig)
     rig, daq, clock = armed(signals=True)
     n = len(daq.writes)
@@ -207,7 +207,7 @@ def test_signal(armed, sig: signal.Signals) -> None:  # noqa: ANN001
     assert signal.getsignal(sig) == before  # the handlers are given back
 
 
-def test_a_second_signal_ends_the_run_at_once(armed) -> None:  # noqa: ANN001
+def test_a_second_signal_ends_the_run_at_once(armed) -> None:
     rig, daq, _ = armed(signals=True)
     os.kill(os.getpid(), signal.SIGTERM)
     with pytest.raises(SafetyTrip, match=r"SIGINT received \(again\)"):
@@ -216,7 +216,7 @@ def test_a_second_signal_ends_the_run_at_once(armed) -> None:  # noqa: ANN001
 
 
 @pytest.mark.realtime
-def test_signal_from_another_thread_in_real_time(armed_rt) -> None:  # noqa: ANN001
+def test_signal_from_another_thread_in_real_time(armed_rt) -> None:
     before = signal.getsignal(signal.SIGINT)
     rig, daq = armed_rt(signals=True)
     sent: list[int] = []
@@ -236,7 +236,7 @@ def test_signal_from_another_thread_in_real_time(armed_rt) -> None:  # noqa: ANN
     assert signal.getsignal(signal.SIGINT) == before
 
 
-def test_overrun_consecutive(armed) -> None:  # noqa: ANN001
+def test_overrun_consecutive(armed) -> None:
     rig, daq, clock = armed(_cfg(max_consecutive_overruns=3, max_lateness_s=0.05))
     ks = []
     with pytest.raises(SafetyTrip, match="4 consecutive missed deadlines") as exc:
@@ -252,7 +252,7 @@ def test_overrun_consecutive(armed) -> None:  # noqa: ANN001
     _assert_safe_within_one_sample(rig, daq, exc.value.sample)
 
 
-def test_overrun_lateness(armed) -> None:  # noqa: ANN001
+def test_overrun_lateness(armed) -> None:
     rig, daq, clock = armed(_cfg(max_lateness_s=0.005))
     clock.advance(0.008)  # one 8 ms stall > max_lateness_s = 5 ms
     with pytest.raises(SafetyTrip, match=r"sample 13 taken 7.000 ms after its deadline > "
@@ -263,7 +263,7 @@ def test_overrun_lateness(armed) -> None:  # noqa: ANN001
     _assert_safe_within_one_sample(rig, daq, exc.value.sample)
 
 
-def test_lateness_just_under_the_limit_does_not_trip(armed) -> None:  # noqa: ANN001
+def test_lateness_just_under_the_limit_does_not_trip(armed) -> None:
     rig, daq, clock = armed(_cfg(max_lateness_s=0.005))
     clock.advance(0.006)  # sample 6 due at 6 ms, taken at 11 ms: 5 ms late, not more
     rig.step(MODE_1)
@@ -272,7 +272,7 @@ def test_lateness_just_under_the_limit_does_not_trip(armed) -> None:  # noqa: AN
 
 
 @pytest.mark.realtime
-def test_overrun_lateness_in_real_time(armed_rt) -> None:  # noqa: ANN001
+def test_overrun_lateness_in_real_time(armed_rt) -> None:
     rig, daq = armed_rt(_cfg(max_lateness_s=0.005))
     time.sleep(0.008)  # one 8 ms stall > max_lateness_s = 5 ms
     with pytest.raises(SafetyTrip, match="after its deadline > max_lateness_s") as exc:
@@ -281,7 +281,7 @@ def test_overrun_lateness_in_real_time(armed_rt) -> None:  # noqa: ANN001
     _assert_safe_within_one_sample(rig, daq, exc.value.sample, _bound_ns(rig))
 
 
-def test_encoder_jump(armed) -> None:  # noqa: ANN001
+def test_encoder_jump(armed) -> None:
     rig, daq, _ = armed()
     # 200 mm at once: a glitch, whatever the time since the last sample (the limit
     # grows with the samples skipped by a stall, 3 mm per sample)
@@ -335,14 +335,14 @@ def test_overrun_policy_counts_consecutive_and_bounds_unknown_lateness() -> None
     assert pol.check(13, True, 4, math.nan) is None
 
 
-def test_encoder_moving_fast_is_not_a_fault(armed) -> None:  # noqa: ANN001
+def test_encoder_moving_fast_is_not_a_fault(armed) -> None:
     rig, daq, _ = armed()
     daq.inject(encoder_jump=250)  # 2.5 mm in one sample: fast, but possible
     rig.step(MODE_1)
     assert rig.trip_reason is None and daq.levels == MODE_1
 
 
-def test_pressure_beyond_range(armed) -> None:  # noqa: ANN001
+def test_pressure_beyond_range(armed) -> None:
     rig, daq, _ = armed()
     daq.inject(volts_pb=4.9)
     with pytest.raises(SafetyTrip, match=r"pb \(Dev1/ai1\) reads 4.900 V.*beyond") as exc:
@@ -350,7 +350,7 @@ def test_pressure_beyond_range(armed) -> None:  # noqa: ANN001
     _assert_safe_within_one_sample(rig, daq, exc.value.sample)
 
 
-def test_disconnected_input(armed) -> None:  # noqa: ANN001
+def test_disconnected_input(armed) -> None:
     rig, daq, _ = armed()
     daq.inject(volts_supply=0.0)
     with pytest.raises(SafetyTrip, match=r"supply \(Dev1/ai2\) reads 0.000 V.*disconnected") \
@@ -359,7 +359,7 @@ def test_disconnected_input(armed) -> None:  # noqa: ANN001
     _assert_safe_within_one_sample(rig, daq, exc.value.sample)
 
 
-def test_soft_stroke_limit(armed) -> None:  # noqa: ANN001
+def test_soft_stroke_limit(armed) -> None:
     rig, daq, _ = armed(_cfg(stroke_max_m=0.302))
     ys = []
     with pytest.raises(SafetyTrip, match="soft stroke limit") as exc:
@@ -369,7 +369,7 @@ def test_soft_stroke_limit(armed) -> None:  # noqa: ANN001
     _assert_safe_within_one_sample(rig, daq, exc.value.sample)
 
 
-def test_software_watchdog(armed) -> None:  # noqa: ANN001
+def test_software_watchdog(armed) -> None:
     rig, daq, clock = armed(_cfg(watchdog_timeout_s=0.02))
     t_last = rig.watchdog.heartbeat_ns
     n = len(daq.writes)
@@ -388,7 +388,7 @@ def test_software_watchdog(armed) -> None:  # noqa: ANN001
 
 
 def test_software_watchdog_sleeps_while_disarmed() -> None:
-    rig, daq, clock = _fake_rig(_cfg(watchdog_timeout_s=0.02))
+    rig, _daq, clock = _fake_rig(_cfg(watchdog_timeout_s=0.02))
     with rig:
         rig.reset(InitialState(y0=0.3))
         clock.advance(1.0)
@@ -396,7 +396,7 @@ def test_software_watchdog_sleeps_while_disarmed() -> None:
 
 
 @pytest.mark.realtime
-def test_software_watchdog_thread_in_real_time(armed_rt) -> None:  # noqa: ANN001
+def test_software_watchdog_thread_in_real_time(armed_rt) -> None:
     rig, daq = armed_rt(_cfg(watchdog_timeout_s=0.02))
     t_last = rig.watchdog.heartbeat_ns
     time.sleep(0.1)  # the loop hangs (a controller stuck for 100 ms)
@@ -410,7 +410,7 @@ def test_software_watchdog_thread_in_real_time(armed_rt) -> None:  # noqa: ANN00
         rig.step(MODE_1)
 
 
-def test_the_log_shows_the_trip(tmp_path, armed) -> None:  # noqa: ANN001
+def test_the_log_shows_the_trip(tmp_path, armed) -> None:
     rig, daq, _ = armed(log=tmp_path / "timeseries.csv")
     daq.inject(volts_pa=0.0)
     with pytest.raises(SafetyTrip):
@@ -438,13 +438,13 @@ def test_bridge_passes_the_plant_conformance_suite() -> None:
     check_plant(factory)
 
 
-def test_a_trip_between_decision_and_write_cannot_leave_valves_open(armed) -> None:  # noqa: ANN001
+def test_a_trip_between_decision_and_write_cannot_leave_valves_open(armed) -> None:
     """A signal handler (or the watchdog) may trip after step() chose the command."""
     rig, daq, _ = armed()
     real_write = daq.write
     fired: list[bool] = []
 
-    def write(levels):  # noqa: ANN001, ANN202
+    def write(levels):
         if levels == MODE_1 and not fired:
             fired.append(True)
             rig.trip("SIGTERM received (simulated inside the write)")

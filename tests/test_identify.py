@@ -213,7 +213,7 @@ def test_fit_recovers_a_changed_plant_with_gaps_and_an_end_stop(tmp_path: Path) 
 # ---------------------------------------------------------------------------
 # the payoff path: identify on a virtual rig with a perturbed truth, then fit
 # ---------------------------------------------------------------------------
-def _rig_cfg(noise: bool = True):  # noqa: ANN202
+def _rig_cfg(noise: bool = True):
     from hil.config import load_rig_config
 
     cfg = load_rig_config(None)
@@ -330,7 +330,7 @@ def test_tune_and_sweep_take_the_plant_table_of_a_fitted_file(tmp_path: Path) ->
         def __init__(self) -> None:
             self.tasks: list[dict] = []
 
-        def map_unordered(self, tasks):  # noqa: ANN001, ANN201
+        def map_unordered(self, tasks):
             self.tasks = list(tasks)
             for i, _ in enumerate(self.tasks):
                 yield i, {"ok": False, "error": "not run"}

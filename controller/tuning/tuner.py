@@ -601,5 +601,12 @@ def fmu_evaluate(tasks: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return [res[i] for i in range(len(tasks))]
 
 
-__all__ = ["Attempt", "NoFeasiblePointError", "OptimizerCrashError", "TuneResult", "tune",
-           "fmu_evaluate", "InlineEvaluator"]
+__all__ = [
+    "Attempt",
+    "InlineEvaluator",
+    "NoFeasiblePointError",
+    "OptimizerCrashError",
+    "TuneResult",
+    "fmu_evaluate",
+    "tune",
+]
