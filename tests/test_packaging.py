@@ -43,3 +43,12 @@ def test_the_declared_licence_is_the_shipped_file():
     assert text.startswith("MIT License")
     assert "Copyright (c) 2026 the pneumatic-servo authors" in text
     assert importlib.metadata.metadata("pneumatic-servo")["License-Expression"] == "MIT"
+
+
+def test_markers_are_strict_and_every_test_has_a_timeout(pytestconfig):
+    # a misspelt marker (``@pytest.mark.realtim``) must fail collection, and a hung
+    # test must end with a traceback rather than hold CI until its own limit
+    assert "--strict-markers" in pytestconfig.getini("addopts")
+    assert pytestconfig.getoption("strict_markers")
+    assert 0 < float(pytestconfig.getini("timeout")) <= 600
+    assert pytestconfig.pluginmanager.hasplugin("timeout")
