@@ -33,14 +33,15 @@ A parameters file is a path or the name of a shipped preset (:func:`resolve_para
 from __future__ import annotations
 
 import dataclasses
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-try:
+if sys.version_info >= (3, 11):
     import tomllib
-except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI
-    import tomli as tomllib  # type: ignore[no-redef]
+else:  # Python 3.10: the same parser from PyPI
+    import tomli as tomllib
 
 from plant_fmu.params import PARAMETER_INFO, InitialState, ParameterError, PlantParams
 

@@ -217,7 +217,7 @@ def check_value(where: str, key: str, value: object, tp: Any, unit: str = "",
         raise error(f"{where}{key} = {value!r}: expected one of {choices}")
     if rng is not None:
         for x in v if isinstance(v, tuple) else (v,):
-            if is_number(x) and not rng.contains(float(x)):  # type: ignore[arg-type]
+            if is_number(x) and not rng.contains(float(x)):
                 w = f"; {rng.why}" if rng.why else ""
                 raise error(f"{where}{key} = {value!r}: expected {describe(tp)} "
                             f"{rng.phrase()}{u}{w}")

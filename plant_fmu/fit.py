@@ -37,6 +37,7 @@ biases the rest and understates their errors; ``max_passes > 1`` does it anyway)
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -127,10 +128,10 @@ def read_start(path: str | Path | None) -> PlantParams:
     are ignored), Table 1 for the rest; None: Table 1."""
     if path is None:
         return PlantParams()
-    try:
+    if sys.version_info >= (3, 11):
         import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib  # type: ignore[no-redef]
+    else:  # Python 3.10
+        import tomli as tomllib
     p = Path(path)
     try:
         with p.open("rb") as fh:
@@ -260,10 +261,11 @@ def make_windows(log: GridLog, window_s: float, alpha: float, stroke: float) -> 
             if csum[k0 + _EST_HALF + 1] - csum[a + 1] == 0:
                 chosen = k0
                 break
-        k0 = chosen if chosen is not None else fallback
+        picked = chosen if chosen is not None else fallback
         s = end
-        if k0 is None:
+        if picked is None:
             continue
+        k0 = picked
         fy = _local_fit(log.y, k0)
         fa = _local_fit(pa_hat, k0)
         fb = _local_fit(pb_hat, k0)

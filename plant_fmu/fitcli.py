@@ -161,7 +161,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
                     sensor_filter_hz=args.sensor_filter_hz, rel_tol=args.tolerance,
                     max_nfev=args.max_nfev,
                     progress=lambda s: print(f"  {s}", file=sys.stderr, flush=True))
-        validation = []
+        validation: list[dict[str, Any]] = []
         for g in vlogs:
             ef = fitmod.window_errors(g, res.params, 0.5, args.sensor_filter_hz)
             es = fitmod.window_errors(g, start, 0.5, args.sensor_filter_hz)

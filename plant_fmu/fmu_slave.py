@@ -17,6 +17,7 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
@@ -192,21 +193,26 @@ class PneumaticCylinder(Fmi2Slave):
     # -- variable wiring ------------------------------------------------------
     def _register(self, var: Any) -> None:
         name = var.name
+        getter: Callable[[], Any]
+        setter: Callable[[Any], None] | None
         if var.causality == "output":
             where, index = _OUTPUT_INDEX[name]
             if var.type == "Boolean":
-                def getter(where=where, index=index) -> bool:
+                def get_bool(where: str = where, index: int = index) -> bool:
                     return bool(getattr(self._plant, where)[index] != 0.0)
+                getter = get_bool
             else:
-                def getter(where=where, index=index) -> float:
+                def get_real(where: str = where, index: int = index) -> float:
                     return float(getattr(self._plant, where)[index])
+                getter = get_real
             setter = None
         else:
-            def getter(name=name) -> Any:
+            def get_value(name: str = name) -> Any:
                 return self._values[name]
 
-            def setter(value: Any, var=var) -> None:
+            def set_value(value: Any, var: Any = var) -> None:
                 self._set_value(var, value)
+            getter, setter = get_value, set_value
         cls = Boolean if var.type == "Boolean" else Real
         self.register_variable(cls(name, causality=_CAUSALITY[var.causality],
                                    variability=_VARIABILITY[var.variability],
@@ -269,7 +275,7 @@ class PneumaticCylinder(Fmi2Slave):
         kind = type(var).__name__ if var is not None else "no variable"
         self._fail(f"{what}: value reference {vr!r} is {kind}, expected {cls.__name__}")
 
-    def _get(self, what: str, vrs: Any, cls: type, zero: Any, conv: Any) -> list[Any]:
+    def _get(self, what: str, vrs: Any, cls: type[Any], zero: Any, conv: Any) -> list[Any]:
         try:
             out = []
             for vr in vrs:
@@ -283,7 +289,7 @@ class PneumaticCylinder(Fmi2Slave):
             self._fail(f"{what} failed: {type(exc).__name__}: {exc}")
             return [zero] * len(vrs)
 
-    def _set(self, what: str, vrs: Any, values: Any, cls: type) -> None:
+    def _set(self, what: str, vrs: Any, values: Any, cls: type[Any]) -> None:
         try:
             for vr, value in zip(vrs, values, strict=True):
                 var = self.vars.get(vr)

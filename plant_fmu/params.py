@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -335,6 +335,8 @@ def _collect_info() -> dict[str, tuple[float, str, str]]:
                 FrictionParams):
         for f in fields(cls):
             if "range" in f.metadata:
+                if f.default is MISSING:
+                    raise TypeError(f"{cls.__name__}.{f.name}: a ranged field needs a default")
                 info[f.name] = (f.default, f.metadata["unit"], f.metadata["doc"])
     return info
 
