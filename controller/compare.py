@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
@@ -100,7 +101,16 @@ def _mean_over_masses(records: list[dict[str, object]], name: str, key: str) -> 
     return float(np.mean(vals))
 
 
-def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> dict[str, object]:
+class RelativeChanges(TypedDict):
+    """:func:`relative_changes`: each figure by metric (or controller), with its notes."""
+
+    dvmpc2_vs_smc3_reduction_pct: dict[str, float]
+    dvmpc2_vs_smc3_reduction_notes: dict[str, str]
+    itae_mass_effect_pct: dict[str, dict[str, float]]
+    itae_mass_effect_notes: dict[str, str]
+
+
+def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> RelativeChanges:
     """The abstract's figures for a table keyed by (controller, mass).
 
     ``dvmpc2_vs_smc3_reduction_pct``: ``1 - mean_M(DVMPC2) / mean_M(SMC3)`` per metric,
@@ -112,8 +122,7 @@ def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> dict[s
     the JSON files) and ``dvmpc2_vs_smc3_reduction_notes`` /
     ``itae_mass_effect_notes`` say why, keyed like the value.
     """
-    out: dict[str, object] = {}
-    red = {}
+    red: dict[str, float] = {}
     red_notes: dict[str, str] = {}
     for key in METRICS:
         a = np.mean([table[("dvmpc2", m)][key] for m in MASSES if ("dvmpc2", m) in table])
@@ -122,8 +131,6 @@ def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> dict[s
         if not b > 0:
             red_notes[key] = (f"SMC3's mean {key.upper()} over the masses is {float(b):g} "
                               f"{METRIC_UNITS[key]}: a relative change is undefined")
-    out["dvmpc2_vs_smc3_reduction_pct"] = red
-    out["dvmpc2_vs_smc3_reduction_notes"] = red_notes
     eff: dict[str, dict[str, float]] = {}
     eff_notes: dict[str, str] = {}
     for name in CONTROLLERS:
@@ -136,9 +143,8 @@ def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> dict[s
         eff[name] = {f"{m:g}": (float(100.0 * (table[(name, m)]["itae"] / nom - 1.0))
                                 if nom > 0 else float("nan"))
                      for m in (3.36, 0.95) if (name, m) in table}
-    out["itae_mass_effect_pct"] = eff
-    out["itae_mass_effect_notes"] = eff_notes
-    return out
+    return {"dvmpc2_vs_smc3_reduction_pct": red, "dvmpc2_vs_smc3_reduction_notes": red_notes,
+            "itae_mass_effect_pct": eff, "itae_mass_effect_notes": eff_notes}
 
 
 def format_table(records: list[dict[str, object]]) -> str:
@@ -166,14 +172,14 @@ def format_table(records: list[dict[str, object]]) -> str:
         return f"{v:7.1f}" if np.isfinite(v) else "    n/a"
 
     for k in METRICS:
-        lines.append(f"  {k.upper():5s} sim {pct(rs['dvmpc2_vs_smc3_reduction_pct'][k])}   "  # type: ignore[index]
-                     f"paper {pct(rp['dvmpc2_vs_smc3_reduction_pct'][k])}"  # type: ignore[index]
+        lines.append(f"  {k.upper():5s} sim {pct(rs['dvmpc2_vs_smc3_reduction_pct'][k])}   "
+                     f"paper {pct(rp['dvmpc2_vs_smc3_reduction_pct'][k])}"
                      + ("   (SMC3's simulated mean is 0)" if not np.isfinite(
-                         rs['dvmpc2_vs_smc3_reduction_pct'][k]) else ""))  # type: ignore[index]
+                         rs['dvmpc2_vs_smc3_reduction_pct'][k]) else ""))
     lines.append("Effect of mass on ITAE relative to 2.14 kg (%):")
     for name in CONTROLLERS:
-        es = rs["itae_mass_effect_pct"].get(name, {})  # type: ignore[union-attr]
-        ep = rp["itae_mass_effect_pct"].get(name, {})  # type: ignore[union-attr]
+        es = rs["itae_mass_effect_pct"].get(name, {})
+        ep = rp["itae_mass_effect_pct"].get(name, {})
         lines.append(f"  {name:7s} 3.36 kg: sim {es.get('3.36', float('nan')):+7.1f} paper "
                      f"{ep.get('3.36', float('nan')):+7.1f} | 0.95 kg: sim "
                      f"{es.get('0.95', float('nan')):+7.1f} paper "

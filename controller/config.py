@@ -344,7 +344,8 @@ _POSITIONAL = {"multistep": ("steps_mm",), "sine": ("amplitude", "frequency_hz")
 _NAMED = {"multistep": ("y_start", "step_period"),
           "sine": ("amplitude", "frequency_hz", "offset", "duration")}
 #: ``short``: the tests' and quick tunes' trajectory, as a multistep.
-_SHORT = {"steps_mm": (200.0, -200.0), "step_period": 0.5}
+_SHORT_STEPS_MM = (200.0, -200.0)
+_SHORT_STEP_PERIOD = 0.5
 
 
 def _number_or_text(text: str) -> object:
@@ -377,7 +378,8 @@ def trajectory_from_spec(spec: str | None, base: TrajectorySpec,
     if head == "short":
         if sep:
             raise ConfigError(f"{where}: 'short' takes no fields{grammar}")
-        return dataclasses.replace(base, kind="multistep", **_SHORT)
+        return dataclasses.replace(base, kind="multistep", steps_mm=_SHORT_STEPS_MM,
+                                   step_period=_SHORT_STEP_PERIOD)
     if head not in _POSITIONAL:
         p = Path(spec)
         if not p.is_file():

@@ -161,7 +161,7 @@ def _expected(params: PlantParams, m0: Measurement, ts: float,
     from plant_fmu.model import PlantModel
 
     model = PlantModel(params, InitialState(y0=m0.y, ydot0=0.0, pa0=m0.pa, pb0=m0.pb))
-    out = []
+    out: list[tuple[float, ...]] = []
     for k, c in enumerate(commands):
         model.step(k * ts, ts, c, 0.0)
         out.append((float(model.x[0]), float(model.x[2]), float(model.x[3])))

@@ -104,8 +104,8 @@ class ModeSet:
             raise ModeError(f"mode = {mode!r}: expected 1..{self.n_modes} for {self.name!r}")
         return ValveCommand(*(bool(v) for v in self.valves[mode - 1]))
 
-    def mode_of(self, command: Sequence[bool]) -> int:
-        """1-based mode whose valve states equal ``command``, or 0 if none."""
+    def mode_of(self, command: Sequence[int]) -> int:
+        """1-based mode whose valve states (bools or 0/1) equal ``command``, or 0 if none."""
         key = tuple(int(bool(v)) for v in command)
         for i, row in enumerate(self.valves):
             if row == key:

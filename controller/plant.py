@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Protocol, runtime_checkable
+from typing import Protocol, TypeVar, runtime_checkable
 
 from plant_fmu.checks import Range, check_value
 from plant_fmu.model import PlantModel, PlantStepError
@@ -87,7 +87,8 @@ class Plant(Protocol):
 
     def __enter__(self) -> Plant: ...
 
-    def __exit__(self, *exc: object) -> None: ...
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None: ...
 
 
 def check_command(command: Sequence[bool], backend: str) -> tuple[bool, bool, bool, bool]:
@@ -112,16 +113,22 @@ def _check_ts(ts: float) -> float:
                        error=ParameterError)
 
 
+_B = TypeVar("_B", bound="_Base")
+
+
 class _Base:
     ts: float
     _closed: bool = False
 
-    def __enter__(self) -> _Base:
+    def __enter__(self: _B) -> _B:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+    def close(self) -> None:  # each backend releases its own resources
+        raise NotImplementedError
 
     def _check_open(self) -> None:
         if self._closed:

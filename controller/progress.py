@@ -60,4 +60,4 @@ def stop_announcing() -> None:
     from numba.core import event
 
     while _installed:
-        event.unregister("numba:compile", _installed.pop())  # type: ignore[arg-type]
+        event.unregister("numba:compile", _installed.pop())

@@ -87,7 +87,7 @@ class FakeCard:
         self.last_clock_late = False
         self.expired = False
         self._position = 0.0
-        self._volts = (0.0, 0.0, 0.0)
+        self._volts: tuple[float, ...] = (0.0, 0.0, 0.0)
 
     @staticmethod
     def _rest(k: int, levels: tuple[bool, bool, bool, bool]) -> tuple[float, tuple[float, ...]]:
@@ -104,8 +104,10 @@ class FakeCard:
         lv = [self.lines.get(ln, False) for ln in lines]
         return (lv[0], lv[1], lv[2], lv[3])
 
-    def clock(self) -> None:
-        """One sample clock edge: the watchdog counts, the world is sampled."""
+    def clock(self) -> int:
+        """One sample clock edge: the watchdog counts, the world is sampled.
+
+        Returns the number of edges missed before this one (0 when on time)."""
         self.sample += 1 + self.pending_late
         late = self.pending_late
         self.pending_late = 0
@@ -121,9 +123,9 @@ class FakeCard:
                     self.lines[ch] = level == C.Level.HIGH
         do_task = next((t for t in self.tasks.values() if t.do_lines), None)
         levels = self.do_levels(do_task.do_lines) if do_task else (False,) * 4
-        pos, volts = self.world(self.sample, levels)  # type: ignore[arg-type]
+        pos, volts = self.world(self.sample, levels)
         self._position = pos
-        self._volts = tuple(volts)  # type: ignore[assignment]
+        self._volts = tuple(volts)
         return late
 
     def api(self) -> NidaqApi:

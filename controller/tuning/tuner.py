@@ -551,9 +551,9 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
                 f"no evaluated point of {controller} met SPS <= {sps_max:g} 1/s in "
                 f"{len(history)} evaluations{hint}. The evaluations are kept in "
                 f"{str(history.path)!r}; raise --sps-max or widen the bounds")
-        tuned = {k: best["params"][k] for k in space.names}
+        best_params = {k: best["params"][k] for k in space.names}
         result = TuneResult(
-            controller=controller, tuned=tuned, config=space.config_values(tuned),
+            controller=controller, tuned=best_params, config=space.config_values(best_params),
             itae_s_mm=best["itae_s_mm"], sps_per_s=best["sps_per_s"],
             sps_max_per_s=float(sps_max), evaluations=new_evals,
             history_evaluations=len(history), wall_s=0.0, stop_reason=stop_reason,
