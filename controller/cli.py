@@ -30,7 +30,7 @@ from typing import Any
 
 from plant_fmu.params import ParameterError
 
-from .compare import CONTROLLERS, MASSES, METRICS, format_table, run_grid, run_one
+from .compare import CONTROLLERS, MASSES, format_table, run_grid, run_one
 from .config import (
     TRAJECTORY_GRAMMAR,
     TS,
@@ -265,10 +265,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     print()
     print(format_table(records))
     print(f"\ngrid wall time {wall:.1f} s ({len(records)} cells)")
-    from .compare import PAPER_TABLE2, relative_changes
+    from .compare import PAPER_TABLE2, metrics_by_cell, relative_changes
 
-    sim = {(str(r["controller"]), float(r["mass_kg"])): {k: float(r[k]) for k in METRICS}
-           for r in records}
+    sim = metrics_by_cell(records)
     doc = {"records": records, "wall_s": wall, "backend": args.backend,
            "noise": cfg.sensors.pressure_noise_pa > 0, "units": {
                "itae": "s mm", "itae_t0": "s mm", "rmse": "mm", "os": "mm", "sse": "mm",

@@ -7,7 +7,8 @@ is the mean over several seeds (the paper averaged five experiments).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import numbers
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TypedDict
 
@@ -147,6 +148,20 @@ def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> Relati
             "itae_mass_effect_pct": eff, "itae_mass_effect_notes": eff_notes}
 
 
+def _number(record: Mapping[str, object], key: str) -> float:
+    value = record[key]
+    if not isinstance(value, numbers.Real):
+        raise TypeError(f"grid record {key} = {value!r}: expected a number")
+    return float(value)
+
+
+def metrics_by_cell(records: Sequence[Mapping[str, object]]
+                    ) -> dict[tuple[str, float], dict[str, float]]:
+    """The metrics of each (controller, mass) cell of :func:`run_grid`'s records."""
+    return {(str(r["controller"]), _number(r, "mass_kg")): {k: _number(r, k) for k in METRICS}
+            for r in records}
+
+
 def format_table(records: list[dict[str, object]]) -> str:
     """Table 2 side by side: simulation | paper (experiment), plus the relative changes."""
     head = (f"{'controller':10s} {'M/kg':>5s} | " + " ".join(f"{k.upper() + ' sim':>9s}"
@@ -155,10 +170,8 @@ def format_table(records: list[dict[str, object]]) -> str:
     units = (f"{'':10s} {'':>5s} | " + " ".join(f"{METRIC_UNITS[k]:>9s}" for k in METRICS)
              + " | " + " ".join(f"{METRIC_UNITS[k]:>9s}" for k in METRICS))
     lines = [head, units, "-" * len(head)]
-    sim: dict[tuple[str, float], dict[str, float]] = {}
-    for r in records:
-        key = (str(r["controller"]), float(r["mass_kg"]))  # type: ignore[arg-type]
-        sim[key] = {k: float(r[k]) for k in METRICS}  # type: ignore[arg-type]
+    sim = metrics_by_cell(records)
+    for key in sim:
         paper = PAPER_TABLE2.get(key, {})
         lines.append(f"{key[0]:10s} {key[1]:5.2f} | "
                      + " ".join(f"{sim[key][k]:9.3f}" for k in METRICS) + " | "

@@ -392,6 +392,7 @@ class RigPlant:
             y_true, ydot_true = m.y, math.nan
         y_ref = self.reference.at(m.t) if self.reference is not None else math.nan
         tick = self._tick
+        lat: float  # ns, NaN where the clock gives none
         if tick is None:  # sample 0 of a run
             lat, overrun, skipped = 0, False, 0
         else:

@@ -51,7 +51,7 @@ from controller.sensors import SensorConfig, SensorLayer
 from plant_fmu.params import InitialState, ParameterError
 
 from .config import RigConfigError, load_rig_config
-from .daq import RigError
+from .daq import Daq, RigError
 
 CONTROLLERS = ("smc3", "dvmpc1", "dvmpc2")
 EXIT_TRIP = 3
@@ -232,6 +232,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         controller.step(warm, ref)
     controller.reset()
 
+    daq: Daq
     if args.rig == "virtual":
         from .virtual import VirtualDaq
 

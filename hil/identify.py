@@ -14,8 +14,12 @@ Which segment informs which parameter group is in docs/identification.md.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +27,12 @@ from controller.modes import PAPER_THREE_MODES, ValveCommand
 from controller.plant import Measurement
 from controller.references import PAD, Reference
 from controller.smc import Smc3
+
+if TYPE_CHECKING:
+    from plant_fmu.params import PlantParams
+
+    from .config import RigConfig
+    from .daq import Daq
 
 Valves = tuple[int, int, int, int]
 CLOSED: Valves = (0, 0, 0, 0)
@@ -258,17 +268,15 @@ def segment_table(ctrl: ExcitationController) -> list[dict[str, object]]:
     return [dataclasses.asdict(r) for r in ctrl.records]
 
 
-def run_identify(rig: str, rig_cfg: object, plant_params: object, duration: float,
-                 seed: int, out: object, arm: bool = False, pacing: str = "realtime",
-                 progress: object = print) -> dict[str, object]:
+def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, duration: float,
+                 seed: int, out: str | Path, arm: bool = False, pacing: str = "realtime",
+                 progress: Callable[[str], object] = print) -> dict[str, object]:
     """Run the experiment; write ``timeseries.csv`` and ``identify.json`` in ``out``.
 
     Returns the summary written to ``identify.json``. Raises what
     :class:`hil.bridge.RigPlant` raises (``SafetyTrip``, ``ArmingError``, RigError)
     after the log is closed.
     """
-    from pathlib import Path
-
     from controller.experiment import run_closed_loop
     from controller.sensors import SensorConfig, SensorLayer
     from plant_fmu.fileio import write_json
@@ -277,27 +285,28 @@ def run_identify(rig: str, rig_cfg: object, plant_params: object, duration: floa
     from .bridge import RigPlant
 
     cfg = rig_cfg
-    ts = cfg.device.ts  # type: ignore[attr-defined]
+    ts = cfg.device.ts
     n = int(round(duration / ts))
-    stroke = plant_params.cylinder.stroke  # type: ignore[attr-defined]
+    stroke = plant_params.cylinder.stroke
     segs = design(duration, seed, stroke)
-    s = cfg.safety  # type: ignore[attr-defined]
+    s = cfg.safety
     ctrl = ExcitationController(segs, ts, n, s.stroke_min_m, s.stroke_max_m)
     y_mid = 0.5 * (s.stroke_min_m + s.stroke_max_m)
     ref = Reference("identify", ts, n, np.full(n + 1 + PAD, y_mid), np.zeros(n + 1 + PAD),
                     (0.0,), y_mid)
+    daq: Daq
     if rig == "virtual":
         from .virtual import VirtualDaq
 
-        daq = VirtualDaq(cfg, params=plant_params, pacing=pacing)  # type: ignore[arg-type]
+        daq = VirtualDaq(cfg, params=plant_params, pacing=pacing)
         arm = True
     else:
         from .nidaq import NidaqDaq
 
-        daq = NidaqDaq(cfg)  # type: ignore[arg-type]
+        daq = NidaqDaq(cfg)
     out_p = Path(str(out))
     out_p.mkdir(parents=True, exist_ok=True)
-    plant = RigPlant(daq, cfg, reference=ref, mode_set=ctrl.mode_set,  # type: ignore[arg-type]
+    plant = RigPlant(daq, cfg, reference=ref, mode_set=ctrl.mode_set,
                      log_path=out_p / "timeseries.csv", arm_after_reset=arm)
     stopped = None
     try:
@@ -318,13 +327,11 @@ def run_identify(rig: str, rig_cfg: object, plant_params: object, duration: floa
     return summary
 
 
-def add_identify_parser(sub: object) -> None:
+def add_identify_parser(sub: argparse._SubParsersAction) -> None:
     """The ``pneumatic-hil identify`` subcommand."""
-    from pathlib import Path
-
     from controller.cli import positive_float
 
-    r = sub.add_parser(  # type: ignore[attr-defined]
+    r = sub.add_parser(
         "identify", help="the identification experiment on a rig",
         description="Run the designed excitation (every valve alone and the paper's "
                     "modes, pulses from below tau_open - tau_close to long, pushes in "
@@ -353,7 +360,7 @@ def add_identify_parser(sub: object) -> None:
                    help="override safety.max_lateness_s")
 
 
-def cmd_identify(args: object) -> int:
+def cmd_identify(args: argparse.Namespace) -> int:
     """The ``pneumatic-hil identify`` command (exit codes as ``run``'s)."""
     import sys
 
@@ -364,30 +371,30 @@ def cmd_identify(args: object) -> int:
     from .config import load_rig_config
 
     a = args
-    rig_cfg = load_rig_config(a.config)  # type: ignore[attr-defined]
-    exp = load_config(a.params)  # type: ignore[attr-defined]
-    if a.noise is not None:  # type: ignore[attr-defined]
+    rig_cfg = load_rig_config(a.config)
+    exp = load_config(a.params)
+    if a.noise is not None:
         rig_cfg = rig_cfg.replace(virtual=dataclasses.replace(
-            rig_cfg.virtual, noise=a.noise == "on"))  # type: ignore[attr-defined]
-    if a.max_lateness is not None:  # type: ignore[attr-defined]
+            rig_cfg.virtual, noise=a.noise == "on"))
+    if a.max_lateness is not None:
         rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
-            rig_cfg.safety, max_lateness_s=a.max_lateness))  # type: ignore[attr-defined]
-    if a.no_realtime:  # type: ignore[attr-defined]
+            rig_cfg.safety, max_lateness_s=a.max_lateness))
+    if a.no_realtime:
         rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
-    if a.free_run and a.rig != "virtual":  # type: ignore[attr-defined]
+    if a.free_run and a.rig != "virtual":
         raise ValueError("--free-run: only for --rig virtual")
-    if a.free_run:  # type: ignore[attr-defined]
+    if a.free_run:
         # no pacing: wall-clock watchdogs would only measure the host's scheduling
         rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
             rig_cfg.safety, watchdog_timeout_s=max(rig_cfg.safety.watchdog_timeout_s, 1.0)))
-    check_output_dir(a.out, "--out")  # type: ignore[attr-defined]
-    if a.rig == "nidaq" and not a.arm:  # type: ignore[attr-defined]
+    check_output_dir(a.out, "--out")
+    if a.rig == "nidaq" and not a.arm:
         print("nidaq rig NOT armed (no --arm): the valves stay in the safe state (dry run)")
-    print(f"identify on the {a.rig} rig, {a.duration:g} s")  # type: ignore[attr-defined]
+    print(f"identify on the {a.rig} rig, {a.duration:g} s")
     try:
-        s = run_identify(a.rig, rig_cfg, exp.plant, a.duration, a.seed,  # type: ignore
-                         a.out, arm=bool(a.arm),  # type: ignore[attr-defined]
-                         pacing="free" if a.free_run else "realtime")  # type: ignore
+        s = run_identify(a.rig, rig_cfg, exp.plant, a.duration, a.seed,
+                         a.out, arm=bool(a.arm),
+                         pacing="free" if a.free_run else "realtime")
     except (SafetyTrip, ArmingError) as exc:
         print(f"  STOPPED in the safe state: {exc}", file=sys.stderr)
         return 3
@@ -396,6 +403,6 @@ def cmd_identify(args: object) -> int:
     done = sum(1 for r in segs if r["t_end"] == r["t_end"])
     cut = sum(1 for r in segs if r["cut_short"])
     print(f"  {done} of {len(segs)} segments played ({cut} cut short by the guard)")
-    print(f"  wrote {a.out}/timeseries.csv, {a.out}/identify.json "  # type: ignore
-          f"(next: pneumatic-plant fit {a.out}/timeseries.csv)")  # type: ignore
+    print(f"  wrote {a.out}/timeseries.csv, {a.out}/identify.json "
+          f"(next: pneumatic-plant fit {a.out}/timeseries.csv)")
     return 0

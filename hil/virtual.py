@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.plant import InProcessPlant, Plant
+from controller.plant import InProcessPlant, Measurement, Plant
 from controller.sensors import first_order_gain
 from plant_fmu.params import InitialState, PlantParams
 
@@ -121,7 +121,7 @@ class VirtualDaq(DaqBase):
         self._lock = threading.RLock()
         self._faults: dict[str, object] = {}
         self._z = np.zeros(3)
-        self._meas = None
+        self._meas: Measurement  # set by reset_plant, just below
         self.reset_plant(None)
         # one step outside the loop: loads the compiled core (several ms on first use)
         self.plant.step(self.config.valves.safe_command)

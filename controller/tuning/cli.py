@@ -293,8 +293,8 @@ def _check_search_bounds(args: argparse.Namespace) -> None:
         return
     sp = SPACES[args.controller].with_bounds(dict(parse_bound(b) for b in args.bound))
     base = DVMPC1_DEFAULT if args.controller == "dvmpc1" else DVMPC2_DEFAULT
-    corner = {"n_moves": base.n_moves, "n_delta": base.n_delta, "search": base.search,
-              **dict(sp.fixed)}
+    corner: dict[str, Any] = {"n_moves": base.n_moves, "n_delta": base.n_delta,
+                              "search": base.search, **dict(sp.fixed)}
     for p in sp.params:
         if p.name in ("n_moves", "n_delta"):
             corner[p.name] = int(p.upper)

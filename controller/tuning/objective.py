@@ -51,7 +51,7 @@ def plant_keys() -> list[str]:
     return sorted(set(PARAMETER_INFO) | set(CONDITION_KEYS))
 
 
-def check_conditions(cond: Mapping[str, float]) -> None:
+def check_conditions(cond: Mapping[str, object]) -> None:
     """Raise TuningInputError for an unknown plant-condition key."""
     unknown = sorted(set(cond) - set(plant_keys()))
     if unknown:
