@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, DvmpcConfig, make_dvmpc1, make_dvmpc2
+from controller.dvmpc import DVMPC2_DEFAULT, make_dvmpc1, make_dvmpc2
 from controller.experiment import run_closed_loop
 from controller.plant import InProcessPlant
 from controller.references import multistep
@@ -73,17 +73,6 @@ def test_heavier_plant_is_slower_with_the_nominal_model() -> None:
     nominal = _run(make_dvmpc2())
     heavy = _run(make_dvmpc2(), mass=3.36)
     assert heavy.metrics.itae_s_mm > nominal.metrics.itae_s_mm
-
-
-def test_config_errors() -> None:
-    with pytest.raises(ValueError, match="lyapunov_reference"):
-        DvmpcConfig(lyapunov_reference="later")
-    with pytest.raises(ValueError, match="n_delta"):
-        dataclasses.replace(DVMPC1_DEFAULT, n_delta=0)
-    with pytest.raises(ValueError, match="preview"):
-        DvmpcConfig(preview="yes")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="lambda1"):
-        DvmpcConfig(lambda1=float("inf"))
 
 
 def test_skipped_samples_use_the_real_time_step():

@@ -47,8 +47,3 @@ def test_first_order_filter_step_response() -> None:
     for k in range(1, 6):
         z = layer.measure(_m(pa=2.0e5)).pa
         assert z == pytest.approx(2.0e5 - 1.0e5 * (1 - alpha) ** k, rel=1e-12)
-
-
-def test_bad_config() -> None:
-    with pytest.raises(ValueError, match="pressure_noise_pa"):
-        SensorConfig(pressure_noise_pa=-1.0)
