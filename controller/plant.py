@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Protocol, runtime_checkable
+from typing import Protocol, TypeVar, runtime_checkable
 
 from plant_fmu.checks import Range, check_value
 from plant_fmu.model import PlantModel, PlantStepError
@@ -87,7 +87,8 @@ class Plant(Protocol):
 
     def __enter__(self) -> Plant: ...
 
-    def __exit__(self, *exc: object) -> None: ...
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None: ...
 
 
 def check_command(command: Sequence[bool], backend: str) -> tuple[bool, bool, bool, bool]:
@@ -112,16 +113,22 @@ def _check_ts(ts: float) -> float:
                        error=ParameterError)
 
 
+_B = TypeVar("_B", bound="_Base")
+
+
 class _Base:
     ts: float
     _closed: bool = False
 
-    def __enter__(self) -> _Base:
+    def __enter__(self: _B) -> _B:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+    def close(self) -> None:  # each backend releases its own resources
+        raise NotImplementedError
 
     def _check_open(self) -> None:
         if self._closed:
@@ -250,7 +257,7 @@ class FmuPlant(_Base):
             with _FMU_LOCK:
                 if key not in _EXTRACTED or not Path(_EXTRACTED[key]).is_dir():
                     _EXTRACTED[key] = extract(key)
-        except Exception as exc:  # fmpy raises plain Exceptions, zipfile and XML errors
+        except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception; zip, XML errors
             raise PlantError(f"FmuPlant: fmu_path = {str(path)!r} cannot be read as an FMU "
                              f"({type(exc).__name__}: {exc}); {expected}") from None
         if md.coSimulation is None:
@@ -277,12 +284,12 @@ class FmuPlant(_Base):
         self._closed = False
         self._instantiated = True
 
-    def _make_callbacks(self):  # noqa: ANN202
+    def _make_callbacks(self):
         """fmpy callbacks whose logger keeps the FMU's error messages (the cause of
         a refused call) instead of only printing them."""
         from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
-        def log(env, instance, status, category, message):  # noqa: ANN001, ANN202
+        def log(env, instance, status, category, message):
             if status >= 3:  # fmi2Error, fmi2Fatal
                 text = message.decode("utf-8", "replace") if message else ""
                 self._messages.append(text)
@@ -302,7 +309,7 @@ class FmuPlant(_Base):
         self._log = log
         return cb
 
-    def _call(self, what: str, fn, *args):  # noqa: ANN001, ANN202
+    def _call(self, what: str, fn, *args):
         """Call the FMU; on a refusal raise PlantError with the FMU's own message.
 
         The first refusal's message is the root cause: it is kept and repeated in
