@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import hashlib
 import shutil
 import tempfile
 import time
@@ -88,7 +89,7 @@ def main() -> None:
 
     _, v4 = demo_commands(duration=4.0)
     v4 = v4.astype(float)
-    simulate(PlantParams(), InitialState(y0=0.2), v4)
+    out4 = simulate(PlantParams(), InitialState(y0=0.2), v4)
     runs = []
     for _ in range(args.runs):
         t0 = time.perf_counter()
@@ -102,6 +103,9 @@ def main() -> None:
     stats("in-process: 4 s open-loop run (simulate)", runs, "ms", 1e3)
     stats("fmpy: instantiate + initialize", inst[1:], "ms", 1e3)
     stats("fmpy: reset + initialize", resets, "ms", 1e3)
+    # machine-independent: the bits of the 4 s run (the same before and after a refactor)
+    print(f"4 s open-loop run: {out4.shape[0]} rows, sha256 of the output "
+          f"{hashlib.sha256(out4.tobytes()).hexdigest()[:16]}")
     shutil.rmtree(unzip, ignore_errors=True)
     shutil.rmtree(tmp, ignore_errors=True)
 

@@ -1,10 +1,10 @@
 """Build the plant FMU (FMI 2.0 co-simulation) with pythonfmu.
 
-The FMU carries a copy of the runtime package (``core``, ``params``, ``model``,
-``interface``) under a name that includes a digest of its sources, and the slave
-script under a name with the same digest: two different builds loaded into one
-process then never run each other's code (pythonfmu imports the slave by module
-name). ``resources/requirements.txt`` lists the runtime requirements for
+The FMU carries a copy of the runtime package (``RUNTIME_MODULES``: the physics,
+``params``, ``model``, ``interface``) under a name that includes a digest of its
+sources, and the slave script under a name with the same digest: two different
+builds loaded into one process then never run each other's code (pythonfmu imports
+the slave by module name). ``resources/requirements.txt`` lists the runtime requirements for
 ``pythonfmu deploy``.
 """
 
@@ -28,7 +28,9 @@ import numpy
 from .fileio import OutputError, atomic_path, check_output_dir
 
 HERE = Path(__file__).resolve().parent
-RUNTIME_MODULES = ("__init__.py", "core.py", "params.py", "model.py", "interface.py")
+RUNTIME_MODULES = ("__init__.py", "jit.py", "layout.py", "flow.py", "friction.py", "dynamics.py",
+                   "valves.py", "integrator.py", "core.py", "params.py", "model.py",
+                   "interface.py")
 DEFAULT_FMU = Path("dist") / "PneumaticCylinder.fmu"
 
 

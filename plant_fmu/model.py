@@ -244,9 +244,9 @@ def _parse_state(state: Any, params: PlantParams) -> tuple:
             raise ParameterError(f"malformed plant state: hist_v[{i}] must hold "
                                  f"{len(rt)} commands 0 or 1")
         if not np.all(np.isfinite(rt)) or not np.all(np.diff(rt) > 0.0) \
-                or rt[0] < core._NEG_INF_TIME:
+                or rt[0] < core.NEG_INF_TIME:
             raise ParameterError(f"malformed plant state: hist_t[{i}] must hold finite, "
-                                 f"increasing times from {core._NEG_INF_TIME:g} s on")
+                                 f"increasing times from {core.NEG_INF_TIME:g} s on")
         ht.append(rt)
         hv.append(np.asarray(rv, dtype=np.int64))
     return x, aux, ht, hv, float(t)

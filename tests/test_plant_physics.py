@@ -161,3 +161,62 @@ def test_a_full_command_history_refuses_the_whole_command():
     with pytest.raises(PlantStepError):
         m.step(2 * core.HISTORY_LEN * h, h, (1 - m.hist_v[0, m.hist_n[0] - 1], 1, 1, 1))
     assert np.array_equal(m.hist_n, n_before) and np.array_equal(m.x, x_before)
+
+
+def test_the_fmu_build_copies_every_module_the_runtime_imports():
+    # the FMU carries RUNTIME_MODULES only: a physics module the runtime imports but
+    # the build leaves out would fail at fmi2Instantiate, far from its cause
+    import ast
+    from pathlib import Path
+
+    from plant_fmu import build, jit
+
+    here = Path(build.__file__).parent
+    shipped = set(build.RUNTIME_MODULES)
+    assert set(jit.PHYSICS_MODULES) <= shipped
+    for name in shipped:
+        tree = ast.parse((here / name).read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                targets = [node.module] if node.module else [a.name for a in node.names]
+                for t in targets:
+                    assert f"{t}.py" in shipped, f"{name} imports .{t}, not in RUNTIME_MODULES"
+
+
+def test_a_changed_physics_module_recompiles_its_callers(tmp_path):
+    # numba stamps a cached function with its own file only; the integrator calls the
+    # flow laws of another file. Change (16)'s choked branch in a copy of the package:
+    # the integrator's cached right-hand side must see it.
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from plant_fmu import build
+
+    pkg = tmp_path / "physics_copy"
+    pkg.mkdir()
+    for name in build.RUNTIME_MODULES:
+        shutil.copy2(Path(build.__file__).parent / name, pkg / name)
+    script = ("import sys, numpy as np; sys.path.insert(0, sys.argv[1]);"
+              "from physics_copy import integrator;"
+              "from physics_copy.params import PlantParams;"
+              "dx = np.empty(4);"
+              "integrator.state_derivative(np.array([0.3, 0.0, 1.2e5, 1.1e5]),"
+              " np.array([1.0, 0.0, 0.0, 0.0]), 0.0, PlantParams().vector(), dx);"
+              "print(repr(float(dx[2])))")
+
+    def rate() -> float:
+        r = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True,
+                           text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        return float(r.stdout)
+
+    before = rate()
+    assert rate() == before  # from the cache
+    flow = pkg / "flow.py"
+    text = flow.read_text()
+    assert "        return c_choked * p_supply\n" in text
+    flow.write_text(text.replace("        return c_choked * p_supply\n",
+                                 "        return 2.0 * c_choked * p_supply\n"))
+    assert rate() == pytest.approx(2.0 * before, rel=1e-12)

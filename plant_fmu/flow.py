@@ -1,0 +1,184 @@
+"""Valve flow laws, eqs. (12)-(17), and the net inflow of each chamber, (10)-(11).
+
+Each valve's flow law has three branches: a smooth middle (subsonic) branch and a
+choked branch on each side. The plant's integrator freezes the branch over a sub-step
+and locates the switch (:mod:`plant_fmu.integrator`), because Table 1's coefficients
+make the flow jump by an order of magnitude at the choked/subsonic boundary
+(docs/plant.md); the controllers' predictor takes the branch the pressure is on
+(:func:`plain_regime`). Both get the flows from :func:`chamber_inflows`.
+
+SI units: Pa absolute, kg/s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .jit import jit, jit_inline
+from .layout import P_ATM, P_C_CHOKED, P_C_DIS, P_C_FILL, P_CRITICAL_RATIO, P_SUPPLY
+
+REGIME_LOW = -1  # choked, chamber pressure on the low side
+REGIME_MID = 0  # subsonic
+REGIME_HIGH = 1  # choked, chamber pressure on the high side
+
+
+@jit
+def fill_regime(p: float, p_supply: float, ratio: float) -> int:
+    """Branch of eq. (16) for chamber pressure ``p`` (REGIME_LOW/MID/HIGH)."""
+    if p < ratio * p_supply:
+        return REGIME_LOW
+    if p_supply < ratio * p:
+        return REGIME_HIGH
+    return REGIME_MID
+
+
+@jit
+def fill_branch(p: float, regime: int, p_supply: float, c_fill: float, c_choked: float) -> float:
+    """Eq. (16) evaluated on a given branch (defined for any ``p``)."""
+    if regime == REGIME_LOW:
+        return c_choked * p_supply
+    if regime == REGIME_HIGH:
+        return -c_choked * p
+    d = p_supply - p
+    if d >= 0.0:
+        return c_fill * math.sqrt(d)
+    return -c_fill * math.sqrt(-d)
+
+
+@jit
+def lambda_fill(p: float, p_supply: float, c_fill: float, c_choked: float, ratio: float) -> float:
+    """Mass flow into a chamber at pressure ``p`` through an open fill valve, eq. (16).
+
+    Within the written range (``p <= p_supply``) this is eq. (16) as printed:
+    choked flow ``c_choked * P_s`` when ``P_s > P / 0.53`` (i.e. ``p < 0.53 P_s``),
+    otherwise subsonic flow ``c_fill * sqrt(P_s - P)``.
+
+    Outside it (a chamber above supply pressure) the same law is applied with the
+    roles of upstream and downstream swapped, so the air flows back into the supply
+    line and the flow is negative: ``-c_choked * p`` if ``P_s < 0.53 p``, else
+    ``-c_fill * sqrt(p - P_s)``. The flow is then continuous through ``p = P_s``.
+
+    Returns kg/s (positive into the chamber).
+    """
+    return fill_branch(p, fill_regime(p, p_supply, ratio), p_supply, c_fill, c_choked)
+
+
+@jit
+def dis_regime(p: float, p_atm: float, ratio: float) -> int:
+    """Branch of eq. (17) for chamber pressure ``p`` (REGIME_LOW/MID/HIGH)."""
+    if p * ratio > p_atm:
+        return REGIME_HIGH
+    if p < ratio * p_atm:
+        return REGIME_LOW
+    return REGIME_MID
+
+
+@jit
+def dis_branch(p: float, regime: int, p_atm: float, c_dis: float, c_choked: float) -> float:
+    """Eq. (17) evaluated on a given branch (defined for any ``p``)."""
+    if regime == REGIME_HIGH:
+        return c_choked * p
+    if regime == REGIME_LOW:
+        return -c_choked * p_atm
+    return c_dis * (p - p_atm)
+
+
+@jit
+def lambda_dis(p: float, p_atm: float, c_dis: float, c_choked: float, ratio: float) -> float:
+    """Mass flow out of a chamber at pressure ``p`` through an open exhaust valve, eq. (17).
+
+    Within the written range (``p >= P_0``) this is eq. (17) as printed: choked flow
+    ``c_choked * P`` when ``P > P_0 / 0.53``, otherwise ``c_dis * (P - P_0)``.
+
+    Below atmospheric pressure the air flows in from the atmosphere: the linear
+    subsonic branch ``c_dis * (p - P_0)`` already gives that (negative) flow, and the
+    choked branch mirrors eq. (17) with the atmosphere upstream: ``-c_choked * P_0``
+    when ``p < 0.53 P_0``.
+
+    Returns kg/s (positive out of the chamber).
+    """
+    return dis_branch(p, dis_regime(p, p_atm, ratio), p_atm, c_dis, c_choked)
+
+
+# --- per valve: V1, V3 fill (even index), V2, V4 exhaust (odd index) ---------
+@jit_inline
+def plain_regime(valve: int, p: float, prm: np.ndarray) -> int:
+    """The branch of valve ``valve``'s law, (16) or (17), at chamber pressure ``p``."""
+    if valve % 2 == 0:
+        return fill_regime(p, prm[P_SUPPLY], prm[P_CRITICAL_RATIO])
+    return dis_regime(p, prm[P_ATM], prm[P_CRITICAL_RATIO])
+
+
+@jit_inline
+def regime_boundary(valve: int, side: int, prm: np.ndarray) -> float:
+    """Pressure of the LOW|MID (``side < 0``) or MID|HIGH (``side > 0``) boundary."""
+    r = prm[P_CRITICAL_RATIO]
+    ref = prm[P_SUPPLY] if valve % 2 == 0 else prm[P_ATM]
+    return r * ref if side < 0 else ref / r
+
+
+@jit_inline
+def valve_inflow(valve: int, p: float, regime: int, prm: np.ndarray) -> float:
+    """Valve ``valve``'s contribution to its chamber's net inflow (kg/s) on a branch:
+    (16) for a fill valve, minus (17) for an exhaust valve."""
+    if valve % 2 == 0:
+        return fill_branch(p, regime, prm[P_SUPPLY], prm[P_C_FILL], prm[P_C_CHOKED])
+    return -dis_branch(p, regime, prm[P_ATM], prm[P_C_DIS], prm[P_C_CHOKED])
+
+
+@jit_inline
+def valve_inflows(pa: float, pb: float, o1: float, o2: float, o3: float, o4: float, r1: int,
+                  r2: int, r3: int, r4: int, prm: np.ndarray) -> tuple:
+    """Each valve's contribution to its chamber's inflow (kg/s), eqs. (12)-(17).
+
+    ``o1..o4`` are 1.0 for a valve that flows (after its delays), 0.0 for one that
+    does not; ``r1..r4`` the branch of each valve's law. Returns ``(q1, q2, q3, q4)``,
+    each positive into the chamber (so ``q2``, ``q4`` are minus the exhaust flows).
+    """
+    q1 = valve_inflow(0, pa, r1, prm) if o1 != 0.0 else 0.0
+    q2 = valve_inflow(1, pa, r2, prm) if o2 != 0.0 else 0.0
+    q3 = valve_inflow(2, pb, r3, prm) if o3 != 0.0 else 0.0
+    q4 = valve_inflow(3, pb, r4, prm) if o4 != 0.0 else 0.0
+    return q1, q2, q3, q4
+
+
+@jit_inline
+def chamber_inflows(pa: float, pb: float, o1: float, o2: float, o3: float, o4: float,
+                    r1: int, r2: int, r3: int, r4: int, prm: np.ndarray) -> tuple:
+    """Net mass flow into chambers A and B (kg/s), eqs. (10)-(11) with (12)-(17).
+
+    ``mdot_a = m1 - m2``, ``mdot_b = m3 - m4`` with each open valve's law on the given
+    branch (see :func:`valve_inflows`). The plant's integrator passes its frozen
+    branches; the predictor passes :func:`plain_regime` of each pressure.
+    """
+    q1, q2, q3, q4 = valve_inflows(pa, pb, o1, o2, o3, o4, r1, r2, r3, r4, prm)
+    return q1 + q2, q3 + q4
+
+
+@jit_inline
+def plain_chamber_inflows(pa: float, pb: float, o1: float, o2: float, o3: float, o4: float,
+                          prm: np.ndarray) -> tuple:
+    """:func:`chamber_inflows` with every open valve on the branch its pressure is on."""
+    r1 = plain_regime(0, pa, prm) if o1 != 0.0 else REGIME_MID
+    r2 = plain_regime(1, pa, prm) if o2 != 0.0 else REGIME_MID
+    r3 = plain_regime(2, pb, prm) if o3 != 0.0 else REGIME_MID
+    r4 = plain_regime(3, pb, prm) if o4 != 0.0 else REGIME_MID
+    return chamber_inflows(pa, pb, o1, o2, o3, o4, r1, r2, r3, r4, prm)
+
+
+@jit_inline
+def valve_mass_flows(pa: float, pb: float, open1: float, open2: float, open3: float,
+                     open4: float, prm: np.ndarray) -> tuple:
+    """Mass flows through the four valves, eqs. (12)-(15), on their plain branches.
+
+    ``open1..open4`` are 1.0 for a valve that flows (after its delays) and 0.0 for
+    one that does not. V1 fills A, V2 exhausts A, V3 fills B, V4 exhausts B.
+    Returns ``(m1, m2, m3, m4)`` in kg/s, each positive in its valve's nominal
+    direction (m1, m3 into the chamber; m2, m4 out of it).
+    """
+    q1, q2, q3, q4 = valve_inflows(
+        pa, pb, open1, open2, open3, open4, plain_regime(0, pa, prm), plain_regime(1, pa, prm),
+        plain_regime(2, pb, prm), plain_regime(3, pb, prm), prm)
+    return q1, -q2, q3, -q4
