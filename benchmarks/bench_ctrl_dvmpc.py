@@ -53,8 +53,10 @@ def record(preview: bool, lyap: str = "time") -> tuple[Dvmpc, list[tuple]]:
 def time_problems(ctl: Dvmpc, problems: list[tuple], repeats: int) -> dict[str, float]:
     c = ctl.config
     seq = np.full(c.n_moves, -1, dtype=np.int64)
-    stats = np.zeros(4, dtype=np.int64)
-    args = (ctl.modes, ctl.switches)
+    stats = np.zeros(predict.N_STATS, dtype=np.int64)
+    problem = ctl._problem
+    starts = [predict.SearchStart(x0=x0, past=past, prev_mode=prev, yd=yd, vd=vd)
+              for x0, past, prev, yd, vd in problems]
     times = []
     nodes = []
     steps = []
@@ -62,18 +64,15 @@ def time_problems(ctl: Dvmpc, problems: list[tuple], repeats: int) -> dict[str, 
     gc.disable()
     try:
         for rep in range(repeats):
-            for x0, past, prev, yd, vd in problems:
+            for start in starts:
                 seq[:] = -1
                 t0 = time.perf_counter_ns()
-                predict.sdfs_solve(x0, past, prev, *args, yd, vd, c.n_moves, c.n_delta,
-                                   ctl.n_open, ctl.n_close, c.lambda1, c.lambda2,
-                                   c.constrained, c.v_threshold_mm2, c.d_s2, ctl.prm, ctl.ts,
-                                   seq, stats)
+                predict.sdfs_solve(problem, start, seq, stats)
                 times.append(time.perf_counter_ns() - t0)
                 if rep == 0:
-                    nodes.append(stats[0])
-                    steps.append(stats[1])
-                    infeasible += int(stats[2] == 0)
+                    nodes.append(stats[predict.STAT_NODES])
+                    steps.append(stats[predict.STAT_STEPS])
+                    infeasible += int(stats[predict.STAT_FEASIBLE] == 0)
     finally:
         gc.enable()
     t = np.asarray(times, dtype=float) / 1e3
@@ -84,7 +83,8 @@ def time_problems(ctl: Dvmpc, problems: list[tuple], repeats: int) -> dict[str, 
             "max_us": float(t.max()), "best_median_us": float(np.median(tmin)),
             "best_p99_us": float(np.percentile(tmin, 99)), "best_max_us": float(tmin.max()),
             "nodes_mean": float(np.mean(nodes)),
-            "steps_mean": float(np.mean(steps)), "infeasible": infeasible,
+            "steps_mean": float(np.mean(steps)), "steps_total": int(np.sum(steps)),
+            "infeasible": infeasible,
             "solves": len(problems)}
 
 
@@ -117,7 +117,8 @@ def main() -> None:
               f"V about y_d({'t' if lyap == 'time' else 't_k+Np'}): "
               f"{r['solves']} solves x {args.repeats}: median {r['median_us']:.1f} us, "
               f"p99 {r['p99_us']:.1f} us, max {r['max_us']:.1f} us; nodes {r['nodes_mean']:.1f}"
-              f"/{tree}, Euler steps {r['steps_mean']:.0f}/{tree * 32}; infeasible (38): "
+              f"/{tree}, Euler steps {r['steps_mean']:.0f}/{tree * 32} (total {r['steps_total']}); "
+              f"infeasible (38): "
               f"{r['infeasible']}")
         print(f"    best of {args.repeats} per solve: median {r['best_median_us']:.1f} us, "
               f"p99 {r['best_p99_us']:.1f} us, max {r['best_max_us']:.1f} us")
@@ -125,7 +126,7 @@ def main() -> None:
     r = time_problems(ctl, random_problems(1000), args.repeats)
     print(f"random states (y, v, pa, pb uniform, constant y_d): median {r['median_us']:.1f} us, "
           f"p99 {r['p99_us']:.1f} us, max {r['max_us']:.1f} us; nodes {r['nodes_mean']:.1f}/"
-          f"{tree}, Euler steps {r['steps_mean']:.0f}/{tree * 32}")
+          f"{tree}, Euler steps {r['steps_mean']:.0f}/{tree * 32} (total {r['steps_total']})")
     print(f"    best of {args.repeats} per solve: median {r['best_median_us']:.1f} us, "
           f"p99 {r['best_p99_us']:.1f} us, max {r['best_max_us']:.1f} us")
 

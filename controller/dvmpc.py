@@ -182,6 +182,12 @@ class Dvmpc:
         self.modes = mode_set.table()
         self.switches = mode_set.switch_matrix()
         self._h = max(self.n_open, self.n_close, 1)
+        c = self.config
+        self._problem = predict.make_problem(
+            modes=self.modes, switches=self.switches, n_moves=c.n_moves, n_delta=c.n_delta,
+            n_open=self.n_open, n_close=self.n_close, lambda1=c.lambda1, lambda2=c.lambda2,
+            constrained=c.constrained, v_threshold_mm2=c.v_threshold_mm2, d_s2=c.d_s2,
+            prm=self.prm, ts=self.ts)
         self._solver = (predict.sdfs_solve if self.config.search == "sdfs"
                         else predict.exhaustive_solve)
         self.reset()
@@ -198,7 +204,7 @@ class Dvmpc:
         self._k_prev = -1  # sample index of the previous measurement
         self._k_solve = -1  # sample index of the last solve
         self._seq = np.full(self.config.n_moves, -1, dtype=np.int64)
-        self._stats = np.zeros(4, dtype=np.int64)
+        self._stats = np.zeros(predict.N_STATS, dtype=np.int64)
         self._x0 = np.empty(4)
         self.mode = self.mode_set.mode_of((0, 0, 0, 0)) or self.mode_set.hold
         self.solved = False
@@ -220,11 +226,10 @@ class Dvmpc:
         c = self.config
         if not (c.warm_start and c.search == "sdfs"):
             self._seq[:] = -1
-        cost = self._solver(x0, self._past, prev_mode - 1, self.modes, self.switches, yd, vd,
-                            c.n_moves, c.n_delta, self.n_open, self.n_close, c.lambda1,
-                            c.lambda2, c.constrained, c.v_threshold_mm2, c.d_s2, self.prm,
-                            self.ts, self._seq, self._stats)
-        feasible = bool(self._stats[2])
+        start = predict.SearchStart(x0=x0, past=self._past, prev_mode=prev_mode - 1, yd=yd,
+                                    vd=vd)
+        cost = self._solver(self._problem, start, self._seq, self._stats)
+        feasible = bool(self._stats[predict.STAT_FEASIBLE])
         return int(self._seq[0]) + 1, float(cost), feasible
 
     def step(self, measurement: Measurement, reference: Reference) -> ValveCommand:
@@ -277,8 +282,8 @@ class Dvmpc:
             mode, cost, feasible = self.solve(x0, self._yd, self._vd, self.mode)
             dt = time.perf_counter_ns() - t0
             self.record.times_ns.append(dt)
-            self.record.nodes.append(int(self._stats[0]))
-            self.record.steps.append(int(self._stats[1]))
+            self.record.nodes.append(int(self._stats[predict.STAT_NODES]))
+            self.record.steps.append(int(self._stats[predict.STAT_STEPS]))
             if not feasible:
                 self.record.infeasible_times.append(measurement.t)
             self.mode = mode

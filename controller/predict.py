@@ -1,13 +1,14 @@
 """Compiled prediction (Algorithm 1) and mode-sequence search for DVMPC1/DVMPC2.
 
 The predictor is Algorithm 1 of the paper: explicit Euler at ``Ts`` from the sensed
-position and pressures and a backward-difference velocity, with the physics taken
-from :mod:`plant_fmu.core` (the very functions the plant FMU integrates):
-:func:`~plant_fmu.core.valve_mass_flows` for (12)-(17),
-:func:`~plant_fmu.core.pressure_rates` for (8)-(11) and
-:func:`~plant_fmu.core.acceleration` (which calls
-:func:`~plant_fmu.core.friction_force`) for (18)-(19). ``prm`` is the plant core's
-parameter vector with the controller's *nominal* mass (2.14 kg).
+position and pressures and a backward-difference velocity, on the plant's own
+right-hand side (:func:`derivatives`): :func:`plant_fmu.flow.chamber_inflows` for
+(10)-(17), :func:`plant_fmu.dynamics.pressure_rates` for (8)-(9) and
+:func:`plant_fmu.dynamics.acceleration_in_regime` for (18)-(19), the functions the
+plant's integrator (:mod:`plant_fmu.integrator`) calls with its frozen regimes. The
+predictor passes the regimes the state is in (:func:`plant_fmu.flow.plain_regime`,
+:func:`plant_fmu.friction.friction_regime`). ``prm`` is the plant core's parameter
+vector with the controller's *nominal* mass (2.14 kg).
 
 Two additions to Algorithm 1, both needed because Euler steps a discontinuous
 friction law (docs/controllers.md):
@@ -30,7 +31,10 @@ Search over mode sequences with move blocking, (29)-(38): ``Nm`` blocks of
 s, terminal constraint (38). :func:`sdfs_solve` is the sorted depth-first search
 (children ordered by partial cost, branches cut when their partial cost reaches
 the best feasible cost found); :func:`exhaustive_solve` enumerates every sequence
-from scratch and is the reference the tests compare against.
+from scratch and is the reference the tests compare against. Both take a
+:class:`SearchProblem` (what stays fixed between solves, built by :func:`make_problem`)
+and a :class:`SearchStart` (what changes every solve); the mode set is a table of any
+number of rows.
 
 Infeasibility of (38): if no sequence satisfies (38), both searches return the
 unconstrained optimum and report ``feasible = False`` (the controller counts
@@ -41,13 +45,17 @@ the SDFS then visits every node, so its unconstrained optimum is exact too.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
-from plant_fmu import core
+from plant_fmu import dynamics, flow, friction, layout
+from plant_fmu.jit import jit as _jit
+from plant_fmu.jit import jit_inline as _jit_inline
+from plant_fmu.jit import stamp_with_physics
 
-_jit = njit(cache=True, error_model="numpy")
+# before any function is compiled: its cache then follows the plant's physics modules
+stamp_with_physics(__file__)
 
 P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
 _P_FLOOR = P_FLOOR
@@ -58,31 +66,134 @@ _P_FLOOR = P_FLOOR
 #: horizon.
 V_CAP = 2.0
 
+#: ``stats`` entries of a solve: nodes expanded (one block prediction of one child),
+#: Euler steps, 1 if (38) was satisfiable else 0, leaves reached.
+STAT_NODES = 0
+STAT_STEPS = 1
+STAT_FEASIBLE = 2
+STAT_LEAVES = 3
+N_STATS = 4
 
-@njit(cache=True, error_model="numpy", inline="always")
+
+class SearchProblem(NamedTuple):
+    """What a DVMPC search keeps between solves: modes, horizon, delays, cost, model.
+
+    Build it with :func:`make_problem` (keywords only, types checked); the searches
+    read its fields by name, so two fields cannot be swapped unnoticed.
+    """
+
+    modes: np.ndarray  #: (M, 4) valve states of each mode (0/1), any number M of modes
+    switches: np.ndarray  #: (M, M) valve switches between modes, eq. (32)
+    n_moves: int  #: N_m, number of moves
+    n_delta: int  #: N_delta, samples per move; Np = n_moves * n_delta (29)
+    n_open: int  #: tau_open / Ts (samples)
+    n_close: int  #: tau_close / Ts (samples)
+    lambda1: float  #: PITAE weight of (30)
+    lambda2: float  #: PSPS weight of (30)
+    constrained: bool  #: impose (38)
+    v_threshold_mm2: float  #: V_threshold of (38) (mm^2)
+    d_s2: float  #: weight d of V in (38) (s^2)
+    prm: np.ndarray  #: plant-core parameter vector of the prediction model (layout P_*)
+    ts: float  #: sampling period (s)
+
+
+class SearchStart(NamedTuple):
+    """What changes every solve: the state, the commands sent, the reference."""
+
+    x0: np.ndarray  #: (4,) [y, ydot, pa, pb] at t_k (m, m/s, Pa, Pa)
+    past: np.ndarray  #: (H, 4) commands already sent, oldest first; H >= max(n_open, n_close)
+    prev_mode: int  #: 0-based mode applied at t_{k-1}; -1 if none of the set
+    yd: np.ndarray  #: (Np + 1,) y_d(t_j) (m), j = 0..Np
+    vd: np.ndarray  #: (Np + 1,) dy_d/dt (m/s), j = 0..Np
+
+
+class _Reach(NamedTuple):
+    """Per solve: the speed bound and the acceleration bounds of :func:`accel_bounds`."""
+
+    vb: float
+    ab: np.ndarray
+
+
+def _as_int(name: str, value: object, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ValueError(f"SearchProblem.{name} = {value!r}: expected an integer >= {lo}")
+    return int(value)
+
+
+def _as_float(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+            or not math.isfinite(value) or value < 0:
+        raise ValueError(f"SearchProblem.{name} = {value!r}: expected a finite number >= 0")
+    return float(value)
+
+
+def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_delta: int,
+                 n_open: int, n_close: int, lambda1: float, lambda2: float,
+                 constrained: bool, v_threshold_mm2: float, d_s2: float, prm: np.ndarray,
+                 ts: float) -> SearchProblem:
+    """A :class:`SearchProblem` with every field checked and in the compiled types."""
+    modes = np.ascontiguousarray(modes, dtype=np.float64)
+    switches = np.ascontiguousarray(switches, dtype=np.float64)
+    prm = np.ascontiguousarray(prm, dtype=np.float64)
+    if modes.ndim != 2 or modes.shape[1] != 4 or modes.shape[0] < 1:
+        raise ValueError(f"SearchProblem.modes: shape {modes.shape}, expected (M, 4), M >= 1")
+    m = modes.shape[0]
+    if switches.shape != (m, m):
+        raise ValueError(f"SearchProblem.switches: shape {switches.shape}, expected ({m}, {m})")
+    if prm.shape != (layout.N_PARAMS,):
+        raise ValueError(f"SearchProblem.prm: shape {prm.shape}, expected ({layout.N_PARAMS},)")
+    if not isinstance(constrained, (bool, np.bool_)):
+        raise ValueError(f"SearchProblem.constrained = {constrained!r}: expected true or false")
+    ts = _as_float("ts", ts)
+    if ts <= 0:
+        raise ValueError(f"SearchProblem.ts = {ts!r}: expected a sampling period > 0 s")
+    return SearchProblem(
+        modes=modes, switches=switches, n_moves=_as_int("n_moves", n_moves, 1),
+        n_delta=_as_int("n_delta", n_delta, 1), n_open=_as_int("n_open", n_open, 0),
+        n_close=_as_int("n_close", n_close, 0), lambda1=_as_float("lambda1", lambda1),
+        lambda2=_as_float("lambda2", lambda2), constrained=bool(constrained),
+        v_threshold_mm2=_as_float("v_threshold_mm2", v_threshold_mm2),
+        d_s2=_as_float("d_s2", d_s2), prm=prm, ts=ts)
+
+
+@_jit_inline
+def derivatives(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o3: float,
+                o4: float, prm: np.ndarray) -> tuple:
+    """The predictor's right-hand side (steps 3-7 of Algorithm 1) with valves ``o1..o4``.
+
+    The plant's own functions on the branch and friction regime the state is in:
+    :func:`plant_fmu.flow.chamber_inflows` (10)-(17), :func:`plant_fmu.dynamics.pressure_rates`
+    (8)-(9), :func:`plant_fmu.dynamics.acceleration` (18)-(19). Returns
+    ``(ydot, yddot, dpa/dt, dpb/dt)``.
+    """
+    mdot_a, mdot_b = flow.plain_chamber_inflows(pa, pb, o1, o2, o3, o4, prm)  # (10)-(17)
+    dpa, dpb = dynamics.pressure_rates(y, v, pa, pb, mdot_a, mdot_b, prm)  # (8)-(9)
+    a = dynamics.acceleration(y, v, pa, pb, 0.0, prm)  # (18)-(19)
+    return v, a, dpa, dpb
+
+
+@_jit_inline
 def euler_step(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o3: float,
                o4: float, prm: np.ndarray, ts: float) -> tuple:
     """One step of Algorithm 1 (steps 3-8): Euler at ``ts`` with valves ``o1..o4``.
 
     Returns the predicted ``(y, ydot, pa, pb)`` one sample later (m, m/s, Pa, Pa).
     """
-    # the core functions called here are inline="always" (core._jit_inline): as
-    # separate calls the reference counting of prm cost about 40 % of a solve
-    m1, m2, m3, m4 = core.valve_mass_flows(pa, pb, o1, o2, o3, o4, prm)  # (12)-(17)
-    dpa, dpb = core.pressure_rates(y, v, pa, pb, m1 - m2, m3 - m4, prm)  # (8)-(11)
-    a = core.acceleration(y, v, pa, pb, 0.0, prm)  # (18)-(19)
+    # everything called here is inline="always" (plant_fmu.jit.jit_inline): as separate
+    # calls the reference counting of prm cost about 40 % of a solve
+    _, a, dpa, dpb = derivatives(y, v, pa, pb, o1, o2, o3, o4, prm)
     y1 = y + ts * v
     v1 = v + ts * a
     if v != 0.0 and (v1 == 0.0 or (v1 > 0.0) != (v > 0.0)):
-        f_p = pa * prm[core.P_AREA_A] - pb * prm[core.P_AREA_B]
-        lo, hi = core.static_band(y, prm)
+        f_p = dynamics.applied_force(pa, pb, 0.0, prm)
+        lo, hi = friction.static_band(y, prm)
         if lo < f_p < hi:
             v1 = 0.0
     if v1 > V_CAP:
         v1 = V_CAP
     elif v1 < -V_CAP:
         v1 = -V_CAP
-    stroke = prm[core.P_STROKE]
+    stroke = prm[layout.P_STROKE]
     if y1 <= 0.0:
         y1 = 0.0
         if v1 < 0.0:
@@ -93,7 +204,7 @@ def euler_step(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o
             v1 = 0.0
     pa1 = pa + ts * dpa
     pb1 = pb + ts * dpb
-    ps = prm[core.P_SUPPLY]
+    ps = prm[layout.P_SUPPLY]
     if pa1 < _P_FLOOR:
         pa1 = _P_FLOOR
     elif pa1 > ps:  # an Euler overshoot; (16) would push it back below P_s
@@ -150,25 +261,34 @@ def _lag_flows(cmdbuf: np.ndarray, h: int, p0: int, lag: int, n_open: int, n_clo
 
 
 @_jit
-def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: int,
-                  modes: np.ndarray, lagbuf: np.ndarray, base: np.ndarray, bound: float,
-                  lam1: float, yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
-                  states: np.ndarray, np_: int, vb: float, ab: np.ndarray,
-                  stroke: float) -> int:
-    """Predict one block for up to three children ``c0 .. c0+nc-1`` side by side.
+def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: np.ndarray,
+                  p0: int, lag: int, lagbuf: np.ndarray, c0: int, base: np.ndarray,
+                  bound: float, costs: np.ndarray, states: np.ndarray) -> int:
+    """Predict the block from sample ``p0`` for up to three children from ``c0`` on
+    (``c0 .. c0+nc-1``, ``nc = min(3, M - c0)``) side by side.
 
     The children's Euler chains are independent; keeping them in registers and
     stepping them in one loop lets the CPU overlap their latencies. Child ``c``
-    starts from ``start`` with cost ``base[c]``; it is cut once its partial cost,
+    starts from ``node`` with cost ``base[c]``; it is cut once its partial cost,
     or (every 8 samples of the last block) its partial cost plus
     :func:`tail_bound`, reaches ``bound``, and its cost is then reported as at
     least ``bound``. The block stops
     when every child is cut. Returns the number of Euler steps done.
     """
-    y0 = start[0]
-    v0 = start[1]
-    a0 = start[2]
-    b0 = start[3]
+    modes = problem.modes
+    nc = min(3, modes.shape[0] - c0)
+    nd = problem.n_delta
+    np_ = problem.n_moves * nd
+    lam1 = problem.lambda1
+    prm = problem.prm
+    ts = problem.ts
+    stroke = prm[layout.P_STROKE]
+    vb = reach.vb
+    ab = reach.ab
+    y0 = node[0]
+    v0 = node[1]
+    a0 = node[2]
+    b0 = node[3]
     y1, v1, a1, b1 = y0, v0, a0, b0
     y2, v2, a2, b2 = y0, v0, a0, b0
     k0 = c0
@@ -253,26 +373,25 @@ def _expand_group(start: np.ndarray, c0: int, nc: int, p0: int, nd: int, lag: in
 
 
 @_jit
-def _expand(start: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int, nd: int, n_open: int,
-            n_close: int, modes: np.ndarray, base: np.ndarray, bound: float, lam1: float,
-            yd: np.ndarray, prm: np.ndarray, ts: float, costs: np.ndarray,
-            states: np.ndarray, lagbuf: np.ndarray, np_: int, vb: float, ab: np.ndarray,
-            stroke: float) -> int:
+def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: np.ndarray,
+            cmdbuf: np.ndarray, h: int, p0: int, base: np.ndarray, bound: float,
+            costs: np.ndarray, states: np.ndarray, lagbuf: np.ndarray) -> int:
     """Predict the block ``p0 .. p0+nd-1`` for every child mode (in groups of three).
 
-    Writes each child's partial cost to ``costs`` and end state to ``states``;
+    ``cmdbuf`` holds the commands sent (rows ``0..h-1``) and the parent chain's;
+    writes each child's partial cost to ``costs`` and end state to ``states``;
     returns the Euler steps done.
     """
+    modes = problem.modes
     m_count = modes.shape[0]
-    lag = max(n_open, n_close)
-    if lag > nd:
-        lag = nd
-    _lag_flows(cmdbuf, h, p0, lag, n_open, n_close, modes, lagbuf)
+    lag = max(problem.n_open, problem.n_close)
+    if lag > problem.n_delta:
+        lag = problem.n_delta
+    _lag_flows(cmdbuf, h, p0, lag, problem.n_open, problem.n_close, modes, lagbuf)
     steps = 0
     for c0 in range(0, m_count, 3):
-        nc = min(3, m_count - c0)
-        steps += _expand_group(start, c0, nc, p0, nd, lag, modes, lagbuf, base, bound, lam1,
-                               yd, prm, ts, costs, states, np_, vb, ab, stroke)
+        steps += _expand_group(problem, yd, reach, node, p0, lag, lagbuf, c0, base, bound,
+                               costs, states)
     return steps
 
 
@@ -287,15 +406,17 @@ def accel_bounds(prm: np.ndarray, vb: float) -> np.ndarray:
     ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]`` (all >= 0): the
     largest increase and decrease of the speed per second in each case.
     """
-    m = prm[core.P_MASS]
-    ps = prm[core.P_SUPPLY]
+    m = prm[layout.P_MASS]
+    ps = prm[layout.P_SUPPLY]
     out = np.empty(4)
-    out[0] = max(0.0, ps * prm[core.P_AREA_A] - min(prm[core.P_FS_POS], prm[core.P_FC_POS])) / m
-    out[1] = (ps * prm[core.P_AREA_A] + max(prm[core.P_FS_NEG], prm[core.P_FC_NEG])
-              + prm[core.P_CV_NEG] * vb) / m
-    out[2] = max(0.0, ps * prm[core.P_AREA_B] - min(prm[core.P_FS_NEG], prm[core.P_FC_NEG])) / m
-    out[3] = (ps * prm[core.P_AREA_B] + max(prm[core.P_FS_POS], prm[core.P_FC_POS])
-              + prm[core.P_CV_POS] * vb) / m
+    out[0] = max(0.0, ps * prm[layout.P_AREA_A]
+                 - min(prm[layout.P_FS_POS], prm[layout.P_FC_POS])) / m
+    out[1] = (ps * prm[layout.P_AREA_A] + max(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])
+              + prm[layout.P_CV_NEG] * vb) / m
+    out[2] = max(0.0, ps * prm[layout.P_AREA_B]
+                 - min(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])) / m
+    out[3] = (ps * prm[layout.P_AREA_B] + max(prm[layout.P_FS_POS], prm[layout.P_FC_POS])
+              + prm[layout.P_CV_POS] * vb) / m
     return out
 
 
@@ -380,49 +501,53 @@ def reach_interval(y: float, v: float, n: int, vb: float, ab: np.ndarray, ts: fl
 
 
 @_jit
-def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarray,
-               switches: np.ndarray, yd: np.ndarray, vd: np.ndarray, nm: int, nd: int,
-               n_open: int, n_close: int, lam1: float, lam2: float, constrained: bool,
-               v_threshold: float, d: float, prm: np.ndarray, ts: float,
-               seq_out: np.ndarray, stats: np.ndarray) -> float:
+def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
+               stats: np.ndarray) -> float:
     """Sorted depth-first search for (33)-(38); exact (same optimum as exhaustive).
 
     Parameters
     ----------
-    x0 : ndarray (4,)
-        ``[y, ydot, pa, pb]`` at ``t_k`` (m, m/s, Pa, Pa): sensed position and
-        pressures, backward-difference velocity.
-    past : ndarray (H, 4)
-        Valve commands already sent, oldest first; row ``H-1`` is the one applied at
-        ``t_{k-1}``. ``H >= max(n_open, n_close)``.
-    prev_mode : int
-        0-based mode of the command applied at ``t_{k-1}`` (for the first switch of
-        (32)); -1 if it is not a mode of the set (counts as no switch).
-    modes : ndarray (M, 4)
-        Valve states of each mode (0/1).
-    switches : ndarray (M, M)
-        Valve switches between modes (``ModeSet.switch_matrix``), eq. (32).
-    yd, vd : ndarray (Np + 1,)
-        y_d(t_j) (m) and dy_d/dt (m/s) for ``j = 0..Np``. The cost uses
-        ``j = 1..Np``; ``yd[0]``, ``vd[0]`` enter only V(t_k) of (38).
-    nm, nd : int
-        Number of moves N_m and samples per move N_delta; ``Np = nm * nd`` (29).
-    lam1, lam2 : float
-        Weights of the PITAE and PSPS terms of (30).
-    constrained : bool
-        Impose (38) with ``v_threshold`` (mm^2) and ``d`` (s^2).
+    problem : SearchProblem
+        Modes and switch matrix (any number of modes), horizon ``N_m`` x ``N_delta``,
+        valve delays in samples, weights of (30), constraint (38), prediction model.
+    start : SearchStart
+        ``x0 = [y, ydot, pa, pb]`` at ``t_k`` (sensed position and pressures,
+        backward-difference velocity); ``past``, the valve commands already sent,
+        oldest first (row ``H-1`` applied at ``t_{k-1}``); ``prev_mode``, the 0-based
+        mode of that command (for the first switch of (32); -1 if not a mode of the
+        set: no switch); ``yd``, ``vd``: y_d(t_j) (m) and dy_d/dt (m/s) for
+        ``j = 0..Np``. The cost uses ``j = 1..Np``; ``yd[0]``, ``vd[0]`` enter only
+        V(t_k) of (38).
     seq_out : ndarray (nm,) int
         In: a warm-start sequence (e.g. the previous optimum shifted), tried first
         as the incumbent if its entries are valid modes; out: the optimum (0-based).
-    stats : ndarray (4,) int
-        Receives ``[nodes expanded, Euler steps, feasible (1/0), leaves reached]``.
-        A node is one block prediction of one child.
+    stats : ndarray (N_STATS,) int
+        Receives ``STAT_NODES``, ``STAT_STEPS`` (Euler steps), ``STAT_FEASIBLE``
+        (1/0), ``STAT_LEAVES``. A node is one block prediction of one child.
 
     Returns
     -------
     float
         The optimal cost J.
     """
+    x0 = start.x0
+    past = start.past
+    prev_mode = start.prev_mode
+    yd = start.yd
+    vd = start.vd
+    modes = problem.modes
+    switches = problem.switches
+    nm = problem.n_moves
+    nd = problem.n_delta
+    n_open = problem.n_open
+    n_close = problem.n_close
+    lam1 = problem.lambda1
+    lam2 = problem.lambda2
+    constrained = problem.constrained
+    v_threshold = problem.v_threshold_mm2
+    d = problem.d_s2
+    prm = problem.prm
+    ts = problem.ts
     m_count = modes.shape[0]
     h = past.shape[0]
     np_ = nm * nd
@@ -437,12 +562,13 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
     order = np.empty((nm, m_count), dtype=np.int64)
     pos = np.zeros(nm, dtype=np.int64)
     path = np.zeros(nm, dtype=np.int64)
-    start = np.empty(4)
+    node = np.empty(4)  # state at the start of the block being expanded
     lagbuf = np.empty((m_count, max(n_open, n_close, 1), 4))
     v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
     vb = max(V_CAP, abs(x0[1]))  # no predicted speed exceeds this
     ab = accel_bounds(prm, vb)
-    stroke = prm[core.P_STROKE]
+    reach = _Reach(vb, ab)
+    stroke = prm[layout.P_STROKE]
     # (38) holds iff V(t_k + Np Ts) < max(V(t_k), V_threshold); V >= e^2, so a leaf
     # whose end position is e_max (m) or more from y_d(t_k + Np Ts) is infeasible
     e_max = math.sqrt(max(v0, v_threshold)) * 1.0e-3
@@ -460,8 +586,7 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
         if seq_out[q] < 0 or seq_out[q] >= m_count:
             warm_ok = False
     if warm_ok:
-        cost, vn, _ = sequence_cost(x0, past, prev_mode, modes, switches, yd, vd, seq_out, nd,
-                                    n_open, n_close, lam1, lam2, d, prm, ts)
+        cost, vn, _ = sequence_cost(problem, start, seq_out)
         steps += np_
         if (not constrained) or vn < v0 or vn < v_threshold:
             best = cost
@@ -474,7 +599,7 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
         lo, hi = reach_interval(x0[0], x0[1], np_, vb, ab, ts, stroke)
         sub_inf[0] = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
     for i in range(4):
-        start[i] = x0[i]
+        node[i] = x0[i]
     m = 0
     parent = prev_mode
     cost_here = 0.0
@@ -486,8 +611,8 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
             sw = switches[parent, c] if parent >= 0 else 0.0
             base[c] = cost_here + psps * sw
         bnd = best if best < math.inf else (best_unc if sub_inf[m] else math.inf)
-        steps += _expand(start, cmdbuf, h, m * nd, nd, n_open, n_close, modes, base, bnd,
-                         lam1, yd, prm, ts, costs[m], states[m], lagbuf, np_, vb, ab, stroke)
+        steps += _expand(problem, yd, reach, node, cmdbuf, h, m * nd, base, bnd, costs[m],
+                         states[m], lagbuf)
         nodes += m_count
         for c in range(m_count):
             order[m, c] = c
@@ -552,7 +677,7 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
                 continue
             _fill(cmdbuf, h, m * nd, nd, modes, c)
             for i in range(4):
-                start[i] = states[m, c, i]
+                node[i] = states[m, c, i]
             cost_here = cost
             parent = c
             sub_inf[m + 1] = cert
@@ -560,30 +685,43 @@ def sdfs_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarr
             descended = True
         if not descended:
             break
-    stats[0] = nodes
-    stats[1] = steps
-    stats[3] = leaves
+    stats[STAT_NODES] = nodes
+    stats[STAT_STEPS] = steps
+    stats[STAT_LEAVES] = leaves
     if best < math.inf:
-        stats[2] = 1
+        stats[STAT_FEASIBLE] = 1
         for q in range(nm):
             seq_out[q] = best_seq[q]
         return best
-    stats[2] = 0
+    stats[STAT_FEASIBLE] = 0
     for q in range(nm):
         seq_out[q] = unc_seq[q]
     return best_unc
 
 
 @_jit
-def sequence_cost(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarray,
-                  switches: np.ndarray, yd: np.ndarray, vd: np.ndarray, seq: np.ndarray,
-                  nd: int, n_open: int, n_close: int, lam1: float, lam2: float,
-                  d: float, prm: np.ndarray, ts: float) -> tuple:
-    """Cost (30) of one mode sequence, predicted from scratch over the whole horizon.
+def sequence_cost(problem: SearchProblem, start: SearchStart, seq: np.ndarray) -> tuple:
+    """Cost (30) of one mode sequence ``seq`` (``n_moves`` 0-based modes), predicted
+    from scratch over the whole horizon.
 
     Returns ``(J, V(t_k + Np Ts), V(t_k))`` (V in mm^2).
     """
-    nm = seq.shape[0]
+    x0 = start.x0
+    past = start.past
+    prev_mode = start.prev_mode
+    yd = start.yd
+    vd = start.vd
+    modes = problem.modes
+    switches = problem.switches
+    nd = problem.n_delta
+    n_open = problem.n_open
+    n_close = problem.n_close
+    lam1 = problem.lambda1
+    lam2 = problem.lambda2
+    d = problem.d_s2
+    prm = problem.prm
+    ts = problem.ts
+    nm = problem.n_moves
     h = past.shape[0]
     np_ = nm * nd
     cmdbuf = np.empty((h + np_, 4))
@@ -622,19 +760,20 @@ def sequence_cost(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.nd
 
 
 @_jit
-def exhaustive_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np.ndarray,
-                     switches: np.ndarray, yd: np.ndarray, vd: np.ndarray, nm: int, nd: int,
-                     n_open: int, n_close: int, lam1: float, lam2: float, constrained: bool,
-                     v_threshold: float, d: float, prm: np.ndarray, ts: float,
-                     seq_out: np.ndarray, stats: np.ndarray) -> float:
+def exhaustive_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
+                     stats: np.ndarray) -> float:
     """Exhaustive search over all ``M^nm`` sequences (same arguments as :func:`sdfs_solve`).
 
     Each sequence is predicted from scratch over the whole horizon (no shared
     prefixes), so this is an independent reference for the SDFS. Ties go to the
     first sequence in lexicographic order. ``stats`` = ``[sequences, Euler steps,
-    feasible, sequences]``.
+    feasible, sequences]`` (``STAT_*``).
     """
-    m_count = modes.shape[0]
+    nm = problem.n_moves
+    nd = problem.n_delta
+    constrained = problem.constrained
+    v_threshold = problem.v_threshold_mm2
+    m_count = problem.modes.shape[0]
     total = 1
     for _ in range(nm):
         total *= m_count
@@ -648,21 +787,20 @@ def exhaustive_solve(x0: np.ndarray, past: np.ndarray, prev_mode: int, modes: np
         for q in range(nm - 1, -1, -1):
             seq[q] = r % m_count
             r //= m_count
-        cost, vn, v0 = sequence_cost(x0, past, prev_mode, modes, switches, yd, vd, seq, nd,
-                                     n_open, n_close, lam1, lam2, d, prm, ts)
+        cost, vn, v0 = sequence_cost(problem, start, seq)
         if cost < best_unc:
             best_unc = cost
             unc_seq[:] = seq
         if (not constrained or vn < v0 or vn < v_threshold) and cost < best:
             best = cost
             best_seq[:] = seq
-    stats[0] = total
-    stats[1] = total * nm * nd
-    stats[3] = total
+    stats[STAT_NODES] = total
+    stats[STAT_STEPS] = total * nm * nd
+    stats[STAT_LEAVES] = total
     if best < math.inf:
-        stats[2] = 1
+        stats[STAT_FEASIBLE] = 1
         seq_out[:] = best_seq
         return best
-    stats[2] = 0
+    stats[STAT_FEASIBLE] = 0
     seq_out[:] = unc_seq
     return best_unc

@@ -72,3 +72,44 @@ def test_prediction_error_against_the_plant() -> None:
         out = simulate(PlantParams(), InitialState(y0=0.2), np.tile([1.0, 0, 0, 1.0], (n, 1)))
         assert abs(predicted(n) - out[-1, 0]) * 1e3 < tol_mm
         assert out[-1, 0] - 0.2 > 0.003  # and the piston did move
+
+
+def _random_params(rng: np.random.Generator) -> np.ndarray:
+    """Table 1 with the friction and flow coefficients drawn anew (the friction forces
+    far apart, so that no rounding coincidence can hide a second friction law)."""
+    return PlantParams().with_values(
+        mass=float(rng.uniform(0.5, 5.0)), f_static_pos=float(rng.uniform(1, 300)),
+        f_static_neg=float(rng.uniform(1, 300)), f_coulomb_pos=float(rng.uniform(1, 300)),
+        f_coulomb_neg=float(rng.uniform(1, 300)), c_viscous_pos=float(rng.uniform(0, 50)),
+        c_viscous_neg=float(rng.uniform(0, 50)), c_fill=float(rng.uniform(1e-7, 1e-5)),
+        c_dis=float(rng.uniform(1e-10, 1e-7)), c_choked=float(rng.uniform(1e-9, 1e-7)),
+    ).vector()
+
+
+def test_predictor_and_plant_evaluate_one_right_hand_side() -> None:
+    # The predictor's derivatives (Algorithm 1, steps 3-7) are the plant integrator's
+    # right-hand side, bit for bit, wherever the two agree on the regimes: off the
+    # branch boundaries and end stops, sliding, stuck and breaking away, for any
+    # valve combination and any parameters. A flow, chamber or friction law changed
+    # on one path only shows here.
+    rng = np.random.default_rng(7)
+    dx = np.empty(4)
+    kinds = {"sliding": 0, "stuck": 0, "breakaway": 0}
+    for _ in range(3000):
+        prm = _random_params(rng)
+        o = rng.integers(0, 2, 4).astype(float)
+        y = rng.uniform(0.001, 0.599)
+        pa, pb = rng.uniform(0.5e5, 6.5e5, 2)
+        v = 0.0 if rng.random() < 0.4 else rng.uniform(-1.5, 1.5)
+        x = np.array([y, v, pa, pb])
+        core.state_derivative(x, o, 0.0, prm, dx)
+        got = predict.derivatives(y, v, pa, pb, *o, prm)
+        assert got == tuple(dx), (x, o)
+        f = core.applied_force(pa, pb, 0.0, prm)
+        if v != 0.0:
+            kinds["sliding"] += 1
+        elif -prm[core.P_FS_NEG] < f < prm[core.P_FS_POS]:
+            kinds["stuck"] += 1
+        else:
+            kinds["breakaway"] += 1
+    assert min(kinds.values()) > 100, kinds

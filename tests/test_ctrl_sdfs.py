@@ -13,7 +13,8 @@ PRM = PlantParams().vector()
 TS = 1.0e-3
 
 
-def _random_problem(rng: np.random.Generator, ms: ModeSet, nm: int, nd: int) -> dict:
+def _random_problem(rng: np.random.Generator, ms: ModeSet, nm: int,
+                    nd: int) -> tuple[predict.SearchProblem, predict.SearchStart]:
     np_ = nm * nd
     y0 = rng.uniform(0.02, 0.58)
     v0 = 0.0 if rng.random() < 0.2 else rng.uniform(-0.8, 0.8)
@@ -29,21 +30,22 @@ def _random_problem(rng: np.random.Generator, ms: ModeSet, nm: int, nd: int) -> 
         yd = np.linspace(y0, target, np_ + 1)
     vd = np.gradient(yd, TS) if kind == 2 else np.zeros(np_ + 1)
     past = ms.table()[rng.integers(0, ms.n_modes, 4)]
-    return dict(
-        x0=x0, past=past, prev_mode=int(rng.integers(-1, ms.n_modes)), modes=ms.table(),
-        switches=ms.switch_matrix(), yd=yd, vd=vd, nm=nm, nd=nd, n_open=4, n_close=1,
-        lam1=float(rng.choice([0.0, 0.0269, rng.uniform(0, 1)])),
-        lam2=float(rng.choice([0.0, 2.5, rng.uniform(0, 50)])),
-        constrained=bool(rng.random() < 0.8),
-        v_threshold=float(10 ** rng.uniform(-1, 3)), d=1.94e-5, prm=PRM, ts=TS)
+    prev_mode = int(rng.integers(-1, ms.n_modes))
+    problem = predict.make_problem(
+        modes=ms.table(), switches=ms.switch_matrix(), n_moves=nm, n_delta=nd, n_open=4,
+        n_close=1, lambda1=float(rng.choice([0.0, 0.0269, rng.uniform(0, 1)])),
+        lambda2=float(rng.choice([0.0, 2.5, rng.uniform(0, 50)])),
+        constrained=bool(rng.random() < 0.8), v_threshold_mm2=float(10 ** rng.uniform(-1, 3)),
+        d_s2=1.94e-5, prm=PRM, ts=TS)
+    start = predict.SearchStart(x0=x0, past=past, prev_mode=prev_mode, yd=yd, vd=vd)
+    return problem, start
 
 
-def _solve(fn, p: dict) -> tuple[float, np.ndarray, np.ndarray]:
-    seq = np.full(p["nm"], -1, dtype=np.int64)
-    stats = np.zeros(4, dtype=np.int64)
-    cost = fn(p["x0"], p["past"], p["prev_mode"], p["modes"], p["switches"], p["yd"], p["vd"],
-              p["nm"], p["nd"], p["n_open"], p["n_close"], p["lam1"], p["lam2"],
-              p["constrained"], p["v_threshold"], p["d"], p["prm"], p["ts"], seq, stats)
+def _solve(fn, problem: predict.SearchProblem,
+           start: predict.SearchStart) -> tuple[float, np.ndarray, np.ndarray]:
+    seq = np.full(problem.n_moves, -1, dtype=np.int64)
+    stats = np.zeros(predict.N_STATS, dtype=np.int64)
+    cost = fn(problem, start, seq, stats)
     return cost, seq, stats
 
 
@@ -51,18 +53,16 @@ def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int) -> dict[str, f
     rng = np.random.default_rng(seed)
     nodes = steps = feasible = 0
     for _ in range(n):
-        p = _random_problem(rng, ms, nm, nd)
-        c_s, seq_s, st_s = _solve(predict.sdfs_solve, p)
-        c_e, seq_e, st_e = _solve(predict.exhaustive_solve, p)
-        assert st_s[2] == st_e[2], "feasibility differs"
+        p, st = _random_problem(rng, ms, nm, nd)
+        c_s, seq_s, st_s = _solve(predict.sdfs_solve, p, st)
+        c_e, seq_e, st_e = _solve(predict.exhaustive_solve, p, st)
+        assert st_s[predict.STAT_FEASIBLE] == st_e[predict.STAT_FEASIBLE], "feasibility differs"
         assert c_s == pytest.approx(c_e, rel=1e-10, abs=1e-9)
         # the sequence the SDFS returns really has that cost (and is feasible if flagged)
-        c_check, vn, v0 = predict.sequence_cost(
-            p["x0"], p["past"], p["prev_mode"], p["modes"], p["switches"], p["yd"], p["vd"],
-            seq_s, nd, 4, 1, p["lam1"], p["lam2"], p["d"], PRM, TS)
+        c_check, vn, v0 = predict.sequence_cost(p, st, seq_s)
         assert c_check == pytest.approx(c_e, rel=1e-10, abs=1e-9)
-        if st_s[2] and p["constrained"]:
-            assert vn < v0 or vn < p["v_threshold"]
+        if st_s[predict.STAT_FEASIBLE] and p.constrained:
+            assert vn < v0 or vn < p.v_threshold_mm2
         nodes += st_s[0]
         steps += st_s[1]
         feasible += st_s[2]
@@ -88,11 +88,27 @@ def test_sdfs_equals_exhaustive_seven_modes() -> None:
 
 def test_sdfs_prunes_without_losing_the_optimum_at_rest() -> None:
     # at rest on the target the hold mode is optimal and almost everything is cut
-    p = _random_problem(np.random.default_rng(0), PAPER_THREE_MODES, 4, 32)
-    p.update(x0=np.array([0.3, 0.0, 2.0e5, 2.0e5]), yd=np.full(129, 0.3), vd=np.zeros(129),
-             past=np.zeros((4, 4)), prev_mode=2, lam1=0.0269, lam2=2.5, constrained=True,
-             v_threshold=93.3)
-    c, seq, st = _solve(predict.sdfs_solve, p)
+    p, _ = _random_problem(np.random.default_rng(0), PAPER_THREE_MODES, 4, 32)
+    p = p._replace(lambda1=0.0269, lambda2=2.5, constrained=True, v_threshold_mm2=93.3)
+    st = predict.SearchStart(x0=np.array([0.3, 0.0, 2.0e5, 2.0e5]), past=np.zeros((4, 4)),
+                             prev_mode=2, yd=np.full(129, 0.3), vd=np.zeros(129))
+    c, seq, stats = _solve(predict.sdfs_solve, p, st)
     assert list(seq) == [2, 2, 2, 2]
     assert c == 0.0
-    assert st[1] < 3840 // 4
+    assert stats[predict.STAT_STEPS] < 3840 // 4
+
+
+def test_problem_fields_are_named_and_checked() -> None:
+    ms = PAPER_THREE_MODES
+    kw = dict(modes=ms.table(), switches=ms.switch_matrix(), n_moves=4, n_delta=32, n_open=4,
+              n_close=1, lambda1=0.0269, lambda2=2.5, constrained=True, v_threshold_mm2=93.3,
+              d_s2=1.94e-5, prm=PRM, ts=TS)
+    predict.make_problem(**kw)
+    with pytest.raises(TypeError):  # keywords only: no order to get wrong
+        predict.make_problem(*kw.values())
+    # a value in the wrong field is refused, naming the field
+    for field, bad in (("switches", ms.table()), ("modes", ms.switch_matrix()),
+                       ("prm", PRM[:-1]), ("n_moves", 4.0), ("n_delta", 0),
+                       ("constrained", 93.3), ("v_threshold_mm2", True), ("ts", 0.0)):
+        with pytest.raises(ValueError, match=f"SearchProblem.{field}"):
+            predict.make_problem(**{**kw, field: bad})
