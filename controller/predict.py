@@ -2,11 +2,11 @@
 
 The predictor is Algorithm 1 of the paper: explicit Euler at ``Ts`` from the sensed
 position and pressures and a backward-difference velocity, on the plant's own
-right-hand side (:func:`derivatives`): :func:`plant_fmu.flow.chamber_inflows` for
+right-hand side (:func:`euler_step`): :func:`plant_fmu.flow.chamber_inflows` for
 (10)-(17), :func:`plant_fmu.dynamics.pressure_rates` for (8)-(9) and
 :func:`plant_fmu.dynamics.acceleration_in_regime` for (18)-(19), the functions the
 plant's integrator (:mod:`plant_fmu.integrator`) calls with its frozen regimes. The
-predictor passes the regimes the state is in (:func:`plant_fmu.flow.plain_regime`,
+predictor passes the regimes the state is in (:func:`plant_fmu.flow.plain_regimes`,
 :func:`plant_fmu.friction.friction_regime`). ``prm`` is the plant core's parameter
 vector with the controller's *nominal* mass (2.14 kg).
 
@@ -157,35 +157,22 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
 
 
 @_jit_inline
-def derivatives(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o3: float,
-                o4: float, prm: np.ndarray) -> tuple:
-    """The predictor's right-hand side (steps 3-7 of Algorithm 1) with valves ``o1..o4``.
-
-    The plant's own functions on the branch and friction regime the state is in:
-    :func:`plant_fmu.flow.chamber_inflows` (10)-(17), :func:`plant_fmu.dynamics.pressure_rates`
-    (8)-(9), :func:`plant_fmu.dynamics.acceleration` (18)-(19). Returns
-    ``(ydot, yddot, dpa/dt, dpb/dt)``.
-    """
-    mdot_a, mdot_b = flow.plain_chamber_inflows(pa, pb, o1, o2, o3, o4, prm)  # (10)-(17)
-    dpa, dpb = dynamics.pressure_rates(y, v, pa, pb, mdot_a, mdot_b, prm)  # (8)-(9)
-    a = dynamics.acceleration(y, v, pa, pb, 0.0, prm)  # (18)-(19)
-    return v, a, dpa, dpb
-
-
-@_jit_inline
 def euler_step(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o3: float,
                o4: float, prm: np.ndarray, ts: float) -> tuple:
     """One step of Algorithm 1 (steps 3-8): Euler at ``ts`` with valves ``o1..o4``.
 
     Returns the predicted ``(y, ydot, pa, pb)`` one sample later (m, m/s, Pa, Pa).
     """
-    # everything called here is inline="always" (plant_fmu.jit.jit_inline): as separate
-    # calls the reference counting of prm cost about 40 % of a solve
-    _, a, dpa, dpb = derivatives(y, v, pa, pb, o1, o2, o3, o4, prm)
+    # the plant's own right-hand side, on the regimes the state is in; inline="always"
+    # (plant_fmu.jit.jit_inline) but for Newton's law (see plant_fmu.dynamics): as
+    # separate calls the reference counting of prm cost about 40 % of a solve
+    mdot_a, mdot_b = flow.plain_chamber_inflows(pa, pb, o1, o2, o3, o4, prm)  # (10)-(17)
+    dpa, dpb = dynamics.pressure_rates(y, v, pa, pb, mdot_a, mdot_b, prm)  # (8)-(9)
+    a = dynamics.acceleration(y, v, pa, pb, 0.0, prm)  # (18)-(19)
     y1 = y + ts * v
     v1 = v + ts * a
     if v != 0.0 and (v1 == 0.0 or (v1 > 0.0) != (v > 0.0)):
-        f_p = dynamics.applied_force(pa, pb, 0.0, prm)
+        f_p = dynamics.pneumatic_force(pa, pb, prm)
         lo, hi = friction.static_band(y, prm)
         if lo < f_p < hi:
             v1 = 0.0
@@ -701,27 +688,15 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
 
 @_jit
 def sequence_cost(problem: SearchProblem, start: SearchStart, seq: np.ndarray) -> tuple:
-    """Cost (30) of one mode sequence ``seq`` (``n_moves`` 0-based modes), predicted
+    """Cost (30) of one mode sequence ``seq`` (0-based modes, one per move), predicted
     from scratch over the whole horizon.
 
     Returns ``(J, V(t_k + Np Ts), V(t_k))`` (V in mm^2).
     """
-    x0 = start.x0
-    past = start.past
-    prev_mode = start.prev_mode
-    yd = start.yd
-    vd = start.vd
-    modes = problem.modes
-    switches = problem.switches
+    nm = seq.shape[0]
     nd = problem.n_delta
-    n_open = problem.n_open
-    n_close = problem.n_close
-    lam1 = problem.lambda1
-    lam2 = problem.lambda2
-    d = problem.d_s2
-    prm = problem.prm
     ts = problem.ts
-    nm = problem.n_moves
+    past = start.past
     h = past.shape[0]
     np_ = nm * nd
     cmdbuf = np.empty((h + np_, 4))
@@ -729,16 +704,18 @@ def sequence_cost(problem: SearchProblem, start: SearchStart, seq: np.ndarray) -
         for i in range(4):
             cmdbuf[r, i] = past[r, i]
     nsw = 0.0
-    prev = prev_mode
+    prev = start.prev_mode
     for q in range(nm):
-        _fill(cmdbuf, h, q * nd, nd, modes, seq[q])
+        _fill(cmdbuf, h, q * nd, nd, problem.modes, seq[q])
         if prev >= 0:
-            nsw += switches[prev, seq[q]]
+            nsw += problem.switches[prev, seq[q]]
         prev = seq[q]
     flows = np.empty((np_, 4))
     for p in range(np_):
         for i in range(4):
-            flows[p, i] = _flowing(cmdbuf, h, p, i, n_open, n_close)
+            flows[p, i] = _flowing(cmdbuf, h, p, i, problem.n_open, problem.n_close)
+    x0 = start.x0
+    yd = start.yd
     y = x0[0]
     v = x0[1]
     pa = x0[2]
@@ -747,15 +724,16 @@ def sequence_cost(problem: SearchProblem, start: SearchStart, seq: np.ndarray) -
     j_itae = 0.0
     for p in range(np_):
         y, v, pa, pb = euler_step(y, v, pa, pb, flows[p, 0], flows[p, 1], flows[p, 2],
-                                  flows[p, 3], prm, ts)
+                                  flows[p, 3], problem.prm, ts)
         j = p + 1
         e = (yd[j] - y) * 1000.0
         j_err += e * e
         j_itae += (j * ts) * abs(e)
     n_psps = nsw / (4.0 * np_ * ts)  # (31)
-    cost = j_err + lam1 * j_itae + lam2 * n_psps  # (30)
-    vn = lyapunov(y, v, yd[np_], vd[np_], d)
-    v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
+    cost = j_err + problem.lambda1 * j_itae + problem.lambda2 * n_psps  # (30)
+    vd = start.vd
+    vn = lyapunov(y, v, yd[np_], vd[np_], problem.d_s2)
+    v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], problem.d_s2)
     return cost, vn, v0
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .friction import friction_regime, sliding_friction
-from .jit import jit_inline
+from .jit import jit, jit_inline
 from .layout import (
     P_AREA_A,
     P_AREA_B,
@@ -81,7 +81,9 @@ def applied_force(pa: float, pb: float, f_ext: float, prm: np.ndarray) -> float:
     return pneumatic_force(pa, pb, prm) + f_ext
 
 
-@jit_inline
+# Not inlined: the predictor steps three Euler chains side by side (controller.predict),
+# and this friction law inlined into each made a DVMPC2 solve twice as slow.
+@jit
 def acceleration_in_regime(ydot: float, f_applied: float, direction: int,
                            prm: np.ndarray) -> float:
     """Newton's law, eq. (18): ``M yddot = F_p + F_ext - F_f`` in friction regime

@@ -135,12 +135,18 @@ def valve_inflows(pa: float, pb: float, o1: float, o2: float, o3: float, o4: flo
 
     ``o1..o4`` are 1.0 for a valve that flows (after its delays), 0.0 for one that
     does not; ``r1..r4`` the branch of each valve's law. Returns ``(q1, q2, q3, q4)``,
-    each positive into the chamber (so ``q2``, ``q4`` are minus the exhaust flows).
+    each positive into the chamber (so ``q2``, ``q4`` are minus the exhaust flows),
+    from the same branch laws as :func:`valve_inflow`.
     """
-    q1 = valve_inflow(0, pa, r1, prm) if o1 != 0.0 else 0.0
-    q2 = valve_inflow(1, pa, r2, prm) if o2 != 0.0 else 0.0
-    q3 = valve_inflow(2, pb, r3, prm) if o3 != 0.0 else 0.0
-    q4 = valve_inflow(3, pb, r4, prm) if o4 != 0.0 else 0.0
+    ps = prm[P_SUPPLY]
+    p0 = prm[P_ATM]
+    cf = prm[P_C_FILL]
+    cd = prm[P_C_DIS]
+    cc = prm[P_C_CHOKED]
+    q1 = fill_branch(pa, r1, ps, cf, cc) if o1 != 0.0 else 0.0
+    q2 = -dis_branch(pa, r2, p0, cd, cc) if o2 != 0.0 else 0.0
+    q3 = fill_branch(pb, r3, ps, cf, cc) if o3 != 0.0 else 0.0
+    q4 = -dis_branch(pb, r4, p0, cd, cc) if o4 != 0.0 else 0.0
     return q1, q2, q3, q4
 
 
@@ -151,20 +157,28 @@ def chamber_inflows(pa: float, pb: float, o1: float, o2: float, o3: float, o4: f
 
     ``mdot_a = m1 - m2``, ``mdot_b = m3 - m4`` with each open valve's law on the given
     branch (see :func:`valve_inflows`). The plant's integrator passes its frozen
-    branches; the predictor passes :func:`plain_regime` of each pressure.
+    branches; the predictor passes :func:`plain_regimes`.
     """
     q1, q2, q3, q4 = valve_inflows(pa, pb, o1, o2, o3, o4, r1, r2, r3, r4, prm)
     return q1 + q2, q3 + q4
 
 
 @jit_inline
+def plain_regimes(pa: float, pb: float, prm: np.ndarray) -> tuple:
+    """The branch each valve's law is on at chamber pressures ``pa``, ``pb``:
+    ``(r1, r2, r3, r4)`` for V1 (fill A), V2 (exhaust A), V3 (fill B), V4 (exhaust B)."""
+    ps = prm[P_SUPPLY]
+    p0 = prm[P_ATM]
+    r = prm[P_CRITICAL_RATIO]
+    return (fill_regime(pa, ps, r), dis_regime(pa, p0, r), fill_regime(pb, ps, r),
+            dis_regime(pb, p0, r))
+
+
+@jit_inline
 def plain_chamber_inflows(pa: float, pb: float, o1: float, o2: float, o3: float, o4: float,
                           prm: np.ndarray) -> tuple:
-    """:func:`chamber_inflows` with every open valve on the branch its pressure is on."""
-    r1 = plain_regime(0, pa, prm) if o1 != 0.0 else REGIME_MID
-    r2 = plain_regime(1, pa, prm) if o2 != 0.0 else REGIME_MID
-    r3 = plain_regime(2, pb, prm) if o3 != 0.0 else REGIME_MID
-    r4 = plain_regime(3, pb, prm) if o4 != 0.0 else REGIME_MID
+    """:func:`chamber_inflows` with every valve on the branch its pressure is on."""
+    r1, r2, r3, r4 = plain_regimes(pa, pb, prm)
     return chamber_inflows(pa, pb, o1, o2, o3, o4, r1, r2, r3, r4, prm)
 
 
@@ -178,7 +192,6 @@ def valve_mass_flows(pa: float, pb: float, open1: float, open2: float, open3: fl
     Returns ``(m1, m2, m3, m4)`` in kg/s, each positive in its valve's nominal
     direction (m1, m3 into the chamber; m2, m4 out of it).
     """
-    q1, q2, q3, q4 = valve_inflows(
-        pa, pb, open1, open2, open3, open4, plain_regime(0, pa, prm), plain_regime(1, pa, prm),
-        plain_regime(2, pb, prm), plain_regime(3, pb, prm), prm)
+    r1, r2, r3, r4 = plain_regimes(pa, pb, prm)
+    q1, q2, q3, q4 = valve_inflows(pa, pb, open1, open2, open3, open4, r1, r2, r3, r4, prm)
     return q1, -q2, q3, -q4

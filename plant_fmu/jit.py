@@ -66,18 +66,19 @@ def _install_locators() -> None:
         impl = public_or_private("CacheImpl")
         bases = [public_or_private(n) for n in ("UserProvidedCacheLocator",
                                                 "InTreeCacheLocator", "UserWideCacheLocator")]
-        impl._locator_classes  # noqa: B018 (the hook this relies on)
     except (ImportError, AttributeError):
         return
+    if not isinstance(getattr(impl, "_locator_classes", None), list):
+        return  # not the hook this relies on
     # each copy of this package (the FMU loads its own) puts locators for its own files
     stamped = []
     for base in bases:
-        def from_function(cls, py_func, py_file, _base=base):  # noqa: ANN001, ANN202
+        def from_function(cls, py_func, py_file, _base=base):
             if os.path.abspath(py_file) not in _STAMPED:
                 return None
             return _base.from_function.__func__(cls, py_func, py_file)
 
-        def get_source_stamp(self) -> str:  # noqa: ANN001
+        def get_source_stamp(self) -> str:
             return source_stamp(self._py_file)
 
         stamped.append(type(f"Physics{base.__name__}", (base,), {

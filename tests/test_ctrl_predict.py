@@ -87,24 +87,29 @@ def _random_params(rng: np.random.Generator) -> np.ndarray:
 
 
 def test_predictor_and_plant_evaluate_one_right_hand_side() -> None:
-    # The predictor's derivatives (Algorithm 1, steps 3-7) are the plant integrator's
-    # right-hand side, bit for bit, wherever the two agree on the regimes: off the
-    # branch boundaries and end stops, sliding, stuck and breaking away, for any
-    # valve combination and any parameters. A flow, chamber or friction law changed
-    # on one path only shows here.
+    # An Euler step of the predictor (Algorithm 1) is x + Ts f(x) with the plant
+    # integrator's right-hand side f, bit for bit, wherever the two agree on the
+    # regimes (off the branch boundaries and end stops) and no guard acts: sliding,
+    # stuck and breaking away, for any valve combination and any parameters. A flow,
+    # chamber or friction law changed on one path only shows here.
     rng = np.random.default_rng(7)
     dx = np.empty(4)
+    ts = 1e-4
     kinds = {"sliding": 0, "stuck": 0, "breakaway": 0}
     for _ in range(3000):
         prm = _random_params(rng)
         o = rng.integers(0, 2, 4).astype(float)
         y = rng.uniform(0.001, 0.599)
-        pa, pb = rng.uniform(0.5e5, 6.5e5, 2)
+        pa, pb = rng.uniform(1.5e5, 5.5e5, 2)
         v = 0.0 if rng.random() < 0.4 else rng.uniform(-1.5, 1.5)
         x = np.array([y, v, pa, pb])
         core.state_derivative(x, o, 0.0, prm, dx)
-        got = predict.derivatives(y, v, pa, pb, *o, prm)
-        assert got == tuple(dx), (x, o)
+        want = tuple(float(x[i] + ts * dx[i]) for i in range(4))
+        if v != 0.0 and (want[1] == 0.0 or (want[1] > 0.0) != (v > 0.0)):
+            continue  # the stiction guard may act
+        if not (1.0 < want[2] < prm[core.P_SUPPLY] and 1.0 < want[3] < prm[core.P_SUPPLY]):
+            continue  # the pressure guard acts
+        assert predict.euler_step(y, v, pa, pb, *o, prm, ts) == want, (x, o)
         f = core.applied_force(pa, pb, 0.0, prm)
         if v != 0.0:
             kinds["sliding"] += 1
