@@ -66,17 +66,18 @@ def test_the_work_bound_is_the_solvers_own_count(search: str, nm: int, nd: int) 
     cfg = DvmpcConfig(n_moves=nm, n_delta=nd, search=search, constrained=False)
     ctl = make_dvmpc2(cfg)
     seq = np.full(nm, -1, dtype=np.int64)
-    stats = np.zeros(4, dtype=np.int64)
+    stats = np.zeros(predict.N_STATS, dtype=np.int64)
     fn = predict.exhaustive_solve if search == "exhaustive" else predict.sdfs_solve
     yd = np.full(cfg.horizon + 1, 0.4)
-    fn(np.array([0.2, 0.0, 2e5, 2e5]), ctl._past, 0, ctl.modes, ctl.switches, yd,
-       np.zeros_like(yd), nm, nd, ctl.n_open, ctl.n_close, cfg.lambda1, cfg.lambda2, False,
-       cfg.v_threshold_mm2, cfg.d_s2, ctl.prm, ctl.ts, seq, stats)
+    start = predict.SearchStart(x0=np.array([0.2, 0.0, 2e5, 2e5]), past=ctl._past,
+                                prev_mode=0, yd=yd, vd=np.zeros_like(yd))
+    fn(ctl._problem, start, seq, stats)
     nodes, steps = worst_case_work(nm, nd, 3, search)
+    got = (stats[predict.STAT_NODES], stats[predict.STAT_STEPS])
     if search == "exhaustive":
-        assert (stats[0], stats[1]) == (nodes, steps)
+        assert got == (nodes, steps)
     else:
-        assert 0 < stats[0] <= nodes and 0 < stats[1] <= steps
+        assert 0 < got[0] <= nodes and 0 < got[1] <= steps
 
 
 @pytest.mark.parametrize(("table", "words"), [

@@ -171,6 +171,8 @@ def test_the_fmu_build_copies_every_module_the_runtime_imports():
 
     from plant_fmu import build, jit
 
+    GENERATED_MODULES = {"baked"}  # build --params: the parameter defaults
+
     here = Path(build.__file__).parent
     shipped = set(build.RUNTIME_MODULES)
     assert set(jit.PHYSICS_MODULES) <= shipped
@@ -180,6 +182,8 @@ def test_the_fmu_build_copies_every_module_the_runtime_imports():
             if isinstance(node, ast.ImportFrom) and node.level == 1:
                 targets = [node.module] if node.module else [a.name for a in node.names]
                 for t in targets:
+                    if t in GENERATED_MODULES:  # written into the FMU by the build itself
+                        continue
                     assert f"{t}.py" in shipped, f"{name} imports .{t}, not in RUNTIME_MODULES"
 
 
