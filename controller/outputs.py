@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import fcntl
 import math
 import os
 from collections.abc import Iterator
@@ -148,24 +147,6 @@ def claim_file(path: str | Path, option: str = "--out") -> OutputDir:
         raise OutputError(errno.EISDIR, f"{option} {str(p)!r} is a folder; expected a file "
                           "name")
     parent = _check_parent(p, option)
-    lock = parent / f".{p.name}.lock"
-    try:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-    except OSError as exc:
-        raise OutputError(exc.errno or errno.EACCES,
-                          f"{option} {str(p)!r}: cannot create its lock file {str(lock)!r} "
-                          f"({exc.strerror or exc})") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        holder = ""
-        with contextlib.suppress(OSError, ValueError):
-            holder = os.read(fd, 64).decode().strip()
-        os.close(fd)
-        who = f" (process {holder})" if holder else ""
-        raise OutputError(errno.EBUSY, f"{option} {str(p)!r} is being written by another "
-                          f"run{who}; choose another file or wait for it to finish") from None
-    with contextlib.suppress(OSError):
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-    return OutputDir(p, fd)
+    return fileio.hold_lock(p, parent / f".{p.name}.lock", option,
+                            "is being written by another run",
+                            "choose another file or wait for it to finish")

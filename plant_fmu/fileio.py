@@ -153,12 +153,23 @@ def claim_output_dir(path: str | Path, option: str = "--out") -> OutputDir:
     process.
     """
     p = check_output_dir(path, option)
+    return hold_lock(p, p / LOCK_NAME, option, "is in use by another run",
+                     "choose another folder or wait for it to finish")
+
+
+def hold_lock(shown: Path, lock: Path, option: str, busy: str, advice: str) -> OutputDir:
+    """Take an exclusive, non-blocking ``flock`` on the file ``lock`` for ``shown``.
+
+    The one mechanism behind every claim: a live holder makes it raise
+    :class:`OutputError` (``"{option} {shown} {busy} (process N); {advice}"``); the
+    kernel drops the lock when the holder's process dies, SIGKILL included.
+    """
     try:
-        fd = os.open(p / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
     except OSError as exc:
         raise OutputError(exc.errno or errno.EACCES,
-                          f"{option} {str(p)!r}: cannot create its lock file "
-                          f"({exc.strerror or exc})") from None
+                          f"{option} {str(shown)!r}: cannot create its lock file "
+                          f"{str(lock)!r} ({exc.strerror or exc})") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -167,9 +178,9 @@ def claim_output_dir(path: str | Path, option: str = "--out") -> OutputDir:
             holder = os.read(fd, 64).decode().strip()
         os.close(fd)
         who = f" (process {holder})" if holder else ""
-        raise OutputError(errno.EBUSY, f"{option} {str(p)!r} is in use by another run{who}; "
-                          "choose another folder or wait for it to finish") from None
+        raise OutputError(errno.EBUSY, f"{option} {str(shown)!r} {busy}{who}; {advice}"
+                          ) from None
     with contextlib.suppress(OSError):
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-    return OutputDir(p, fd)
+    return OutputDir(shown, fd)
