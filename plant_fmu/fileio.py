@@ -50,6 +50,11 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     try:
         yield tmp
         os.chmod(tmp, 0o644)
+        fd = os.open(tmp, os.O_RDONLY)  # durable before it is visible, whoever wrote it
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         os.replace(tmp, dest)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -58,11 +63,9 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary name, fsync, rename)."""
+    """Write ``data`` to ``path`` atomically (temporary name, fsync, rename: atomic_path)."""
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
     return Path(path)
 
 

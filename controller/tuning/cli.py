@@ -218,6 +218,8 @@ def _plant(items: Sequence[str]) -> dict[str, float]:
 
 _NOMAD_PROBE = """
 import json, sys
+from controller.lifeline import die_with_parent
+die_with_parent(int(sys.argv[2]))  # a killed tune leaves no probe behind
 import PyNomad
 def bb(x):
     x.setBBO(str(x.get_coord(0) ** 2).encode())
@@ -251,7 +253,8 @@ def check_nomad_lines(lines: Sequence[str]) -> None:
             raise TuningInputError(f"--nomad {line!r}: {words[0]} is set by the tuner (use "
                                    "its own option, e.g. --max-evals, --seed, --bound)")
         try:
-            res = subprocess.run([sys.executable, "-c", _NOMAD_PROBE, json.dumps([line])],
+            res = subprocess.run([sys.executable, "-c", _NOMAD_PROBE, json.dumps([line]),
+                                  str(os.getpid())],
                                  capture_output=True, text=True, timeout=60)
         except subprocess.TimeoutExpired:
             raise TuningInputError(f"--nomad {line!r}: NOMAD did not finish a 3-evaluation "
