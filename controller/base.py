@@ -49,6 +49,13 @@ def check_positive(owner: str, name: str, value: float, unit: str) -> float:
     return float(value)
 
 
+def samples_since(k: int, k_prev: int) -> int:
+    """Samples between the previous measurement (index ``k_prev``, -1 for none) and
+    this one (index ``k``): 1 normally, more after samples a rig skipped, and 1 for the
+    first call or an index that did not advance."""
+    return k - k_prev if k_prev >= 0 and k > k_prev else 1
+
+
 def check_int(owner: str, name: str, value: int, lo: int = 1) -> int:
     """Return ``value`` or raise ValueError unless it is an integer >= ``lo``."""
     if isinstance(value, bool) or not isinstance(value, int) or value < lo:

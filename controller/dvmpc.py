@@ -33,7 +33,7 @@ from plant_fmu import core
 from plant_fmu.params import PlantParams
 
 from . import predict
-from .base import check_int, check_positive
+from .base import check_int, check_positive, samples_since
 from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
 from .plant import Measurement
 from .references import Reference
@@ -294,7 +294,7 @@ class Dvmpc:
         y = measurement.y
         # samples since the previous call: 1, or more after samples a rig skipped
         k = int(round(measurement.t / self.ts))
-        gap = k - self._k_prev if self._k_prev >= 0 and k > self._k_prev else 1
+        gap = samples_since(k, self._k_prev)
         self._k_prev = k
         if self._y_prev is None:
             self._y_prev = y

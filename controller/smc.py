@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import check_int, check_positive
+from .base import check_int, check_positive, samples_since
 from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
 from .plant import Measurement
 from .references import Reference
@@ -116,7 +116,7 @@ class Smc3:
         y = measurement.y
         # samples since the previous call: 1, or more after samples a rig skipped
         k_now = int(round(measurement.t / self.ts))
-        gap = k_now - self._k_prev if self._k_prev >= 0 and k_now > self._k_prev else 1
+        gap = samples_since(k_now, self._k_prev)
         self._k_prev = k_now
         dt = gap * self.ts
         if self._y_prev is None:

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from controller.base import samples_since
 from controller.modes import PAPER_THREE_MODES, ValveCommand
 from controller.plant import Measurement
 from controller.references import PAD, Reference
@@ -219,7 +220,7 @@ class ExcitationController:
     def step(self, measurement: Measurement, reference: Reference) -> ValveCommand:
         y = measurement.y
         k = int(round(measurement.t / self.ts))
-        gap = k - self._k_prev if self._k_prev >= 0 and k > self._k_prev else 1
+        gap = samples_since(k, self._k_prev)
         self._k_prev = k
         if self._y_prev is None:
             self._y_prev = y
