@@ -53,7 +53,7 @@ def record(preview: bool, lyap: str = "time") -> tuple[Dvmpc, list[tuple]]:
 def time_problems(ctl: Dvmpc, problems: list[tuple], repeats: int) -> dict[str, float]:
     c = ctl.config
     seq = np.full(c.n_moves, -1, dtype=np.int64)
-    stats = np.zeros(predict.N_STATS, dtype=np.int64)
+    stats = predict.new_stats()
     problem = ctl._problem
     starts = [predict.SearchStart(x0=x0, past=past, prev_mode=prev, yd=yd, vd=vd)
               for x0, past, prev, yd, vd in problems]

@@ -261,7 +261,7 @@ class Dvmpc:
         self._k_prev = -1  # sample index of the previous measurement
         self._k_solve = -1  # sample index of the last solve
         self._seq = np.full(self.config.n_moves, -1, dtype=np.int64)
-        self._stats = np.zeros(predict.N_STATS, dtype=np.int64)
+        self._stats = predict.new_stats()
         self._x0 = np.empty(4)
         self.mode = self.mode_set.mode_of((0, 0, 0, 0)) or self.mode_set.hold
         self.solved = False

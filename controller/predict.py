@@ -75,6 +75,11 @@ STAT_LEAVES = 3
 N_STATS = 4
 
 
+def new_stats() -> np.ndarray:
+    """A ``stats`` array for one solve (:data:`N_STATS` entries, read by ``STAT_*``)."""
+    return np.zeros(N_STATS, dtype=np.int64)
+
+
 class SearchProblem(NamedTuple):
     """What a DVMPC search keeps between solves: modes, horizon, delays, cost, model.
 

@@ -44,7 +44,7 @@ def _random_problem(rng: np.random.Generator, ms: ModeSet, nm: int,
 def _solve(fn, problem: predict.SearchProblem,
            start: predict.SearchStart) -> tuple[float, np.ndarray, np.ndarray]:
     seq = np.full(problem.n_moves, -1, dtype=np.int64)
-    stats = np.zeros(predict.N_STATS, dtype=np.int64)
+    stats = predict.new_stats()
     cost = fn(problem, start, seq, stats)
     return cost, seq, stats
 

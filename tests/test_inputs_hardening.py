@@ -66,7 +66,7 @@ def test_the_work_bound_is_the_solvers_own_count(search: str, nm: int, nd: int) 
     cfg = DvmpcConfig(n_moves=nm, n_delta=nd, search=search, constrained=False)
     ctl = make_dvmpc2(cfg)
     seq = np.full(nm, -1, dtype=np.int64)
-    stats = np.zeros(predict.N_STATS, dtype=np.int64)
+    stats = predict.new_stats()
     fn = predict.exhaustive_solve if search == "exhaustive" else predict.sdfs_solve
     yd = np.full(cfg.horizon + 1, 0.4)
     start = predict.SearchStart(x0=np.array([0.2, 0.0, 2e5, 2e5]), past=ctl._past,
