@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.config import ExperimentConfig
+from controller.config import CONTROLLERS, ExperimentConfig
 from controller.experiment import run_closed_loop
 from controller.factory import make_controller
 from controller.plant import Measurement
@@ -118,7 +118,7 @@ def arm_list(text: str) -> list[str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--controller", default="smc3", choices=("smc3", "dvmpc1", "dvmpc2"))
+    ap.add_argument("--controller", default="smc3", choices=CONTROLLERS)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--runs", type=int, default=1)
     ap.add_argument("--plant", default="inprocess", choices=("inprocess", "fmu"))

@@ -30,7 +30,7 @@ from typing import Any
 
 from plant_fmu.params import ParameterError
 
-from .compare import CONTROLLERS, MASSES, format_table, run_grid, run_one
+from .compare import CONTROLLERS, FIGURES, MASSES, format_table, run_grid, run_one
 from .config import (
     TRAJECTORY_GRAMMAR,
     TS,
@@ -112,7 +112,8 @@ def check_fmu_file(path: Path | None, option: str = "--fmu") -> None:
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", metavar="FILE", type=Path,
                    help="TOML parameters file (tables plant, model, initial, sensors, smc3, "
-                        "dvmpc1, dvmpc2, trajectory; see docs/controllers.md) or a preset "
+                        "dvmpc1, dvmpc2, dvmpc7, trajectory; see docs/controllers.md) or a "
+                        "preset "
                         f"name ({', '.join(list_presets())})")
     p.add_argument("--backend", choices=BACKENDS, default="fmu",
                    help="plant backend (default: the FMU through fmpy)")
@@ -130,8 +131,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="pneumatic-servo",
-        description="SMC3, DVMPC1 and DVMPC2 position control of a pneumatic cylinder "
-                    "with on/off valves, in simulation (the plant FMU).")
+        description="SMC3, DVMPC1, DVMPC2 and DVMPC7 (DVMPC2 over seven modes) position "
+                    "control of a pneumatic cylinder with on/off valves, in simulation (the "
+                    "plant FMU).")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     r = sub.add_parser("run", help="one closed-loop run",
                        description="Run one controller through the plant and write "
@@ -149,9 +151,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="output directory (default out/run)")
     _add_common(r)
     c = sub.add_parser("compare", help="the paper's Table 2 grid",
-                       description="Run SMC3, DVMPC1 and DVMPC2 at total masses 2.14, 3.36 "
-                                   "and 0.95 kg (controller model at 2.14 kg) and print Table "
-                                   "2 next to the paper's experimental values.")
+                       description="Run SMC3, DVMPC1, DVMPC2 and DVMPC7 at total masses "
+                                   "2.14, 3.36 and 0.95 kg (controller model at 2.14 kg) and "
+                                   "print Table 2 next to the paper's experimental values "
+                                   "(DVMPC7, the seven-mode extension, has none).")
     c.add_argument("--out", type=Path, default=Path("out/compare"), metavar="DIR",
                    help="output directory (default out/compare)")
     c.add_argument("--seeds", type=int_in(1, 1000, "each seed is 9 more runs"), default=5,
@@ -196,7 +199,7 @@ def _preview(args: argparse.Namespace) -> bool | None:
 
 #: What ``run`` and ``compare`` write into ``--out``.
 RUN_FILES = ("timeseries.csv", "metrics.json", "figure.png")
-COMPARE_FILES = ("results.json", "fig5_smc3.png", "fig6_dvmpc1.png", "fig7_dvmpc2.png")
+COMPARE_FILES = ("results.json", *(f"{fig}_{name}.png" for fig, name in FIGURES))
 
 
 def _check_trajectory(args: argparse.Namespace, cfg: ExperimentConfig) -> ExperimentConfig:
@@ -279,12 +282,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     seeds = {(str(r["controller"]), float(r["mass_kg"])):  # type: ignore[arg-type]
              int(r["seeds"]) for r in records}  # type: ignore[call-overload]
-    for fig, name in (("fig5", "smc3"), ("fig6", "dvmpc1"), ("fig7", "dvmpc2")):
+    for fig, name in FIGURES:
         if (name, 2.14) in first:
             plot_run(first[(name, 2.14)], out / f"{fig}_{name}.png",
                      seeds=seeds.get((name, 2.14)))
-    print(f"wrote {out / 'results.json'} and fig5_smc3.png, fig6_dvmpc1.png, "
-          f"fig7_dvmpc2.png in {out}")
+    print(f"wrote {out / 'results.json'} and {', '.join(COMPARE_FILES[1:])} in {out}")
     claim.release()
     return 0
 

@@ -1,8 +1,9 @@
 """The paper's experiment grid (Section 5, Table 2) in simulation.
 
-Three controllers x total masses 2.14, 3.36 and 0.95 kg, the controllers' model
-kept at the nominal 2.14 kg, Section 4 parameters. With sensor noise on, each cell
-is the mean over several seeds (the paper averaged five experiments).
+The paper's three controllers and DVMPC7 (DVMPC2 over the seven modes, the paper's
+closing extension; no experimental values) x total masses 2.14, 3.36 and 0.95 kg, the
+controllers' model kept at the nominal 2.14 kg, Section 4 parameters. With sensor noise
+on, each cell is the mean over several seeds (the paper averaged five experiments).
 """
 
 from __future__ import annotations
@@ -23,6 +24,14 @@ from .sensors import SensorLayer
 MASSES = (2.14, 3.36, 0.95)
 METRICS = ("sps", "rmse", "itae", "sse", "os")
 METRIC_UNITS = {"sps": "1/s", "rmse": "mm", "itae": "s mm", "sse": "mm", "os": "mm"}
+
+#: The figures ``compare`` draws (the 2.14 kg run of each controller): the paper's
+#: Figs 5-7, and a Fig. 7-like one of DVMPC7 beside DVMPC2's.
+FIGURES = (("fig5", "smc3"), ("fig6", "dvmpc1"), ("fig7", "dvmpc2"), ("fig7", "dvmpc7"))
+#: The relative changes printed and written, ``(new, baseline)``: the abstract's
+#: DVMPC2 vs SMC3 (with the paper's figures beside), and DVMPC7 vs DVMPC2 (what the
+#: seven modes change against the paper's best controller; simulation only).
+REDUCTIONS = (("dvmpc2", "smc3"), ("dvmpc7", "dvmpc2"))
 
 #: Table 2 of the paper (experimental means of five runs).
 PAPER_TABLE2: dict[tuple[str, float], dict[str, float]] = {
@@ -107,31 +116,52 @@ class RelativeChanges(TypedDict):
 
     dvmpc2_vs_smc3_reduction_pct: dict[str, float]
     dvmpc2_vs_smc3_reduction_notes: dict[str, str]
+    dvmpc7_vs_dvmpc2_reduction_pct: dict[str, float]
+    dvmpc7_vs_dvmpc2_reduction_notes: dict[str, str]
     itae_mass_effect_pct: dict[str, dict[str, float]]
     itae_mass_effect_notes: dict[str, str]
 
 
+def _reduction(table: dict[tuple[str, float], dict[str, float]], new: str, base: str
+               ) -> tuple[dict[str, float], dict[str, str]]:
+    """``1 - mean_M(new) / mean_M(base)`` per metric in %, NaN with a note where it is
+    undefined (a base mean of 0, or no cells of either controller)."""
+    red: dict[str, float] = {}
+    notes: dict[str, str] = {}
+    for key in METRICS:
+        a_vals = [table[(new, m)][key] for m in MASSES if (new, m) in table]
+        b_vals = [table[(base, m)][key] for m in MASSES if (base, m) in table]
+        if not a_vals or not b_vals:
+            missing = new if not a_vals else base
+            red[key] = float("nan")
+            notes[key] = f"no {missing.upper()} cells in the table"
+            continue
+        a, b = np.mean(a_vals), np.mean(b_vals)
+        red[key] = float(100.0 * (1.0 - a / b)) if b > 0 else float("nan")
+        if not b > 0:
+            notes[key] = (f"{base.upper()}'s mean {key.upper()} over the masses is "
+                          f"{float(b):g} {METRIC_UNITS[key]}: a relative change is undefined")
+    return red, notes
+
+
 def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> RelativeChanges:
-    """The abstract's figures for a table keyed by (controller, mass).
+    """The abstract's figures for a table keyed by (controller, mass), and DVMPC7's.
 
     ``dvmpc2_vs_smc3_reduction_pct``: ``1 - mean_M(DVMPC2) / mean_M(SMC3)`` per metric,
     in % (positive = DVMPC2 lower; the paper: ITAE 80, RMSE 52, OS 43, SPS 20).
+    ``dvmpc7_vs_dvmpc2_reduction_pct``: the same of DVMPC7 against DVMPC2 (positive =
+    the seven modes lower; NaN with a note for a table without DVMPC7, e.g. the paper's).
     ``itae_mass_effect_pct``: ITAE change from 2.14 kg to 3.36 and 0.95 kg per
     controller, in % (the paper: +7/+14/+29 and -26/-15/-21).
 
     A relative change against a reference of 0 is undefined: it is NaN here (None in
-    the JSON files) and ``dvmpc2_vs_smc3_reduction_notes`` /
-    ``itae_mass_effect_notes`` say why, keyed like the value.
+    the JSON files) and the ``..._notes`` entries say why, keyed like the value.
     """
-    red: dict[str, float] = {}
-    red_notes: dict[str, str] = {}
-    for key in METRICS:
-        a = np.mean([table[("dvmpc2", m)][key] for m in MASSES if ("dvmpc2", m) in table])
-        b = np.mean([table[("smc3", m)][key] for m in MASSES if ("smc3", m) in table])
-        red[key] = float(100.0 * (1.0 - a / b)) if b > 0 else float("nan")
-        if not b > 0:
-            red_notes[key] = (f"SMC3's mean {key.upper()} over the masses is {float(b):g} "
-                              f"{METRIC_UNITS[key]}: a relative change is undefined")
+    out: dict[str, object] = {}
+    for new, base in REDUCTIONS:
+        red, notes = _reduction(table, new, base)
+        out[f"{new}_vs_{base}_reduction_pct"] = red
+        out[f"{new}_vs_{base}_reduction_notes"] = notes
     eff: dict[str, dict[str, float]] = {}
     eff_notes: dict[str, str] = {}
     for name in CONTROLLERS:
@@ -144,8 +174,9 @@ def relative_changes(table: dict[tuple[str, float], dict[str, float]]) -> Relati
         eff[name] = {f"{m:g}": (float(100.0 * (table[(name, m)]["itae"] / nom - 1.0))
                                 if nom > 0 else float("nan"))
                      for m in (3.36, 0.95) if (name, m) in table}
-    return {"dvmpc2_vs_smc3_reduction_pct": red, "dvmpc2_vs_smc3_reduction_notes": red_notes,
-            "itae_mass_effect_pct": eff, "itae_mass_effect_notes": eff_notes}
+    out["itae_mass_effect_pct"] = eff
+    out["itae_mass_effect_notes"] = eff_notes
+    return out  # type: ignore[return-value]
 
 
 def _number(record: Mapping[str, object], key: str) -> float:
@@ -190,11 +221,22 @@ def format_table(records: list[dict[str, object]]) -> str:
                      + ("   (SMC3's simulated mean is 0)" if not np.isfinite(
                          rs['dvmpc2_vs_smc3_reduction_pct'][k]) else ""))
     lines.append("Effect of mass on ITAE relative to 2.14 kg (%):")
+
+    def signed(v: float) -> str:
+        return f"{v:+7.1f}" if np.isfinite(v) else "    n/a"
+
     for name in CONTROLLERS:
+        if (name, 2.14) not in sim:
+            continue
         es = rs["itae_mass_effect_pct"].get(name, {})
         ep = rp["itae_mass_effect_pct"].get(name, {})
-        lines.append(f"  {name:7s} 3.36 kg: sim {es.get('3.36', float('nan')):+7.1f} paper "
-                     f"{ep.get('3.36', float('nan')):+7.1f} | 0.95 kg: sim "
-                     f"{es.get('0.95', float('nan')):+7.1f} paper "
-                     f"{ep.get('0.95', float('nan')):+7.1f}")
+        lines.append(f"  {name:7s} 3.36 kg: sim {signed(es.get('3.36', float('nan')))} paper "
+                     f"{signed(ep.get('3.36', float('nan')))} | 0.95 kg: sim "
+                     f"{signed(es.get('0.95', float('nan')))} paper "
+                     f"{signed(ep.get('0.95', float('nan')))}")
+    if any(c == "dvmpc7" for c, _ in sim):
+        red7 = rs["dvmpc7_vs_dvmpc2_reduction_pct"]
+        lines.append("DVMPC7 (seven modes) vs DVMPC2 (three), reduction of the mean over the "
+                     "three masses (%; the paper has no DVMPC7 experiment):")
+        lines.append("  " + "  ".join(f"{k.upper()} {pct(red7[k]).strip()}" for k in METRICS))
     return "\n".join(lines)

@@ -12,7 +12,8 @@ unknown tables or keys are errors::
                   # cutoff_hz, seed
     [smc3]        # omega (rad/s), xi, epsilon_mm, f_vel_hz, f_acc_hz, hold_samples
     [dvmpc1]      # DvmpcConfig fields: n_moves, n_delta, lambda1, lambda2, constrained,
-    [dvmpc2]      # v_threshold_mm2, d_s2, preview, search, hold_samples, warm_start
+    [dvmpc2]      # v_threshold_mm2, d_s2, preview, search, hold_samples, warm_start,
+    [dvmpc7]      # nominal_mass, lyapunov_reference, modes (a mode-set name or rows)
     [trajectory]  # kind = "multistep" | "sine" | "csv" and its fields (see below)
 
 ``[trajectory]``: multistep: ``y_start`` (m), ``steps_mm``, ``step_period`` (s);
@@ -46,7 +47,7 @@ else:  # Python 3.10: the same parser from PyPI
 from plant_fmu.params import PARAMETER_INFO, InitialState, ParameterError, PlantParams
 
 from . import schema
-from .dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, DvmpcConfig
+from .dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, DVMPC7_DEFAULT, DvmpcConfig
 from .references import (
     Reference,
     ReferenceError,
@@ -64,6 +65,14 @@ class ConfigError(ValueError):
 
 
 TRAJECTORY_KINDS = ("multistep", "sine", "csv")
+
+#: The controllers, in the grid's order: the one list every command takes its
+#: ``--controller`` choices, the ``compare`` rows and the parameter tables from
+#: (:mod:`controller.factory`, the tuning spaces and the HIL CLI import it). DVMPC7 is
+#: DVMPC2 over the seven modes. Each name is a field of :class:`ExperimentConfig`.
+CONTROLLERS = ("smc3", "dvmpc1", "dvmpc2", "dvmpc7")
+#: The DVMPCs (their tables take the fields of :class:`~controller.dvmpc.DvmpcConfig`).
+DVMPC_CONTROLLERS = tuple(c for c in CONTROLLERS if c.startswith("dvmpc"))
 
 #: The shipped parameter presets (``--params sim-sps15`` etc.).
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
@@ -198,10 +207,11 @@ class ExperimentConfig:
     smc3: Smc3Config = field(default_factory=Smc3Config)
     dvmpc1: DvmpcConfig = DVMPC1_DEFAULT
     dvmpc2: DvmpcConfig = DVMPC2_DEFAULT
+    dvmpc7: DvmpcConfig = DVMPC7_DEFAULT
     trajectory: TrajectorySpec = field(default_factory=TrajectorySpec)
 
 
-_TABLES = ("plant", "model", "initial", "sensors", "smc3", "dvmpc1", "dvmpc2", "trajectory")
+_TABLES = ("plant", "model", "initial", "sensors", *CONTROLLERS, "trajectory")
 
 #: Ranges of fields whose classes declare none (the seed feeds numpy's generator).
 _SENSOR_RANGES = {"seed": schema.bounds(0, 2**32 - 1),
@@ -313,7 +323,7 @@ def load_config(path: str | Path | None) -> ExperimentConfig:
     if "smc3" in data:
         changes["smc3"] = schema.build(Smc3Config, data["smc3"], f"{where} [smc3]", ConfigError,
                                        base=cfg.smc3)
-    for name in ("dvmpc1", "dvmpc2"):
+    for name in DVMPC_CONTROLLERS:
         if name in data:
             changes[name] = schema.build(DvmpcConfig, data[name], f"{where} [{name}]",
                                          ConfigError, base=getattr(cfg, name))

@@ -23,7 +23,6 @@ in ``stats()["infeasible"]``.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -33,11 +32,11 @@ from plant_fmu import core
 from plant_fmu.params import PlantParams
 
 from . import predict
-from .base import check_int, check_positive, samples_since
-from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
+from .base import check_positive, samples_since
+from .modes import ModeSet, ValveCommand, mode_set_of, parse_modes
 from .plant import Measurement
 from .references import Reference
-from .schema import bounds
+from .schema import bounds, check_fields, one_of, rule
 
 SEARCHES = ("sdfs", "exhaustive")
 LYAPUNOV_REFERENCES = ("time", "terminal")
@@ -126,52 +125,43 @@ class DvmpcConfig:
     warm_start : bool
         Seed the SDFS with the previous optimum as a first incumbent (exactness is
         kept). Off by default: on the Section 4 run it did not reduce the work.
+    modes : str or tuple of rows
+        The mode set searched over: a name of :data:`controller.modes.MODE_SETS`
+        (``"paper-3"``, eq. (1), the default; ``"seven"``, DVMPC7's) or rows of valve
+        states ``(v1, v2, v3, v4)`` of 0/1 (:func:`controller.modes.parse_modes`).
+
+    Every field is checked by its declaration (type, range or choices in its metadata,
+    :mod:`controller.schema`); the message names the field and the value.
     """
 
     n_moves: int = field(default=4, metadata=bounds(
-        1, MAX_MOVES, unit="moves", why=f"the search grows as 3^n_moves: 3^{MAX_MOVES} = "
-                                        f"{3.0 ** MAX_MOVES:.1e} leaves"))
+        1, MAX_MOVES, unit="moves", why=f"the search grows as M^n_moves over M modes: "
+                                        f"3^{MAX_MOVES} = {3.0 ** MAX_MOVES:.1e} leaves"))
     n_delta: int = field(default=32, metadata=bounds(1, unit="samples"))
-    lambda1: float = 0.0269
-    lambda2: float = 2.50
+    lambda1: float = field(default=0.0269, metadata=bounds(0.0, unit="mm/s"))
+    lambda2: float = field(default=2.50, metadata=bounds(0.0, unit="mm^2 s"))
     constrained: bool = True
-    v_threshold_mm2: float = 93.3
-    d_s2: float = 1.94e-5
+    v_threshold_mm2: float = field(default=93.3, metadata=bounds(0.0, strict_lo=True,
+                                                                 unit="mm^2"))
+    d_s2: float = field(default=1.94e-5, metadata=bounds(0.0, strict_lo=True, unit="s^2"))
     preview: bool = True
-    search: str = "sdfs"
+    search: str = field(default="sdfs", metadata=one_of(*SEARCHES))
     hold_samples: int | None = field(default=None, metadata=bounds(1, unit="samples"))
-    nominal_mass: float = 2.14
+    nominal_mass: float = field(default=2.14, metadata=bounds(0.0, strict_lo=True, unit="kg"))
     warm_start: bool = False
-    lyapunov_reference: str = "time"
+    lyapunov_reference: str = field(default="time", metadata=one_of(*LYAPUNOV_REFERENCES))
+    modes: object = field(default="paper-3", metadata=rule(parse_modes))
 
     def __post_init__(self) -> None:
-        check_int("DvmpcConfig", "n_moves", self.n_moves)
-        check_int("DvmpcConfig", "n_delta", self.n_delta)
-        if self.n_moves > MAX_MOVES:
-            raise ValueError(f"DvmpcConfig.n_moves = {self.n_moves!r}: expected an integer "
-                             f"<= {MAX_MOVES} (the search grows as 3^n_moves)")
-        for name in ("lambda1", "lambda2"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                    math.isfinite(v) and v >= 0):
-                raise ValueError(f"DvmpcConfig.{name} = {v!r}: expected a finite number >= 0")
-        check_positive("DvmpcConfig", "v_threshold_mm2", self.v_threshold_mm2, "mm^2")
-        check_positive("DvmpcConfig", "d_s2", self.d_s2, "s^2")
-        check_positive("DvmpcConfig", "nominal_mass", self.nominal_mass, "kg")
-        if self.search not in SEARCHES:
-            raise ValueError(f"DvmpcConfig.search = {self.search!r}: expected one of {SEARCHES}")
-        if self.lyapunov_reference not in LYAPUNOV_REFERENCES:
-            raise ValueError(f"DvmpcConfig.lyapunov_reference = {self.lyapunov_reference!r}: "
-                             f"expected one of {LYAPUNOV_REFERENCES}")
-        for name in ("constrained", "preview", "warm_start"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"DvmpcConfig.{name} = {getattr(self, name)!r}: expected "
-                                 "true or false")
-        if self.hold_samples is not None:
-            check_int("DvmpcConfig", "hold_samples", self.hold_samples)
-        # the paper's three modes: the fewest a DVMPC mode set has (Dvmpc re-checks
-        # with its own mode set), so a file is refused before any run starts
-        check_work(self.n_moves, self.n_delta, len(PAPER_THREE_MODES.valves), self.search)
+        # every field by its declaration (type, range, choices, the modes rule) ...
+        check_fields(self, "DvmpcConfig")
+        # ... and the one check that relates several fields: the search's worst case
+        # over this config's own mode set, so a file is refused before any run starts
+        check_work(self.n_moves, self.n_delta, self.mode_set().n_modes, self.search)
+
+    def mode_set(self) -> ModeSet:
+        """The :class:`~controller.modes.ModeSet` the ``modes`` field names or gives."""
+        return mode_set_of(self.modes)  # type: ignore[arg-type]
 
     @property
     def horizon(self) -> int:
@@ -185,6 +175,8 @@ DVMPC1_DEFAULT = DvmpcConfig(n_moves=1, n_delta=61, lambda1=0.0, lambda2=0.0,
 #: Section 4: N_m = 4, N_delta = 32, lambda1 = 0.0269, lambda2 = 2.50,
 #: V_threshold = 93.3 mm^2, d = 1.94e-5 s^2.
 DVMPC2_DEFAULT = DvmpcConfig()
+#: DVMPC2's Section 4 parameters over the seven modes (the paper's closing extension).
+DVMPC7_DEFAULT = DvmpcConfig(modes="seven")
 
 
 @dataclass
@@ -209,20 +201,22 @@ class Dvmpc:
     ----------
     config : DvmpcConfig
         Horizon, weights, constraint and search.
-    mode_set : ModeSet
-        Modes searched over (any number of rows).
+    mode_set : ModeSet, optional
+        Modes searched over (any number of rows); default: ``config.modes``.
     model : PlantParams, optional
         Prediction model; Table 1 with ``config.nominal_mass`` by default.
     ts : float
         Sampling period (s).
     name : str
-        Label (``"dvmpc1"`` or ``"dvmpc2"``).
+        Label (``"dvmpc1"``, ``"dvmpc2"`` or ``"dvmpc7"``).
     """
 
     def __init__(self, config: DvmpcConfig | None = None,
-                 mode_set: ModeSet = PAPER_THREE_MODES, model: PlantParams | None = None,
+                 mode_set: ModeSet | None = None, model: PlantParams | None = None,
                  ts: float = 1.0e-3, name: str = "dvmpc2") -> None:
         self.config = config if config is not None else DvmpcConfig()
+        if mode_set is None:
+            mode_set = self.config.mode_set()
         self.mode_set = mode_set
         self.name = name
         self.ts = check_positive("Dvmpc", "ts", ts, "s")
@@ -363,13 +357,22 @@ class Dvmpc:
         return out
 
 
-def make_dvmpc1(config: DvmpcConfig | None = None, mode_set: ModeSet = PAPER_THREE_MODES,
+def make_dvmpc1(config: DvmpcConfig | None = None, mode_set: ModeSet | None = None,
                 model: PlantParams | None = None, ts: float = 1.0e-3) -> Dvmpc:
-    """DVMPC1 with the Section 4 parameters (Np = 61)."""
+    """DVMPC1 with the Section 4 parameters (Np = 61); modes: ``config.modes``."""
     return Dvmpc(config or DVMPC1_DEFAULT, mode_set, model, ts, name="dvmpc1")
 
 
-def make_dvmpc2(config: DvmpcConfig | None = None, mode_set: ModeSet = PAPER_THREE_MODES,
+def make_dvmpc2(config: DvmpcConfig | None = None, mode_set: ModeSet | None = None,
                 model: PlantParams | None = None, ts: float = 1.0e-3) -> Dvmpc:
-    """DVMPC2 with the Section 4 parameters (N_m = 4, N_delta = 32)."""
+    """DVMPC2 with the Section 4 parameters (N_m = 4, N_delta = 32); modes:
+    ``config.modes`` (the paper's three by default) unless ``mode_set`` is given."""
     return Dvmpc(config or DVMPC2_DEFAULT, mode_set, model, ts, name="dvmpc2")
+
+
+def make_dvmpc7(config: DvmpcConfig | None = None, mode_set: ModeSet | None = None,
+                model: PlantParams | None = None, ts: float = 1.0e-3) -> Dvmpc:
+    """DVMPC7: DVMPC2's formulation (move blocking, (30)-(31), (38)) over the seven
+    modes (:data:`controller.modes.SEVEN_MODES`, the default ``config.modes`` of
+    :data:`DVMPC7_DEFAULT`), the Section 4 parameters otherwise."""
+    return Dvmpc(config or DVMPC7_DEFAULT, mode_set, model, ts, name="dvmpc7")

@@ -1,7 +1,8 @@
 """The one controller factory: ``run``, ``compare``, ``tune``, ``sweep`` and the HIL CLI
 all build their controller here.
 
-A controller is its name (``"smc3"``, ``"dvmpc1"``, ``"dvmpc2"``), the experiment
+A controller is its name (``"smc3"``, ``"dvmpc1"``, ``"dvmpc2"``, ``"dvmpc7"``: the one list
+:data:`controller.config.CONTROLLERS`), the experiment
 configuration (:class:`~controller.config.ExperimentConfig`: its ``[<name>]`` table and,
 for the DVMPCs, the ``[model]`` prediction model) and, for tuning and sweeps, a few
 config-field values over that table (``params``). The DVMPC model's mass is reconciled
@@ -15,18 +16,21 @@ from collections.abc import Mapping
 from typing import Any
 
 from .base import Controller
-from .config import TS, ConfigError, ExperimentConfig
-from .dvmpc import DvmpcConfig, make_dvmpc1, make_dvmpc2
+from .config import CONTROLLERS, DVMPC_CONTROLLERS, TS, ConfigError, ExperimentConfig
+from .dvmpc import DvmpcConfig, make_dvmpc1, make_dvmpc2, make_dvmpc7
 from .smc import Smc3, Smc3Config
 
-CONTROLLERS = ("smc3", "dvmpc1", "dvmpc2")
+__all__ = ["CONTROLLERS", "DVMPC_CONTROLLERS", "config_class", "controller_config",
+           "make_controller", "model_mass"]
+
+_MAKERS = {"dvmpc1": make_dvmpc1, "dvmpc2": make_dvmpc2, "dvmpc7": make_dvmpc7}
 
 
 def config_class(name: str) -> type:
     """The config dataclass of controller ``name`` (ConfigError for another name)."""
     if name == "smc3":
         return Smc3Config
-    if name in ("dvmpc1", "dvmpc2"):
+    if name in DVMPC_CONTROLLERS:
         return DvmpcConfig
     raise ConfigError(f"controller = {name!r}: expected one of {CONTROLLERS}")
 
@@ -74,7 +78,7 @@ def make_controller(name: str, cfg: ExperimentConfig | None = None, ts: float = 
 
     Parameters
     ----------
-    name : {"smc3", "dvmpc1", "dvmpc2"}
+    name : {"smc3", "dvmpc1", "dvmpc2", "dvmpc7"}
     cfg : ExperimentConfig, optional
         Its ``[<name>]`` table and the ``[model]`` of the DVMPCs' prediction.
     ts : float
@@ -90,5 +94,5 @@ def make_controller(name: str, cfg: ExperimentConfig | None = None, ts: float = 
         return Smc3(conf, ts=ts)
     conf = dataclasses.replace(conf, nominal_mass=model_mass(name, conf.nominal_mass,
                                                              cfg.model.mass))
-    make = make_dvmpc1 if name == "dvmpc1" else make_dvmpc2
-    return make(conf, model=cfg.model, ts=ts)
+    # the mode set is the config's ``modes`` ([dvmpc7]: the seven modes by default)
+    return _MAKERS[name](conf, model=cfg.model, ts=ts)

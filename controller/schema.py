@@ -17,14 +17,15 @@ a finite number (m), got a string``.
 from __future__ import annotations
 
 import dataclasses
+import typing
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from plant_fmu import checks
 from plant_fmu.checks import (
     Range,
     bounds,
     check_field,
-    check_fields,
     check_value,
     coerce,
     kind_of,
@@ -33,7 +34,45 @@ from plant_fmu.checks import (
 )
 
 __all__ = ["Range", "bounds", "build", "check_fields", "check_table", "check_value",
-           "coerce", "one_of"]
+           "coerce", "one_of", "rule"]
+
+
+def rule(parse: Callable[[Any], Any], unit: str = "") -> dict[str, Any]:
+    """Field metadata declaring a value rule the type system cannot say (e.g. the
+    ``modes`` of a DVMPC: a name or rows of 0/1): ``parse(value)`` returns the value
+    normalised, or raises ``ValueError`` saying what is wrong and what is expected.
+    It runs after the declared type's check, in :func:`check_table` and
+    :func:`check_fields` alike; the message is prefixed with the key and the value."""
+    return {"rule": parse, "unit": unit}
+
+
+def _apply_rule(f: dataclasses.Field, where: str, key: str, value: Any,
+                error: Callable[[str], Exception]) -> Any:
+    parse = f.metadata.get("rule")
+    if parse is None:
+        return value
+    try:
+        return parse(value)
+    except ValueError as exc:
+        w = f"{where}: " if where else ""
+        raise error(f"{w}{key} = {value!r}: {exc}") from None
+
+
+def check_fields(obj: Any, owner: str, error: Callable[[str], Exception] = ValueError,
+                 skip: tuple[str, ...] = ()) -> None:
+    """:func:`plant_fmu.checks.check_fields` (every field's declared type and range,
+    converted in place), then each field's :func:`rule`; messages name ``owner.field``.
+    ``None`` passes a field declared ``X | None`` (TOML has no null, so only code gives
+    it)."""
+    hints = type_hints(type(obj))
+    none_ok = tuple(f.name for f in dataclasses.fields(obj)
+                    if getattr(obj, f.name) is None and type(None) in typing.get_args(
+                        hints[f.name]))
+    checks.check_fields(obj, owner, error, skip + none_ok)
+    for f in dataclasses.fields(obj):
+        if f.name not in skip and "rule" in f.metadata:
+            v = _apply_rule(f, "", f"{owner}.{f.name}", getattr(obj, f.name), error)
+            object.__setattr__(obj, f.name, v)
 
 
 def check_table(cls: type, table: Mapping[str, Any], where: str,
@@ -70,7 +109,9 @@ def check_table(cls: type, table: Mapping[str, Any], where: str,
         extra = dict((ranges or {}).get(key, {}))
         if not flds[key].metadata.get("unit") and not extra.get("unit") and units:
             extra["unit"] = units.get(key, "")
-        out[key] = check_field(where, key, value, flds[key], hints[key], error, extra)
+        out[key] = _apply_rule(flds[key], where, key,
+                               check_field(where, key, value, flds[key], hints[key], error,
+                                           extra), error)
     return out
 
 

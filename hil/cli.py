@@ -29,6 +29,7 @@ import numpy as np
 
 from controller.cli import positive_float
 from controller.config import (
+    CONTROLLERS,
     TRAJECTORY_GRAMMAR,
     ConfigError,
     ExperimentConfig,
@@ -53,7 +54,6 @@ from plant_fmu.params import InitialState, ParameterError
 from .config import RigConfigError, load_rig_config
 from .daq import Daq, RigError
 
-CONTROLLERS = ("smc3", "dvmpc1", "dvmpc2")
 EXIT_TRIP = 3
 EXIT_RIG = 4
 

@@ -119,12 +119,13 @@ def test_compare_writes_the_grid(tmp_path: Path, capsys: pytest.CaptureFixture) 
     doc = json.loads((out / "results.json").read_text())
     recs = doc["records"]
     assert {(r["controller"], r["mass_kg"]) for r in recs} == {
-        (c, m) for c in ("smc3", "dvmpc1", "dvmpc2") for m in (2.14, 3.36, 0.95)}
+        (c, m) for c in ("smc3", "dvmpc1", "dvmpc2", "dvmpc7") for m in (2.14, 3.36, 0.95)}
     for r in recs:
         for key in ("itae", "rmse", "os", "sse", "sps", "solve_p50_us", "solve_p99_us",
                     "solve_max_us", "infeasible_solves"):
             assert key in r
-        assert r["paper"] is not None and r["seeds"] == 1
+        # the paper has experiments of its three controllers only
+        assert (r["paper"] is None) == (r["controller"] == "dvmpc7") and r["seeds"] == 1
     by = {(r["controller"], r["mass_kg"]): r for r in recs}
     assert by[("smc3", 2.14)]["solve_p50_us"] is None  # nothing to solve
     assert by[("dvmpc2", 2.14)]["infeasible_solves"] > 0  # preview before the big steps
@@ -132,10 +133,20 @@ def test_compare_writes_the_grid(tmp_path: Path, capsys: pytest.CaptureFixture) 
     red = doc["relative_changes_paper"]["dvmpc2_vs_smc3_reduction_pct"]
     assert round(red["itae"]) == 80 and round(red["rmse"]) == 52 and round(red["os"]) == 43
     assert round(red["sps"]) == 20
-    for fig in ("fig5_smc3.png", "fig6_dvmpc1.png", "fig7_dvmpc2.png"):
+    for fig in ("fig5_smc3.png", "fig6_dvmpc1.png", "fig7_dvmpc2.png", "fig7_dvmpc7.png"):
         assert (out / fig).stat().st_size > 10_000
     printed = capsys.readouterr().out
     assert "15.810" in printed and "grid wall time" in printed
+    # DVMPC7 against DVMPC2, recomputed from the records, printed and written
+    red7 = doc["relative_changes_sim"]["dvmpc7_vs_dvmpc2_reduction_pct"]
+    mean = {c: sum(by[(c, m)]["itae"] for m in (2.14, 3.36, 0.95)) / 3
+            for c in ("dvmpc2", "dvmpc7")}
+    assert red7["itae"] == pytest.approx(100 * (1 - mean["dvmpc7"] / mean["dvmpc2"]))
+    assert "DVMPC7 (seven modes) vs DVMPC2" in printed
+    assert f"ITAE {red7['itae']:.1f}" in printed
+    assert doc["relative_changes_paper"]["dvmpc7_vs_dvmpc2_reduction_pct"]["itae"] is None
+    rows7 = [ln for ln in printed.splitlines() if ln.startswith("dvmpc7 ")]
+    assert len(rows7) == 3 and all(ln.rstrip().endswith("nan") for ln in rows7)
 
 
 def test_nominal_mass_from_the_file_reaches_the_dvmpc_model(tmp_path):

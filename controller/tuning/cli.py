@@ -156,9 +156,9 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
         epilog="factors: mass (kg), p_supply (Pa abs), any flat plant parameter, and\n"
                + factors + "\nwithout --grid/--random: mass=0.95,2.14,3.36 (the paper's)")
     p.add_argument("--controller", default=",".join(CONTROLLERS), metavar="C1,C2",
-                   help="comma-separated controllers (default all three)")
+                   help=f"comma-separated controllers (default all: {','.join(CONTROLLERS)})")
     p.add_argument("--params", metavar="FILE",
-                   help="controller parameters (TOML with [smc3]/[dvmpc1]/[dvmpc2], or a "
+                   help="controller parameters (TOML with [smc3]/[dvmpc1]/[dvmpc2]/[dvmpc7], or a "
                         "preset name such as sim-sps15); default Section 4. Its [plant] "
                         "table (e.g. fit's fitted.toml) is the plant every point starts "
                         "from")
@@ -290,12 +290,18 @@ def _start_from_params(args: argparse.Namespace) -> dict[str, float]:
 def _check_search_bounds(args: argparse.Namespace) -> None:
     """The largest search NOMAD may propose within the (--bound) bounds must fit the
     DVMPC work bound; otherwise every point past it would fail as an evaluation."""
-    from controller.dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, MAX_MOVES, check_work
+    from controller.config import ExperimentConfig
+    from controller.dvmpc import MAX_MOVES, check_work
 
     if args.controller == "smc3":
         return
     sp = SPACES[args.controller].with_bounds(dict(parse_bound(b) for b in args.bound))
-    base = DVMPC1_DEFAULT if args.controller == "dvmpc1" else DVMPC2_DEFAULT
+    base = getattr(ExperimentConfig(), args.controller)
+    n_modes = base.mode_set().n_modes
+    if "modes" in dict(sp.fixed):
+        from controller.modes import mode_set_of
+
+        n_modes = mode_set_of(dict(sp.fixed)["modes"]).n_modes
     corner: dict[str, Any] = {"n_moves": base.n_moves, "n_delta": base.n_delta,
                               "search": base.search, **dict(sp.fixed)}
     for p in sp.params:
@@ -306,9 +312,10 @@ def _check_search_bounds(args: argparse.Namespace) -> None:
                                        f"{p.name} >= 1")
     if corner["n_moves"] > MAX_MOVES:
         raise TuningInputError(f"--bound n_moves: upper bound {corner['n_moves']} is above "
-                               f"{MAX_MOVES} (the search grows as 3^n_moves)")
+                               f"{MAX_MOVES} (the search grows as M^n_moves over M modes)")
     try:
-        check_work(int(corner["n_moves"]), int(corner["n_delta"]), 3, str(corner["search"]),
+        check_work(int(corner["n_moves"]), int(corner["n_delta"]), n_modes,
+                   str(corner["search"]),
                    owner=f"--bound: the largest {args.controller} in the bounds")
     except ValueError as exc:
         raise TuningInputError(str(exc)) from None

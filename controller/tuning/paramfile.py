@@ -16,9 +16,10 @@ table per controller, keys = config fields; a missing key keeps the Section 4 de
     kind = "multistep"
     steps_mm = [200.0, -200.0]
 
-A file may hold one, two or all three controller tables (``compare`` uses all).
+A file may hold any of the controller tables (``compare`` uses all).
 The keys of ``[smc3]`` are the fields of :class:`controller.smc.Smc3Config`, those of
-``[dvmpc1]``/``[dvmpc2]`` the fields of :class:`controller.dvmpc.DvmpcConfig`.
+``[dvmpc1]``/``[dvmpc2]``/``[dvmpc7]`` the fields of :class:`controller.dvmpc.DvmpcConfig`
+(``modes``: a mode-set name or rows of valve states).
 Shipped presets live in ``controller/presets`` and :func:`resolve` finds them by name
 (the one resolver, :func:`controller.config.resolve_params`, that every ``--params``
 uses). Values are checked by :mod:`controller.schema`, as ``load_config`` checks them.
@@ -96,7 +97,7 @@ def load_model(path: str | Path) -> dict[str, float]:
     flat plant names that differ from Table 1; empty without one), checked as ``run
     --params`` checks it, its mass reconciled with each DVMPC table's ``nominal_mass``
     as :func:`controller.factory.model_mass` does for every command."""
-    from controller.config import ConfigError, load_config
+    from controller.config import DVMPC_CONTROLLERS, ConfigError, load_config
     from controller.factory import model_mass
     from plant_fmu.params import PlantParams
 
@@ -104,7 +105,7 @@ def load_model(path: str | Path) -> dict[str, float]:
         return {}
     try:
         cfg = load_config(resolve(path))
-        for name in ("dvmpc1", "dvmpc2"):
+        for name in DVMPC_CONTROLLERS:
             model_mass(name, getattr(cfg, name).nominal_mass, cfg.model.mass)
     except ConfigError as exc:
         raise TuningInputError(str(exc)) from None

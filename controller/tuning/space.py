@@ -19,6 +19,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
+from controller.config import CONTROLLERS as _CONTROLLERS
 from plant_fmu.checks import check_value
 
 
@@ -104,7 +105,7 @@ class SearchSpace:
     Parameters
     ----------
     controller : str
-        ``"smc3"``, ``"dvmpc1"`` or ``"dvmpc2"``.
+        A name of :data:`controller.config.CONTROLLERS`.
     params : tuple of ParamSpec
         The tuned parameters, in NOMAD's variable order.
     fixed : mapping
@@ -211,7 +212,24 @@ class SearchSpace:
                 for p in self.params]
 
 
-#: Search spaces of the three controllers (bounds documented in docs/tuning.md).
+#: DVMPC2's tuned parameters (DVMPC7 tunes the same ones over the seven modes).
+_DVMPC2_PARAMS = (
+    ParamSpec("n_moves", 1, 6, "-", "N_m", 4, integer=True),
+    ParamSpec("n_delta", 4, 64, "samples", "N_delta", 32, integer=True),
+    ParamSpec("lambda1", 0.0, 0.5, "mm/s", "lambda_1", 0.0269),
+    ParamSpec("lambda2", 0.0, 25.0, "mm^2 s", "lambda_2", 2.50),
+    ParamSpec("v_threshold_mm2", 1.0, 1.0e4, "mm^2", "V_threshold", 93.3, log=True),
+    ParamSpec("d_s2", 1.0e-7, 1.0e-2, "s^2", "d", 1.94e-5, log=True),
+)
+#: DVMPC7's N_m <= 4: the search grows as 7^N_m, and 7 + ... + 7^4 = 2800 nodes of
+#: N_delta <= 64 Euler steps (179,200) is the largest worst case within the DVMPC work
+#: bound's reach that a 1 kHz loop can still hope for (N_m = 5: 19,607 nodes, 1.25e6
+#: steps at N_delta = 64, over MAX_EULER_STEPS_PER_SOLVE). See docs/tuning.md.
+_DVMPC7_PARAMS = tuple(replace(p, upper=4) if p.name == "n_moves" else p
+                       for p in _DVMPC2_PARAMS)
+
+#: Search spaces of the controllers (bounds documented in docs/tuning.md), one per name
+#: of :data:`controller.config.CONTROLLERS` (checked below).
 SPACES: dict[str, SearchSpace] = {
     "smc3": SearchSpace("smc3", (
         ParamSpec("omega", 10.0, 1000.0, "rad/s", "omega", 86.9),
@@ -222,17 +240,15 @@ SPACES: dict[str, SearchSpace] = {
         ParamSpec("n_delta", 4, 300, "samples", "N_p", 61, integer=True),
     ), fixed=(("n_moves", 1), ("lambda1", 0.0), ("lambda2", 0.0), ("constrained", False),
               ("search", "exhaustive"))),
-    "dvmpc2": SearchSpace("dvmpc2", (
-        ParamSpec("n_moves", 1, 6, "-", "N_m", 4, integer=True),
-        ParamSpec("n_delta", 4, 64, "samples", "N_delta", 32, integer=True),
-        ParamSpec("lambda1", 0.0, 0.5, "mm/s", "lambda_1", 0.0269),
-        ParamSpec("lambda2", 0.0, 25.0, "mm^2 s", "lambda_2", 2.50),
-        ParamSpec("v_threshold_mm2", 1.0, 1.0e4, "mm^2", "V_threshold", 93.3, log=True),
-        ParamSpec("d_s2", 1.0e-7, 1.0e-2, "s^2", "d", 1.94e-5, log=True),
-    )),
+    "dvmpc2": SearchSpace("dvmpc2", _DVMPC2_PARAMS),
+    "dvmpc7": SearchSpace("dvmpc7", _DVMPC7_PARAMS, fixed=(("modes", "seven"),)),
 }
 
-CONTROLLERS = tuple(SPACES)
+#: The one controller list (:data:`controller.config.CONTROLLERS`), re-exported.
+CONTROLLERS = _CONTROLLERS
+if tuple(SPACES) != CONTROLLERS:  # a new controller needs its search space here
+    raise ImportError(f"controller.tuning.space: SPACES has {tuple(SPACES)}, "
+                      f"controller.config.CONTROLLERS {CONTROLLERS}")
 
 
 def get_space(controller: str) -> SearchSpace:

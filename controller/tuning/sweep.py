@@ -137,7 +137,7 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
     Parameters
     ----------
     controllers : sequence of str
-        Subset of ``("smc3", "dvmpc1", "dvmpc2")``.
+        Subset of :data:`controller.config.CONTROLLERS`.
     points : sequence of mapping
         Plant conditions (see the module docstring).
     params : mapping, optional

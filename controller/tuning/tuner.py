@@ -288,7 +288,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
 
     Parameters
     ----------
-    controller : {"smc3", "dvmpc1", "dvmpc2"}
+    controller : {"smc3", "dvmpc1", "dvmpc2", "dvmpc7"}
         Controller to tune.
     sps_max : float
         SPS_max of (42) (1/s).
