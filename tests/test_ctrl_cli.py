@@ -161,3 +161,40 @@ def test_nominal_mass_from_the_file_reaches_the_dvmpc_model(tmp_path):
     f.write_text("[model]\nmass = 2.5\n[dvmpc2]\nnominal_mass = 3.0\n")
     with pytest.raises(ConfigError, match="nominal_mass = 3.0 kg conflicts"):
         make_controller("dvmpc2", load_config(f))
+
+
+def test_run_dvmpc7_writes_its_seven_modes(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from controller.modes import SEVEN_MODES
+
+    out = tmp_path / "run7"
+    assert _run(["run", "--controller", "dvmpc7", "--backend", "inprocess", "--trajectory",
+                 "short", "--out", str(out)]) == 0
+    with (out / "timeseries.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    modes = {int(r["mode"]) for r in rows}
+    assert modes <= set(range(1, 8)) and len(modes) > 3
+    for r in rows[::97]:
+        assert SEVEN_MODES.mode_of(tuple(int(float(r[v])) for v in ("v1", "v2", "v3", "v4"))
+                                   ) == int(r["mode"])
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["controller"] == "dvmpc7" and metrics["solves"] > 0
+    assert "dvmpc7 on the inprocess plant" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    ('[dvmpc7]\nmodes = "eight"\n', ["modes = 'eight'", "unknown mode set"]),
+    ("[dvmpc2]\nmodes = [[1, 0, 0, 1], [0, 1, 1]]\n", ["[dvmpc2]", "row 2", "3 entries"]),
+    ("[dvmpc7]\nmodes = [[0, 0, 0, 0], [0, 0, 0, 0]]\n", ["rows 1 and 2 are both"]),
+])
+def test_bad_modes_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                        text: str, words: list[str]) -> None:
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    out = tmp_path / "o"
+    assert _run(["run", "--controller", "dvmpc7", "--backend", "inprocess", "--params",
+                 str(p), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    for w in [str(p), *words]:
+        assert w in err, err
+    assert not (out / "timeseries.csv").exists()

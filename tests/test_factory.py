@@ -83,3 +83,102 @@ def test_a_sweep_carries_the_model_to_every_run(tmp_path) -> None:
     plain = evaluate({"controller": "dvmpc1", "trajectory": "short", "params": {},
                       "plant": {"mass": 2.14}})
     assert rows[0]["ok"] and rows[0]["itae_s_mm"] == want["itae_s_mm"] != plain["itae_s_mm"]
+
+
+# --- dvmpc7: one controller list, every command ------------------------------------
+
+def test_the_controller_list_is_written_once() -> None:
+    """``("smc3", "dvmpc1", "dvmpc2")`` was written in factory.py and hil/cli.py and
+    derived from the tuning spaces: a new controller reached some commands only."""
+    literal = []
+    for f in [*ROOT.joinpath("controller").rglob("*.py"), *ROOT.joinpath("hil").rglob("*.py"),
+              *ROOT.joinpath("benchmarks").glob("*.py")]:
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Tuple) and len(node.elts) >= 3 and all(
+                    isinstance(e, ast.Constant) and e.value in ("smc3", "dvmpc1", "dvmpc2",
+                                                                "dvmpc7")
+                    for e in node.elts):
+                literal.append(f.relative_to(ROOT).as_posix())
+    assert literal == ["controller/config.py"]
+    import dataclasses
+
+    from controller import compare, config, factory
+    from controller.tuning import space
+    from hil import cli as hil_cli
+
+    assert config.CONTROLLERS == ("smc3", "dvmpc1", "dvmpc2", "dvmpc7")
+    for mod in (compare, factory, space, hil_cli):
+        assert mod.CONTROLLERS is config.CONTROLLERS, mod.__name__
+    assert tuple(space.SPACES) == config.CONTROLLERS
+    fields = [f.name for f in dataclasses.fields(config.ExperimentConfig)]
+    assert all(c in fields for c in config.CONTROLLERS)
+
+
+def test_dvmpc7_is_dvmpc2_over_the_seven_modes(tmp_path) -> None:
+    from controller.modes import PAPER_THREE_MODES, SEVEN_MODES
+
+    c7, c2 = make_controller("dvmpc7"), make_controller("dvmpc2")
+    assert c7.name == "dvmpc7" and c7.mode_set is SEVEN_MODES
+    assert c2.mode_set is PAPER_THREE_MODES
+    assert dataclasses_replace_modes(c7.config) == c2.config  # the same formulation
+    # a [dvmpc7] table takes [dvmpc2]'s keys and reaches only dvmpc7
+    p = tmp_path / "p.toml"
+    p.write_text("[dvmpc7]\nn_moves = 3\nn_delta = 20\nlambda2 = 1.0\n")
+    cfg = load_config(p)
+    c7 = make_controller("dvmpc7", cfg)
+    assert (c7.config.n_moves, c7.config.n_delta, c7.config.lambda2) == (3, 20, 1.0)
+    assert make_controller("dvmpc2", cfg).config.n_moves == 4
+    # modes in [dvmpc2] and [dvmpc1] too: the same key, another mode set
+    p.write_text('[dvmpc2]\nmodes = "seven"\n[dvmpc1]\nmodes = "seven"\n'
+                 '[dvmpc7]\nmodes = "paper-3"\n')
+    cfg = load_config(p)
+    assert make_controller("dvmpc2", cfg).mode_set is SEVEN_MODES
+    assert make_controller("dvmpc1", cfg).mode_set is SEVEN_MODES
+    assert make_controller("dvmpc7", cfg).mode_set is PAPER_THREE_MODES
+
+
+def dataclasses_replace_modes(conf):
+    import dataclasses
+
+    return dataclasses.replace(conf, modes="paper-3")
+
+
+def test_dvmpc7_reaches_the_tuning_path_with_its_modes() -> None:
+    task = {"controller": "dvmpc7", "trajectory": "short", "params": {"n_moves": 2}}
+    r7 = evaluate(task)
+    r2 = evaluate({**task, "controller": "dvmpc2"})
+    r2_seven = evaluate({**task, "controller": "dvmpc2",
+                         "params": {"n_moves": 2, "modes": "seven"}})
+    assert r7["ok"] and r2["ok"] and r2_seven["ok"]
+    assert r7["itae_s_mm"] != r2["itae_s_mm"]  # another mode set, another control
+    assert r7["itae_s_mm"] == r2_seven["itae_s_mm"]  # and exactly DVMPC2's over it
+
+
+@pytest.mark.parametrize(("table", "words"), [
+    ('modes = "sevn"', ["[dvmpc7]", "modes = 'sevn'", "unknown mode set"]),
+    ("modes = [[1, 0, 0]]", ["[dvmpc7]", "modes = [[1, 0, 0]]", "at least 2 modes"]),
+    ("modes = [[1, 0, 0], [0, 0, 0, 0]]", ["[dvmpc7]", "row 1 = [1, 0, 0] has 3 entries"]),
+    ("modes = [[1, 0, 0, 1], [1, 0, 0, 1]]", ["[dvmpc7]", "rows 1 and 2 are both"]),
+    ("modes = [[true, false, false, true], [0, 0, 0, 0]]", ["[dvmpc7]", "is a bool"]),
+    ("modes = [[1.0, 0, 0, 1], [0, 0, 0, 0]]", ["[dvmpc7]", "is a float"]),
+    ("modes = []", ["[dvmpc7]", "modes = []", "empty array"]),
+    ("modes = 7", ["[dvmpc7]", "modes = 7", "got an integer"]),
+    ("n_moves = 6\nn_delta = 64", ["[dvmpc7]", "7 modes", "Euler steps"]),
+])
+def test_bad_dvmpc7_tables_are_refused_at_load(tmp_path, table: str, words: list[str]) -> None:
+    p = tmp_path / "bad.toml"
+    p.write_text(f"[dvmpc7]\n{table}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    msg = str(exc.value)
+    for w in [str(p), *words]:
+        assert w in msg, msg
+
+
+def test_bad_modes_are_refused_by_the_tuning_path(tmp_path) -> None:
+    from controller.tuning.paramfile import load_controller_params
+
+    p = tmp_path / "bad.toml"
+    p.write_text("[dvmpc7]\nmodes = [[1, 0, 0, 2], [0, 0, 0, 0]]\n")
+    with pytest.raises(TuningInputError, match=r"\[dvmpc7\].*modes = \[\[1, 0, 0, 2\]"):
+        load_controller_params(p, "dvmpc7")

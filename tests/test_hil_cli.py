@@ -70,3 +70,23 @@ def test_with_duration_extends_and_cuts() -> None:
     shorter = with_duration(ref, 1.5)
     assert shorter.n == 1500 and shorter.step_times == (0.0, 1.0)
     assert shorter.pos[1499] == ref.pos[1499]
+
+
+def test_short_virtual_run_of_dvmpc7(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The seven-mode DVMPC on the virtual rig: its commands are rows of its own table."""
+    from controller.modes import SEVEN_MODES
+
+    rc = main(["run", "--rig", "virtual", "--controller", "dvmpc7", "--trajectory",
+               "sine:0.05:1.0", "--duration", "1.0", "--out", str(tmp_path),
+               "--max-lateness", "1.0"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    summary = json.loads((tmp_path / "metrics.json").read_text())
+    assert summary["controller"] == "dvmpc7" and summary["samples"] == 1000
+    assert 0.0 < summary["rmse"] < 50.0
+    log = read_log(tmp_path / "timeseries.csv")
+    modes = set(int(m) for m in log["mode"])
+    assert modes <= set(range(1, 8)) and modes - {1, 4, 7}  # beyond SMC3's three roles
+    for k in range(0, 1000, 50):
+        row = tuple(int(log[v][k]) for v in ("v1", "v2", "v3", "v4"))
+        assert SEVEN_MODES.mode_of(row) == int(log["mode"][k])

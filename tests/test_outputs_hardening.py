@@ -399,7 +399,7 @@ def _fake_grid(*a: Any, **k: Any) -> tuple[list[dict[str, object]], dict]:
                             "os": 0.0 if c == "smc3" else 1.0, "itae_t0": 50.0,
                             "solve_p50_us": None, "solve_p99_us": None,
                             "solve_max_us": None, "solves": 0, "infeasible_solves": 0,
-                            "preview": None, "paper": PAPER_TABLE2[(c, m)]})
+                            "preview": None, "paper": PAPER_TABLE2.get((c, m))})
     return records, {}
 
 
@@ -417,6 +417,11 @@ def test_compare_results_json_is_strict_and_says_why(tmp_path: Path,
     assert "SMC3" in rel["dvmpc2_vs_smc3_reduction_notes"]["os"]
     assert "undefined" in rel["dvmpc2_vs_smc3_reduction_notes"]["os"]
     assert rel["dvmpc2_vs_smc3_reduction_pct"]["itae"] == pytest.approx(0.0)
+    # DVMPC7 against DVMPC2: the same rule (DVMPC2's OS is 1 here, so it is defined)
+    assert rel["dvmpc7_vs_dvmpc2_reduction_pct"]["os"] == pytest.approx(0.0)
+    assert doc["relative_changes_paper"]["dvmpc7_vs_dvmpc2_reduction_pct"]["os"] is None
+    assert "no DVMPC7 cells" in doc["relative_changes_paper"][
+        "dvmpc7_vs_dvmpc2_reduction_notes"]["os"]
 
 
 def test_relative_changes_of_a_zero_itae_do_not_divide_by_zero() -> None:

@@ -51,3 +51,25 @@ def test_tune_writes_the_params_file_and_reports(tmp_path, capsys) -> None:
 def test_bad_input_exit_codes_and_messages(tmp_path, capsys, extra, code, message) -> None:
     assert main([*BASE, "--max-evals", "4", "--out", str(tmp_path / "x.toml"), *extra]) == code
     assert message in capsys.readouterr().err
+
+
+def test_tune_dvmpc7_writes_its_table_with_the_seven_modes(tmp_path, capsys) -> None:
+    out = tmp_path / "dvmpc7.toml"
+    code = main(["tune", "--controller", "dvmpc7", "--trajectory", "short", "--workers", "0",
+                 "--no-fmu-check", "--max-evals", "4", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    from controller.config import load_config
+    from controller.factory import make_controller
+
+    cfg = load_config(out)
+    assert cfg.dvmpc7.modes == "seven"
+    assert make_controller("dvmpc7", cfg).mode_set.n_modes == 7
+
+
+def test_tune_dvmpc7_bounds_count_its_seven_modes(tmp_path, capsys) -> None:
+    # n_moves <= 5 at N_delta 64 is fine for three modes, not for seven
+    code = main(["tune", "--controller", "dvmpc7", "--trajectory", "short", "--workers", "0",
+                 "--no-fmu-check", "--max-evals", "4", "--out", str(tmp_path / "x.toml"),
+                 "--bound", "n_moves=1:5"])
+    err = capsys.readouterr().err
+    assert code == 2 and "7 modes" in err and "Euler steps" in err, err
