@@ -203,10 +203,11 @@ def format_table(records: list[dict[str, object]]) -> str:
     lines = [head, units, "-" * len(head)]
     sim = metrics_by_cell(records)
     for key in sim:
-        paper = PAPER_TABLE2.get(key, {})
+        paper = PAPER_TABLE2.get(key)
         lines.append(f"{key[0]:10s} {key[1]:5.2f} | "
                      + " ".join(f"{sim[key][k]:9.3f}" for k in METRICS) + " | "
-                     + " ".join(f"{paper.get(k, float('nan')):9.3f}" for k in METRICS))
+                     + " ".join(f"{paper[k]:9.3f}" if paper else f"{'n/a':>9s}"
+                                for k in METRICS))
     rs = relative_changes(sim)
     rp = relative_changes(PAPER_TABLE2)
     lines.append("")

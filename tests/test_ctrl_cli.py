@@ -146,7 +146,7 @@ def test_compare_writes_the_grid(tmp_path: Path, capsys: pytest.CaptureFixture) 
     assert f"ITAE {red7['itae']:.1f}" in printed
     assert doc["relative_changes_paper"]["dvmpc7_vs_dvmpc2_reduction_pct"]["itae"] is None
     rows7 = [ln for ln in printed.splitlines() if ln.startswith("dvmpc7 ")]
-    assert len(rows7) == 3 and all(ln.rstrip().endswith("nan") for ln in rows7)
+    assert len(rows7) == 3 and all(ln.rstrip().endswith("n/a") for ln in rows7)
 
 
 def test_nominal_mass_from_the_file_reaches_the_dvmpc_model(tmp_path):

@@ -8,7 +8,7 @@ from controller.tuning.objective import evaluate
 from controller.tuning.paramfile import load_controller_params
 
 
-@pytest.mark.parametrize("controller", ["smc3", "dvmpc1", "dvmpc2"])
+@pytest.mark.parametrize("controller", ["smc3", "dvmpc1", "dvmpc2", "dvmpc7"])
 def test_retuned_preset_beats_the_papers_parameters_within_the_sps_bound(controller) -> None:
     tuned = evaluate({"controller": controller,
                       "params": load_controller_params("sim-sps15", controller)})
@@ -20,7 +20,9 @@ def test_retuned_preset_beats_the_papers_parameters_within_the_sps_bound(control
 
 
 def test_single_controller_presets_match_the_combined_one() -> None:
-    for c in ("smc3", "dvmpc1", "dvmpc2"):
+    from controller.config import CONTROLLERS
+
+    for c in CONTROLLERS:
         assert load_controller_params(f"sim-sps15-{c}", c) == load_controller_params(
             "sim-sps15", c)
     nm4 = load_controller_params("sim-sps15-nm4-dvmpc2", "dvmpc2")
