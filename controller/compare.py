@@ -18,6 +18,7 @@ import numpy as np
 from .config import ExperimentConfig
 from .experiment import RunResult, run_closed_loop
 from .factory import CONTROLLERS, make_controller
+from .modes import modes_value
 from .plant import Plant, make_plant
 from .sensors import SensorLayer
 
@@ -98,6 +99,8 @@ def run_grid(cfg: ExperimentConfig, controllers: Sequence[str] = CONTROLLERS,
             rec["infeasible_solves"] = int(sum(r.stats.get("infeasible", 0) for r in runs))
             rec["preview"] = (None if name == "smc3" else
                               bool(getattr(cfg, name).preview if preview is None else preview))
+            # the mode set searched (a name, or the rows of a [<name>] modes key)
+            rec["modes"] = (None if name == "smc3" else modes_value(getattr(cfg, name).modes))
             rec["paper"] = PAPER_TABLE2.get((name, mass))
             records.append(rec)
             if progress is not None:

@@ -7,7 +7,9 @@ the plant's own parameters obey too): its declared type, and the range
 caller may add ranges for a class it does not own. A value that fails is refused
 here, before the dataclass is built; the dataclasses' own ``__post_init__`` runs
 :func:`check_fields` with the same rule (so values built in code obey it too) and
-keeps only the checks that relate several fields.
+keeps only the checks that relate several fields. A rule the type system cannot say
+(the ``modes`` of a DVMPC table: a name or rows of 0/1) is declared the same way, as
+field metadata (:func:`rule`), and runs in both places.
 
 Every message names ``where`` (the file and the table), the key, the value and what
 was expected, e.g. ``parameters file 'p.toml' [trajectory]: y_start = 'abc': expected

@@ -126,6 +126,7 @@ def test_compare_writes_the_grid(tmp_path: Path, capsys: pytest.CaptureFixture) 
             assert key in r
         # the paper has experiments of its three controllers only
         assert (r["paper"] is None) == (r["controller"] == "dvmpc7") and r["seeds"] == 1
+        assert r["modes"] == {"smc3": None, "dvmpc7": "seven"}.get(r["controller"], "paper-3")
     by = {(r["controller"], r["mass_kg"]): r for r in recs}
     assert by[("smc3", 2.14)]["solve_p50_us"] is None  # nothing to solve
     assert by[("dvmpc2", 2.14)]["infeasible_solves"] > 0  # preview before the big steps
