@@ -29,6 +29,16 @@ from .layout import (
     P_TEMPERATURE,
 )
 
+__all__ = [
+    "acceleration",
+    "acceleration_in_regime",
+    "applied_force",
+    "chamber_volumes",
+    "hold_inflow",
+    "pneumatic_force",
+    "pressure_rates",
+]
+
 
 @jit_inline
 def chamber_volumes(y: float, prm: np.ndarray) -> tuple:

@@ -19,28 +19,69 @@ import numpy as np
 from .jit import jit, jit_inline
 from .layout import P_ATM, P_C_CHOKED, P_C_DIS, P_C_FILL, P_CRITICAL_RATIO, P_SUPPLY
 
+__all__ = [
+    "REGIME_HIGH",
+    "REGIME_LOW",
+    "REGIME_MID",
+    "chamber_inflows",
+    "choke_regime",
+    "choked_inflow",
+    "dis_branch",
+    "fill_branch",
+    "lambda_dis",
+    "lambda_fill",
+    "plain_chamber_inflows",
+    "plain_regime",
+    "plain_regimes",
+    "regime_boundary",
+    "reservoir",
+    "valve_inflow",
+    "valve_inflows",
+    "valve_mass_flows",
+]
+
 REGIME_LOW = -1  # choked, chamber pressure on the low side
 REGIME_MID = 0  # subsonic
 REGIME_HIGH = 1  # choked, chamber pressure on the high side
 
 
 @jit
-def fill_regime(p: float, p_supply: float, ratio: float) -> int:
-    """Branch of eq. (16) for chamber pressure ``p`` (REGIME_LOW/MID/HIGH)."""
-    if p < ratio * p_supply:
+def choke_regime(p: float, p_reservoir: float, ratio: float) -> int:
+    """Branch of (16) or (17) for chamber pressure ``p`` against the reservoir the
+    valve connects it to (the supply for a fill valve, the atmosphere for an exhaust
+    valve): REGIME_LOW (choked, the chamber far below the reservoir), REGIME_HIGH
+    (choked, far above it) or REGIME_MID (subsonic). The boundaries are
+    :func:`regime_boundary`."""
+    if p < ratio * p_reservoir:
         return REGIME_LOW
-    if p_supply < ratio * p:
+    if p_reservoir < ratio * p:
         return REGIME_HIGH
     return REGIME_MID
+
+
+@jit_inline
+def is_choked(regime: int) -> bool:
+    """Whether ``regime`` is one of the two choked branches."""
+    low = regime == REGIME_LOW
+    return low or regime == REGIME_HIGH
+
+
+@jit_inline
+def choked_inflow(p: float, regime: int, p_reservoir: float, c_choked: float) -> float:
+    """Choked flow into the chamber (kg/s) on branch REGIME_LOW or REGIME_HIGH:
+    ``c_choked`` times the upstream pressure, the reservoir's on the low side (air
+    flows in) and the chamber's on the high side (air flows out). Any other branch
+    (a subsonic or sliding one) is the caller's."""
+    if regime == REGIME_LOW:
+        return c_choked * p_reservoir
+    return -c_choked * p
 
 
 @jit
 def fill_branch(p: float, regime: int, p_supply: float, c_fill: float, c_choked: float) -> float:
     """Eq. (16) evaluated on a given branch (defined for any ``p``)."""
-    if regime == REGIME_LOW:
-        return c_choked * p_supply
-    if regime == REGIME_HIGH:
-        return -c_choked * p
+    if is_choked(regime):
+        return choked_inflow(p, regime, p_supply, c_choked)
     d = p_supply - p
     if d >= 0.0:
         return c_fill * math.sqrt(d)
@@ -62,26 +103,14 @@ def lambda_fill(p: float, p_supply: float, c_fill: float, c_choked: float, ratio
 
     Returns kg/s (positive into the chamber).
     """
-    return fill_branch(p, fill_regime(p, p_supply, ratio), p_supply, c_fill, c_choked)
-
-
-@jit
-def dis_regime(p: float, p_atm: float, ratio: float) -> int:
-    """Branch of eq. (17) for chamber pressure ``p`` (REGIME_LOW/MID/HIGH)."""
-    if p * ratio > p_atm:
-        return REGIME_HIGH
-    if p < ratio * p_atm:
-        return REGIME_LOW
-    return REGIME_MID
+    return fill_branch(p, choke_regime(p, p_supply, ratio), p_supply, c_fill, c_choked)
 
 
 @jit
 def dis_branch(p: float, regime: int, p_atm: float, c_dis: float, c_choked: float) -> float:
     """Eq. (17) evaluated on a given branch (defined for any ``p``)."""
-    if regime == REGIME_HIGH:
-        return c_choked * p
-    if regime == REGIME_LOW:
-        return -c_choked * p_atm
+    if is_choked(regime):
+        return -choked_inflow(p, regime, p_atm, c_choked)
     return c_dis * (p - p_atm)
 
 
@@ -99,23 +128,28 @@ def lambda_dis(p: float, p_atm: float, c_dis: float, c_choked: float, ratio: flo
 
     Returns kg/s (positive out of the chamber).
     """
-    return dis_branch(p, dis_regime(p, p_atm, ratio), p_atm, c_dis, c_choked)
+    return dis_branch(p, choke_regime(p, p_atm, ratio), p_atm, c_dis, c_choked)
 
 
 # --- per valve: V1, V3 fill (even index), V2, V4 exhaust (odd index) ---------
 @jit_inline
+def reservoir(valve: int, prm: np.ndarray) -> float:
+    """The pressure (Pa) valve ``valve`` connects its chamber to: the supply for a fill
+    valve, the atmosphere for an exhaust valve."""
+    return prm[P_SUPPLY] if valve % 2 == 0 else prm[P_ATM]
+
+
+@jit_inline
 def plain_regime(valve: int, p: float, prm: np.ndarray) -> int:
     """The branch of valve ``valve``'s law, (16) or (17), at chamber pressure ``p``."""
-    if valve % 2 == 0:
-        return fill_regime(p, prm[P_SUPPLY], prm[P_CRITICAL_RATIO])
-    return dis_regime(p, prm[P_ATM], prm[P_CRITICAL_RATIO])
+    return choke_regime(p, reservoir(valve, prm), prm[P_CRITICAL_RATIO])
 
 
 @jit_inline
 def regime_boundary(valve: int, side: int, prm: np.ndarray) -> float:
     """Pressure of the LOW|MID (``side < 0``) or MID|HIGH (``side > 0``) boundary."""
     r = prm[P_CRITICAL_RATIO]
-    ref = prm[P_SUPPLY] if valve % 2 == 0 else prm[P_ATM]
+    ref = reservoir(valve, prm)
     return r * ref if side < 0 else ref / r
 
 
@@ -170,8 +204,8 @@ def plain_regimes(pa: float, pb: float, prm: np.ndarray) -> tuple:
     ps = prm[P_SUPPLY]
     p0 = prm[P_ATM]
     r = prm[P_CRITICAL_RATIO]
-    return (fill_regime(pa, ps, r), dis_regime(pa, p0, r), fill_regime(pb, ps, r),
-            dis_regime(pb, p0, r))
+    return (choke_regime(pa, ps, r), choke_regime(pa, p0, r), choke_regime(pb, ps, r),
+            choke_regime(pb, p0, r))
 
 
 @jit_inline

@@ -27,6 +27,13 @@ from .layout import (
     P_VS_POS,
 )
 
+__all__ = [
+    "friction_force",
+    "friction_regime",
+    "sliding_friction",
+    "static_band",
+]
+
 
 @jit_inline
 def sliding_friction(ydot: float, direction: int, prm: np.ndarray) -> float:

@@ -78,6 +78,35 @@ from .layout import (
 )
 from .valves import HISTORY_LEN, new_history, push_commands, valve_flowing
 
+__all__ = [
+    "EVENT_BREAKAWAY",
+    "EVENT_END_STOP",
+    "EVENT_FLOW_BRANCH",
+    "EVENT_NONE",
+    "EVENT_SLIDE_EXIT",
+    "EVENT_VELOCITY_ZERO",
+    "MAX_SUBSTEPS_PER_CALL",
+    "P_MAX_FACTOR",
+    "REGIME_SLIDE_HIGH",
+    "REGIME_SLIDE_LOW",
+    "W_BREAKPOINTS",
+    "W_K1",
+    "W_OPEN",
+    "W_Q",
+    "W_X0",
+    "W_XS",
+    "advance",
+    "flows_and_forces",
+    "max_speed",
+    "motion_direction",
+    "new_workspace",
+    "simulate",
+    "state_derivative",
+    "state_is_physical",
+    "step_with_commands",
+    "substeps_needed",
+]
+
 REGIME_SLIDE_LOW = -2  # held on the LOW|MID boundary
 REGIME_SLIDE_HIGH = 2  # held on the MID|HIGH boundary
 
@@ -273,20 +302,14 @@ def _substep(x: np.ndarray, open_: np.ndarray, f_ext: float, prm: np.ndarray, h:
         if _is_sliding(reg[i]):
             a0, b0 = _slide_margin(x0, i, reg, open_, prm)
             a1, b1 = _slide_margin(x, i, reg, open_, prm)
-            if a1 <= 0.0 and a0 != a1:
-                th = a0 / (a0 - a1)
-                if th < theta:
-                    theta = th
-                    event = EVENT_SLIDE_EXIT
-                    valve = i
-                    exit_above = True
-            if b1 <= 0.0 and b0 != b1:
-                th = b0 / (b0 - b1)
-                if th < theta:
-                    theta = th
-                    event = EVENT_SLIDE_EXIT
-                    valve = i
-                    exit_above = False
+            for above, m0, m1 in ((True, a0, a1), (False, b0, b1)):
+                if m1 <= 0.0 and m0 != m1:
+                    th = m0 / (m0 - m1)
+                    if th < theta:
+                        theta = th
+                        event = EVENT_SLIDE_EXIT
+                        valve = i
+                        exit_above = above
             continue
         r_end = plain_regime(i, p_end, prm)
         if r_end != reg[i] and p_end != p_start:

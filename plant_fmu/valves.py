@@ -12,6 +12,16 @@ import numpy as np
 from .jit import jit
 from .layout import ERR_HISTORY_FULL, N_VALVES, OK
 
+__all__ = [
+    "HISTORY_LEN",
+    "NEG_INF_TIME",
+    "commanded_at",
+    "init_history",
+    "new_history",
+    "push_commands",
+    "valve_flowing",
+]
+
 HISTORY_LEN = 256  # events kept per valve; see push_commands
 #: s; the time of the first (virtual) event of each history, "since ever".
 NEG_INF_TIME = -1.0e300

@@ -220,7 +220,7 @@ def test_a_changed_physics_module_recompiles_its_callers(tmp_path):
     assert rate() == before  # from the cache
     flow = pkg / "flow.py"
     text = flow.read_text()
-    assert "        return c_choked * p_supply\n" in text
-    flow.write_text(text.replace("        return c_choked * p_supply\n",
-                                 "        return 2.0 * c_choked * p_supply\n"))
+    assert "        return c_choked * p_reservoir\n" in text
+    flow.write_text(text.replace("        return c_choked * p_reservoir\n",
+                                 "        return 2.0 * c_choked * p_reservoir\n"))
     assert rate() == pytest.approx(2.0 * before, rel=1e-12)
