@@ -43,6 +43,7 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10: the same parser from PyPI
     import tomli as tomllib
 
+from plant_fmu import fileio
 from plant_fmu.params import PARAMETER_INFO, InitialState, ParameterError, PlantParams
 
 from . import schema
@@ -250,21 +251,11 @@ def list_presets() -> list[str]:
 def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, Any]:
     """Read a TOML file; ``error(message)`` names ``what``, the path and the cause."""
     p = Path(path)
+    hint = f" (nor a preset: {', '.join(list_presets())})" if what == "parameters file" else ""
+    with fileio.reading(p, what, error, "TOML", missing_hint=hint):
+        text = p.read_bytes().decode()  # what tomllib.load does
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        hint = ""
-        if what == "parameters file":
-            hint = f" (nor a preset: {', '.join(list_presets())})"
-        raise error(f"{what} {str(p)!r}: no such file{hint}") from None
-    except IsADirectoryError:
-        raise error(f"{what} {str(p)!r}: is a directory, expected a TOML file") from None
-    except OSError as exc:
-        raise error(f"{what} {str(p)!r}: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        raise error(f"{what} {str(p)!r}: not a UTF-8 text file ({exc.reason} at byte "
-                    f"{exc.start}); expected TOML") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{what} {str(p)!r}: not valid TOML ({exc})") from None
 

@@ -122,16 +122,7 @@ def _check_parent(p: Path, option: str) -> Path:
                 raise OutputError(errno.ENOTDIR, f"{option} {str(p)!r}: {str(up)!r} is a "
                                   "file, not a folder")
             break
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(exc.errno or errno.EACCES,
-                          f"{option} {str(p)!r}: cannot create the folder {str(parent)!r} "
-                          f"({exc.strerror or exc})") from None
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputError(errno.EACCES, f"{option} {str(p)!r}: the folder {str(parent)!r} "
-                          "is not writable")
-    return parent
+    return fileio.make_writable_folder(parent, option, p)
 
 
 def claim_file(path: str | Path, option: str = "--out") -> OutputDir:

@@ -9,17 +9,14 @@ hit loads without it), and prints one line the first time it fires in the proces
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
+
+from plant_fmu.fileio import stderr_line
 
 MESSAGE = ("compiling the numba kernels (first run only: later runs load them from the "
            "cache), 15-40 s...")
 
 _installed: list[object] = []
-
-
-def _stderr(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)
 
 
 def announce_compilation(sink: Callable[[str], None] | None = None, who: str = "") -> bool:
@@ -35,7 +32,7 @@ def announce_compilation(sink: Callable[[str], None] | None = None, who: str = "
         from numba.core import event
     except ImportError:  # no numba, nothing will compile
         return False
-    out = sink or _stderr
+    out = sink or stderr_line
     line = MESSAGE if not who else f"[{who}] {MESSAGE}"
 
     class _Once(event.Listener):

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from plant_fmu import fileio
+
 PAD = 4096  # samples of preview held past the end of a trajectory
 
 #: Longest experiment (samples). What a sample costs: the reference keeps 16 bytes
@@ -202,8 +204,9 @@ def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
     where = f"trajectory file {str(p)!r}"
     tl: list[float] = []
     yl: list[float] = []
-    try:
-        with p.open(newline="", encoding="utf-8-sig") as fh:
+    with fileio.reading(p, "trajectory file", ReferenceError, "a CSV file"), \
+            p.open(newline="", encoding="utf-8-sig") as fh:
+        try:
             reader = csv.DictReader(fh)
             if reader.fieldnames is None or "t" not in reader.fieldnames or (
                     "y_ref" not in reader.fieldnames):
@@ -221,13 +224,8 @@ def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
                     raise ReferenceError(
                         f"{where}, line {reader.line_num}: t = {r.get('t')!r}, y_ref = "
                         f"{r.get('y_ref')!r}: expected numbers (s, m)") from None
-    except OSError as exc:
-        raise ReferenceError(f"{where}: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ReferenceError(f"{where}: not a UTF-8 text CSV file ({exc.reason} at byte "
-                             f"{exc.start})") from None
-    except csv.Error as exc:
-        raise ReferenceError(f"{where}: not a valid CSV file ({exc})") from None
+        except csv.Error as exc:
+            raise ReferenceError(f"{where}: not a valid CSV file ({exc})") from None
     tt = np.array(tl)
     yy = np.array(yl)
     if tt.size < 2 or tt[0] != 0.0 or np.any(np.diff(tt) <= 0) or not np.all(

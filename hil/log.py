@@ -29,7 +29,6 @@ NaN (and still reads ``nan`` in logs written before).
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 import threading
@@ -41,6 +40,7 @@ import numpy as np
 
 from controller.experiment import TIMESERIES_COLUMNS
 from controller.outputs import NA, writing
+from plant_fmu.fitlog import LogError, read_rows
 
 from .rt import leave_loop_cpu, now_ns, set_thread_priority
 
@@ -231,15 +231,14 @@ class SampleLog:
 
 
 def read_log(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a sample log into arrays by column; a truncated last line is dropped."""
-    with Path(path).open(newline="") as fh:
-        text = fh.read()
-    lines = text.split("\n")
-    if lines and lines[-1] != "":
-        lines = lines[:-1]  # the last row was cut by a kill
-    rows = list(csv.reader([ln for ln in lines if ln]))
+    """Read a sample log into arrays by column; a truncated last line is dropped.
+
+    :class:`plant_fmu.fitlog.LogError` (a ValueError) if the file cannot be read or
+    is empty.
+    """
+    rows = read_rows(path, "sample log")
     if not rows:
-        raise ValueError(f"{path}: empty log")
+        raise LogError(f"sample log {str(path)!r}: empty file, expected a header")
     header, body = rows[0], rows[1:]
     body = [r for r in body if len(r) == len(header)]
     out: dict[str, np.ndarray] = {}

@@ -1,4 +1,5 @@
-"""Safe writing of artifacts: atomic files, exclusive output folders, strict JSON.
+"""Safe writing of artifacts (atomic files, exclusive output folders, strict JSON),
+and the one way a file that cannot be read is reported.
 
 Every artifact the toolkit writes (FMUs, results, parameter files, logs' sidecars)
 goes through here, so that
@@ -10,7 +11,9 @@ goes through here, so that
   holds an ``flock`` on a lock file in the folder for the run's lifetime (the kernel
   drops it when the process dies, SIGKILL included, so no stale lock is left);
 * no output file holds ``NaN`` or ``Infinity``, which strict JSON parsers reject:
-  :func:`strict_json` turns non-finite floats into ``null``.
+  :func:`strict_json` turns non-finite floats into ``null``;
+* a file that cannot be read (missing, a folder, unreadable, not UTF-8) gives the
+  same one-line error whatever reads it (:func:`reading`).
 
 This module is pure standard library: the plant package stays cheap to import.
 """
@@ -23,6 +26,7 @@ import fcntl
 import json
 import math
 import os
+import sys
 import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -33,6 +37,30 @@ LOCK_NAME = ".pneumatic-run.lock"
 
 class OutputError(OSError):
     """An output path cannot be used (not a folder, not writable, or in use)."""
+
+
+@contextlib.contextmanager
+def reading(path: str | Path, what: str, error: type[Exception], expected: str,
+            missing_hint: str = "") -> Iterator[None]:
+    """Turn a failure to read ``path`` inside the block into ``error(message)``.
+
+    The message names ``what`` (e.g. ``"log"``), the path and the cause: no such
+    file (then ``missing_hint``), a folder, the system's reason, or bytes that are not
+    UTF-8 (where, and that ``expected``, e.g. ``"a CSV file"``, was expected). Errors
+    of the format itself (TOML, CSV) are the caller's: they pass through.
+    """
+    where = f"{what} {str(path)!r}"
+    try:
+        yield
+    except FileNotFoundError:
+        raise error(f"{where}: no such file{missing_hint}") from None
+    except IsADirectoryError:
+        raise error(f"{where}: is a directory, expected {expected}") from None
+    except OSError as exc:
+        raise error(f"{where}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{where}: not a UTF-8 text file ({exc.reason} at byte {exc.start}); "
+                    f"expected {expected}") from None
 
 
 @contextlib.contextmanager
@@ -60,6 +88,12 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def stderr_line(line: str) -> None:
+    """One line of progress on stderr, flushed at once: the toolkit's one progress
+    printer (the numba notice, the tuner's and the fit's progress)."""
+    print(line, file=sys.stderr, flush=True)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -136,15 +170,25 @@ def check_output_dir(path: str | Path, option: str = "--out") -> Path:
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise OutputError(errno.ENOTDIR, f"{option} {str(p)!r} is a file; expected a folder")
+    return make_writable_folder(p, option, p)
+
+
+def make_writable_folder(folder: Path, option: str, subject: Path) -> Path:
+    """Create ``folder`` (and its parents) and check that it is writable.
+
+    :class:`OutputError` otherwise, naming ``option`` and ``subject`` (the folder
+    itself, or the file that goes into it).
+    """
+    named = "the folder" if folder == subject else f"the folder {str(folder)!r}"
     try:
-        p.mkdir(parents=True, exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(exc.errno or errno.EACCES,
-                          f"{option} {str(p)!r}: cannot create the folder "
+                          f"{option} {str(subject)!r}: cannot create {named} "
                           f"({exc.strerror or exc})") from None
-    if not os.access(p, os.W_OK | os.X_OK):
-        raise OutputError(errno.EACCES, f"{option} {str(p)!r}: the folder is not writable")
-    return p
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputError(errno.EACCES, f"{option} {str(subject)!r}: {named} is not writable")
+    return folder
 
 
 def claim_output_dir(path: str | Path, option: str = "--out") -> OutputDir:

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .fileio import OutputError, atomic_path, atomic_write_text, write_json
+from .fileio import OutputError, atomic_path, atomic_write_text, stderr_line, write_json
 
 EXIT_INPUT = 2
 
@@ -160,7 +160,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         res = fitmod.fit(logs, start, free, window_s=args.window,
                     sensor_filter_hz=args.sensor_filter_hz, rel_tol=args.tolerance,
                     max_nfev=args.max_nfev,
-                    progress=lambda s: print(f"  {s}", file=sys.stderr, flush=True))
+                    progress=lambda s: stderr_line(f"  {s}"))
         validation: list[dict[str, Any]] = []
         for g in vlogs:
             ef = fitmod.window_errors(g, res.params, 0.5, args.sensor_filter_hz)

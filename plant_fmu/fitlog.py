@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import fileio
+
 REQUIRED = ("t", "y", "pa", "pb", "v1", "v2", "v3", "v4")
 
 
@@ -56,21 +58,23 @@ class GridLog:
         return int(self.n - self.present.sum())
 
 
-def read_log(path: str | Path) -> GridLog:
-    """Read and check one log; :class:`LogError` for anything unusable."""
+def read_rows(path: str | Path, what: str = "log") -> list[list[str]]:
+    """The rows of a CSV log, header first, as strings; blank lines are skipped and a
+    last line without its newline (cut by a kill) is dropped. :class:`LogError`
+    (naming ``what`` and the path) if the file cannot be read."""
     p = Path(path)
-    name = str(p)
-    try:
-        with p.open(newline="") as fh:
-            text = fh.read()
-    except FileNotFoundError:
-        raise LogError(f"log {name!r}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LogError(f"log {name!r}: cannot read it ({exc})") from None
+    with fileio.reading(p, what, LogError, "a CSV log"), p.open(newline="") as fh:
+        text = fh.read()
     lines = text.split("\n")
     if lines and lines[-1] != "":
         lines = lines[:-1]  # a last row cut by a kill
-    rows = list(csv.reader([ln for ln in lines if ln.strip()]))
+    return list(csv.reader([ln for ln in lines if ln.strip()]))
+
+
+def read_log(path: str | Path) -> GridLog:
+    """Read and check one log; :class:`LogError` for anything unusable."""
+    name = str(Path(path))
+    rows = read_rows(path)
     if not rows:
         raise LogError(f"log {name!r}: empty file, expected a CSV header with columns "
                        f"{list(REQUIRED)}")

@@ -38,7 +38,6 @@ import math
 import multiprocessing as mp
 import os
 import signal
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -48,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from plant_fmu.checks import Range, check_value
+from plant_fmu.fileio import stderr_line
 
 from ..outputs import OutputError, claim_file, write_json, write_text
 from ..progress import announce_compilation
@@ -269,9 +269,8 @@ def _signal_name(code: int | None) -> str:
     return f"exit code {code}"
 
 
-def stderr_progress(line: str) -> None:
-    """Default progress sink: one line on stderr."""
-    print(line, file=sys.stderr, flush=True)
+#: Default progress sink: one line on stderr.
+stderr_progress = stderr_line
 
 
 def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: int = 0,
