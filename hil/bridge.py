@@ -407,7 +407,7 @@ class RigPlant:
             k=k_log, t_mono_ns=self._t_sample_ns, p_supply=m.p_supply, counts=raw.counts,
             volts_pa=v[0], volts_pb=v[1], volts_supply=v[2],
             cmd1=c[0], cmd2=c[1], cmd3=c[2], cmd4=c[3], armed=self.armed,
-            fault=(self.trip_reason or "").replace(",", ";"),
+            fault=self.trip_reason or "",
             lateness_us=lat / 1e3, compute_us=compute_ns / 1e3, overrun=overrun,
             skipped=skipped))
 

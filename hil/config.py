@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from functools import partial
+from functools import cached_property, partial
 from pathlib import Path
 from typing import Any
 
@@ -183,12 +183,14 @@ class PressureSensorConfig:
                 f"{where}: fault band [{self.fault_low_v!r}, {self.fault_high_v!r}] V must "
                 f"enclose the output span [{lo!r}, {hi!r}] V")
 
-    @property
+    # cached: the bridge converts three readings every sample (a frozen instance's
+    # fields cannot change under the cache)
+    @cached_property
     def offset_pa(self) -> float:
         """Absolute pressure at zero reading (Pa)."""
         return P_ATM_PA if self.reference == "gauge" else 0.0
 
-    @property
+    @cached_property
     def pa_per_v(self) -> float:
         """Scale (Pa/V)."""
         return self.range_psi * PSI_PA / (self.v_at_full - self.v_at_zero)

@@ -96,6 +96,12 @@ def _f(x: float) -> str:
     return repr(float(x)) if math.isfinite(x) else NA
 
 
+def csv_field(text: str) -> str:
+    """``text`` as one CSV field on one line, whatever it holds (``,`` -> ``;``, line
+    breaks -> spaces)."""
+    return text.replace(",", ";").replace("\n", " ").replace("\r", " ")
+
+
 def partial_path(path: str | Path) -> Path:
     """Where the rows of the log ``path`` stream while the run goes on:
     ``timeseries.csv`` -> ``timeseries.partial.csv``."""
@@ -130,6 +136,7 @@ class SampleLog:
         self._last_flush = now_ns()
         self.rows = 0
         self.error: OSError | None = None
+        self._fault_text = self._fault_field = ""  # the last fault and its CSV field
         os.write(self._fd, (",".join(COLUMNS) + "\n").encode())
         self._thread = threading.Thread(target=self._writer, name="hil-log", daemon=True)
         self._thread.start()
@@ -141,8 +148,10 @@ class SampleLog:
         (t, y_ref, y, y_true, ydot_true, pa, pb, mode, v1, v2, v3, v4, k, t_mono_ns,
          p_supply, counts, volts_pa, volts_pb, volts_supply, cmd1, cmd2, cmd3, cmd4, armed,
          fault, lateness_us, compute_us, overrun, skipped) = row
-        if fault:  # one CSV field on one line, whatever the message holds
-            fault = fault.replace(",", ";").replace("\n", " ").replace("\r", " ")
+        if fault:  # escaped once per message, not once per row
+            if fault != self._fault_text:
+                self._fault_text, self._fault_field = fault, csv_field(fault)
+            fault = self._fault_field
         self._buf.append(
             f"{t:.6f},{_f(y_ref)},{_f(y)},{_f(y_true)},{_f(ydot_true)},{_f(pa)},{_f(pb)},"
             f"{mode},{int(v1)},{int(v2)},{int(v3)},{int(v4)},{k},{t_mono_ns},{_f(p_supply)},"

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -281,9 +282,15 @@ class NidaqDaq(DaqBase):
         if self.watchdog_active:
             self.watchdog.reset_timer()
 
+    def _noting(self, what: str, call: Callable[[], object]) -> None:
+        """``call()``; a driver error becomes a note ``what: error`` (shutdown goes on)."""
+        try:
+            call()
+        except self.api.errors.Error as exc:
+            self.notes.append(f"{what}: {exc}")
+
     def stop(self) -> None:
         """Safe levels on the lines, then stop every task (errors are collected, not raised)."""
-        errors = self.api.errors
         try:
             self.write(self._safe_levels)
         except RigError as exc:
@@ -291,15 +298,9 @@ class NidaqDaq(DaqBase):
         for name in ("hil_ai", "hil_ci"):
             t = self.tasks.get(name)
             if t is not None:
-                try:
-                    t.stop()
-                except errors.Error as exc:
-                    self.notes.append(f"stop {name}: {exc}")
+                self._noting(f"stop {name}", t.stop)
         if self.watchdog_active:
-            try:
-                self.watchdog.stop()
-            except errors.Error as exc:
-                self.notes.append(f"stop hil_wd: {exc}")
+            self._noting("stop hil_wd", self.watchdog.stop)
             self.watchdog_active = False
         self.started = False
 
@@ -309,17 +310,10 @@ class NidaqDaq(DaqBase):
             return
         if self.tasks:
             self.stop()
-        errors = self.api.errors
         for name, t in list(self.tasks.items()):
-            try:
-                t.close()
-            except errors.Error as exc:
-                self.notes.append(f"close {name}: {exc}")
+            self._noting(f"close {name}", t.close)
         self.tasks.clear()
         if self.watchdog is not None:
-            try:
-                self.watchdog.close()
-            except errors.Error as exc:
-                self.notes.append(f"close hil_wd: {exc}")
+            self._noting("close hil_wd", self.watchdog.close)
             self.watchdog = None
         self.closed = True

@@ -111,6 +111,7 @@ class PlantModel:
         self.initial = initial if initial is not None else InitialState()
         self.initial.check(self.params)
         self.prm = self.params.vector()
+        self._f_ext_ok = 0.0  # the last f_ext check_f_ext passed (the parameters are fixed)
         self.x = np.empty(core.N_STATE)
         self._x_before = np.empty(core.N_STATE)
         self.hist_t, self.hist_v, self.hist_n = core.new_history()
@@ -138,8 +139,9 @@ class PlantModel:
         left as it was before the call. The command history keeps ``valves`` unless
         it was full, in which case it is unchanged.
         """
-        if f_ext != 0.0:  # true for NaN and for non-numbers too
-            f_ext = check_f_ext(f_ext, self.params)
+        if f_ext != 0.0 and not (f_ext == self._f_ext_ok and isinstance(f_ext, float)):
+            # true for NaN and non-numbers too; a force is checked once, not every step
+            f_ext = self._f_ext_ok = check_f_ext(f_ext, self.params)
         cmd = self.cmd
         cmd[0] = 1.0 if valves[0] else 0.0
         cmd[1] = 1.0 if valves[1] else 0.0

@@ -225,3 +225,28 @@ def test_a_run_on_the_fake_clock_is_reproduced_byte_for_byte(tmp_path) -> None:
     assert t1["lateness_us"]["max"] == 1600.0 and t1["compute_us"]["max"] == 2300.0
     log = read_log(tmp_path / "a.csv")
     assert log["skipped"].sum() == 3 and np.all(np.diff(log["k"]) == 1 + log["skipped"][1:])
+
+
+def test_a_fault_message_is_escaped_once_where_it_is_written(tmp_path, monkeypatch) -> None:
+    from hil import log as log_mod
+
+    escaped: list[str] = []
+    real = log_mod.csv_field
+    monkeypatch.setattr(log_mod, "csv_field", lambda s: escaped.append(s) or real(s))
+    reason = "sensor fault, pa at 9.9 V\nout of range"
+    # through the bridge: its row carries the reason as it is, the log escapes it
+    rig, _, _ = _fake(log_path=tmp_path / "rig.csv")
+    with rig:
+        rig.reset(InitialState(y0=0.3))
+        rig.trip(reason)
+    assert escaped == [reason]
+    # the log: once per message, however many rows carry it
+    row = LogRow(**{name: 0 for name in COLUMNS})._replace(fault=reason)
+    log = SampleLog(tmp_path / "timeseries.csv")
+    for k in range(30):
+        log.append(row._replace(k=k))
+    log.append(row._replace(k=30, fault="watchdog"))
+    log.close()
+    faults = list(read_log(tmp_path / "timeseries.csv")["fault"])
+    assert faults == ["sensor fault; pa at 9.9 V out of range"] * 30 + ["watchdog"]
+    assert escaped == [reason, reason, "watchdog"]

@@ -133,3 +133,29 @@ def test_line_levels_follow_polarity() -> None:
     assert low.line_levels((True, False, False, True)) == (False, True, True, False)
     vent = dataclasses.replace(v, safe_state="vent")
     assert vent.safe_command == (False, True, False, True)
+
+
+def test_sensor_scales_are_computed_once_not_every_sample(monkeypatch) -> None:
+    import functools
+
+    from hil.config import PressureSensorConfig, RigConfig
+    from hil.daq import RawSample
+    from hil.scaling import Scaling
+
+    calls: list[str] = []
+    for name in ("offset_pa", "pa_per_v"):
+        fn = PressureSensorConfig.__dict__[name].func
+
+        def counted(self, fn=fn, name=name):
+            calls.append(name)
+            return fn(self)
+
+        cp = functools.cached_property(counted)
+        cp.__set_name__(PressureSensorConfig, name)
+        monkeypatch.setattr(PressureSensorConfig, name, cp)
+    scaling = Scaling(RigConfig())
+    first = scaling.to_measurement(RawSample(0, (2.0, 1.5, 3.5)), 0.0)
+    for k in range(1, 500):
+        m = scaling.to_measurement(RawSample(k, (2.0, 1.5, 3.5)), k * 1e-3)
+    assert (m.pa, m.pb, m.p_supply) == (first.pa, first.pb, first.p_supply)
+    assert sorted(calls) == ["offset_pa"] * 3 + ["pa_per_v"] * 3  # once per sensor

@@ -246,3 +246,24 @@ def test_encoder_counting_down_still_gives_plus_y() -> None:
         assert m.y > m0.y + 1e-3  # moved +y
         assert raw.counts < -10_000  # while the counter counted down from 0 at 0.1 m
         assert m.y == pytest.approx(0.1 - raw.counts * 1e-5, abs=1e-12)
+
+
+def test_shutdown_errors_become_notes_and_shutdown_goes_on() -> None:
+    card = FakeCard()
+    rig, daq = _rig(card)
+    rig.reset()
+    errors = daq.api.errors
+
+    def boom(what: str):
+        def fail(*args: object, **kwargs: object) -> None:
+            raise errors.DaqError(f"{what} failed", -200000)
+        return fail
+
+    daq.tasks["hil_ai"].stop = boom("ai stop")
+    daq.tasks["hil_ci"].close = boom("ci close")
+    daq.watchdog.close = boom("wd close")
+    rig.close()
+    assert any(n.startswith("stop hil_ai: ") and "ai stop failed" in n for n in daq.notes)
+    assert any(n.startswith("close hil_ci: ") and "ci close failed" in n for n in daq.notes)
+    assert any(n.startswith("close hil_wd: ") and "wd close failed" in n for n in daq.notes)
+    assert daq.closed and daq.tasks == {} and daq.watchdog is None

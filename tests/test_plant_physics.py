@@ -224,3 +224,22 @@ def test_a_changed_physics_module_recompiles_its_callers(tmp_path):
     flow.write_text(text.replace("        return c_choked * p_reservoir\n",
                                  "        return 2.0 * c_choked * p_reservoir\n"))
     assert rate() == pytest.approx(2.0 * before, rel=1e-12)
+
+
+def test_a_constant_external_force_is_checked_once_not_every_step(monkeypatch):
+    from plant_fmu import model as model_mod
+    from plant_fmu.model import PlantModel
+    from plant_fmu.params import ParameterError
+
+    calls = []
+    real = model_mod.check_f_ext
+    monkeypatch.setattr(model_mod, "check_f_ext", lambda f, p: calls.append(f) or real(f, p))
+    m = PlantModel()
+    for k in range(200):
+        m.step(k * 1e-3, 1e-3, (1, 0, 0, 1), 25.0)
+    assert calls == [25.0]
+    m.step(0.2, 1e-3, (1, 0, 0, 1), -25.0)  # a new value is checked
+    assert calls == [25.0, -25.0]
+    for bad in (float("nan"), 1e12, True, "25.0"):
+        with pytest.raises(ParameterError):
+            m.step(0.201, 1e-3, (1, 0, 0, 1), bad)
