@@ -76,7 +76,7 @@ def main() -> int:
     if args.n < 1:
         ap.error(f"-n {args.n}: expected at least 1 run")
     cmd = [c for c in args.command if c != "--"]
-    tmp = None
+    tmp = scratch = None
     runs: list[tuple[str, list[str]]] = []
     if cmd:
         runs = [(" ".join(cmd), cmd)] * args.n
@@ -89,7 +89,8 @@ def main() -> int:
 
             tmp = tempfile.TemporaryDirectory()
             fmu = build_fmu(Path(tmp.name) / "PneumaticCylinder.fmu")
-        script = Path(tempfile.mkdtemp()) / "exit_case.py"
+        scratch = tempfile.TemporaryDirectory()
+        script = Path(scratch.name) / "exit_case.py"
         script.write_text(SCRIPT)
         for i in range(args.n):
             label, values = CASES[i % len(CASES)]
@@ -114,8 +115,9 @@ def main() -> int:
     print(f"runs={total[0]} nonzero_exits={total[1]} killed_by_signal={total[2]} "
           f"heap_abort_messages={total[3]} wall_s={wall:.1f}")
     print(f"{total[1]} aborts in {total[0]} runs")
-    if tmp is not None:
-        tmp.cleanup()
+    for d in (tmp, scratch):
+        if d is not None:
+            d.cleanup()
     return 0 if total[1] == 0 else 1
 
 

@@ -189,6 +189,13 @@ class Logged:
     def errors(self):
         return [m for st, m in self.messages if st >= 3]
 
+    def refuse_parameter(self, name, value):
+        """Set parameter ``name`` to ``value`` in initialization: exiting it is an error."""
+        self.s.setupExperiment(startTime=0.0)
+        self.s.enterInitializationMode()
+        self.s.setReal([self.vr[name]], [value])
+        _error(self.s.exitInitializationMode)
+
     def close(self):
         self.s.freeInstance()
         shutil.rmtree(self.dir, ignore_errors=True)
@@ -199,10 +206,7 @@ class Logged:
 def test_bad_parameters_are_refused_with_a_message(fmu_path, name, value):
     f = Logged(fmu_path)
     try:
-        f.s.setupExperiment(startTime=0.0)
-        f.s.enterInitializationMode()
-        f.s.setReal([f.vr[name]], [value])
-        _error(f.s.exitInitializationMode)
+        f.refuse_parameter(name, value)
         _refused(f.s)
         assert any(name in m and repr(value) in m for m in f.errors()), f.messages
         # the instance survives: it can still be read, reset and used

@@ -4,14 +4,12 @@ shim's instantiate, physical ranges, runaway states and work bounds, FmuPlant er
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
 
-import fmpy
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description
@@ -25,16 +23,12 @@ from plant_fmu.params import RANGES, InitialState, ParameterError, PlantParams, 
 HERE = Path(__file__).parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
-from test_fmu import Logged  # noqa: E402
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from test_fmu import Logged, _error  # noqa: E402
+from test_fmu_c_host import compile_host, host_env  # noqa: E402
 
 # an in-range but numerically unstable plant: huge fill coefficient, tiny dead volume
 UNSTABLE = {"c_fill": 4.0e-3, "dead_volume_a": 1.0e-9}
-
-
-def _error(fn, *args, **kwargs):
-    with pytest.raises(Exception) as err:
-        fn(*args, **kwargs)
-    assert "status 3 (error)" in str(err.value), str(err.value)
 
 
 # -- 1. concurrent builds ----------------------------------------------------------
@@ -185,61 +179,26 @@ def test_wrong_typed_references_are_errors_not_fatal(fmu_path):
 
 
 # -- 3. exit aborts -----------------------------------------------------------------
-EXIT_SCRIPT = r"""
-import shutil, sys
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
-fmu, name, value = sys.argv[1], sys.argv[2], float(sys.argv[3])
-md = read_model_description(fmu)
-vr = {v.name: v.valueReference for v in md.modelVariables}
-d = extract(fmu)
-s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
-              instanceName="x")
-s.instantiate()
-s.setupExperiment(startTime=0.0)
-s.enterInitializationMode()
-s.setReal([vr[name]], [value])
-try:
-    s.exitInitializationMode()
-    for k in range(50):
-        s.setBoolean([vr[f"v{i}"] for i in range(1, 5)], [True, False, False, True])
-        s.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
-except Exception as exc:
-    print("refused:", exc)
-s.terminate()
-s.freeInstance()
-shutil.rmtree(d, ignore_errors=True)
-"""
+def test_processes_that_ran_the_fmu_exit_cleanly(fmu_path):
+    # the benchmark's runs, once per case (Table 1, refused and unstable parameters)
+    from exit_aborts import CASES
 
-
-def test_processes_that_ran_the_fmu_exit_cleanly(fmu_path, tmp_path):
-    script = tmp_path / "exit.py"
-    script.write_text(EXIT_SCRIPT)
-    codes = []
-    for name, value in (("c_fill", 1e10), ("tau_open", 1e6), ("mass", 2.14)) * 2:
-        r = subprocess.run([sys.executable, str(script), str(fmu_path), name, str(value)],
-                           capture_output=True, text=True, timeout=300)
-        codes.append((name, r.returncode, r.stderr[-300:]))
-    assert all(c == 0 for _, c, _ in codes), codes
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "exit_aborts.py"),
+                        "-n", str(len(CASES)), "--fmu", str(fmu_path)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, (r.stdout[-1000:], r.stderr[-2000:])
+    assert f"0 aborts in {len(CASES)} runs" in r.stdout, r.stdout
 
 
 # -- 4. the shim's instantiate --------------------------------------------------------
 @pytest.mark.skipif(sys.platform != "linux", reason="the shim is for Linux")
 @pytest.mark.parametrize("case", ["bad_resources", "bad_python_home", "import_fails"])
 def test_instantiate_failure_is_a_clean_null_with_a_message(fmu_path, tmp_path, case):
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        pytest.skip("no C compiler")
-    exe = tmp_path / "strict"
-    subprocess.run([cc, "-O1", f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-o", str(exe),
-                    str(HERE / "data" / "c_host_strict.c"), "-ldl"], check=True)
+    exe = compile_host("c_host_strict.c", tmp_path / "strict")
     md = read_model_description(str(fmu_path))
     unzip = Path(extract(str(fmu_path)))
     try:
-        env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
-        import site
-        env["PYTHONHOME"] = sys.base_prefix
-        env["PYTHONPATH"] = os.pathsep.join(site.getsitepackages())
+        env = host_env()
         resources = (unzip / "resources").as_uri()
         if case == "bad_resources":
             resources = tmp_path.as_uri()
@@ -269,10 +228,7 @@ def test_instantiate_failure_is_a_clean_null_with_a_message(fmu_path, tmp_path, 
 def test_nonsense_parameters_are_refused_by_the_fmu(fmu_path, name, value):
     f = Logged(fmu_path)
     try:
-        f.s.setupExperiment(startTime=0.0)
-        f.s.enterInitializationMode()
-        f.s.setReal([f.vr[name]], [value])
-        _error(f.s.exitInitializationMode)
+        f.refuse_parameter(name, value)
         assert any(name in m and "expected" in m for m in f.errors()), f.messages
     finally:
         f.close()
