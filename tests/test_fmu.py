@@ -189,6 +189,14 @@ class Logged:
     def errors(self):
         return [m for st, m in self.messages if st >= 3]
 
+    def still_works(self):
+        """After an error: reset, initialize and step once (the instance survived)."""
+        self.s.reset()
+        self.s.setupExperiment(startTime=0.0)
+        self.s.enterInitializationMode()
+        self.s.exitInitializationMode()
+        self.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+
     def refuse_parameter(self, name, value):
         """Set parameter ``name`` to ``value`` in initialization: exiting it is an error."""
         self.s.setupExperiment(startTime=0.0)
@@ -211,11 +219,7 @@ def test_bad_parameters_are_refused_with_a_message(fmu_path, name, value):
         assert any(name in m and repr(value) in m for m in f.errors()), f.messages
         # the instance survives: it can still be read, reset and used
         assert len(f.s.getReal([f.vr["y"]])) == 1
-        f.s.reset()
-        f.s.setupExperiment(startTime=0.0)
-        f.s.enterInitializationMode()
-        f.s.exitInitializationMode()
-        f.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+        f.still_works()
     finally:
         f.close()
 

@@ -169,11 +169,7 @@ def test_wrong_typed_references_are_errors_not_fatal(fmu_path):
         _error(f.s.setReal, [99999], [1.0])            # no such reference
         _error(f.s.setInteger, [f.vr["mass"]], [2])     # the FMU has no Integers
         assert any("value reference" in m for m in f.errors()), f.messages
-        f.s.reset()
-        f.s.setupExperiment(startTime=0.0)
-        f.s.enterInitializationMode()
-        f.s.exitInitializationMode()
-        f.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+        f.still_works()
     finally:
         f.close()
 

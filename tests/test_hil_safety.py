@@ -15,6 +15,7 @@ another thread, a real stall.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -76,6 +77,15 @@ def _fake_rig(cfg: RigConfig | None = None, log=None, signals: bool = False,
     return rig, daq, clock
 
 
+@contextlib.contextmanager
+def _rig_at(y0: float, cfg: RigConfig | None = None, **kw: object):
+    """A fake rig (:func:`_fake_rig`) reset at ``y0`` (m), closed afterwards."""
+    rig, daq, clock = _fake_rig(cfg, **kw)
+    with rig:
+        rig.reset(InitialState(y0=y0))
+        yield rig, daq, clock
+
+
 @pytest.fixture
 def armed():
     """A running, armed virtual rig on a fake clock with valves in mode 1 for 5 samples."""
@@ -135,9 +145,7 @@ def _assert_safe_within_one_sample(rig: RigPlant, daq: VirtualDaq, k_fault: int,
 
 
 def test_valves_stay_closed_until_armed() -> None:
-    rig, daq, _ = _fake_rig()
-    with rig:
-        rig.reset(InitialState(y0=0.3))
+    with _rig_at(0.3) as (rig, daq, _):
         for _ in range(10):
             rig.step(MODE_1)
         assert {w.levels for w in daq.writes} == {SAFE}
@@ -148,17 +156,13 @@ def test_valves_stay_closed_until_armed() -> None:
 
 
 def test_arming_refuses_outside_the_stroke_limits_and_low_supply() -> None:
-    rig, _, _ = _fake_rig()
-    with rig:
-        rig.reset(InitialState(y0=0.005))
-        with pytest.raises(ArmingError, match="soft stroke limits"):
-            rig.arm()
+    with _rig_at(0.005) as (rig, _, _), pytest.raises(ArmingError,
+                                                      match="soft stroke limits"):
+        rig.arm()
     low = PlantParams().with_values(p_supply=3.0e5)
-    rig, _, _ = _fake_rig(params=low)
-    with rig:
-        rig.reset(InitialState(y0=0.3))
-        with pytest.raises(ArmingError, match="supply pressure 300000 Pa"):
-            rig.arm()
+    with _rig_at(0.3, params=low) as (rig, _, _), pytest.raises(
+            ArmingError, match="supply pressure 300000 Pa"):
+        rig.arm()
     rig, _, _ = _fake_rig()
     with pytest.raises(ArmingError, match="reset"), rig:
         rig.arm()
@@ -281,12 +285,17 @@ def test_overrun_lateness_in_real_time(armed_rt) -> None:
     _assert_safe_within_one_sample(rig, daq, exc.value.sample, _bound_ns(rig))
 
 
-def test_encoder_jump(armed) -> None:
-    rig, daq, _ = armed()
+@pytest.mark.parametrize("fault, match", [
     # 200 mm at once: a glitch, whatever the time since the last sample (the limit
     # grows with the samples skipped by a stall, 3 mm per sample)
-    daq.inject(encoder_jump=20_000)
-    with pytest.raises(SafetyTrip, match=r"encoder .* jumped 200.. counts") as exc:
+    ({"encoder_jump": 20_000}, r"encoder .* jumped 200.. counts"),
+    ({"volts_pb": 4.9}, r"pb \(Dev1/ai1\) reads 4.900 V.*beyond"),
+    ({"volts_supply": 0.0}, r"supply \(Dev1/ai2\) reads 0.000 V.*disconnected"),
+], ids=["encoder_jump", "pressure_beyond_range", "disconnected_input"])
+def test_a_sensor_fault_trips_within_one_sample(armed, fault, match) -> None:
+    rig, daq, _ = armed()
+    daq.inject(**fault)
+    with pytest.raises(SafetyTrip, match=match) as exc:
         rig.step(MODE_1)
     _assert_safe_within_one_sample(rig, daq, exc.value.sample)
 
@@ -342,23 +351,6 @@ def test_encoder_moving_fast_is_not_a_fault(armed) -> None:
     assert rig.trip_reason is None and daq.levels == MODE_1
 
 
-def test_pressure_beyond_range(armed) -> None:
-    rig, daq, _ = armed()
-    daq.inject(volts_pb=4.9)
-    with pytest.raises(SafetyTrip, match=r"pb \(Dev1/ai1\) reads 4.900 V.*beyond") as exc:
-        rig.step(MODE_1)
-    _assert_safe_within_one_sample(rig, daq, exc.value.sample)
-
-
-def test_disconnected_input(armed) -> None:
-    rig, daq, _ = armed()
-    daq.inject(volts_supply=0.0)
-    with pytest.raises(SafetyTrip, match=r"supply \(Dev1/ai2\) reads 0.000 V.*disconnected") \
-            as exc:
-        rig.step(MODE_1)
-    _assert_safe_within_one_sample(rig, daq, exc.value.sample)
-
-
 def test_soft_stroke_limit(armed) -> None:
     rig, daq, _ = armed(_cfg(stroke_max_m=0.302))
     ys = []
@@ -388,9 +380,7 @@ def test_software_watchdog(armed) -> None:
 
 
 def test_software_watchdog_sleeps_while_disarmed() -> None:
-    rig, _daq, clock = _fake_rig(_cfg(watchdog_timeout_s=0.02))
-    with rig:
-        rig.reset(InitialState(y0=0.3))
+    with _rig_at(0.3, _cfg(watchdog_timeout_s=0.02)) as (rig, _daq, clock):
         clock.advance(1.0)
         assert rig.watchdog.poll() is None and rig.trip_reason is None
 
