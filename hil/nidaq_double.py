@@ -303,6 +303,12 @@ def _running_hwtsp(task: FakeTask, what: str) -> None:
                              f"timing on {task.name!r}", -200473, 0)
 
 
+def _late_read() -> Exception:
+    """The driver's error for a hardware-timed read that missed its sample clock."""
+    return E.DaqReadError("DAQmx Read did not complete before the arrival of the next "
+                          "sample clock", -209800, 1)
+
+
 class FakeAnalogReader:
     """``AnalogMultiChannelReader``: each read is the next sample clock (master)."""
 
@@ -322,8 +328,7 @@ class FakeAnalogReader:
         data[:] = self.card._volts
         self.card.record(self.task.name, "read_one_sample", {"timeout": timeout})
         if late:
-            raise E.DaqReadError("DAQmx Read did not complete before the arrival of the "
-                                 "next sample clock", -209800, 1)
+            raise _late_read()
 
 
 class FakeCounterReader:
@@ -343,8 +348,7 @@ class FakeCounterReader:
                                  -200303, 0)
         self.card.record(self.task.name, "read_one_sample_double", {"timeout": timeout})
         if self.card.last_clock_late:  # the counter shares the AI clock: late too
-            raise E.DaqReadError("DAQmx Read did not complete before the arrival of the "
-                                 "next sample clock", -209800, 1)
+            raise _late_read()
         return self.card._position
 
 
