@@ -243,3 +243,25 @@ def test_a_constant_external_force_is_checked_once_not_every_step(monkeypatch):
     for bad in (float("nan"), 1e12, True, "25.0"):
         with pytest.raises(ParameterError):
             m.step(0.201, 1e-3, (1, 0, 0, 1), bad)
+
+
+def test_both_flow_laws_switch_branch_exactly_at_their_boundaries():
+    # one branch rule for (16) and (17): the branch of each valve changes at the two
+    # pressures regime_boundary names, against the supply (fill) or the atmosphere
+    # (exhaust), and the choked flow is c_choked times the upstream pressure
+    from plant_fmu.flow import plain_regime, regime_boundary, valve_inflow
+
+    prm = PlantParams().vector()
+    cc = prm[core.P_C_CHOKED]
+    for valve in range(4):
+        lo, hi = regime_boundary(valve, -1, prm), regime_boundary(valve, 1, prm)
+        reservoir = prm[core.P_SUPPLY] if valve % 2 == 0 else prm[core.P_ATM]
+        assert lo == prm[core.P_CRITICAL_RATIO] * reservoir
+        for p, want in ((np.nextafter(lo, 0.0), core.REGIME_LOW), (lo, core.REGIME_MID),
+                        (hi, core.REGIME_MID), (np.nextafter(hi, np.inf), core.REGIME_HIGH)):
+            assert plain_regime(valve, p, prm) == want, (valve, p)
+        q_low = valve_inflow(valve, 0.5 * lo, core.REGIME_LOW, prm)
+        q_high = valve_inflow(valve, 2.0 * hi, core.REGIME_HIGH, prm)
+        # into the chamber (an exhaust valve's inflow is minus its flow (17)): choked
+        # inflow from the reservoir below the low boundary, outflow above the high one
+        assert q_low == cc * reservoir and q_high == -cc * 2.0 * hi, valve
