@@ -63,7 +63,8 @@ def read_rows(path: str | Path, what: str = "log") -> list[list[str]]:
     last line without its newline (cut by a kill) is dropped. :class:`LogError`
     (naming ``what`` and the path) if the file cannot be read."""
     p = Path(path)
-    with fileio.reading(p, what, LogError, "a CSV log"), p.open(newline="") as fh:
+    with fileio.reading(p, what, LogError, "a CSV log"), \
+            p.open(newline="", encoding="utf-8") as fh:
         text = fh.read()
     lines = text.split("\n")
     if lines and lines[-1] != "":
