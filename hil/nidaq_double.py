@@ -309,13 +309,22 @@ def _late_read() -> Exception:
                           "sample clock", -209800, 1)
 
 
-class FakeAnalogReader:
-    """``AnalogMultiChannelReader``: each read is the next sample clock (master)."""
+class _StreamUser:
+    """A reader or writer on a task's stream; ``REAL`` is the nidaqmx class it mirrors
+    (its constructor's signature binds the arguments)."""
+
+    REAL: Any
 
     def __init__(self, card: FakeCard, stream: FakeStream) -> None:
-        _bind(SR.AnalogMultiChannelReader.__init__, stream)
+        _bind(self.REAL.__init__, stream)
         self.card = card
         self.task = stream.task
+
+
+class FakeAnalogReader(_StreamUser):
+    """``AnalogMultiChannelReader``: each read is the next sample clock (master)."""
+
+    REAL = SR.AnalogMultiChannelReader
 
     def read_one_sample(self, data: np.ndarray, timeout: float = 10) -> None:
         _bind(SR.AnalogMultiChannelReader.read_one_sample, data, timeout)
@@ -331,13 +340,10 @@ class FakeAnalogReader:
             raise _late_read()
 
 
-class FakeCounterReader:
+class FakeCounterReader(_StreamUser):
     """``CounterReader``: the encoder position latched on the current clock."""
 
-    def __init__(self, card: FakeCard, stream: FakeStream) -> None:
-        _bind(SR.CounterReader.__init__, stream)
-        self.card = card
-        self.task = stream.task
+    REAL = SR.CounterReader
 
     def read_one_sample_double(self, timeout: float = 10) -> float:
         _bind(SR.CounterReader.read_one_sample_double, timeout)
@@ -352,13 +358,10 @@ class FakeCounterReader:
         return self.card._position
 
 
-class FakeDigitalWriter:
+class FakeDigitalWriter(_StreamUser):
     """``DigitalSingleChannelWriter``: sets the card's lines (refused after expiry)."""
 
-    def __init__(self, card: FakeCard, stream: FakeStream) -> None:
-        _bind(SW.DigitalSingleChannelWriter.__init__, stream)
-        self.card = card
-        self.task = stream.task
+    REAL = SW.DigitalSingleChannelWriter
 
     def write_one_sample_multi_line(self, data: np.ndarray, timeout: float = 10) -> None:
         _bind(SW.DigitalSingleChannelWriter.write_one_sample_multi_line, data, timeout)
