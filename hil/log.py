@@ -29,7 +29,6 @@ NaN (and still reads ``nan`` in logs written before).
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 import threading
@@ -41,6 +40,7 @@ import numpy as np
 
 from controller.experiment import TIMESERIES_COLUMNS
 from controller.outputs import NA, writing
+from plant_fmu.fitlog import LogError, read_rows
 
 from .rt import leave_loop_cpu, now_ns, set_thread_priority
 
@@ -96,6 +96,12 @@ def _f(x: float) -> str:
     return repr(float(x)) if math.isfinite(x) else NA
 
 
+def csv_field(text: str) -> str:
+    """``text`` as one CSV field on one line, whatever it holds (``,`` -> ``;``, line
+    breaks -> spaces)."""
+    return text.replace(",", ";").replace("\n", " ").replace("\r", " ")
+
+
 def partial_path(path: str | Path) -> Path:
     """Where the rows of the log ``path`` stream while the run goes on:
     ``timeseries.csv`` -> ``timeseries.partial.csv``."""
@@ -130,6 +136,7 @@ class SampleLog:
         self._last_flush = now_ns()
         self.rows = 0
         self.error: OSError | None = None
+        self._fault_text = self._fault_field = ""  # the last fault and its CSV field
         os.write(self._fd, (",".join(COLUMNS) + "\n").encode())
         self._thread = threading.Thread(target=self._writer, name="hil-log", daemon=True)
         self._thread.start()
@@ -141,8 +148,10 @@ class SampleLog:
         (t, y_ref, y, y_true, ydot_true, pa, pb, mode, v1, v2, v3, v4, k, t_mono_ns,
          p_supply, counts, volts_pa, volts_pb, volts_supply, cmd1, cmd2, cmd3, cmd4, armed,
          fault, lateness_us, compute_us, overrun, skipped) = row
-        if fault:  # one CSV field on one line, whatever the message holds
-            fault = fault.replace(",", ";").replace("\n", " ").replace("\r", " ")
+        if fault:  # escaped once per message, not once per row
+            if fault != self._fault_text:
+                self._fault_text, self._fault_field = fault, csv_field(fault)
+            fault = self._fault_field
         self._buf.append(
             f"{t:.6f},{_f(y_ref)},{_f(y)},{_f(y_true)},{_f(ydot_true)},{_f(pa)},{_f(pb)},"
             f"{mode},{int(v1)},{int(v2)},{int(v3)},{int(v4)},{k},{t_mono_ns},{_f(p_supply)},"
@@ -231,15 +240,14 @@ class SampleLog:
 
 
 def read_log(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a sample log into arrays by column; a truncated last line is dropped."""
-    with Path(path).open(newline="") as fh:
-        text = fh.read()
-    lines = text.split("\n")
-    if lines and lines[-1] != "":
-        lines = lines[:-1]  # the last row was cut by a kill
-    rows = list(csv.reader([ln for ln in lines if ln]))
+    """Read a sample log into arrays by column; a truncated last line is dropped.
+
+    :class:`plant_fmu.fitlog.LogError` (a ValueError) if the file cannot be read or
+    is empty.
+    """
+    rows = read_rows(path, "sample log")
     if not rows:
-        raise ValueError(f"{path}: empty log")
+        raise LogError(f"sample log {str(path)!r}: empty file, expected a header")
     header, body = rows[0], rows[1:]
     body = [r for r in body if len(r) == len(header)]
     out: dict[str, np.ndarray] = {}

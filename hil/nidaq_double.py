@@ -303,13 +303,28 @@ def _running_hwtsp(task: FakeTask, what: str) -> None:
                              f"timing on {task.name!r}", -200473, 0)
 
 
-class FakeAnalogReader:
-    """``AnalogMultiChannelReader``: each read is the next sample clock (master)."""
+def _late_read() -> Exception:
+    """The driver's error for a hardware-timed read that missed its sample clock."""
+    return E.DaqReadError("DAQmx Read did not complete before the arrival of the next "
+                          "sample clock", -209800, 1)
+
+
+class _StreamUser:
+    """A reader or writer on a task's stream; ``REAL`` is the nidaqmx class it mirrors
+    (its constructor's signature binds the arguments)."""
+
+    REAL: Any
 
     def __init__(self, card: FakeCard, stream: FakeStream) -> None:
-        _bind(SR.AnalogMultiChannelReader.__init__, stream)
+        _bind(self.REAL.__init__, stream)
         self.card = card
         self.task = stream.task
+
+
+class FakeAnalogReader(_StreamUser):
+    """``AnalogMultiChannelReader``: each read is the next sample clock (master)."""
+
+    REAL = SR.AnalogMultiChannelReader
 
     def read_one_sample(self, data: np.ndarray, timeout: float = 10) -> None:
         _bind(SR.AnalogMultiChannelReader.read_one_sample, data, timeout)
@@ -322,17 +337,13 @@ class FakeAnalogReader:
         data[:] = self.card._volts
         self.card.record(self.task.name, "read_one_sample", {"timeout": timeout})
         if late:
-            raise E.DaqReadError("DAQmx Read did not complete before the arrival of the "
-                                 "next sample clock", -209800, 1)
+            raise _late_read()
 
 
-class FakeCounterReader:
+class FakeCounterReader(_StreamUser):
     """``CounterReader``: the encoder position latched on the current clock."""
 
-    def __init__(self, card: FakeCard, stream: FakeStream) -> None:
-        _bind(SR.CounterReader.__init__, stream)
-        self.card = card
-        self.task = stream.task
+    REAL = SR.CounterReader
 
     def read_one_sample_double(self, timeout: float = 10) -> float:
         _bind(SR.CounterReader.read_one_sample_double, timeout)
@@ -343,18 +354,14 @@ class FakeCounterReader:
                                  -200303, 0)
         self.card.record(self.task.name, "read_one_sample_double", {"timeout": timeout})
         if self.card.last_clock_late:  # the counter shares the AI clock: late too
-            raise E.DaqReadError("DAQmx Read did not complete before the arrival of the "
-                                 "next sample clock", -209800, 1)
+            raise _late_read()
         return self.card._position
 
 
-class FakeDigitalWriter:
+class FakeDigitalWriter(_StreamUser):
     """``DigitalSingleChannelWriter``: sets the card's lines (refused after expiry)."""
 
-    def __init__(self, card: FakeCard, stream: FakeStream) -> None:
-        _bind(SW.DigitalSingleChannelWriter.__init__, stream)
-        self.card = card
-        self.task = stream.task
+    REAL = SW.DigitalSingleChannelWriter
 
     def write_one_sample_multi_line(self, data: np.ndarray, timeout: float = 10) -> None:
         _bind(SW.DigitalSingleChannelWriter.write_one_sample_multi_line, data, timeout)

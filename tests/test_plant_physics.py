@@ -220,7 +220,48 @@ def test_a_changed_physics_module_recompiles_its_callers(tmp_path):
     assert rate() == before  # from the cache
     flow = pkg / "flow.py"
     text = flow.read_text()
-    assert "        return c_choked * p_supply\n" in text
-    flow.write_text(text.replace("        return c_choked * p_supply\n",
-                                 "        return 2.0 * c_choked * p_supply\n"))
+    assert "        return c_choked * p_reservoir\n" in text
+    flow.write_text(text.replace("        return c_choked * p_reservoir\n",
+                                 "        return 2.0 * c_choked * p_reservoir\n"))
     assert rate() == pytest.approx(2.0 * before, rel=1e-12)
+
+
+def test_a_constant_external_force_is_checked_once_not_every_step(monkeypatch):
+    from plant_fmu import model as model_mod
+    from plant_fmu.model import PlantModel
+    from plant_fmu.params import ParameterError
+
+    calls = []
+    real = model_mod.check_f_ext
+    monkeypatch.setattr(model_mod, "check_f_ext", lambda f, p: calls.append(f) or real(f, p))
+    m = PlantModel()
+    for k in range(200):
+        m.step(k * 1e-3, 1e-3, (1, 0, 0, 1), 25.0)
+    assert calls == [25.0]
+    m.step(0.2, 1e-3, (1, 0, 0, 1), -25.0)  # a new value is checked
+    assert calls == [25.0, -25.0]
+    for bad in (float("nan"), 1e12, True, "25.0"):
+        with pytest.raises(ParameterError):
+            m.step(0.201, 1e-3, (1, 0, 0, 1), bad)
+
+
+def test_both_flow_laws_switch_branch_exactly_at_their_boundaries():
+    # one branch rule for (16) and (17): the branch of each valve changes at the two
+    # pressures regime_boundary names, against the supply (fill) or the atmosphere
+    # (exhaust), and the choked flow is c_choked times the upstream pressure
+    from plant_fmu.flow import plain_regime, regime_boundary, valve_inflow
+
+    prm = PlantParams().vector()
+    cc = prm[core.P_C_CHOKED]
+    for valve in range(4):
+        lo, hi = regime_boundary(valve, -1, prm), regime_boundary(valve, 1, prm)
+        reservoir = prm[core.P_SUPPLY] if valve % 2 == 0 else prm[core.P_ATM]
+        assert lo == prm[core.P_CRITICAL_RATIO] * reservoir
+        for p, want in ((np.nextafter(lo, 0.0), core.REGIME_LOW), (lo, core.REGIME_MID),
+                        (hi, core.REGIME_MID), (np.nextafter(hi, np.inf), core.REGIME_HIGH)):
+            assert plain_regime(valve, p, prm) == want, (valve, p)
+        q_low = valve_inflow(valve, 0.5 * lo, core.REGIME_LOW, prm)
+        q_high = valve_inflow(valve, 2.0 * hi, core.REGIME_HIGH, prm)
+        # into the chamber (an exhaust valve's inflow is minus its flow (17)): choked
+        # inflow from the reservoir below the low boundary, outflow above the high one
+        assert q_low == cc * reservoir and q_high == -cc * 2.0 * hi, valve
