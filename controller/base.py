@@ -4,6 +4,12 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
+import numpy as np
+
+from plant_fmu.checks import Range, check_value
+
+from . import kernels
+from .kernels import samples_since
 from .modes import ModeSet, ValveCommand
 from .plant import Measurement
 from .references import Reference
@@ -40,24 +46,43 @@ class Controller(Protocol):
 
 
 def check_positive(owner: str, name: str, value: float, unit: str) -> float:
-    """Return ``float(value)`` or raise ValueError naming the field."""
-    import math
-
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-            math.isfinite(value) and value > 0):
-        raise ValueError(f"{owner}.{name} = {value!r}: expected a finite number > 0 ({unit})")
-    return float(value)
-
-
-def samples_since(k: int, k_prev: int) -> int:
-    """Samples between the previous measurement (index ``k_prev``, -1 for none) and
-    this one (index ``k``): 1 normally, more after samples a rig skipped, and 1 for the
-    first call or an index that did not advance."""
-    return k - k_prev if k_prev >= 0 and k > k_prev else 1
+    """``float(value)``, or ValueError naming ``owner.name``: a finite number > 0
+    (the one input rule, :func:`plant_fmu.checks.check_value`)."""
+    return check_value("", f"{owner}.{name}", value, float, unit,  # type: ignore[return-value]
+                       Range(0.0, lo_open=True))
 
 
 def check_int(owner: str, name: str, value: int, lo: int = 1) -> int:
-    """Return ``value`` or raise ValueError unless it is an integer >= ``lo``."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ValueError(f"{owner}.{name} = {value!r}: expected an integer >= {lo}")
-    return value
+    """``value``, or ValueError naming ``owner.name`` unless it is an integer >= ``lo``."""
+    return check_value("", f"{owner}.{name}", value, int,  # type: ignore[return-value]
+                       rng=Range(float(lo)))
+
+
+def check_ts(owner: str, ts: float) -> float:
+    """A controller's sampling period (s): a finite number > 0."""
+    return check_positive(owner, "ts", ts, "s")
+
+
+class BackwardDifference:
+    """The sample clock and velocity of every law: per measurement ``(k, gap, v)`` with
+    ``k = round(t / Ts)``, ``gap`` from :func:`samples_since` and the backward
+    difference ``v = (y - y_prev) / (gap Ts)`` (:func:`controller.kernels.backward_difference`).
+    """
+
+    def __init__(self, ts: float) -> None:
+        self.ts = check_ts("BackwardDifference", ts)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous measurement."""
+        self._f = np.zeros(1)
+        self._i = np.array([0, -1], dtype=np.int64)
+
+    def __call__(self, y: float, t: float) -> tuple[int, int, float]:
+        """``(k, gap, v)`` for position ``y`` (m) measured at ``t`` (s)."""
+        k, gap, v = kernels.backward_difference(self._f, self._i, y, t, self.ts)
+        return int(k), int(gap), float(v)
+
+
+__all__ = ["BackwardDifference", "Controller", "check_int", "check_positive", "check_ts",
+           "samples_since"]

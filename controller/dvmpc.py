@@ -24,7 +24,6 @@ in ``stats()["infeasible"]``.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,8 +31,8 @@ import numpy as np
 from plant_fmu import core
 from plant_fmu.params import PlantParams
 
-from . import predict
-from .base import check_int, check_positive, samples_since
+from . import kernels, predict
+from .base import check_int, check_positive, check_ts
 from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
 from .plant import Measurement
 from .references import Reference
@@ -189,12 +188,38 @@ DVMPC2_DEFAULT = DvmpcConfig()
 
 @dataclass
 class SolveRecord:
-    """Per-run solve statistics."""
+    """Per-run solve statistics: one entry per solve.
+
+    ``rows`` holds each solve's whole stats vector (:func:`controller.predict.new_stats`,
+    read by ``predict.STAT_*``), so a counter the search adds is recorded too.
+    """
 
     times_ns: list[int] = field(default_factory=list)
-    nodes: list[int] = field(default_factory=list)
-    steps: list[int] = field(default_factory=list)
+    rows: list[np.ndarray] = field(default_factory=list)
     infeasible_times: list[float] = field(default_factory=list)
+
+    def append(self, time_ns: int, stats: np.ndarray, t: float, feasible: bool) -> None:
+        """Record one solve at ``t`` (s) that took ``time_ns``."""
+        self.times_ns.append(int(time_ns))
+        self.rows.append(stats.copy())
+        if not feasible:
+            self.infeasible_times.append(float(t))
+
+    def stats_array(self) -> np.ndarray:
+        """``(n_solves, N_STATS)``: the stats vector of every solve."""
+        if not self.rows:
+            return np.zeros((0, predict.new_stats().size), dtype=predict.new_stats().dtype)
+        return np.stack(self.rows)
+
+    @property
+    def nodes(self) -> list[int]:
+        """Nodes expanded per solve."""
+        return [int(r[predict.STAT_NODES]) for r in self.rows]
+
+    @property
+    def steps(self) -> list[int]:
+        """Euler steps per solve."""
+        return [int(r[predict.STAT_STEPS]) for r in self.rows]
 
     @property
     def infeasible(self) -> int:
@@ -202,8 +227,22 @@ class SolveRecord:
         return len(self.infeasible_times)
 
 
+def solve_stats(times_ns: np.ndarray, rows: np.ndarray, infeasible: int) -> dict[str, float]:
+    """``Dvmpc.stats()`` from the solve times (ns) and the ``(n_solves, N_STATS)`` stats
+    of a run (times in us)."""
+    t = np.asarray(times_ns, dtype=float) / 1e3
+    out = {"solves": float(t.size), "infeasible": float(infeasible)}
+    if t.size:
+        out.update(solve_p50_us=float(np.median(t)), solve_p99_us=float(np.percentile(t, 99)),
+                   solve_max_us=float(t.max()),
+                   nodes_mean=float(np.mean(rows[:, predict.STAT_NODES])),
+                   euler_steps_mean=float(np.mean(rows[:, predict.STAT_STEPS])))
+    return out
+
+
 class Dvmpc:
-    """DVMPC1 / DVMPC2 controller.
+    """DVMPC1 / DVMPC2 controller, a wrapper of :mod:`controller.kernels`'
+    ``dvmpc_prepare`` / ``dvmpc_solve`` / ``dvmpc_finish``.
 
     Parameters
     ----------
@@ -225,7 +264,7 @@ class Dvmpc:
         self.config = config if config is not None else DvmpcConfig()
         self.mode_set = mode_set
         self.name = name
-        self.ts = check_positive("Dvmpc", "ts", ts, "s")
+        self.ts = check_ts("Dvmpc", ts)
         base = model if model is not None else PlantParams()
         check_work(self.config.n_moves, self.config.n_delta, len(mode_set.table()),
                    self.config.search, owner=f"Dvmpc({name})")
@@ -245,32 +284,61 @@ class Dvmpc:
             n_open=self.n_open, n_close=self.n_close, lambda1=c.lambda1, lambda2=c.lambda2,
             constrained=c.constrained, v_threshold_mm2=c.v_threshold_mm2, d_s2=c.d_s2,
             prm=self.prm, ts=self.ts)
-        self._solver = (predict.sdfs_solve if self.config.search == "sdfs"
-                        else predict.exhaustive_solve)
+        self.pi = np.zeros(kernels.N_DV_PI, dtype=np.int64)
+        self.pi[kernels.DV_HOLD] = self.hold
+        self.pi[kernels.DV_PREVIEW] = int(c.preview)
+        self.pi[kernels.DV_TERMINAL] = int(c.lyapunov_reference == "terminal")
+        self.pi[kernels.DV_WARM] = int(c.warm_start)
+        self.pi[kernels.DV_SDFS] = int(c.search == "sdfs")
+        self._commands = [mode_set.command(m) for m in range(1, mode_set.n_modes + 1)]
         self.reset()
-        # load (or compile) the solver now, so the first timed solve is a real one
+        # load (or compile) the kernels now, so the first sample of a run is a real one
         np_ = self.config.horizon
-        self.solve(np.array([0.3, 0.0, 1.0e5, 1.0e5]), np.full(np_ + 1, 0.3),
-                   np.zeros(np_ + 1), 0)
+        ref = np.full(np_ + 1, 0.3)
+        kernels.dvmpc_step(self._problem, self.pi, self.state, 0.3, 1.0e5, 1.0e5, 0.0, ref,
+                           np.zeros(np_ + 1), 0)
         self.reset()
+
+    @property
+    def problem(self) -> predict.SearchProblem:
+        """The search problem (fixed between solves)."""
+        return self._problem
 
     def reset(self) -> None:
         """Forget the sent commands, the hold and the statistics."""
-        self._past = np.zeros((self._h, 4))
-        self._y_prev: float | None = None
-        self._k_prev = -1  # sample index of the previous measurement
-        self._k_solve = -1  # sample index of the last solve
-        self._seq = np.full(self.config.n_moves, -1, dtype=np.int64)
-        self._stats = predict.new_stats()
-        self._x0 = np.empty(4)
-        self.mode = self.mode_set.mode_of((0, 0, 0, 0)) or self.mode_set.hold
-        self.solved = False
-        self.cost = 0.0
-        self.feasible = True
+        first = self.mode_set.mode_of((0, 0, 0, 0)) or self.mode_set.hold
+        self.state = kernels.new_dvmpc_state(self._h, self.config.n_moves,
+                                             self.config.horizon, first)
         self.record = SolveRecord()
-        np_ = self.config.horizon
-        self._yd = np.empty(np_ + 1)
-        self._vd = np.empty(np_ + 1)
+
+    # the state as attributes (views of the kernel's arrays)
+    @property
+    def mode(self) -> int:
+        """1-based mode of the last command."""
+        return int(self.state.i[kernels.DV_MODE])
+
+    @property
+    def solved(self) -> bool:
+        """True if the last ``step`` ran an optimisation."""
+        return bool(self.state.i[kernels.DV_SOLVED])
+
+    @property
+    def cost(self) -> float:
+        """Optimal cost of the last solve."""
+        return float(self.state.f[kernels.DV_COST])
+
+    @property
+    def feasible(self) -> bool:
+        """Whether (38) was satisfiable in the last solve."""
+        return bool(self.state.i[kernels.DV_FEASIBLE])
+
+    @property
+    def _past(self) -> np.ndarray:
+        return self.state.past
+
+    @property
+    def _stats(self) -> np.ndarray:
+        return self.state.stats
 
     def solve(self, x0: np.ndarray, yd: np.ndarray, vd: np.ndarray,
               prev_mode: int) -> tuple[int, float, bool]:
@@ -280,87 +348,33 @@ class Dvmpc:
         ``prev_mode`` is the 1-based mode in force (0 if none). Returns the 1-based
         mode to apply, the optimal cost and whether (38) was satisfiable.
         """
-        c = self.config
-        if not (c.warm_start and c.search == "sdfs"):
-            self._seq[:] = -1
-        start = predict.SearchStart(x0=x0, past=self._past, prev_mode=prev_mode - 1, yd=yd,
-                                    vd=vd)
-        cost = self._solver(self._problem, start, self._seq, self._stats)
-        feasible = bool(self._stats[predict.STAT_FEASIBLE])
-        return int(self._seq[0]) + 1, float(cost), feasible
+        st = self.state
+        if x0 is not st.x0:
+            st.x0[:] = x0
+        if yd is not st.yd:
+            st.yd[:] = yd
+        if vd is not st.vd:
+            st.vd[:] = vd
+        mode = kernels.dvmpc_solve(self._problem, self.pi, st, prev_mode)
+        return int(mode), self.cost, self.feasible
 
     def step(self, measurement: Measurement, reference: Reference) -> ValveCommand:
         """Every ``hold`` samples solve (24)/(33); otherwise hold the mode."""
-        y = measurement.y
-        # samples since the previous call: 1, or more after samples a rig skipped
-        k = int(round(measurement.t / self.ts))
-        gap = samples_since(k, self._k_prev)
-        self._k_prev = k
-        if self._y_prev is None:
-            self._y_prev = y
-        v_est = (y - self._y_prev) / (gap * self.ts)  # Algorithm 1, step 1
-        self._y_prev = y
-        if gap > 1:  # the valves kept the last command over the skipped samples
-            g = min(gap - 1, self._past.shape[0])
-            last = self._past[-1].copy()
-            self._past[:-g] = self._past[g:]
-            self._past[-g:] = last
-        self.solved = self._k_solve < 0 or k - self._k_solve >= self.hold
-        if self.solved:
-            self._k_solve = k
-        if self.solved:
-            c = self.config
-            np_ = c.horizon
-            pos, vel = reference.preview(measurement.t, np_)
-            if c.preview:
-                self._yd[:] = pos
-                self._vd[:] = vel
-            else:
-                self._yd[:] = pos[0]
-                self._vd[:] = vel[0]
-            if c.lyapunov_reference == "terminal":  # yd[0], vd[0] enter only V(t_k)
-                self._yd[0] = self._yd[np_]
-                self._vd[0] = self._vd[np_]
-            x0 = self._x0
-            x0[0] = y
-            x0[1] = v_est
-            # sensed pressures clamped into [P_FLOOR, P_s] like every predicted one:
-            # the search's exact bounds assume it (noise or a regulator set above
-            # P_s would otherwise let it cut a subtree the exhaustive search keeps)
-            p_s = self.prm[core.P_SUPPLY]
-            x0[2] = min(max(measurement.pa, predict.P_FLOOR), p_s)
-            x0[3] = min(max(measurement.pb, predict.P_FLOOR), p_s)
-            if c.warm_start and self._seq[0] >= 0:
-                # previous optimum shifted by one hold: a candidate incumbent
-                shift = self.hold // c.n_delta
-                if shift > 0:
-                    self._seq[:-shift] = self._seq[shift:].copy()
-            t0 = time.perf_counter_ns()
-            mode, cost, feasible = self.solve(x0, self._yd, self._vd, self.mode)
-            dt = time.perf_counter_ns() - t0
-            self.record.times_ns.append(dt)
-            self.record.nodes.append(int(self._stats[predict.STAT_NODES]))
-            self.record.steps.append(int(self._stats[predict.STAT_STEPS]))
-            if not feasible:
-                self.record.infeasible_times.append(measurement.t)
-            self.mode = mode
-            self.cost = cost
-            self.feasible = feasible
-        cmd = self.mode_set.command(self.mode)
-        self._past[:-1] = self._past[1:]
-        self._past[-1] = cmd
-        return cmd
+        st = self.state
+        mode = self.mode
+        t = measurement.t
+        if kernels.dvmpc_prepare(self._problem, self.pi, st, measurement.y, measurement.pa,
+                                 measurement.pb, t, reference.pos, reference.vel,
+                                 reference.index(t)):
+            mode, _, feasible = self.solve(st.x0, st.yd, st.vd, mode)
+            self.record.append(int(st.i[kernels.DV_SOLVE_NS]), st.stats, t, feasible)
+        kernels.dvmpc_finish(self._problem, st, mode)
+        return self._commands[mode - 1]
 
     def stats(self) -> dict[str, float]:
         """Solve counts and time figures so far (times in us)."""
-        t = np.asarray(self.record.times_ns, dtype=float) / 1e3
-        out = {"solves": float(t.size), "infeasible": float(self.record.infeasible)}
-        if t.size:
-            out.update(solve_p50_us=float(np.median(t)), solve_p99_us=float(np.percentile(t, 99)),
-                       solve_max_us=float(t.max()),
-                       nodes_mean=float(np.mean(self.record.nodes)),
-                       euler_steps_mean=float(np.mean(self.record.steps)))
-        return out
+        return solve_stats(np.asarray(self.record.times_ns), self.record.stats_array(),
+                           self.record.infeasible)
 
 
 def make_dvmpc1(config: DvmpcConfig | None = None, mode_set: ModeSet = PAPER_THREE_MODES,

@@ -13,10 +13,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from plant_fmu.checks import bounds, check_fields
+
+from . import kernels
 from .plant import Measurement
 
 ENCODER_RESOLUTION_M = 1.0e-5  # m, 0.01 mm (Section 5.1)
@@ -47,31 +50,20 @@ class SensorConfig:
     cutoff_hz : float
         Low-pass cutoff frequency (Hz).
     seed : int
-        Seed of the noise generator.
+        Seed of the noise generator (numpy's ``default_rng``).
     """
 
     quantise: bool = True
-    resolution_m: float = ENCODER_RESOLUTION_M
-    pressure_noise_pa: float = 0.0
+    resolution_m: float = field(default=ENCODER_RESOLUTION_M,
+                                metadata=bounds(0.0, unit="m", strict_lo=True))
+    pressure_noise_pa: float = field(default=0.0, metadata=bounds(0.0, unit="Pa"))
     filter_pressures: bool = False
-    cutoff_hz: float = FILTER_CUTOFF_HZ
-    seed: int = 0
+    cutoff_hz: float = field(default=FILTER_CUTOFF_HZ,
+                             metadata=bounds(0.0, unit="Hz", strict_lo=True))
+    seed: int = field(default=0, metadata=bounds(0, why="a numpy seed is >= 0"))
 
     def __post_init__(self) -> None:
-        for name in ("resolution_m", "cutoff_hz"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"SensorConfig.{name} = {v!r}: expected a finite number > 0")
-        v = self.pressure_noise_pa
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-            raise ValueError(f"SensorConfig.pressure_noise_pa = {v!r}: expected a finite "
-                             "number >= 0 (Pa)")
-        for name in ("quantise", "filter_pressures"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"SensorConfig.{name} = {getattr(self, name)!r}: expected "
-                                 "true or false")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise ValueError(f"SensorConfig.seed = {self.seed!r}: expected an integer")
+        check_fields(self, "SensorConfig")
 
     @classmethod
     def ideal(cls) -> SensorConfig:
@@ -86,9 +78,34 @@ class SensorConfig:
     def with_seed(self, seed: int) -> SensorConfig:
         return replace(self, seed=seed)
 
+    @property
+    def noisy(self) -> bool:
+        """True if noise is added to the pressures."""
+        return self.pressure_noise_pa > 0.0
+
+    def kernel_params(self, ts: float) -> np.ndarray:
+        """The parameter vector of :func:`controller.kernels.sensors_measure` at ``ts``."""
+        sp = np.zeros(kernels.N_SENSOR_PARAMS)
+        sp[kernels.S_QUANTISE] = 1.0 if self.quantise else 0.0
+        sp[kernels.S_RESOLUTION] = self.resolution_m
+        sp[kernels.S_NOISE] = 1.0 if self.noisy else 0.0
+        sp[kernels.S_FILTER] = 1.0 if self.filter_pressures else 0.0
+        sp[kernels.S_ALPHA] = first_order_gain(self.cutoff_hz, ts)
+        return sp
+
+    def noise_block(self, n: int, seed: int | None = None) -> np.ndarray:
+        """The noise of ``n`` samples, shape (n, 3) (Pa; zeros without noise): the draws
+        :class:`SensorLayer` makes one sample at a time, in one call on the same stream
+        (numpy's Generator fills an array in order, so row k is the k-th draw of 3)."""
+        if not self.noisy:
+            return np.zeros((n, 3))
+        rng = np.random.default_rng(self.seed if seed is None else seed)
+        return rng.normal(0.0, self.pressure_noise_pa, (n, 3))
+
 
 class SensorLayer:
-    """Turns the plant's measurement into what the controller sees.
+    """Turns the plant's measurement into what the controller sees (a wrapper of
+    :func:`controller.kernels.sensors_measure`).
 
     Parameters
     ----------
@@ -102,12 +119,15 @@ class SensorLayer:
         self.config = config if config is not None else SensorConfig()
         self.ts = float(ts)
         self.alpha = first_order_gain(self.config.cutoff_hz, self.ts)
+        self._sp = self.config.kernel_params(self.ts)
+        self._out = np.empty(4)
+        self._zero = np.zeros(3)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
         """Restart the noise stream (``seed`` or the configured one) and the filter."""
         self._rng = np.random.default_rng(self.config.seed if seed is None else seed)
-        self._z: list[float] | None = None
+        self._z = kernels.new_sensor_state()
 
     def quantise(self, y: float) -> float:
         """Encoder reading of position ``y`` (m)."""
@@ -117,18 +137,7 @@ class SensorLayer:
     def measure(self, m: Measurement) -> Measurement:
         """The sensed measurement for the true one ``m``."""
         c = self.config
-        y = self.quantise(m.y) if c.quantise else m.y
-        p = [m.pa, m.pb, m.p_supply]
-        if c.pressure_noise_pa > 0.0:
-            n = self._rng.normal(0.0, c.pressure_noise_pa, 3)
-            p = [p[0] + n[0], p[1] + n[1], p[2] + n[2]]
-        if c.filter_pressures:
-            if self._z is None:
-                self._z = p
-            else:
-                a = self.alpha
-                z = self._z
-                self._z = [z[0] + a * (p[0] - z[0]), z[1] + a * (p[1] - z[1]),
-                           z[2] + a * (p[2] - z[2])]
-            p = self._z
-        return Measurement(m.t, y, p[0], p[1], p[2])
+        noise = (self._rng.normal(0.0, c.pressure_noise_pa, 3) if c.noisy else self._zero)
+        out = self._out
+        kernels.sensors_measure(self._sp, self._z, m.y, m.pa, m.pb, m.p_supply, noise, out)
+        return Measurement(m.t, float(out[0]), float(out[1]), float(out[2]), float(out[3]))

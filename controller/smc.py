@@ -16,13 +16,20 @@ under the 0.52 mm dead band (docs/controllers.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from .base import check_int, check_positive, samples_since
+import numpy as np
+
+from plant_fmu.checks import bounds, check_fields
+
+from . import kernels
+from .base import check_ts
 from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
 from .plant import Measurement
 from .references import Reference
 from .sensors import first_order_gain
+
+_POS = {"strict_lo": True}
 
 
 @dataclass(frozen=True)
@@ -43,38 +50,30 @@ class Smc3Config:
         Zero-order hold of the command (samples); 1 = a new mode every sample.
     """
 
-    omega: float = 86.9
-    xi: float = 1.77
-    epsilon_mm: float = 0.52
-    f_vel_hz: float = 100.0
-    f_acc_hz: float = 50.0
-    hold_samples: int = 1
+    omega: float = field(default=86.9, metadata=bounds(0.0, unit="rad/s", **_POS))
+    xi: float = field(default=1.77, metadata=bounds(0.0, unit="-", **_POS))
+    epsilon_mm: float = field(default=0.52, metadata=bounds(0.0, unit="mm", **_POS))
+    f_vel_hz: float = field(default=100.0, metadata=bounds(0.0, unit="Hz", **_POS))
+    f_acc_hz: float = field(default=50.0, metadata=bounds(0.0, unit="Hz", **_POS))
+    hold_samples: int = field(default=1, metadata=bounds(1, unit="samples"))
 
     def __post_init__(self) -> None:
-        check_positive("Smc3Config", "omega", self.omega, "rad/s")
-        check_positive("Smc3Config", "xi", self.xi, "-")
-        check_positive("Smc3Config", "epsilon_mm", self.epsilon_mm, "mm")
-        check_positive("Smc3Config", "f_vel_hz", self.f_vel_hz, "Hz")
-        check_positive("Smc3Config", "f_acc_hz", self.f_acc_hz, "Hz")
-        check_int("Smc3Config", "hold_samples", self.hold_samples)
+        check_fields(self, "Smc3Config")
 
 
 def sliding_surface(e: float, e_dot: float, e_ddot: float, omega: float, xi: float) -> float:
     """Eq. (20): ``s = e_ddot / omega^2 + 2 xi e_dot / omega + e`` (units of e)."""
-    return e_ddot / (omega * omega) + 2.0 * xi * e_dot / omega + e
+    return kernels.sliding_surface(e, e_dot, e_ddot, omega, xi)
 
 
 def smc3_mode(s: float, epsilon: float, mode_set: ModeSet = PAPER_THREE_MODES) -> int:
     """Eq. (21): the 1-based mode for surface value ``s`` and dead band ``epsilon``."""
-    if s > epsilon:
-        return mode_set.push_pos
-    if s < -epsilon:
-        return mode_set.push_neg
-    return mode_set.hold
+    return kernels.smc3_mode(s, epsilon, mode_set.push_pos, mode_set.push_neg, mode_set.hold)
 
 
 class Smc3:
-    """The SMC3 controller (one ``step`` per sample).
+    """The SMC3 controller (one ``step`` per sample), a wrapper of
+    :func:`controller.kernels.smc3_step`.
 
     Parameters
     ----------
@@ -92,57 +91,58 @@ class Smc3:
                  mode_set: ModeSet = PAPER_THREE_MODES, ts: float = 1.0e-3) -> None:
         self.config = config if config is not None else Smc3Config()
         self.mode_set = mode_set
-        self.ts = check_positive("Smc3", "ts", ts, "s")
-        self._av = first_order_gain(self.config.f_vel_hz, self.ts)
-        self._aa = first_order_gain(self.config.f_acc_hz, self.ts)
+        self.ts = check_ts("Smc3", ts)
+        c = self.config
+        self.pf = np.empty(kernels.N_SMC_PF)
+        self.pf[kernels.SMC_OMEGA] = c.omega
+        self.pf[kernels.SMC_XI] = c.xi
+        self.pf[kernels.SMC_EPS] = c.epsilon_mm * 1e-3
+        self.pf[kernels.SMC_AV] = first_order_gain(c.f_vel_hz, self.ts)
+        self.pf[kernels.SMC_AA] = first_order_gain(c.f_acc_hz, self.ts)
+        self.pf[kernels.SMC_TS] = self.ts
+        self.pi = np.empty(kernels.N_SMC_PI, dtype=np.int64)
+        self.pi[kernels.SMC_HOLD_SAMPLES] = c.hold_samples
+        self.pi[kernels.SMC_PUSH_POS] = mode_set.push_pos
+        self.pi[kernels.SMC_PUSH_NEG] = mode_set.push_neg
+        self.pi[kernels.SMC_HOLD] = mode_set.hold
+        self._commands = [mode_set.command(m) for m in range(1, mode_set.n_modes + 1)]
         self.reset()
 
     def reset(self) -> None:
         """Forget the estimator state and the hold."""
-        self._y_prev: float | None = None
-        self._v = 0.0
-        self._a = 0.0
-        self._k_prev = -1  # sample index of the previous measurement
-        self._k_solve = -1  # sample index of the last evaluation of (20)-(21)
-        self.mode = self.mode_set.hold
-        self.solved = False
-        self.s = 0.0
-        self.velocity = 0.0
-        self.acceleration = 0.0
-        self._n_solves = 0
+        self.state = kernels.new_smc_state(self.mode_set.hold)
+
+    @property
+    def mode(self) -> int:
+        """1-based mode of the last command."""
+        return int(self.state.i[kernels.SMC_MODE])
+
+    @property
+    def solved(self) -> bool:
+        """True if the last ``step`` evaluated (20)-(21)."""
+        return bool(self.state.i[kernels.SMC_SOLVED])
+
+    @property
+    def s(self) -> float:
+        """Sliding surface value of the last evaluation (m)."""
+        return float(self.state.f[kernels.SMC_S])
+
+    @property
+    def velocity(self) -> float:
+        """Filtered velocity estimate (m/s)."""
+        return float(self.state.f[kernels.SMC_V])
+
+    @property
+    def acceleration(self) -> float:
+        """Filtered acceleration estimate (m/s^2)."""
+        return float(self.state.f[kernels.SMC_A])
 
     def step(self, measurement: Measurement, reference: Reference) -> ValveCommand:
         """Estimate the derivatives, evaluate (20) and (21), return the valve command."""
-        y = measurement.y
-        # samples since the previous call: 1, or more after samples a rig skipped
-        k_now = int(round(measurement.t / self.ts))
-        gap = samples_since(k_now, self._k_prev)
-        self._k_prev = k_now
-        dt = gap * self.ts
-        if self._y_prev is None:
-            self._y_prev = y
-        v_raw = (y - self._y_prev) / dt
-        self._y_prev = y
-        v_old = self._v
-        av = self._av if gap == 1 else 1.0 - (1.0 - self._av) ** gap  # same filter over dt
-        aa = self._aa if gap == 1 else 1.0 - (1.0 - self._aa) ** gap
-        self._v += av * (v_raw - self._v)
-        self._a += aa * ((self._v - v_old) / dt - self._a)
-        self.velocity = self._v
-        self.acceleration = self._a
-        k = min(max(reference.index(measurement.t), 0), reference.pos.size - 1)
-        yd = float(reference.pos[k])
-        vd = float(reference.vel[k])
-        ad = float((reference.vel[k] - reference.vel[k - 1]) / self.ts) if k > 0 else 0.0
-        self.solved = self._k_solve < 0 or k_now - self._k_solve >= self.config.hold_samples
-        if self.solved:
-            self._k_solve = k_now
-            c = self.config
-            self.s = sliding_surface(yd - y, vd - self._v, ad - self._a, c.omega, c.xi)
-            self.mode = smc3_mode(self.s, c.epsilon_mm * 1e-3, self.mode_set)
-            self._n_solves += 1
-        return self.mode_set.command(self.mode)
+        mode = kernels.smc3_step(self.pf, self.pi, self.state, measurement.y, measurement.t,
+                                 reference.pos, reference.vel, reference.index(measurement.t))
+        return self._commands[mode - 1]
 
     def stats(self) -> dict[str, float]:
         """``{"solves": ...}`` so far."""
-        return {"solves": float(self._n_solves), "infeasible": 0.0}
+        return {"solves": float(self.state.i[kernels.SMC_N_SOLVES]), "infeasible": 0.0}
