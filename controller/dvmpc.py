@@ -28,7 +28,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plant_fmu import core
 from plant_fmu.params import PlantParams
 
 from . import kernels, predict
@@ -339,6 +338,10 @@ class Dvmpc:
     @property
     def _stats(self) -> np.ndarray:
         return self.state.stats
+
+    @property
+    def _x0(self) -> np.ndarray:
+        return self.state.x0
 
     def solve(self, x0: np.ndarray, yd: np.ndarray, vd: np.ndarray,
               prev_mode: int) -> tuple[int, float, bool]:

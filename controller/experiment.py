@@ -92,10 +92,22 @@ class RunResult:
         return out
 
 
+def check_same_ts(reference: Reference, plant: Plant) -> None:
+    """ValueError unless the reference is sampled at the plant's period."""
+    if abs(reference.ts - plant.ts) > 1e-15:
+        raise ValueError(f"reference.ts = {reference.ts!r} s differs from plant.ts = "
+                         f"{plant.ts!r} s")
+
+
 def run_closed_loop(plant: Plant, controller: Controller, reference: Reference,
                     sensors: SensorLayer | None = None, initial: InitialState | None = None,
                     mass: float = float("nan")) -> RunResult:
     """Run ``reference.n`` samples from ``initial`` and compute the metrics.
+
+    An :class:`~controller.plant.InProcessPlant` with the project's SMC3 or DVMPC and
+    sensor layer runs in one compiled call (:func:`controller.loop.run_compiled`, the
+    same arrays bit for bit); any other backend or controller one sample at a time
+    here.
 
     Parameters
     ----------
@@ -113,13 +125,23 @@ def run_closed_loop(plant: Plant, controller: Controller, reference: Reference,
     mass : float
         The plant's total mass (kg), recorded in the result.
     """
-    if abs(reference.ts - plant.ts) > 1e-15:
-        raise ValueError(f"reference.ts = {reference.ts!r} s differs from plant.ts = "
-                         f"{plant.ts!r} s")
+    from .loop import compiled_run_possible, run_compiled
+
+    sensors = sensors if sensors is not None else SensorLayer(ts=plant.ts)
+    if compiled_run_possible(plant, controller, sensors):
+        return run_compiled(plant, controller, reference, sensors,  # type: ignore[arg-type]
+                            initial, mass)
+    return run_python_loop(plant, controller, reference, sensors, initial, mass)
+
+
+def run_python_loop(plant: Plant, controller: Controller, reference: Reference,
+                    sensors: SensorLayer | None = None, initial: InitialState | None = None,
+                    mass: float = float("nan")) -> RunResult:
+    """:func:`run_closed_loop` one sample at a time through the protocols (any plant
+    backend, any controller: the FMU and HIL paths)."""
+    check_same_ts(reference, plant)
     sensors = sensors if sensors is not None else SensorLayer(ts=plant.ts)
     n = reference.n
-    t = np.arange(n) * plant.ts
-    y_ref = reference.pos[:n].copy()
     y = np.empty(n)
     y_true = np.empty(n)
     yd_true = np.empty(n)
@@ -150,7 +172,20 @@ def run_closed_loop(plant: Plant, controller: Controller, reference: Reference,
         valves[k] = cmd
         meas = plant.step(cmd)
     wall = time.perf_counter() - t_wall
-    metrics = compute_metrics(t, y_ref, y, valves, plant.ts, reference.step_times)
+    return make_result(controller, sensors, reference, plant.ts, mass, y, pa, pb, y_true,
+                       yd_true, mode, valves, wall)
+
+
+def make_result(controller: Controller, sensors: SensorLayer, reference: Reference,
+                ts: float, mass: float, y: np.ndarray, pa: np.ndarray, pb: np.ndarray,
+                y_true: np.ndarray, yd_true: np.ndarray, mode: np.ndarray,
+                valves: np.ndarray, wall: float) -> RunResult:
+    """The :class:`RunResult` of a run's arrays: metrics, the controller's stats and
+    solve times, the noise seed and the mode labels (``ts``: the plant's period)."""
+    n = reference.n
+    t = np.arange(n) * ts
+    y_ref = reference.pos[:n].copy()
+    metrics = compute_metrics(t, y_ref, y, valves, ts, reference.step_times)
     rec = getattr(controller, "record", None)
     times = (np.asarray(rec.times_ns, dtype=float) / 1e3 if rec is not None
              else np.zeros(0))

@@ -185,6 +185,16 @@ class InProcessPlant(_Base):
         return self._measure()
 
     @property
+    def model(self) -> PlantModel:
+        """The model this backend advances (the compiled loop, :mod:`controller.loop`,
+        advances it in place and then calls :meth:`advanced`)."""
+        return self._model
+
+    def advanced(self, n: int) -> None:
+        """``n`` samples were applied to :attr:`model` since :meth:`reset`."""
+        self._n = n
+
+    @property
     def true_state(self) -> tuple[float, float, float, float]:
         """The exact plant state ``(y, ydot, pa, pb)`` (m, m/s, Pa, Pa), for logging."""
         x = self._model.x

@@ -119,7 +119,7 @@ class SensorLayer:
         self.config = config if config is not None else SensorConfig()
         self.ts = float(ts)
         self.alpha = first_order_gain(self.config.cutoff_hz, self.ts)
-        self._sp = self.config.kernel_params(self.ts)
+        self.params = self.config.kernel_params(self.ts)  # kernels.S_*
         self._out = np.empty(4)
         self._zero = np.zeros(3)
         self.reset()
@@ -127,7 +127,7 @@ class SensorLayer:
     def reset(self, seed: int | None = None) -> None:
         """Restart the noise stream (``seed`` or the configured one) and the filter."""
         self._rng = np.random.default_rng(self.config.seed if seed is None else seed)
-        self._z = kernels.new_sensor_state()
+        self.state = kernels.new_sensor_state()  # the filter's
 
     def quantise(self, y: float) -> float:
         """Encoder reading of position ``y`` (m)."""
@@ -139,5 +139,5 @@ class SensorLayer:
         c = self.config
         noise = (self._rng.normal(0.0, c.pressure_noise_pa, 3) if c.noisy else self._zero)
         out = self._out
-        kernels.sensors_measure(self._sp, self._z, m.y, m.pa, m.pb, m.p_supply, noise, out)
+        kernels.sensors_measure(self.params, self.state, m.y, m.pa, m.pb, m.p_supply, noise, out)
         return Measurement(m.t, float(out[0]), float(out[1]), float(out[2]), float(out[3]))

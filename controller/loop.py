@@ -1,0 +1,229 @@
+"""The in-process closed loop in one compiled call: plant -> sensors -> controller.
+
+:func:`run_compiled` runs a whole experiment of :class:`~controller.plant.InProcessPlant`,
+:class:`~controller.sensors.SensorLayer` and :class:`~controller.smc.Smc3` or
+:class:`~controller.dvmpc.Dvmpc` without returning to Python between samples. Per
+sample it calls exactly what the Python loop (:func:`controller.experiment.run_closed_loop`
+with the FMU or the in-process plant) calls: the plant core's
+:func:`plant_fmu.core.step_with_commands` at ``t = k Ts``, the sensor law
+:func:`controller.kernels.sensors_measure` and the controller's law
+(:func:`controller.kernels.smc3_step`, :func:`controller.kernels.dvmpc_step`), on the
+same state arrays, so the two paths produce the same arrays bit for bit
+(``tests/test_compiled_loop.py``).
+
+Sensor noise: the whole ``(n, 3)`` block is drawn up front from the same
+:class:`numpy.random.Generator` stream (:meth:`SensorConfig.noise_block`); numpy
+fills it in order, so row ``k`` is the draw the Python loop makes at sample ``k``.
+Solve times are read inside the compiled code (:func:`controller.kernels.now_ns`).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from plant_fmu import core
+from plant_fmu.jit import jit as _jit
+from plant_fmu.jit import stamp_with_physics
+from plant_fmu.model import PlantModel
+from plant_fmu.model import _failure_text as failure_text
+from plant_fmu.params import InitialState
+
+from . import kernels, predict
+from .dvmpc import Dvmpc
+from .experiment import RunResult, check_same_ts, make_result
+from .plant import InProcessPlant, PlantError
+from .references import Reference
+from .sensors import SensorLayer
+from .smc import Smc3
+
+stamp_with_physics(__file__)
+stamp_with_physics(kernels.__file__)
+stamp_with_physics(predict.__file__)
+
+
+class PlantArrays(NamedTuple):
+    """A :class:`~plant_fmu.model.PlantModel`'s arrays, advanced in place."""
+
+    x: np.ndarray
+    hist_t: np.ndarray
+    hist_v: np.ndarray
+    hist_n: np.ndarray
+    prm: np.ndarray
+    aux: np.ndarray
+    work: np.ndarray
+    iwork: np.ndarray
+    cmd: np.ndarray
+    x_before: np.ndarray
+
+
+class Trace(NamedTuple):
+    """One row per sample: sensed y/pa/pb, true y/ydot, mode and valves; per solve:
+    its time (s), duration (ns) and stats vector."""
+
+    y: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    y_true: np.ndarray
+    yd_true: np.ndarray
+    mode: np.ndarray
+    valves: np.ndarray
+    solve_t: np.ndarray
+    solve_ns: np.ndarray
+    solve_stats: np.ndarray
+
+
+class Sensing(NamedTuple):
+    """The sensor layer's parameters and state, the noise block, the supply pressure."""
+
+    sp: np.ndarray
+    z: np.ndarray
+    noise: np.ndarray
+    p_supply: float
+    meas: np.ndarray
+
+
+@_jit
+def _sense(k: int, pl: PlantArrays, se: Sensing, tr: Trace) -> None:
+    """Sample ``k``: the plant's outputs through the sensor law, both recorded."""
+    x = pl.x
+    kernels.sensors_measure(se.sp, se.z, x[0], x[2], x[3], se.p_supply, se.noise[k], se.meas)
+    tr.y[k] = se.meas[0]
+    tr.pa[k] = se.meas[1]
+    tr.pb[k] = se.meas[2]
+    tr.y_true[k] = x[0]
+    tr.yd_true[k] = x[1]
+
+
+@_jit
+def _actuate(k: int, t: float, ts: float, mode: int, modes: np.ndarray, pl: PlantArrays,
+             tr: Trace) -> int:
+    """Apply ``mode``'s valves over ``[t, t + Ts)`` (as PlantModel.step); the status."""
+    tr.mode[k] = mode
+    cmd = pl.cmd
+    for j in range(4):
+        on = modes[mode - 1, j] != 0.0
+        cmd[j] = 1.0 if on else 0.0
+        tr.valves[k, j] = 1 if on else 0
+    for j in range(pl.x.shape[0]):
+        pl.x_before[j] = pl.x[j]
+    return core.step_with_commands(pl.x, pl.hist_t, pl.hist_v, pl.hist_n, t, ts, cmd, 0.0,
+                                   pl.prm, pl.aux, pl.work, pl.iwork)
+
+
+@_jit
+def smc3_loop(n: int, ts: float, ref_ts: float, pl: PlantArrays, se: Sensing, pf: np.ndarray,
+              pi: np.ndarray, st: kernels.SmcState, modes: np.ndarray, ref_pos: np.ndarray,
+              ref_vel: np.ndarray, tr: Trace) -> tuple:
+    """``n`` samples of plant, sensors and SMC3; ``(status, samples done, solves)``."""
+    for k in range(n):
+        t = k * ts
+        _sense(k, pl, se, tr)
+        mode = kernels.smc3_step(pf, pi, st, se.meas[0], t, ref_pos, ref_vel,
+                                 round(t / ref_ts))
+        status = _actuate(k, t, ts, mode, modes, pl, tr)
+        if status != core.OK:
+            return status, k, 0
+    return core.OK, n, 0
+
+
+@_jit
+def dvmpc_loop(n: int, ts: float, ref_ts: float, pl: PlantArrays, se: Sensing,
+               problem: predict.SearchProblem, pi: np.ndarray, st: kernels.DvmpcState,
+               ref_pos: np.ndarray, ref_vel: np.ndarray, tr: Trace) -> tuple:
+    """``n`` samples of plant, sensors and DVMPC; ``(status, samples done, solves)``."""
+    n_solves = 0
+    n_stats = st.stats.shape[0]
+    for k in range(n):
+        t = k * ts
+        _sense(k, pl, se, tr)
+        mode = kernels.dvmpc_step(problem, pi, st, se.meas[0], se.meas[1], se.meas[2], t,
+                                  ref_pos, ref_vel, round(t / ref_ts))
+        if st.i[kernels.DV_SOLVED] != 0:
+            tr.solve_t[n_solves] = t
+            tr.solve_ns[n_solves] = st.i[kernels.DV_SOLVE_NS]
+            for j in range(n_stats):
+                tr.solve_stats[n_solves, j] = st.stats[j]
+            n_solves += 1
+        status = _actuate(k, t, ts, mode, problem.modes, pl, tr)
+        if status != core.OK:
+            return status, k, n_solves
+    return core.OK, n, n_solves
+
+
+def compiled_run_possible(plant: object, controller: object, sensors: object) -> bool:
+    """True for the exact classes the compiled loop reproduces (a subclass may change
+    a method, e.g. a recording ``solve``, so it takes the Python loop)."""
+    return (type(plant) is InProcessPlant and type(controller) in (Smc3, Dvmpc)
+            and type(sensors) is SensorLayer)
+
+
+def _plant_arrays(model: PlantModel) -> PlantArrays:
+    return PlantArrays(model.x, model.hist_t, model.hist_v, model.hist_n, model.prm,
+                       model.aux, model.work, model.iwork, model.cmd,
+                       np.empty(core.N_STATE))
+
+
+def run_compiled(plant: InProcessPlant, controller: Smc3 | Dvmpc, reference: Reference,
+                 sensors: SensorLayer | None = None, initial: InitialState | None = None,
+                 mass: float = float("nan")) -> RunResult:
+    """:func:`controller.experiment.run_closed_loop` in one compiled call.
+
+    Same arguments and result (the plant, controller and sensors are reset here and
+    left in their end state). Raises :class:`~controller.plant.PlantError` with the
+    in-process plant's message if a plant step fails.
+    """
+    check_same_ts(reference, plant)
+    sensors = sensors if sensors is not None else SensorLayer(ts=plant.ts)
+    if not compiled_run_possible(plant, controller, sensors):
+        raise TypeError("run_compiled: expected an InProcessPlant, an Smc3 or Dvmpc and a "
+                        "SensorLayer")
+    n = reference.n
+    ts = plant.ts
+    if initial is None:
+        initial = InitialState(y0=reference.y_start)
+    controller.reset()
+    sensors.reset()
+    noise = sensors.config.noise_block(n)
+    t_wall = time.perf_counter()
+    plant.reset(initial)
+    model = plant.model
+    pl = _plant_arrays(model)
+    se = Sensing(sensors.params, sensors.state, noise, float(plant.params.supply.p_supply),
+                 np.empty(4))
+    dv = isinstance(controller, Dvmpc)
+    n_rec = n if dv else 0
+    stats_dtype = predict.new_stats().dtype
+    tr = Trace(np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+               np.empty(n, dtype=np.int64), np.empty((n, 4), dtype=np.int64),
+               np.empty(n_rec), np.empty(n_rec, dtype=np.int64),
+               np.empty((n_rec, predict.new_stats().size), dtype=stats_dtype))
+    ref_pos = np.ascontiguousarray(reference.pos, dtype=np.float64)
+    ref_vel = np.ascontiguousarray(reference.vel, dtype=np.float64)
+    if isinstance(controller, Dvmpc):
+        status, done, n_solves = dvmpc_loop(n, ts, reference.ts, pl, se, controller.problem,
+                                            controller.pi, controller.state, ref_pos,
+                                            ref_vel, tr)
+        rec = controller.record
+        rec.times_ns.extend(int(v) for v in tr.solve_ns[:n_solves])
+        rec.rows.extend(tr.solve_stats[i] for i in range(n_solves))
+        feasible = tr.solve_stats[:n_solves, predict.STAT_FEASIBLE] != 0
+        rec.infeasible_times.extend(float(v) for v in tr.solve_t[:n_solves][~feasible])
+    else:
+        status, done, n_solves = smc3_loop(n, ts, reference.ts, pl, se, controller.pf,
+                                           controller.pi, controller.state,
+                                           controller.mode_set.table(), ref_pos, ref_vel, tr)
+    plant.advanced(int(done))
+    if status != core.OK:
+        # as PlantModel.step: the state goes back to the one before the failed step
+        x_end = model.x.copy()
+        model.x[:] = pl.x_before
+        t = done * ts
+        text = failure_text(int(status), x_end, plant.params)
+        raise PlantError(f"InProcessPlant: step at t = {t:.6f} s failed: step at t = {t!r} "
+                         f"s with dt = {ts!r} s failed: {text}")
+    wall = time.perf_counter() - t_wall
+    return make_result(controller, sensors, reference, ts, mass, tr.y, tr.pa, tr.pb, tr.y_true,
+                       tr.yd_true, tr.mode, tr.valves, wall)
