@@ -13,6 +13,10 @@ Layout of the state and parameter vectors: the ``S_*``, ``SMC_*`` and ``DV_*``
 indices below. Float and integer entries are kept in separate arrays (``f``/``i``)
 so that every integer stays exact.
 
+The laws are compiled with :data:`plant_fmu.jit.jit_inline`: numba inlines them into
+the compiled loop, where as separate calls the reference counting of their array
+arguments cost more than the laws themselves (the arithmetic is unchanged).
+
 Solve times: :func:`now_ns` reads ``CLOCK_MONOTONIC`` (the clock of
 ``time.perf_counter_ns`` on Linux) by calling the C library's ``clock_gettime``
 from compiled code, so the solve inside the compiled loop is timed exactly as the
@@ -32,6 +36,7 @@ from numba.extending import intrinsic
 
 from plant_fmu import layout
 from plant_fmu.jit import jit as _jit
+from plant_fmu.jit import jit_inline as _jit_inline
 from plant_fmu.jit import stamp_with_physics
 
 from . import predict
@@ -69,7 +74,7 @@ def now_ns() -> int:
 # ---------------------------------------------------------------------------
 # the sample clock shared by every law
 # ---------------------------------------------------------------------------
-@_jit
+@_jit_inline
 def samples_since(k: int, k_prev: int) -> int:
     """Samples between the previous measurement (index ``k_prev``, -1 for none) and
     this one (index ``k``): 1 normally, more after samples a rig skipped, and 1 for the
@@ -84,7 +89,7 @@ BD_STARTED = 0
 BD_K_PREV = 1
 
 
-@_jit
+@_jit_inline
 def backward_difference(f: np.ndarray, i: np.ndarray, y: float, t: float,
                         ts: float) -> tuple:
     """One measurement ``y`` (m) at ``t`` (s): ``(k, gap, (y - y_prev) / (gap Ts))``.
@@ -104,7 +109,7 @@ def backward_difference(f: np.ndarray, i: np.ndarray, y: float, t: float,
     return k, gap, v
 
 
-@_jit
+@_jit_inline
 def shift_past(past: np.ndarray, gap: int) -> None:
     """The commands already sent (oldest first) after ``gap - 1`` skipped samples: the
     valves kept the last command over them, so it is repeated ``gap - 1`` times."""
@@ -121,7 +126,7 @@ def shift_past(past: np.ndarray, gap: int) -> None:
             past[r, j] = last[j]
 
 
-@_jit
+@_jit_inline
 def push_past(past: np.ndarray, cmd: np.ndarray) -> None:
     """Append the command just sent (``past`` oldest first, fixed length)."""
     h = past.shape[0]
@@ -132,7 +137,7 @@ def push_past(past: np.ndarray, cmd: np.ndarray) -> None:
         past[h - 1, j] = cmd[j]
 
 
-@_jit
+@_jit_inline
 def ref_index(k_ref: int, n: int) -> int:
     """The reference sample of index ``k_ref`` clamped into ``0..n-1``."""
     return min(max(k_ref, 0), n - 1)
@@ -158,7 +163,7 @@ def new_sensor_state() -> np.ndarray:
     return np.zeros(N_SENSOR_STATE)
 
 
-@_jit
+@_jit_inline
 def sensors_measure(sp: np.ndarray, z: np.ndarray, y: float, pa: float, pb: float,
                     p_supply: float, noise: np.ndarray, out: np.ndarray) -> None:
     """The sensed ``out = [y, pa, pb, p_supply]`` for the true values (controller.sensors).
@@ -243,13 +248,13 @@ def new_smc_state(hold_mode: int) -> SmcState:
     return SmcState(f, i)
 
 
-@_jit
+@_jit_inline
 def sliding_surface(e: float, e_dot: float, e_ddot: float, omega: float, xi: float) -> float:
     """Eq. (20): ``s = e_ddot / omega^2 + 2 xi e_dot / omega + e`` (units of e)."""
     return e_ddot / (omega * omega) + 2.0 * xi * e_dot / omega + e
 
 
-@_jit
+@_jit_inline
 def smc3_mode(s: float, epsilon: float, push_pos: int, push_neg: int, hold: int) -> int:
     """Eq. (21): the 1-based mode for surface value ``s`` and dead band ``epsilon``."""
     if s > epsilon:
@@ -259,7 +264,7 @@ def smc3_mode(s: float, epsilon: float, push_pos: int, push_neg: int, hold: int)
     return hold
 
 
-@_jit
+@_jit_inline
 def smc3_step(pf: np.ndarray, pi: np.ndarray, st: SmcState, y: float, t: float,
               ref_pos: np.ndarray, ref_vel: np.ndarray, k_ref: int) -> int:
     """One SMC3 sample: derivative filters, (20), (21) every ``hold_samples``.
@@ -343,7 +348,7 @@ def new_dvmpc_state(h: int, n_moves: int, horizon: int, first_mode: int) -> Dvmp
                       np.empty(horizon + 1), np.empty(horizon + 1))
 
 
-@_jit
+@_jit_inline
 def dvmpc_prepare(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState, y: float,
                   pa: float, pb: float, t: float, ref_pos: np.ndarray, ref_vel: np.ndarray,
                   k_ref: int) -> bool:
@@ -398,7 +403,7 @@ def dvmpc_prepare(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState
     return True
 
 
-@_jit
+@_jit_inline
 def dvmpc_solve(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState,
                 prev_mode: int) -> int:
     """One optimisation from ``st.x0``, ``st.yd``, ``st.vd`` and ``st.past`` with
@@ -426,14 +431,14 @@ def dvmpc_solve(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState,
     return seq[0] + 1
 
 
-@_jit
+@_jit_inline
 def dvmpc_finish(problem: predict.SearchProblem, st: DvmpcState, mode: int) -> None:
     """Put ``mode`` in force and append its command to the commands sent."""
     st.i[DV_MODE] = mode
     push_past(st.past, problem.modes[mode - 1])
 
 
-@_jit
+@_jit_inline
 def dvmpc_step(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState, y: float,
                pa: float, pb: float, t: float, ref_pos: np.ndarray, ref_vel: np.ndarray,
                k_ref: int) -> int:

@@ -26,6 +26,7 @@ import numpy as np
 
 from plant_fmu import core
 from plant_fmu.jit import jit as _jit
+from plant_fmu.jit import jit_inline as _jit_inline
 from plant_fmu.jit import stamp_with_physics
 from plant_fmu.model import PlantModel
 from plant_fmu.model import _failure_text as failure_text
@@ -85,7 +86,7 @@ class Sensing(NamedTuple):
     meas: np.ndarray
 
 
-@_jit
+@_jit_inline
 def _sense(k: int, pl: PlantArrays, se: Sensing, tr: Trace) -> None:
     """Sample ``k``: the plant's outputs through the sensor law, both recorded."""
     x = pl.x
@@ -97,7 +98,7 @@ def _sense(k: int, pl: PlantArrays, se: Sensing, tr: Trace) -> None:
     tr.yd_true[k] = x[1]
 
 
-@_jit
+@_jit_inline
 def _actuate(k: int, t: float, ts: float, mode: int, modes: np.ndarray, pl: PlantArrays,
              tr: Trace) -> int:
     """Apply ``mode``'s valves over ``[t, t + Ts)`` (as PlantModel.step); the status."""
