@@ -126,7 +126,9 @@ class SensorLayer:
 
     def reset(self, seed: int | None = None) -> None:
         """Restart the noise stream (``seed`` or the configured one) and the filter."""
-        self._rng = np.random.default_rng(self.config.seed if seed is None else seed)
+        # the generator only where it is drawn from (creating one costs ~0.1 ms)
+        self._rng = (np.random.default_rng(self.config.seed if seed is None else seed)
+                     if self.config.noisy else None)
         self.state = kernels.new_sensor_state()  # the filter's
 
     def quantise(self, y: float) -> float:
@@ -137,7 +139,8 @@ class SensorLayer:
     def measure(self, m: Measurement) -> Measurement:
         """The sensed measurement for the true one ``m``."""
         c = self.config
-        noise = (self._rng.normal(0.0, c.pressure_noise_pa, 3) if c.noisy else self._zero)
+        noise = (self._rng.normal(0.0, c.pressure_noise_pa, 3) if self._rng is not None
+                 else self._zero)
         out = self._out
         kernels.sensors_measure(self.params, self.state, m.y, m.pa, m.pb, m.p_supply, noise, out)
         return Measurement(m.t, float(out[0]), float(out[1]), float(out[2]), float(out[3]))

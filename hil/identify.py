@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from controller.base import samples_since
+from controller.base import BackwardDifference
 from controller.modes import PAPER_THREE_MODES, ValveCommand
 from controller.plant import Measurement
 from controller.references import PAD, Reference
@@ -184,9 +184,8 @@ class ExcitationController:
         self.records = [SegmentRecord(s.name, s.group) for s in self.segments]
         self._ref = self._target_ref(self.segments[0].y_start if self.segments else 0.3)
         self._steps: list[tuple[int, Valves]] = []
-        self._y_prev: float | None = None
+        self._difference = BackwardDifference(self.ts)
         self._v = 0.0
-        self._k_prev = -1
 
     def _target_ref(self, y: float) -> Reference:
         n = self.n
@@ -219,13 +218,8 @@ class ExcitationController:
 
     def step(self, measurement: Measurement, reference: Reference) -> ValveCommand:
         y = measurement.y
-        k = int(round(measurement.t / self.ts))
-        gap = samples_since(k, self._k_prev)
-        self._k_prev = k
-        if self._y_prev is None:
-            self._y_prev = y
-        self._v += 0.2 * ((y - self._y_prev) / (gap * self.ts) - self._v)
-        self._y_prev = y
+        k, _, v_raw = self._difference(y, measurement.t)  # the laws' own sample clock
+        self._v += 0.2 * (v_raw - self._v)
         self.solved = True
         if self.phase == "play":
             outside = y < self.lo or y > self.hi or abs(self._v) > self.v_max

@@ -19,6 +19,7 @@ and :func:`evaluate` returns a JSON-able dict with the metrics (paper units) or
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -147,26 +148,59 @@ def make_sensors(cond: Mapping[str, float], ts: float) -> Any:
     return SensorLayer(SensorConfig.testbed(seed=seed, noise_pa=noise), ts=ts)
 
 
+def _key(cond: Mapping[str, Any]) -> tuple | None:
+    """A hashable key of a flat condition dict (None if a value is not hashable)."""
+    try:
+        key = tuple(sorted(cond.items()))
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+@functools.lru_cache(maxsize=256)
+def _cached_plant_params(key: tuple) -> Any:
+    return make_plant_params(dict(key))
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_experiment(key: tuple) -> Any:
+    from controller.config import ExperimentConfig
+    from plant_fmu.params import PlantParams
+
+    return ExperimentConfig(model=PlantParams.from_flat(dict(key))) if key else \
+        ExperimentConfig()
+
+
 def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
-    """Run one closed-loop simulation; raise on any error (see :func:`evaluate`)."""
+    """Run one closed-loop simulation; raise on any error (see :func:`evaluate`).
+
+    The plant and the experiment configuration of a condition are built once per
+    process (they are frozen), so a tuning worker does not re-check the same plant
+    for every point; the in-process backend runs the compiled loop
+    (:func:`controller.loop.run_compiled`).
+    """
     from controller.experiment import run_closed_loop
+    from controller.factory import make_controller
     from controller.plant import make_plant
+    from plant_fmu.params import InitialState, PlantParams
 
     controller = str(task["controller"])
     cond = dict(task.get("plant", {}))
-    params = make_plant_params(cond)
+    key = _key(cond)
+    params = _cached_plant_params(key) if key is not None else make_plant_params(cond)
     ref = make_reference(str(task.get("trajectory", "multistep")), params.cylinder.stroke)
-    from controller.config import ExperimentConfig
-    from controller.factory import make_controller
-    from plant_fmu.params import PlantParams
-
     get_space(controller)
     model = dict(task.get("model") or {})
-    cfg = ExperimentConfig(model=PlantParams.from_flat(model)) if model else None
+    mkey = _key(model)
+    if mkey is not None:
+        cfg = _cached_experiment(mkey)
+    else:
+        from controller.config import ExperimentConfig
+
+        cfg = ExperimentConfig(model=PlantParams.from_flat(model))
     ctrl = make_controller(controller, cfg, ts=ref.ts, params=dict(task.get("params", {})))
     backend = str(task.get("backend", "inprocess"))
-    from plant_fmu.params import InitialState
-
     initial = InitialState(y0=ref.y_start)
     plant = make_plant(backend, params=params, initial=initial, ts=ref.ts)
     try:
@@ -178,7 +212,7 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
     return {"itae_s_mm": m.itae_s_mm, "itae_t0_s_mm": m.itae_t0_s_mm, "rmse_mm": m.rmse_mm,
             "os_mm": m.os_mm, "sse_mm": m.sse_mm, "sps_per_s": m.sps_per_s,
             "infeasible_solves": int(res.stats.get("infeasible", 0)),
-            "solves": int(res.stats.get("solves", 0))}
+            "solves": int(res.stats.get("solves", 0)), "loop_s": res.wall_s}
 
 
 def evaluate(task: Mapping[str, Any]) -> dict[str, Any]:
