@@ -33,8 +33,12 @@ class Controller(Protocol):
 
     name: str
     mode_set: ModeSet
-    mode: int
-    solved: bool
+
+    @property
+    def mode(self) -> int: ...
+
+    @property
+    def solved(self) -> bool: ...
 
     def reset(self) -> None: ...
 

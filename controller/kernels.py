@@ -29,7 +29,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from llvmlite import ir
+from llvmlite import ir  # type: ignore[import-untyped]  # no stubs
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
@@ -68,7 +68,7 @@ def _clock_ns(typingctx):  # pragma: no cover - compiled
 @_jit
 def now_ns() -> int:
     """``CLOCK_MONOTONIC`` in ns (what ``time.perf_counter_ns()`` returns on Linux)."""
-    return _clock_ns()
+    return _clock_ns()  # type: ignore[call-arg]  # numba supplies typingctx
 
 
 # ---------------------------------------------------------------------------

@@ -29,8 +29,6 @@ from .plant import Measurement
 from .references import Reference
 from .sensors import first_order_gain
 
-_POS = {"strict_lo": True}
-
 
 @dataclass(frozen=True)
 class Smc3Config:
@@ -50,11 +48,11 @@ class Smc3Config:
         Zero-order hold of the command (samples); 1 = a new mode every sample.
     """
 
-    omega: float = field(default=86.9, metadata=bounds(0.0, unit="rad/s", **_POS))
-    xi: float = field(default=1.77, metadata=bounds(0.0, unit="-", **_POS))
-    epsilon_mm: float = field(default=0.52, metadata=bounds(0.0, unit="mm", **_POS))
-    f_vel_hz: float = field(default=100.0, metadata=bounds(0.0, unit="Hz", **_POS))
-    f_acc_hz: float = field(default=50.0, metadata=bounds(0.0, unit="Hz", **_POS))
+    omega: float = field(default=86.9, metadata=bounds(0.0, unit="rad/s", strict_lo=True))
+    xi: float = field(default=1.77, metadata=bounds(0.0, unit="-", strict_lo=True))
+    epsilon_mm: float = field(default=0.52, metadata=bounds(0.0, unit="mm", strict_lo=True))
+    f_vel_hz: float = field(default=100.0, metadata=bounds(0.0, unit="Hz", strict_lo=True))
+    f_acc_hz: float = field(default=50.0, metadata=bounds(0.0, unit="Hz", strict_lo=True))
     hold_samples: int = field(default=1, metadata=bounds(1, unit="samples"))
 
     def __post_init__(self) -> None:
