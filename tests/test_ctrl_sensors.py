@@ -47,3 +47,22 @@ def test_first_order_filter_step_response() -> None:
     for k in range(1, 6):
         z = layer.measure(_m(pa=2.0e5)).pa
         assert z == pytest.approx(2.0e5 - 1.0e5 * (1 - alpha) ** k, rel=1e-12)
+
+
+@pytest.mark.parametrize("field, value, said", [
+    ("pressure_noise_pa", True, "got a bool"),  # was taken as 1 Pa
+    ("resolution_m", True, "got a bool"),  # was taken as a 1 m encoder
+    ("seed", -1, ">= 0"),  # failed later, inside numpy, at the first run
+    ("seed", 1.5, "an integer"),
+    ("cutoff_hz", float("nan"), "not finite"),
+    ("quantise", 1, "true or false"),
+])
+def test_bad_sensor_config_names_the_field(field: str, value: object, said: str) -> None:
+    with pytest.raises(ValueError, match=f"SensorConfig.{field} = .*{said}"):
+        SensorConfig(**{field: value})
+
+
+def test_sensor_config_numbers_of_any_kind() -> None:
+    cfg = SensorConfig(pressure_noise_pa=np.float32(500.0), seed=np.int64(3))
+    assert cfg.pressure_noise_pa == 500.0 and type(cfg.pressure_noise_pa) is float
+    assert cfg.seed == 3 and type(cfg.seed) is int

@@ -76,3 +76,30 @@ def test_bad_config() -> None:
         Smc3Config(omega=-1.0)
     with pytest.raises(ValueError, match="hold_samples"):
         Smc3Config(hold_samples=0)
+
+
+@pytest.mark.parametrize("field, value, said", [
+    ("omega", float("nan"), "expected a finite number \\(rad/s\\), got not finite"),
+    ("xi", 0.0, "expected a finite number > 0 \\(-\\)"),
+    ("epsilon_mm", "0.5", "got a string"),
+    ("f_vel_hz", True, "got a bool"),
+    ("hold_samples", 2.5, "expected an integer"),
+])
+def test_bad_config_names_field_and_value(field: str, value: object, said: str) -> None:
+    with pytest.raises(ValueError, match=f"Smc3Config.{field} = .*{said}"):
+        Smc3Config(**{field: value})
+
+
+def test_config_takes_numpy_numbers() -> None:
+    import numpy as np
+
+    from controller import kernels
+
+    c = Smc3Config(omega=np.float64(80.0), hold_samples=np.int64(2))
+    assert c.hold_samples == 2 and type(c.hold_samples) is int
+    assert Smc3(c).pi[kernels.SMC_HOLD_SAMPLES] == 2
+
+
+def test_controller_ts_is_checked() -> None:
+    with pytest.raises(ValueError, match=r"Smc3.ts = 0.0: expected a finite number > 0 \(s\)"):
+        Smc3(ts=0.0)
