@@ -291,11 +291,13 @@ class Dvmpc:
         self.pi[kernels.DV_SDFS] = int(c.search == "sdfs")
         self._commands = [mode_set.command(m) for m in range(1, mode_set.n_modes + 1)]
         self.reset()
-        # load (or compile) the kernels now, so the first sample of a run is a real one
+        # load (or compile) what step() calls now, so the first sample of a run is a real one
         np_ = self.config.horizon
-        ref = np.full(np_ + 1, 0.3)
-        kernels.dvmpc_step(self._problem, self.pi, self.state, 0.3, 1.0e5, 1.0e5, 0.0, ref,
-                           np.zeros(np_ + 1), 0)
+        st = self.state
+        kernels.dvmpc_prepare(self._problem, self.pi, st, 0.3, 1.0e5, 1.0e5, 0.0,
+                              np.full(np_ + 1, 0.3), np.zeros(np_ + 1), 0)
+        self.solve(st.x0, st.yd, st.vd, self.mode)
+        kernels.dvmpc_finish(self._problem, st, self.mode)
         self.reset()
 
     @property

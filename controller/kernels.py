@@ -42,8 +42,7 @@ from plant_fmu.jit import stamp_with_physics
 from . import predict
 
 # before any function is compiled: the cache follows the physics and the search
-stamp_with_physics(__file__)
-stamp_with_physics(predict.__file__)
+stamp_with_physics(__file__, predict.__file__)
 
 _CLOCK_MONOTONIC = 1  # <time.h> on Linux
 

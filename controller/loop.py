@@ -40,9 +40,7 @@ from .references import Reference
 from .sensors import SensorLayer
 from .smc import Smc3
 
-stamp_with_physics(__file__)
-stamp_with_physics(kernels.__file__)
-stamp_with_physics(predict.__file__)
+stamp_with_physics(__file__, kernels.__file__, predict.__file__)
 
 
 class PlantArrays(NamedTuple):

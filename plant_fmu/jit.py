@@ -28,7 +28,14 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 PHYSICS_MODULES = ("jit.py", "layout.py", "flow.py", "friction.py", "dynamics.py",
                    "valves.py", "integrator.py", "core.py")
 
-_STAMPED: set[str] = {os.path.join(_HERE, name) for name in PHYSICS_MODULES}
+_PHYSICS: frozenset[str] = frozenset(os.path.join(_HERE, name) for name in PHYSICS_MODULES)
+#: Each stamped file outside the physics -> the other stamped files its compiled code
+#: inlines or calls (:func:`stamp_with_physics`).
+_EXTRA: dict[str, frozenset[str]] = {}
+
+
+def _is_stamped(path: str) -> bool:
+    return path in _PHYSICS or path in _EXTRA
 
 
 @functools.cache
@@ -37,20 +44,37 @@ def _file_digest(path: str, mtime_ns: int, size: int) -> bytes:
         return hashlib.sha256(f.read()).digest()
 
 
+def _stamp_files(py_file: str) -> set[str]:
+    """The physics modules, ``py_file`` and what it depends on (transitively)."""
+    files = set(_PHYSICS)
+    stack = [os.path.abspath(py_file)]
+    while stack:
+        f = stack.pop()
+        if f not in files:
+            files.add(f)
+            stack.extend(_EXTRA.get(f, ()))
+    return files
+
+
 def source_stamp(py_file: str) -> str:
-    """Digest of the physics modules and ``py_file`` (the stamp of its compiled code)."""
+    """Digest of the physics modules, ``py_file`` and the stamped files it depends on
+    (the stamp of its compiled code). It depends only on these files, never on which
+    other modules this process imported, so processes that import different parts of
+    the project share each other's caches."""
     h = hashlib.sha256()
-    for path in sorted(_STAMPED | {os.path.abspath(py_file)}):
+    for path in sorted(_stamp_files(py_file)):
         st = os.stat(path)
         h.update(path.encode())
         h.update(_file_digest(path, st.st_mtime_ns, st.st_size))
     return h.hexdigest()
 
 
-def stamp_with_physics(py_file: str) -> None:
+def stamp_with_physics(py_file: str, *depends_on: str) -> None:
     """Stamp the compiled functions of ``py_file`` (a module that inlines the physics,
-    e.g. ``controller/predict.py``) with the physics' digest; call before decorating."""
-    _STAMPED.add(os.path.abspath(py_file))
+    e.g. ``controller/predict.py``) with the physics' digest and the digests of the
+    stamped modules ``depends_on`` whose compiled functions it calls; call before
+    decorating."""
+    _EXTRA[os.path.abspath(py_file)] = frozenset(os.path.abspath(d) for d in depends_on)
 
 
 def _install_locators() -> None:
@@ -74,7 +98,7 @@ def _install_locators() -> None:
     stamped = []
     for base in bases:
         def from_function(cls, py_func, py_file, _base=base):
-            if os.path.abspath(py_file) not in _STAMPED:
+            if not _is_stamped(os.path.abspath(py_file)):
                 return None
             return _base.from_function.__func__(cls, py_func, py_file)
 

@@ -144,3 +144,40 @@ def test_skipped_samples_repeat_the_last_command(gap):
     for _ in range(gap - 1):
         kernels.push_past(pushed, last)
     assert np.array_equal(shifted, pushed)
+
+
+def test_solve_clock_is_perf_counter_ns():
+    """kernels.now_ns (clock_gettime from compiled code) reads perf_counter_ns's clock."""
+    import time
+
+    kernels.now_ns()
+    for _ in range(100):
+        a = time.perf_counter_ns()
+        b = kernels.now_ns()
+        c = time.perf_counter_ns()
+        assert a <= b <= c
+
+
+def test_cache_stamp_depends_on_files_not_on_imports(tmp_path):
+    """A compiled function's cache stamp covers the physics, its file and what it calls,
+    and nothing a process happened to import too (else two processes importing
+    different modules recompile each other's caches, ~20 s per tuning worker)."""
+    from controller import predict
+    from plant_fmu import jit
+
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("x = 1\n")
+    b.write_text("y = 2\n")
+    loop_stamp = jit.source_stamp(kernels.__file__)
+    predict_stamp = jit.source_stamp(predict.__file__)
+    try:
+        jit.stamp_with_physics(str(a))
+        jit.stamp_with_physics(str(b), str(a))
+        assert jit.source_stamp(kernels.__file__) == loop_stamp
+        assert jit.source_stamp(predict.__file__) == predict_stamp
+        before = jit.source_stamp(str(b))
+        a.write_text("x = 10\n")  # a dependency changed: b's code is stale
+        assert jit.source_stamp(str(b)) != before
+    finally:
+        for f in (a, b):
+            jit._EXTRA.pop(str(f), None)

@@ -141,7 +141,10 @@ def _worker_init(parent_pid: int) -> None:
 def _warm(_: int) -> int:
     import controller.tuning.objective as obj
 
-    obj.evaluate({"controller": "smc3", "params": {}, "trajectory": "short"})
+    # imports, numba's start-up and both compiled loops' caches (one DVMPC loop serves
+    # DVMPC1 and DVMPC2): once per worker, not in the first timed evaluations
+    for name in ("smc3", "dvmpc2"):
+        obj.evaluate({"controller": name, "params": {}, "trajectory": "short"})
     return os.getpid()
 
 
