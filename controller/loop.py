@@ -85,44 +85,53 @@ class Sensing(NamedTuple):
 
 
 @_jit_inline
-def _sense(k: int, pl: PlantArrays, se: Sensing, tr: Trace) -> None:
+def _sense(k: int, x: np.ndarray, sp: np.ndarray, z: np.ndarray, p_supply: float,
+           noise: np.ndarray, meas: np.ndarray, y: np.ndarray, pa: np.ndarray,
+           pb: np.ndarray, y_true: np.ndarray, yd_true: np.ndarray) -> None:
     """Sample ``k``: the plant's outputs through the sensor law, both recorded."""
-    x = pl.x
-    kernels.sensors_measure(se.sp, se.z, x[0], x[2], x[3], se.p_supply, se.noise[k], se.meas)
-    tr.y[k] = se.meas[0]
-    tr.pa[k] = se.meas[1]
-    tr.pb[k] = se.meas[2]
-    tr.y_true[k] = x[0]
-    tr.yd_true[k] = x[1]
+    kernels.sensors_measure(sp, z, x[0], x[2], x[3], p_supply, noise[k], meas)
+    y[k] = meas[0]
+    pa[k] = meas[1]
+    pb[k] = meas[2]
+    y_true[k] = x[0]
+    yd_true[k] = x[1]
 
 
 @_jit_inline
-def _actuate(k: int, t: float, ts: float, mode: int, modes: np.ndarray, pl: PlantArrays,
-             tr: Trace) -> int:
+def _actuate(k: int, t: float, ts: float, mode: int, modes: np.ndarray, x: np.ndarray,
+             x_before: np.ndarray, hist_t: np.ndarray, hist_v: np.ndarray,
+             hist_n: np.ndarray, prm: np.ndarray, aux: np.ndarray, work: np.ndarray,
+             iwork: np.ndarray, cmd: np.ndarray, mode_out: np.ndarray,
+             valves: np.ndarray) -> int:
     """Apply ``mode``'s valves over ``[t, t + Ts)`` (as PlantModel.step); the status."""
-    tr.mode[k] = mode
-    cmd = pl.cmd
+    mode_out[k] = mode
     for j in range(4):
         on = modes[mode - 1, j] != 0.0
         cmd[j] = 1.0 if on else 0.0
-        tr.valves[k, j] = 1 if on else 0
-    for j in range(pl.x.shape[0]):
-        pl.x_before[j] = pl.x[j]
-    return core.step_with_commands(pl.x, pl.hist_t, pl.hist_v, pl.hist_n, t, ts, cmd, 0.0,
-                                   pl.prm, pl.aux, pl.work, pl.iwork)
+        valves[k, j] = 1 if on else 0
+    for j in range(x.shape[0]):
+        x_before[j] = x[j]
+    return core.step_with_commands(x, hist_t, hist_v, hist_n, t, ts, cmd, 0.0, prm, aux, work,
+                                   iwork)
 
 
+# The loops take their arrays out of the records once: used through the records inside
+# the loop, each access counted a reference (about 25 % of an SMC3 run).
 @_jit
 def smc3_loop(n: int, ts: float, ref_ts: float, pl: PlantArrays, se: Sensing, pf: np.ndarray,
               pi: np.ndarray, st: kernels.SmcState, modes: np.ndarray, ref_pos: np.ndarray,
               ref_vel: np.ndarray, tr: Trace) -> tuple:
     """``n`` samples of plant, sensors and SMC3; ``(status, samples done, solves)``."""
+    x, hist_t, hist_v, hist_n, prm, aux, work, iwork, cmd, x_before = pl
+    sp, z, noise, p_supply, meas = se
+    y, pa, pb, y_true, yd_true, mode_out, valves = tr.y, tr.pa, tr.pb, tr.y_true, \
+        tr.yd_true, tr.mode, tr.valves
     for k in range(n):
         t = k * ts
-        _sense(k, pl, se, tr)
-        mode = kernels.smc3_step(pf, pi, st, se.meas[0], t, ref_pos, ref_vel,
-                                 round(t / ref_ts))
-        status = _actuate(k, t, ts, mode, modes, pl, tr)
+        _sense(k, x, sp, z, p_supply, noise, meas, y, pa, pb, y_true, yd_true)
+        mode = kernels.smc3_step(pf, pi, st, meas[0], t, ref_pos, ref_vel, round(t / ref_ts))
+        status = _actuate(k, t, ts, mode, modes, x, x_before, hist_t, hist_v, hist_n, prm,
+                          aux, work, iwork, cmd, mode_out, valves)
         if status != core.OK:
             return status, k, 0
     return core.OK, n, 0
@@ -133,20 +142,26 @@ def dvmpc_loop(n: int, ts: float, ref_ts: float, pl: PlantArrays, se: Sensing,
                problem: predict.SearchProblem, pi: np.ndarray, st: kernels.DvmpcState,
                ref_pos: np.ndarray, ref_vel: np.ndarray, tr: Trace) -> tuple:
     """``n`` samples of plant, sensors and DVMPC; ``(status, samples done, solves)``."""
+    x, hist_t, hist_v, hist_n, prm, aux, work, iwork, cmd, x_before = pl
+    sp, z, noise, p_supply, meas = se
+    y, pa, pb, y_true, yd_true, mode_out, valves, solve_t, solve_ns, solve_stats = tr
+    modes = problem.modes
+    st_i = st.i
+    stats = st.stats
     n_solves = 0
-    n_stats = st.stats.shape[0]
     for k in range(n):
         t = k * ts
-        _sense(k, pl, se, tr)
-        mode = kernels.dvmpc_step(problem, pi, st, se.meas[0], se.meas[1], se.meas[2], t,
-                                  ref_pos, ref_vel, round(t / ref_ts))
-        if st.i[kernels.DV_SOLVED] != 0:
-            tr.solve_t[n_solves] = t
-            tr.solve_ns[n_solves] = st.i[kernels.DV_SOLVE_NS]
-            for j in range(n_stats):
-                tr.solve_stats[n_solves, j] = st.stats[j]
+        _sense(k, x, sp, z, p_supply, noise, meas, y, pa, pb, y_true, yd_true)
+        mode = kernels.dvmpc_step(problem, pi, st, meas[0], meas[1], meas[2], t, ref_pos,
+                                  ref_vel, round(t / ref_ts))
+        if st_i[kernels.DV_SOLVED] != 0:
+            solve_t[n_solves] = t
+            solve_ns[n_solves] = st_i[kernels.DV_SOLVE_NS]
+            for j in range(stats.shape[0]):
+                solve_stats[n_solves, j] = stats[j]
             n_solves += 1
-        status = _actuate(k, t, ts, mode, problem.modes, pl, tr)
+        status = _actuate(k, t, ts, mode, modes, x, x_before, hist_t, hist_v, hist_n, prm,
+                          aux, work, iwork, cmd, mode_out, valves)
         if status != core.OK:
             return status, k, n_solves
     return core.OK, n, n_solves

@@ -116,6 +116,7 @@ def test_a_subclass_takes_the_python_loop():
 
     base = make_dvmpc1()
     ctl = Recording(base.config, base.mode_set, base.model, base.ts, name="dvmpc1")
+    Recording.calls = 0  # not the warm-up solve of the constructor
     with InProcessPlant() as plant:
         assert not compiled_run_possible(plant, ctl, SensorLayer())
         res = run_closed_loop(plant, ctl, multistep())
