@@ -79,6 +79,10 @@ def bench(name: str, ev, tasks: list[dict], controller: str, tune_evals: int,
             wall = time.perf_counter() - t0
             recs = [json.loads(x) for x in (Path(d) / "h.jsonl").read_text().splitlines()[1:]]
         line, rate = stats(name, "tune", recs, wall)
+        first = float(recs[0]["t_s"]) if recs else float("nan")
+        after = (len(recs) - 1) / (float(recs[-1]["t_s"]) - first) if len(recs) > 1 else 0.0
+        line += (f"\n{'':<24} tune: first result after {first:.2f} s (the NOMAD child's "
+                 f"start), then {after:.2f} evals/s")
         out.append(("tune", line, rate))
     return out
 
