@@ -182,3 +182,22 @@ def test_cache_stamp_depends_on_files_not_on_imports(tmp_path):
     finally:
         for f in (a, b):
             jit._EXTRA.pop(str(f), None)
+
+
+@pytest.mark.parametrize("name, value", [("P_MASS", float("nan")), ("P_SUPPLY", 1e30)])
+def test_a_failing_plant_step_is_reported_as_by_the_python_loop(name, value):
+    """The same PlantError text (time, cause, state) and the plant left in the state
+    before the failed step, on a plant whose parameter vector was corrupted."""
+    from controller.plant import PlantError
+    from plant_fmu import layout
+
+    said, state = [], []
+    for run in (run_python_loop, run_compiled):
+        plant = InProcessPlant()
+        plant.model.prm[getattr(layout, name)] = value
+        with pytest.raises(PlantError) as err:
+            run(plant, Smc3(), multistep())
+        said.append(str(err.value))
+        state.append(plant.true_state)
+    assert said[0] == said[1] and "failed" in said[0]
+    assert state[0] == state[1]
