@@ -189,36 +189,46 @@ DVMPC2_DEFAULT = DvmpcConfig()
 class SolveRecord:
     """Per-run solve statistics: one entry per solve.
 
-    ``rows`` holds each solve's whole stats vector (:func:`controller.predict.new_stats`,
-    read by ``predict.STAT_*``), so a counter the search adds is recorded too.
+    Each solve's whole stats vector (:func:`controller.predict.new_stats`, read by
+    ``predict.STAT_*``) is kept, so a counter the search adds is recorded too; ``blocks``
+    holds them as ``(k, N_STATS)`` arrays (one row per solve from :meth:`append`, a
+    whole run's from :meth:`extend`).
     """
 
     times_ns: list[int] = field(default_factory=list)
-    rows: list[np.ndarray] = field(default_factory=list)
+    blocks: list[np.ndarray] = field(default_factory=list)
     infeasible_times: list[float] = field(default_factory=list)
 
     def append(self, time_ns: int, stats: np.ndarray, t: float, feasible: bool) -> None:
         """Record one solve at ``t`` (s) that took ``time_ns``."""
         self.times_ns.append(int(time_ns))
-        self.rows.append(stats.copy())
+        self.blocks.append(stats[None, :].copy())
         if not feasible:
             self.infeasible_times.append(float(t))
 
+    def extend(self, times_ns: np.ndarray, stats: np.ndarray, t: np.ndarray) -> None:
+        """Record solves at times ``t`` (s) with durations ``times_ns`` and stats rows."""
+        self.times_ns.extend(np.asarray(times_ns).tolist())
+        self.blocks.append(np.array(stats, copy=True))
+        infeasible = stats[:, predict.STAT_FEASIBLE] == 0
+        self.infeasible_times.extend(np.asarray(t, dtype=float)[infeasible].tolist())
+
     def stats_array(self) -> np.ndarray:
         """``(n_solves, N_STATS)``: the stats vector of every solve."""
-        if not self.rows:
-            return np.zeros((0, predict.new_stats().size), dtype=predict.new_stats().dtype)
-        return np.stack(self.rows)
+        if not self.blocks:
+            empty = predict.new_stats()
+            return np.zeros((0, empty.size), dtype=empty.dtype)
+        return np.concatenate(self.blocks)
 
     @property
     def nodes(self) -> list[int]:
         """Nodes expanded per solve."""
-        return [int(r[predict.STAT_NODES]) for r in self.rows]
+        return self.stats_array()[:, predict.STAT_NODES].tolist()
 
     @property
     def steps(self) -> list[int]:
         """Euler steps per solve."""
-        return [int(r[predict.STAT_STEPS]) for r in self.rows]
+        return self.stats_array()[:, predict.STAT_STEPS].tolist()
 
     @property
     def infeasible(self) -> int:

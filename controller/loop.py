@@ -220,11 +220,8 @@ def run_compiled(plant: InProcessPlant, controller: Smc3 | Dvmpc, reference: Ref
         status, done, n_solves = dvmpc_loop(n, ts, reference.ts, pl, se, controller.problem,
                                             controller.pi, controller.state, ref_pos,
                                             ref_vel, tr)
-        rec = controller.record
-        rec.times_ns.extend(int(v) for v in tr.solve_ns[:n_solves])
-        rec.rows.extend(tr.solve_stats[i] for i in range(n_solves))
-        feasible = tr.solve_stats[:n_solves, predict.STAT_FEASIBLE] != 0
-        rec.infeasible_times.extend(float(v) for v in tr.solve_t[:n_solves][~feasible])
+        controller.record.extend(tr.solve_ns[:n_solves], tr.solve_stats[:n_solves],
+                                 tr.solve_t[:n_solves])
     else:
         status, done, n_solves = smc3_loop(n, ts, reference.ts, pl, se, controller.pf,
                                            controller.pi, controller.state,
