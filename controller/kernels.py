@@ -163,6 +163,13 @@ def new_sensor_state() -> np.ndarray:
 
 
 @_jit_inline
+def quantise(y: float, q: float) -> float:
+    """The encoder reading of position ``y`` (m) at resolution ``q`` (m): the nearest
+    count (ties to even)."""
+    return q * round(y / q)
+
+
+@_jit_inline
 def sensors_measure(sp: np.ndarray, z: np.ndarray, y: float, pa: float, pb: float,
                     p_supply: float, noise: np.ndarray, out: np.ndarray) -> None:
     """The sensed ``out = [y, pa, pb, p_supply]`` for the true values (controller.sensors).
@@ -171,8 +178,7 @@ def sensors_measure(sp: np.ndarray, z: np.ndarray, y: float, pa: float, pb: floa
     ``sp[S_NOISE]``; the filter state ``z`` starts at the first sample.
     """
     if sp[S_QUANTISE] != 0.0:
-        q = sp[S_RESOLUTION]
-        y = q * round(y / q)
+        y = quantise(y, sp[S_RESOLUTION])
     p0 = pa
     p1 = pb
     p2 = p_supply

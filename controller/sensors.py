@@ -133,8 +133,7 @@ class SensorLayer:
 
     def quantise(self, y: float) -> float:
         """Encoder reading of position ``y`` (m)."""
-        q = self.config.resolution_m
-        return q * round(y / q)
+        return float(kernels.quantise(y, self.config.resolution_m))
 
     def measure(self, m: Measurement) -> Measurement:
         """The sensed measurement for the true one ``m``."""
