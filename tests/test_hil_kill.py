@@ -92,7 +92,9 @@ def test_sigkill_loses_at_most_100_ms(tmp_path: Path) -> None:
     assert final.read_text() == old
     log = read_log(path)
     k = log["k"]
-    assert k[0] == 0 and k.size >= 1500
+    # the loop reached sample 1500 before the kill (samples a stalled host skipped are
+    # counted in `skipped`, not logged as rows): the log reaches it too
+    assert k[0] == 0 and k[-1] >= 1500
     # every sample taken is there: consecutive k differ by 1 + the clocks skipped
     np.testing.assert_array_equal(np.diff(k), 1 + log["skipped"][1:])
     lost_ms = (t_kill - log["t_mono_ns"][-1]) / 1e6
