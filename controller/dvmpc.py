@@ -54,39 +54,77 @@ MAX_EULER_STEPS_PER_SOLVE = 1_000_000
 MAX_MOVES = 64
 
 
-def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str) -> tuple[int, int]:
+#: Default step budget of one SDFS solve (Euler steps; ``DvmpcConfig.budget_steps``):
+#: sized for the 1 ms sample. A search step costs 30-50 ns on the 2-core development
+#: VM (``python benchmarks/solve_work.py``), so 20,000 steps are 0.6-1.0 ms.
+DEFAULT_BUDGET_STEPS = 20_000
+
+
+def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int) -> int:
+    """Euler steps an SDFS solve spends before it holds an incumbent, in the worst case:
+    the two warm-start sequences (``2 Nm N_delta``) and the first dive
+    (``Nm M N_delta``). A step budget below this cannot be honoured."""
+    return 2 * n_moves * n_delta + n_moves * n_modes * n_delta
+
+
+def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
+                    budget_steps: int | None = None) -> tuple[int, int]:
     """``(nodes, Euler steps)`` of one solve in the worst case (exact integers).
 
-    SDFS: every node of the tree, ``M + M^2 + ... + M^Nm`` block predictions of
-    N_delta steps each (what it visits when (38) is infeasible and nothing is cut).
+    SDFS without a budget: every node of the tree, ``M + M^2 + ... + M^Nm`` block
+    predictions of N_delta steps each (what it visits when nothing is cut), plus the
+    box bound of :func:`controller.predict.box_bounds` for every inner node (``M^i``
+    nodes at depth ``i`` with ``(Nm - i) N_delta`` steps each) and the two warm-start
+    sequences. With a budget: at most ``budget_steps`` once the first incumbent is held
+    (:func:`first_incumbent_work`; a larger figure is refused by :func:`check_work`).
     Exhaustive: ``M^Nm`` sequences, each predicted over the whole horizon
-    ``Nm N_delta`` from scratch.
+    ``Nm N_delta`` from scratch (no budget).
     """
     if search == "exhaustive":
         seqs = n_modes ** n_moves
         return seqs, seqs * n_moves * n_delta
     nodes = sum(n_modes ** i for i in range(1, n_moves + 1))
-    return nodes, nodes * n_delta
+    steps = nodes * n_delta + 2 * n_moves * n_delta + sum(
+        n_modes ** i * (n_moves - i) * n_delta for i in range(1, n_moves))
+    if budget_steps is not None:
+        steps = min(steps, max(budget_steps, first_incumbent_work(n_moves, n_delta, n_modes)))
+    return nodes, steps
 
 
 def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
-               owner: str = "DvmpcConfig") -> None:
-    """ValueError unless one solve's worst case fits :data:`MAX_EULER_STEPS_PER_SOLVE`."""
+               owner: str = "DvmpcConfig", budget_steps: int | None = None) -> None:
+    """ValueError unless one solve's worst case fits :data:`MAX_EULER_STEPS_PER_SOLVE`
+    and, for the SDFS with a budget, the first incumbent fits ``budget_steps``.
+
+    The first bound is on the search without its budget (the work of an exact solve,
+    which the exactness tests and ``search = "exhaustive"`` rely on), so the budget
+    never licenses a tree that an exact solve could not finish in 30-150 ms.
+    """
     nodes, steps = worst_case_work(n_moves, n_delta, n_modes, search)
+    m = n_modes
     if steps > MAX_EULER_STEPS_PER_SOLVE:
-        m = n_modes
         if search == "exhaustive":
             work = (f"{m}^{n_moves} = {float(nodes):.3g} sequences x {n_moves} x {n_delta} "
                     "Euler steps")
         else:
             work = (f"{m} + ... + {m}^{n_moves} = {float(nodes):.3g} nodes x {n_delta} "
-                    "Euler steps")
+                    "Euler steps (and the bounds of the inner nodes)")
         raise ValueError(
             f"{owner}: n_moves = {n_moves}, n_delta = {n_delta} ({search}, {m} modes): "
             f"{work} = {float(steps):.3g} Euler steps per solve in the worst case; expected "
             f"at most {MAX_EULER_STEPS_PER_SOLVE:.0e} (30-150 ms per solve at 30-150 ns per "
             "step, against 3840 for the paper's N_m = 4, N_delta = 32 and its 4 ms hold): "
             "lower n_moves or n_delta")
+    if search == "sdfs" and budget_steps is not None:
+        first = first_incumbent_work(n_moves, n_delta, m)
+        if first > budget_steps:
+            raise ValueError(
+                f"{owner}: budget_steps = {budget_steps} Euler steps, but n_moves = "
+                f"{n_moves}, n_delta = {n_delta} with {m} modes need {first} before the "
+                f"search holds any answer (2 x {n_moves} x {n_delta} for the warm starts + "
+                f"{n_moves} x {m} x {n_delta} for the first dive): the solve cannot fit its "
+                "budget (the 1 ms sample by default); lower n_moves or n_delta, or raise "
+                "budget_steps")
 
 
 @dataclass(frozen=True)
@@ -117,6 +155,12 @@ class DvmpcConfig:
         Zero-order hold (samples); None = ``round(max(tau_open, tau_close) / Ts)``.
     nominal_mass : float
         Mass of the prediction model (kg), 2.14 in the paper.
+    budget_steps : int
+        Euler steps one SDFS solve may spend (the predictor's and the search bounds');
+        when the next expansion would pass it the solve returns its best incumbent and
+        is counted in ``stats()["budget_cut_solves"]`` with its proven optimality gap.
+        The default, :data:`DEFAULT_BUDGET_STEPS`, is sized for the 1 ms sample. The
+        exhaustive search ignores it.
     lyapunov_reference : {"time", "terminal"}
         Reference of V in (38). ``"time"`` (as written): ``V(t)`` uses ``y_d(t)``, so
         ``V(t_k)`` uses ``y_d(t_k)`` and ``V(t_k + Np Ts)`` uses ``y_d(t_k + Np Ts)``.
@@ -143,6 +187,9 @@ class DvmpcConfig:
     nominal_mass: float = 2.14
     warm_start: bool = False
     lyapunov_reference: str = "time"
+    budget_steps: int = field(default=DEFAULT_BUDGET_STEPS, metadata=bounds(
+        1, MAX_EULER_STEPS_PER_SOLVE, unit="Euler steps",
+        why="the step budget of one solve (the 1 ms sample: about 20,000)"))
 
     def __post_init__(self) -> None:
         check_int("DvmpcConfig", "n_moves", self.n_moves)
@@ -169,9 +216,16 @@ class DvmpcConfig:
                                  "true or false")
         if self.hold_samples is not None:
             check_int("DvmpcConfig", "hold_samples", self.hold_samples)
+        b = self.budget_steps
+        if isinstance(b, bool) or not isinstance(b, int) or not (
+                1 <= b <= MAX_EULER_STEPS_PER_SOLVE):
+            raise ValueError(f"DvmpcConfig.budget_steps = {b!r}: expected an integer number "
+                             f"of Euler steps in [1, {MAX_EULER_STEPS_PER_SOLVE}] (a solve's "
+                             "step budget; about 20,000 fit the 1 ms sample)")
         # the paper's three modes: the fewest a DVMPC mode set has (Dvmpc re-checks
         # with its own mode set), so a file is refused before any run starts
-        check_work(self.n_moves, self.n_delta, len(PAPER_THREE_MODES.valves), self.search)
+        check_work(self.n_moves, self.n_delta, len(PAPER_THREE_MODES.valves), self.search,
+                   budget_steps=self.budget_steps)
 
     @property
     def horizon(self) -> int:
@@ -228,7 +282,8 @@ class Dvmpc:
         self.ts = check_positive("Dvmpc", "ts", ts, "s")
         base = model if model is not None else PlantParams()
         check_work(self.config.n_moves, self.config.n_delta, len(mode_set.table()),
-                   self.config.search, owner=f"Dvmpc({name})")
+                   self.config.search, owner=f"Dvmpc({name})",
+                   budget_steps=self.config.budget_steps)
         self.model = base.with_values(mass=self.config.nominal_mass)
         self.prm = self.model.vector()
         v = self.model.valves
@@ -244,7 +299,7 @@ class Dvmpc:
             modes=self.modes, switches=self.switches, n_moves=c.n_moves, n_delta=c.n_delta,
             n_open=self.n_open, n_close=self.n_close, lambda1=c.lambda1, lambda2=c.lambda2,
             constrained=c.constrained, v_threshold_mm2=c.v_threshold_mm2, d_s2=c.d_s2,
-            prm=self.prm, ts=self.ts)
+            prm=self.prm, ts=self.ts, budget_steps=c.budget_steps)
         self._solver = (predict.sdfs_solve if self.config.search == "sdfs"
                         else predict.exhaustive_solve)
         self.reset()
@@ -355,6 +410,11 @@ class Dvmpc:
         """Solve counts and time figures so far (times in us)."""
         t = np.asarray(self.record.times_ns, dtype=float) / 1e3
         out = {"solves": float(t.size), "infeasible": float(self.record.infeasible)}
+        # the solver's running totals (zeroed with the stats array by reset())
+        s = self._stats
+        cuts = float(s[predict.STAT_CUT_SOLVES])
+        out.update(budget_cut_solves=cuts, budget_gap_max=float(s[predict.STAT_GAP_MAX]),
+                   budget_gap_mean=float(s[predict.STAT_GAP_SUM]) / cuts if cuts else 0.0)
         if t.size:
             out.update(solve_p50_us=float(np.median(t)), solve_p99_us=float(np.percentile(t, 99)),
                        solve_max_us=float(t.max()),

@@ -66,18 +66,32 @@ _P_FLOOR = P_FLOOR
 #: horizon.
 V_CAP = 2.0
 
-#: ``stats`` entries of a solve: nodes expanded (one block prediction of one child),
-#: Euler steps, 1 if (38) was satisfiable else 0, leaves reached.
+#: ``stats`` entries of a solve (float64; read them by these indices only): nodes
+#: expanded (one block prediction of one child), Euler steps, 1 if (38) was satisfiable
+#: else 0, leaves reached; 1 if the step budget cut this solve short, and then its proven
+#: optimality gap (the returned cost minus the best proven lower bound on the optimum of
+#: the problem it answered; 0 when not cut).
 STAT_NODES = 0
 STAT_STEPS = 1
 STAT_FEASIBLE = 2
 STAT_LEAVES = 3
-N_STATS = 4
+STAT_BUDGET_CUT = 4
+STAT_GAP = 5
+#: Running totals over every solve that wrote into the same array since
+#: :func:`new_stats` made it (a controller keeps one array per run): budget-cut solves,
+#: the sum and the largest of their gaps.
+STAT_CUT_SOLVES = 6
+STAT_GAP_SUM = 7
+STAT_GAP_MAX = 8
+N_STATS = 9
+
+#: Default step budget of :func:`make_problem`: none (the search runs to its proof).
+NO_BUDGET = 2**62
 
 
 def new_stats() -> np.ndarray:
-    """A ``stats`` array for one solve (:data:`N_STATS` entries, read by ``STAT_*``)."""
-    return np.zeros(N_STATS, dtype=np.int64)
+    """A ``stats`` array (:data:`N_STATS` float64 entries, read by ``STAT_*``), zeroed."""
+    return np.zeros(N_STATS, dtype=np.float64)
 
 
 class SearchProblem(NamedTuple):
@@ -100,6 +114,9 @@ class SearchProblem(NamedTuple):
     d_s2: float  #: weight d of V in (38) (s^2)
     prm: np.ndarray  #: plant-core parameter vector of the prediction model (layout P_*)
     ts: float  #: sampling period (s)
+    #: Euler steps one SDFS solve may spend; when the next block expansion would pass
+    #: it, the solve returns its best incumbent (:data:`NO_BUDGET`: never)
+    budget_steps: int = NO_BUDGET
 
 
 class SearchStart(NamedTuple):
@@ -135,8 +152,12 @@ def _as_float(name: str, value: object) -> float:
 def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_delta: int,
                  n_open: int, n_close: int, lambda1: float, lambda2: float,
                  constrained: bool, v_threshold_mm2: float, d_s2: float, prm: np.ndarray,
-                 ts: float) -> SearchProblem:
-    """A :class:`SearchProblem` with every field checked and in the compiled types."""
+                 ts: float, budget_steps: int | None = None) -> SearchProblem:
+    """A :class:`SearchProblem` with every field checked and in the compiled types.
+
+    ``budget_steps``: Euler steps one SDFS solve may spend (None: no budget). The
+    exhaustive search ignores it.
+    """
     modes = np.ascontiguousarray(modes, dtype=np.float64)
     switches = np.ascontiguousarray(switches, dtype=np.float64)
     prm = np.ascontiguousarray(prm, dtype=np.float64)
@@ -158,7 +179,9 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
         n_close=_as_int("n_close", n_close, 0), lambda1=_as_float("lambda1", lambda1),
         lambda2=_as_float("lambda2", lambda2), constrained=bool(constrained),
         v_threshold_mm2=_as_float("v_threshold_mm2", v_threshold_mm2),
-        d_s2=_as_float("d_s2", d_s2), prm=prm, ts=ts)
+        d_s2=_as_float("d_s2", d_s2), prm=prm, ts=ts,
+        budget_steps=NO_BUDGET if budget_steps is None else _as_int("budget_steps",
+                                                                     budget_steps, 1))
 
 
 @_jit_inline
@@ -471,37 +494,188 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: flo
     return lb
 
 
-@_jit
-def reach_interval(y: float, v: float, n: int, vb: float, ab: np.ndarray, ts: float,
-                   stroke: float) -> tuple:
-    """Positions the predictor can reach ``n`` samples after ``(y, v)``: ``(lo, hi)`` (m).
+@_jit_inline
+def _inflow_range(p_lo: float, p_hi: float, prm: np.ndarray) -> tuple:
+    """``(min, max)`` of one chamber's net inflow (kg/s), eqs. (12)-(17), over every
+    pressure in ``[p_lo, p_hi]`` and every state of its fill and exhaust valves.
 
-    The extreme speed profiles of :func:`tail_bound`; if one reaches an end stop,
-    where the predictor resets the speed, the speed bound alone is used.
+    Each branch of (16)-(17) is monotone in the chamber pressure, so the extremes lie at
+    the interval's ends or next to a regime boundary inside it (both sides of it are
+    evaluated): no assumption on how the branches join.
     """
-    y_hi = y
-    y_lo = y
-    v_hi = v
-    v_lo = v
-    for _ in range(n):
-        y_hi += ts * v_hi
-        y_lo += ts * v_lo
-        v_hi, v_lo = _profile_step(v_hi, v_lo, ab, vb, ts)
-        if y_hi >= stroke or y_lo <= 0.0:
-            return max(0.0, y - vb * n * ts), min(stroke, y + vb * n * ts)
-    return y_lo, y_hi
+    ps = prm[layout.P_SUPPLY]
+    p0 = prm[layout.P_ATM]
+    r = prm[layout.P_CRITICAL_RATIO]
+    cf = prm[layout.P_C_FILL]
+    cd = prm[layout.P_C_DIS]
+    cc = prm[layout.P_C_CHOKED]
+    f_mx = -math.inf
+    f_mn = math.inf
+    d_mx = -math.inf
+    d_mn = math.inf
+    for k in range(14):
+        if k == 0:
+            p = p_lo
+        elif k == 1:
+            p = p_hi
+        else:
+            q = (k - 2) // 3
+            b = r * ps if q == 0 else (ps / r if q == 1 else (r * p0 if q == 2 else p0 / r))
+            side = (k - 2) % 3
+            p = b if side == 0 else (np.nextafter(b, -math.inf) if side == 1
+                                     else np.nextafter(b, math.inf))
+            if p < p_lo or p > p_hi:
+                continue
+        f = flow.fill_branch(p, flow.fill_regime(p, ps, r), ps, cf, cc)
+        e = -flow.dis_branch(p, flow.dis_regime(p, p0, r), p0, cd, cc)
+        f_mx = max(f_mx, f)
+        f_mn = min(f_mn, f)
+        d_mx = max(d_mx, e)
+        d_mn = min(d_mn, e)
+    return min(0.0, f_mn) + min(0.0, d_mn), max(0.0, f_mx) + max(0.0, d_mx)
+
+
+@_jit_inline
+def _rate_range(n_lo: float, n_hi: float, vol_lo: float, vol_hi: float) -> tuple:
+    """``[n_lo, n_hi] / [vol_lo, vol_hi]`` for volumes > 0."""
+    hi = n_hi / vol_lo if n_hi >= 0.0 else n_hi / vol_hi
+    lo = n_lo / vol_lo if n_lo < 0.0 else n_lo / vol_hi
+    return lo, hi
+
+
+#: Per-step widening of the boxes of :func:`box_bounds` (m, m/s, Pa): covers the
+#: rounding of the predictor's own arithmetic, which groups the terms differently.
+_BOX_EPS_Y = 1.0e-12
+_BOX_EPS_V = 1.0e-12
+_BOX_EPS_P = 1.0e-6
+
+
+@_jit
+def box_bounds(x: np.ndarray, p_end: int, np_: int, yd: np.ndarray, vd: np.ndarray,
+               lam1: float, d: float, prm: np.ndarray, ts: float, limit: float) -> tuple:
+    """Lower bounds on the rest of a subtree from its root state ``x`` at sample ``p_end``.
+
+    Interval Euler: a box ``[y] x [ydot] x [P_a] x [P_b]`` that contains the predictor's
+    state (:func:`euler_step`) at every later sample for *every* valve sequence, each step
+    the interval extension of (8)-(19) (flows by :func:`_inflow_range`, (8)-(9) with the
+    volumes and ``ydot P`` products over the box, the sliding, breakaway and static
+    branches of (19), the stiction rule, ``V_CAP`` and the end stops). Unlike
+    :func:`tail_bound` it starts from the sensed pressures, so a piston at rest needs
+    the pressure build-up before it can move.
+
+    Returns ``(tail, v_end)``: a lower bound on the tracking terms of (30) after
+    ``p_end`` (stops adding once it reaches ``limit``) and a lower bound on
+    V(t_k + Np Ts) of (38) (mm^2).
+    """
+    m = prm[layout.P_MASS]
+    aa = prm[layout.P_AREA_A]
+    ab = prm[layout.P_AREA_B]
+    g = prm[layout.P_GAMMA]
+    grt = g * prm[layout.P_GAS_CONSTANT] * prm[layout.P_TEMPERATURE]
+    stroke = prm[layout.P_STROKE]
+    ps = prm[layout.P_SUPPLY]
+    fs_p = prm[layout.P_FS_POS]
+    fc_p = prm[layout.P_FC_POS]
+    fs_n = prm[layout.P_FS_NEG]
+    fc_n = prm[layout.P_FC_NEG]
+    kp = 1.0 - ts * prm[layout.P_CV_POS] / m  # v (1 - Ts C_v / M): increasing in v
+    kn = 1.0 - ts * prm[layout.P_CV_NEG] / m
+    dead_a = prm[layout.P_DEAD_VOLUME_A]
+    dead_b = prm[layout.P_DEAD_VOLUME_B]
+    y_lo = y_hi = x[0]
+    v_lo = v_hi = x[1]
+    a_lo = a_hi = x[2]
+    b_lo = b_hi = x[3]
+    tail = 0.0
+    for j in range(p_end + 1, np_ + 1):
+        f_lo = a_lo * aa - b_hi * ab
+        f_hi = a_hi * aa - b_lo * ab
+        nv_hi = -math.inf
+        nv_lo = math.inf
+        if v_hi > 0.0:  # sliding in +y: F_f >= min(F_s,p, F_c,p) + C_v,p v
+            nv_hi = max(nv_hi, v_hi * kp + ts * (f_hi - min(fs_p, fc_p)) / m)
+            nv_lo = min(nv_lo, max(v_lo, 0.0) * kp + ts * (f_lo - max(fs_p, fc_p)) / m)
+        if v_lo < 0.0:  # sliding in -y
+            nv_hi = max(nv_hi, min(v_hi, 0.0) * kn + ts * (f_hi + max(fs_n, fc_n)) / m)
+            nv_lo = min(nv_lo, v_lo * kn + ts * (f_lo + min(fs_n, fc_n)) / m)
+        if v_lo <= 0.0 <= v_hi:  # at rest: held, or breaking away
+            nv_hi = max(nv_hi, 0.0, ts * (f_hi - fs_p) / m)
+            nv_lo = min(nv_lo, 0.0, ts * (f_lo + fs_n) / m)
+        if y_lo <= 0.0 or y_hi >= stroke:  # an end stop may zero the acceleration
+            nv_lo = min(nv_lo, v_lo)
+            nv_hi = max(nv_hi, v_hi)
+        if min(v_lo, nv_lo) <= 0.0 <= max(v_hi, nv_hi):  # the stiction rule's v = 0
+            nv_lo = min(nv_lo, 0.0)
+            nv_hi = max(nv_hi, 0.0)
+        ny_lo = y_lo + ts * v_lo - _BOX_EPS_Y
+        ny_hi = y_hi + ts * v_hi + _BOX_EPS_Y
+        if ny_lo <= 0.0:
+            ny_lo = 0.0
+            nv_lo = min(nv_lo, 0.0)
+            nv_hi = max(nv_hi, 0.0)
+        if ny_hi >= stroke:
+            ny_hi = stroke
+            nv_lo = min(nv_lo, 0.0)
+            nv_hi = max(nv_hi, 0.0)
+        ny_lo = min(ny_lo, stroke)
+        ny_hi = max(ny_hi, 0.0)
+        nv_lo = min(max(nv_lo - _BOX_EPS_V, -V_CAP), V_CAP)
+        nv_hi = max(min(nv_hi + _BOX_EPS_V, V_CAP), -V_CAP)
+        # (8)-(9): dP_a = (g R T mdot_a - g A_a ydot P_a) / V_a, likewise for B
+        va_lo = dead_a + aa * y_lo
+        va_hi = dead_a + aa * y_hi
+        vb_lo = dead_b + ab * (stroke - y_hi)
+        vb_hi = dead_b + ab * (stroke - y_lo)
+        mn, mx = _inflow_range(a_lo, a_hi, prm)
+        vp_mn = v_lo * (a_hi if v_lo < 0.0 else a_lo)
+        vp_mx = v_hi * (a_hi if v_hi > 0.0 else a_lo)
+        r_lo, r_hi = _rate_range(grt * mn - g * aa * vp_mx, grt * mx - g * aa * vp_mn, va_lo,
+                                 va_hi)
+        na_lo = a_lo + ts * r_lo - _BOX_EPS_P
+        na_hi = a_hi + ts * r_hi + _BOX_EPS_P
+        mn, mx = _inflow_range(b_lo, b_hi, prm)
+        vp_mn = v_lo * (b_hi if v_lo < 0.0 else b_lo)
+        vp_mx = v_hi * (b_hi if v_hi > 0.0 else b_lo)
+        r_lo, r_hi = _rate_range(grt * mn + g * ab * vp_mn, grt * mx + g * ab * vp_mx, vb_lo,
+                                 vb_hi)
+        nb_lo = b_lo + ts * r_lo - _BOX_EPS_P
+        nb_hi = b_hi + ts * r_hi + _BOX_EPS_P
+        a_lo = min(max(na_lo, _P_FLOOR), ps)
+        a_hi = min(max(na_hi, _P_FLOOR), ps)
+        b_lo = min(max(nb_lo, _P_FLOOR), ps)
+        b_hi = min(max(nb_hi, _P_FLOOR), ps)
+        y_lo, y_hi, v_lo, v_hi = ny_lo, ny_hi, nv_lo, nv_hi
+        if tail < limit:
+            r = yd[j]
+            e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
+            if e > 0.0:
+                e *= 1000.0
+                tail += e * e + lam1 * (j * ts) * e
+    r = yd[np_]
+    e = ((r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)) * 1000.0
+    r = vd[np_]
+    ed = ((r - v_hi) if r > v_hi else ((v_lo - r) if r < v_lo else 0.0)) * 1000.0
+    return tail, e * e + d * ed * ed
+
+
+@_jit
+def _v_certified(vlb: float, thr: float) -> bool:
+    """A lower bound ``vlb`` on V(t_k + Np Ts) proves (38) false (``V >= thr``)."""
+    return vlb * (1.0 - 1.0e-9) >= thr
 
 
 @_jit
 def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                stats: np.ndarray) -> float:
-    """Sorted depth-first search for (33)-(38); exact (same optimum as exhaustive).
+    """Sorted depth-first search for (33)-(38); exact (same optimum as exhaustive)
+    unless ``problem.budget_steps`` cuts it short.
 
     Parameters
     ----------
     problem : SearchProblem
         Modes and switch matrix (any number of modes), horizon ``N_m`` x ``N_delta``,
-        valve delays in samples, weights of (30), constraint (38), prediction model.
+        valve delays in samples, weights of (30), constraint (38), prediction model,
+        step budget.
     start : SearchStart
         ``x0 = [y, ydot, pa, pb]`` at ``t_k`` (sensed position and pressures,
         backward-difference velocity); ``past``, the valve commands already sent,
@@ -511,16 +685,19 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
         ``j = 0..Np``. The cost uses ``j = 1..Np``; ``yd[0]``, ``vd[0]`` enter only
         V(t_k) of (38).
     seq_out : ndarray (nm,) int
-        In: a warm-start sequence (e.g. the previous optimum shifted), tried first
-        as the incumbent if its entries are valid modes; out: the optimum (0-based).
-    stats : ndarray (N_STATS,) int
-        Receives ``STAT_NODES``, ``STAT_STEPS`` (Euler steps), ``STAT_FEASIBLE``
-        (1/0), ``STAT_LEAVES``. A node is one block prediction of one child.
+        In: a warm-start sequence (e.g. the previous optimum), tried first as an
+        incumbent, and shifted by one block as a second one, if its entries are valid
+        modes; out: the optimum (0-based).
+    stats : ndarray (N_STATS,) float
+        From :func:`new_stats`; receives ``STAT_NODES``, ``STAT_STEPS`` (Euler steps of
+        the predictor and of :func:`box_bounds`), ``STAT_FEASIBLE`` (1/0),
+        ``STAT_LEAVES``, ``STAT_BUDGET_CUT`` (1/0) and ``STAT_GAP``, and adds to the
+        running totals ``STAT_CUT_SOLVES``, ``STAT_GAP_SUM``, ``STAT_GAP_MAX``.
 
     Returns
     -------
     float
-        The optimal cost J.
+        The optimal cost J (the best incumbent's if the budget cut the solve).
     """
     x0 = start.x0
     past = start.past
@@ -531,15 +708,13 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     switches = problem.switches
     nm = problem.n_moves
     nd = problem.n_delta
-    n_open = problem.n_open
-    n_close = problem.n_close
     lam1 = problem.lambda1
     lam2 = problem.lambda2
     constrained = problem.constrained
-    v_threshold = problem.v_threshold_mm2
     d = problem.d_s2
     prm = problem.prm
     ts = problem.ts
+    budget = problem.budget_steps
     m_count = modes.shape[0]
     h = past.shape[0]
     np_ = nm * nd
@@ -555,15 +730,16 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     pos = np.zeros(nm, dtype=np.int64)
     path = np.zeros(nm, dtype=np.int64)
     node = np.empty(4)  # state at the start of the block being expanded
-    lagbuf = np.empty((m_count, max(n_open, n_close, 1), 4))
+    lagbuf = np.empty((m_count, max(problem.n_open, problem.n_close, 1), 4))
     v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
+    # (38) holds iff V(t_k + Np Ts) < thr
+    thr = max(v0, problem.v_threshold_mm2)
     vb = max(V_CAP, abs(x0[1]))  # no predicted speed exceeds this
     ab = accel_bounds(prm, vb)
     reach = _Reach(vb, ab)
     stroke = prm[layout.P_STROKE]
-    # (38) holds iff V(t_k + Np Ts) < max(V(t_k), V_threshold); V >= e^2, so a leaf
-    # whose end position is e_max (m) or more from y_d(t_k + Np Ts) is infeasible
-    e_max = math.sqrt(max(v0, v_threshold)) * 1.0e-3
+    # two incumbents in one traversal: the best sequence satisfying (38) and the best of
+    # all (the fallback when none satisfies it)
     best = math.inf
     best_unc = math.inf
     best_seq = np.zeros(nm, dtype=np.int64)
@@ -572,30 +748,51 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     steps = 0
     leaves = 0
 
-    # incumbent from the warm start (any feasible sequence is a valid bound)
+    # incumbents from the warm start, as given and shifted by one block
     warm_ok = True
     for q in range(nm):
         if seq_out[q] < 0 or seq_out[q] >= m_count:
             warm_ok = False
     if warm_ok:
-        cost, vn, _ = sequence_cost(problem, start, seq_out)
-        steps += np_
-        if (not constrained) or vn < v0 or vn < v_threshold:
-            best = cost
-            for q in range(nm):
-                best_seq[q] = seq_out[q]
+        cand = seq_out.copy()
+        for trial in range(2 if nm > 1 else 1):
+            if trial == 1:
+                for q in range(nm - 1):
+                    cand[q] = seq_out[q + 1]
+                same = True
+                for q in range(nm):
+                    same = same and cand[q] == seq_out[q]
+                if same:
+                    break
+            cost, vn, _ = sequence_cost(problem, start, cand)
+            steps += np_
+            if cost < best_unc:
+                best_unc = cost
+                unc_seq[:] = cand
+            if ((not constrained) or vn < thr) and cost < best:
+                best = cost
+                best_seq[:] = cand
 
     # sub_inf[m]: no leaf below the current node at depth m can satisfy (38)
     sub_inf = np.zeros(nm + 1, dtype=np.bool_)
-    if constrained:
-        lo, hi = reach_interval(x0[0], x0[1], np_, vb, ab, ts, stroke)
-        sub_inf[0] = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
+    # (the root is not tried: over the whole horizon the box proves nothing on the
+    # Section 4 run; from the first block's end on it does)
     for i in range(4):
         node[i] = x0[i]
     m = 0
     parent = prev_mode
     cost_here = 0.0
+    cut = False
+    pending = 0.0  # partial cost of the subtree left unexplored by a budget cut
+    open_depth = 0  # depths 0 .. open_depth-1 hold unvisited siblings at a cut
     while True:
+        # --- budget: stop before an expansion that would pass it, once an incumbent
+        # exists (the first dive always reaches a leaf: nothing is cut before one)
+        if steps + m_count * nd > budget and (best < math.inf or best_unc < math.inf):
+            cut = True
+            pending = cost_here
+            open_depth = m
+            break
         # --- expand depth m: all children of the current node. Before a feasible
         # leaf is known a child's exact cost is needed unless its subtree is
         # certified infeasible; then only the fallback's bound matters.
@@ -629,27 +826,31 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 pos[m] = m_count  # sorted: every later sibling costs at least as much
                 continue
             cert = sub_inf[m]
+            if cert and best < math.inf:
+                continue  # no leaf here satisfies (38), and one that does is known
             if m < nm - 1:
-                yc = states[m, c, 0]
-                vc = states[m, c, 1]
                 p_end = (m + 1) * nd
                 if best < math.inf:
                     # exact cut: partial cost + a lower bound on the rest of the horizon
-                    if cost + tail_bound(yc, vc, p_end, np_, yd, vb, ab, lam1, ts, stroke,
-                                         best - cost) >= best:
+                    if cost + tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd, vb,
+                                         ab, lam1, ts, stroke, best - cost) >= best:
                         continue
-                elif constrained:
-                    # no feasible leaf yet: the subtree is needed for the constrained
-                    # optimum unless none of its leaves can satisfy (38), and for the
-                    # fallback (the unconstrained optimum) unless it cannot beat the
-                    # best leaf so far
-                    if not cert:
-                        lo, hi = reach_interval(yc, vc, np_ - p_end, vb, ab, ts, stroke)
-                        r = yd[np_]
-                        cert = r - hi >= e_max or lo - r >= e_max
-                    if cert and best_unc < math.inf and (
-                            cost + tail_bound(yc, vc, p_end, np_, yd, vb, ab, lam1, ts, stroke,
-                                              best_unc - cost) >= best_unc):
+                elif constrained and best_unc < math.inf:
+                    # no feasible leaf yet, and the first dive's leaf was not one: the
+                    # subtree is needed for the constrained optimum unless none of its
+                    # leaves can satisfy (38) (the box bound on V proves it), and for the
+                    # fallback (the unconstrained optimum) unless it cannot beat the best
+                    # leaf so far
+                    if steps + (np_ - p_end) > budget:
+                        cut = True
+                        pending = cost
+                        open_depth = m + 1
+                        break
+                    tail, vlb = box_bounds(states[m, c], p_end, np_, yd, vd, lam1, d, prm,
+                                           ts, best_unc - cost)
+                    steps += np_ - p_end
+                    cert = cert or _v_certified(vlb, thr)
+                    if cert and cost + tail >= best_unc:
                         continue
             path[m] = c
             if m == nm - 1:
@@ -661,7 +862,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 ok = not cert  # (a cut child's end state is not its prediction)
                 if ok and constrained:
                     vn = lyapunov(states[m, c, 0], states[m, c, 1], yd[np_], vd[np_], d)
-                    ok = vn < v0 or vn < v_threshold  # (38)
+                    ok = vn < thr  # (38)
                 if ok:
                     best = cost
                     for q in range(nm):
@@ -675,11 +876,27 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             sub_inf[m + 1] = cert
             m += 1
             descended = True
-        if not descended:
+        if cut or not descended:
             break
+    inc = best if best < math.inf else best_unc
+    gap = 0.0
+    if cut:
+        # what is left open: the subtree about to be expanded or bounded (its partial
+        # cost is a lower bound on it) and, at each depth, the cheapest unvisited sibling
+        # (sorted); the subtrees closed so far cannot hold anything better than ``inc``
+        lb = min(inc, pending)
+        for q in range(open_depth):
+            if pos[q] < m_count:
+                lb = min(lb, costs[q, order[q, pos[q]]])
+        gap = inc - lb
+        stats[STAT_CUT_SOLVES] += 1.0
+        stats[STAT_GAP_SUM] += gap
+        stats[STAT_GAP_MAX] = max(stats[STAT_GAP_MAX], gap)
     stats[STAT_NODES] = nodes
     stats[STAT_STEPS] = steps
     stats[STAT_LEAVES] = leaves
+    stats[STAT_BUDGET_CUT] = 1.0 if cut else 0.0
+    stats[STAT_GAP] = gap
     if best < math.inf:
         stats[STAT_FEASIBLE] = 1
         for q in range(nm):
@@ -780,6 +997,8 @@ def exhaustive_solve(problem: SearchProblem, start: SearchStart, seq_out: np.nda
     stats[STAT_NODES] = total
     stats[STAT_STEPS] = total * nm * nd
     stats[STAT_LEAVES] = total
+    stats[STAT_BUDGET_CUT] = 0
+    stats[STAT_GAP] = 0
     if best < math.inf:
         stats[STAT_FEASIBLE] = 1
         seq_out[:] = best_seq
