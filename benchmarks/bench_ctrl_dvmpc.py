@@ -1,14 +1,18 @@
-"""DVMPC2 solve time (N_m = 4, N_delta = 32) and SDFS work against exhaustive search.
+"""DVMPC2 solve time and SDFS work, three and seven modes, on the Section 4 grid's solves.
 
-The problems are the solves of the Section 4 experiment (multi-step trajectory,
-nominal mass, in-process plant), recorded once and then replayed through
-:func:`controller.predict.sdfs_solve` several times each; every call is timed
-alone with ``perf_counter_ns`` (the garbage collector off). All calls give the
-median / p99 / max; the best of the repeats per solve gives the same figures
-without the preemptions of a shared machine. Random states are timed as a second,
-harsher distribution.
+The problems are every solve of DVMPC2's cells of the Section 4 grid (what
+``pneumatic-servo compare`` runs): the multi-step trajectory at total masses 2.14,
+3.36 and 0.95 kg, the model at 2.14 kg, paper parameters (N_m = 4, N_delta = 32),
+the testbed's sensors (noise on) with ``--seeds`` noise seeds per mass, in-process
+plant. They are recorded once per mode set (three modes: the paper's; seven: the
+seven-mode set) and replayed through :func:`controller.predict.sdfs_solve`,
+``--repeats`` times each, every call timed alone with ``perf_counter_ns`` (garbage
+collector off), with the step budget of the configuration (``budget_steps``) and
+without it; the exhaustive search is timed on the same problems (every
+``--exhaustive-every``-th one for seven modes, 30 ms each). Printed: median / p99 / max
+solve time, mean / max Euler steps per solve, the budget-cut count and largest gap.
 
-Run: ``python benchmarks/bench_ctrl_dvmpc.py [--repeats 5] [--preview on|off|both]``
+Run: ``python benchmarks/bench_ctrl_dvmpc.py [--repeats 3] [--seeds 5] [--warm on|off]``
 """
 
 from __future__ import annotations
@@ -21,114 +25,116 @@ import time
 import numpy as np
 
 from controller import predict
-from controller.dvmpc import DVMPC2_DEFAULT, Dvmpc, make_dvmpc2
+from controller.config import ExperimentConfig
+from controller.dvmpc import DVMPC2_DEFAULT, Dvmpc
 from controller.experiment import run_closed_loop
+from controller.modes import PAPER_THREE_MODES, SEVEN_MODES, ModeSet
 from controller.plant import InProcessPlant
-from controller.references import multistep
+from controller.sensors import SensorConfig, SensorLayer
+
+MASSES = (2.14, 3.36, 0.95)
 
 
 class _Recording(Dvmpc):
     """DVMPC2 that keeps a copy of every problem it solves."""
 
-    problems: list[tuple]
+    problems: list[predict.SearchStart] = []  # noqa: RUF012 (replaced per run)
 
     def solve(self, x0, yd, vd, prev_mode):
-        if not hasattr(self, "problems"):
-            self.problems = []
-        self.problems.append((x0.copy(), self._past.copy(), prev_mode - 1, yd.copy(),
-                              vd.copy()))
+        self.problems.append(predict.SearchStart(x0=x0.copy(), past=self._past.copy(),
+                                                 prev_mode=prev_mode - 1, yd=yd.copy(),
+                                                 vd=vd.copy()))
         return super().solve(x0, yd, vd, prev_mode)
 
 
-def record(preview: bool, lyap: str = "time") -> tuple[Dvmpc, list[tuple]]:
-    cfg = dataclasses.replace(DVMPC2_DEFAULT, preview=preview, lyapunov_reference=lyap)
-    base = make_dvmpc2(cfg)
-    ctl = _Recording(cfg, base.mode_set, base.model, base.ts, name="dvmpc2")
-    ctl.problems = []  # drop the warm-up solve
-    with InProcessPlant() as plant:
-        run_closed_loop(plant, ctl, multistep(), mass=2.14)
-    return ctl, ctl.problems
+def grid_problems(mode_set: ModeSet, seeds: int = 1, masses: tuple[float, ...] = MASSES,
+                  warm_start: bool = False) -> tuple[Dvmpc, list[predict.SearchStart]]:
+    """Every solve of DVMPC2 (over ``mode_set``) in the Section 4 grid's cells: each mass
+    with the testbed's sensors, noise seeds ``0 .. seeds-1``; the controller too."""
+    cfg = ExperimentConfig()
+    dv = dataclasses.replace(DVMPC2_DEFAULT, warm_start=warm_start)
+    ctl = _Recording(dv, mode_set, cfg.model, 1.0e-3, name="dvmpc2")
+    problems: list[predict.SearchStart] = []
+    for mass in masses:
+        for seed in range(seeds):
+            ctl.problems = []
+            reference = cfg.trajectory.build(1.0e-3, cfg.plant.cylinder.stroke)
+            with InProcessPlant(cfg.plant.with_values(mass=mass)) as plant:
+                run_closed_loop(plant, ctl, reference,
+                                SensorLayer(SensorConfig.testbed(seed=seed), 1.0e-3),
+                                cfg.initial, mass=mass)
+            problems += ctl.problems
+    return ctl, problems
 
 
-def time_problems(ctl: Dvmpc, problems: list[tuple], repeats: int) -> dict[str, float]:
-    c = ctl.config
-    seq = np.full(c.n_moves, -1, dtype=np.int64)
+def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart],
+                repeats: int, fn=predict.sdfs_solve, warm: bool = False) -> dict[str, float]:
+    """Time ``fn`` on every start ``repeats`` times; work figures from the first pass.
+
+    ``warm``: pass each solve the previous problem's optimum (as the controller does
+    with ``warm_start``)."""
+    nm = problem.n_moves
+    seq = np.full(nm, -1, dtype=np.int64)
     stats = predict.new_stats()
-    problem = ctl._problem
-    starts = [predict.SearchStart(x0=x0, past=past, prev_mode=prev, yd=yd, vd=vd)
-              for x0, past, prev, yd, vd in problems]
     times = []
-    nodes = []
     steps = []
     infeasible = 0
     gc.disable()
     try:
         for rep in range(repeats):
+            seq[:] = -1
             for start in starts:
-                seq[:] = -1
+                if not warm:
+                    seq[:] = -1
                 t0 = time.perf_counter_ns()
-                predict.sdfs_solve(problem, start, seq, stats)
+                fn(problem, start, seq, stats)
                 times.append(time.perf_counter_ns() - t0)
                 if rep == 0:
-                    nodes.append(stats[predict.STAT_NODES])
                     steps.append(stats[predict.STAT_STEPS])
                     infeasible += int(stats[predict.STAT_FEASIBLE] == 0)
     finally:
         gc.enable()
     t = np.asarray(times, dtype=float) / 1e3
-    # per problem, the fastest of the repeats: the solve's own cost without the
-    # preemptions of a shared machine
-    tmin = t.reshape(repeats, len(problems)).min(axis=0)
-    return {"n": t.size, "median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
-            "max_us": float(t.max()), "best_median_us": float(np.median(tmin)),
-            "best_p99_us": float(np.percentile(tmin, 99)), "best_max_us": float(tmin.max()),
-            "nodes_mean": float(np.mean(nodes)),
-            "steps_mean": float(np.mean(steps)), "steps_total": int(np.sum(steps)),
-            "infeasible": infeasible,
-            "solves": len(problems)}
-
-
-def random_problems(n: int, seed: int = 1) -> list[tuple]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        x0 = np.array([rng.uniform(0.05, 0.55), rng.uniform(-0.5, 0.5), rng.uniform(1e5, 6e5),
-                       rng.uniform(1e5, 6e5)])
-        yd = np.full(129, rng.uniform(0.05, 0.55))
-        out.append((x0, np.zeros((4, 4)), 2, yd, np.zeros(129)))
-    return out
+    return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
+            "max_us": float(t.max()), "steps_mean": float(np.mean(steps)),
+            "steps_max": float(np.max(steps)), "infeasible": infeasible,
+            "cuts": float(stats[predict.STAT_CUT_SOLVES]) / repeats,
+            "gap_max": float(stats[predict.STAT_GAP_MAX])}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--preview", choices=("on", "off", "both"), default="both")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=5, help="noise seeds per mass (grid: 5)")
+    ap.add_argument("--warm", choices=("on", "off"), default="off",
+                    help="pass the previous optimum as warm start (DvmpcConfig.warm_start)")
+    ap.add_argument("--exhaustive-every", type=int, default=20,
+                    help="seven modes: time the exhaustive search on every n-th problem")
     args = ap.parse_args()
-    tree = sum(3 ** m for m in range(1, 5))
-    print(f"DVMPC2, N_m = 4, N_delta = 32 (Np = 128), 3 modes; exhaustive: {tree} nodes = "
-          f"{tree * 32} Euler steps with shared prefixes, {81 * 128} from scratch")
-    previews = {"on": [True], "off": [False], "both": [True, False]}[args.preview]
-    cases = [(p, "time") for p in previews] + ([(True, "terminal")] if True in previews else [])
-    for preview, lyap in cases:
-        ctl, problems = record(preview, lyap)
-        time_problems(ctl, problems[:20], 1)  # warm-up (compiled code, caches)
-        r = time_problems(ctl, problems, args.repeats)
-        print(f"closed loop, Section 4 run, preview {'on ' if preview else 'off'}, (38) with "
-              f"V about y_d({'t' if lyap == 'time' else 't_k+Np'}): "
-              f"{r['solves']} solves x {args.repeats}: median {r['median_us']:.1f} us, "
-              f"p99 {r['p99_us']:.1f} us, max {r['max_us']:.1f} us; nodes {r['nodes_mean']:.1f}"
-              f"/{tree}, Euler steps {r['steps_mean']:.0f}/{tree * 32} (total {r['steps_total']}); "
-              f"infeasible (38): "
-              f"{r['infeasible']}")
-        print(f"    best of {args.repeats} per solve: median {r['best_median_us']:.1f} us, "
-              f"p99 {r['best_p99_us']:.1f} us, max {r['best_max_us']:.1f} us")
-    ctl = make_dvmpc2()
-    r = time_problems(ctl, random_problems(1000), args.repeats)
-    print(f"random states (y, v, pa, pb uniform, constant y_d): median {r['median_us']:.1f} us, "
-          f"p99 {r['p99_us']:.1f} us, max {r['max_us']:.1f} us; nodes {r['nodes_mean']:.1f}/"
-          f"{tree}, Euler steps {r['steps_mean']:.0f}/{tree * 32} (total {r['steps_total']})")
-    print(f"    best of {args.repeats} per solve: median {r['best_median_us']:.1f} us, "
-          f"p99 {r['best_p99_us']:.1f} us, max {r['best_max_us']:.1f} us")
+    warm = args.warm == "on"
+    for label, ms in (("three modes", PAPER_THREE_MODES), ("seven modes", SEVEN_MODES)):
+        ctl, starts = grid_problems(ms, args.seeds, warm_start=warm)
+        budget = ctl._problem.budget_steps
+        exact = ctl._problem._replace(budget_steps=predict.NO_BUDGET)
+        time_solves(exact, starts[:50], 1)  # warm-up (compiled code, caches)
+        print(f"{label}: {len(starts)} solves ({len(MASSES)} masses x {args.seeds} noise "
+              f"seeds), N_m = 4, N_delta = 32, warm start {args.warm}, x {args.repeats}")
+        for name, prob in ((f"SDFS, budget {budget} steps", ctl._problem),
+                           ("SDFS, no budget", exact)):
+            r = time_solves(prob, starts, args.repeats, warm=warm)
+            print(f"  {name:<26} median {r['median_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  "
+                  f"max {r['max_us']:7.1f} us | Euler steps mean {r['steps_mean']:6.0f} "
+                  f"max {r['steps_max']:6.0f} | infeasible (38) {r['infeasible']} | "
+                  f"budget-cut {r['cuts']:.0f} (largest gap {r['gap_max']:.4g})")
+        every = 1 if ms.n_modes <= 3 else args.exhaustive_every
+        sub = starts[::every]
+        time_solves(exact, sub[:2], 1, fn=predict.exhaustive_solve)
+        r = time_solves(exact, sub, 1, fn=predict.exhaustive_solve)
+        rs = time_solves(exact, sub, 1)
+        print(f"  exhaustive on {len(sub)} of them  median {r['median_us']:7.1f} us  p99 "
+              f"{r['p99_us']:7.1f} us  max {r['max_us']:7.1f} us | Euler steps "
+              f"{r['steps_mean']:.0f} (SDFS, no budget, on these: median {rs['median_us']:.1f}"
+              f" us, p99 {rs['p99_us']:.1f} us)")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -49,11 +52,27 @@ def _solve(fn, problem: predict.SearchProblem,
     return cost, seq, stats
 
 
+def _same_as_exhaustive(p: predict.SearchProblem, st: predict.SearchStart) -> np.ndarray:
+    """Assert the un-budgeted SDFS returns the exhaustive optimum; its stats."""
+    c_s, seq_s, st_s = _solve(predict.sdfs_solve, p, st)
+    c_e, _seq_e, st_e = _solve(predict.exhaustive_solve, p, st)
+    assert st_s[predict.STAT_FEASIBLE] == st_e[predict.STAT_FEASIBLE], "feasibility differs"
+    assert st_s[predict.STAT_BUDGET_CUT] == 0
+    assert c_s == pytest.approx(c_e, rel=1e-10, abs=1e-9)
+    c_check, vn, v0 = predict.sequence_cost(p, st, seq_s)
+    assert c_check == pytest.approx(c_e, rel=1e-10, abs=1e-9)
+    if st_s[predict.STAT_FEASIBLE] and p.constrained:
+        assert vn < v0 or vn < p.v_threshold_mm2
+    return st_s
+
+
 def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int) -> dict[str, float]:
     rng = np.random.default_rng(seed)
-    nodes = steps = feasible = 0
+    nodes = steps = feasible = infeasible = 0
     for _ in range(n):
         p, st = _random_problem(rng, ms, nm, nd)
+        infeasible += int(p.constrained and not _same_as_exhaustive(p, st)[
+            predict.STAT_FEASIBLE])
         c_s, seq_s, st_s = _solve(predict.sdfs_solve, p, st)
         c_e, _seq_e, st_e = _solve(predict.exhaustive_solve, p, st)
         assert st_s[predict.STAT_FEASIBLE] == st_e[predict.STAT_FEASIBLE], "feasibility differs"
@@ -66,7 +85,8 @@ def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int) -> dict[str, f
         nodes += st_s[0]
         steps += st_s[1]
         feasible += st_s[2]
-    return {"nodes": nodes / n, "steps": steps / n, "feasible": feasible / n}
+    return {"nodes": nodes / n, "steps": steps / n, "feasible": feasible / n,
+            "infeasible": infeasible}
 
 
 def test_sdfs_equals_exhaustive_paper_modes() -> None:
@@ -82,8 +102,70 @@ def test_sdfs_equals_exhaustive_paper_modes() -> None:
 
 
 def test_sdfs_equals_exhaustive_seven_modes() -> None:
-    r = _check_many(SEVEN_MODES, 3, 12, 150, seed=11)
+    r = _check_many(SEVEN_MODES, 3, 12, 1000, seed=11)
     assert r["nodes"] <= sum(7 ** m for m in range(1, 4))
+    # feasible and infeasible (38) both exercised
+    assert 0 < r["feasible"] < 1 and r["infeasible"] > 0
+
+
+def _bench():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_ctrl_dvmpc.py"
+    spec = importlib.util.spec_from_file_location("bench_ctrl_dvmpc", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ms", [PAPER_THREE_MODES, SEVEN_MODES], ids=["three", "seven"])
+def test_sdfs_equals_exhaustive_on_every_grid_solve(ms: ModeSet) -> None:
+    """Every solve of DVMPC2's Section 4 grid cells (three masses, testbed sensors, noise
+    seed 0), replayed without a budget: the exhaustive optimum, (38) both ways."""
+    ctl, starts = _bench().grid_problems(ms, seeds=1)
+    assert len(starts) == 3 * 1000
+    p = ctl._problem._replace(budget_steps=predict.NO_BUDGET)
+    counts = {0: 0, 1: 0}
+    for st in starts:
+        counts[int(_same_as_exhaustive(p, st)[predict.STAT_FEASIBLE])] += 1
+    assert counts[0] > 0 and counts[1] > 0, counts
+
+
+def test_budget_cut_returns_an_incumbent_with_a_proven_gap() -> None:
+    """A budgeted solve spends at most its budget; its answer is a real sequence whose
+    cost is at least the exact optimum, and cost - gap is a lower bound on it."""
+    rng = np.random.default_rng(5)
+    cuts = 0
+    stats = predict.new_stats()
+    total_gap = 0.0
+    for _ in range(300):
+        p, st = _random_problem(rng, SEVEN_MODES, 3, 12)
+        c_e, _, st_e = _solve(predict.exhaustive_solve, p, st)
+        first = 2 * 3 * 12 + 3 * 7 * 12  # warm starts + first dive (none given here)
+        budget = int(rng.integers(first, 3000))
+        pb = p._replace(budget_steps=budget)
+        seq = np.full(3, -1, dtype=np.int64)
+        c = predict.sdfs_solve(pb, st, seq, stats)
+        assert stats[predict.STAT_STEPS] <= budget
+        c_check, _vn, _ = predict.sequence_cost(pb, st, seq)
+        assert c_check == pytest.approx(c, rel=1e-10, abs=1e-9)
+        if not stats[predict.STAT_BUDGET_CUT]:
+            assert c == pytest.approx(c_e, rel=1e-10, abs=1e-9)
+            assert stats[predict.STAT_GAP] == 0
+            continue
+        cuts += 1
+        gap = stats[predict.STAT_GAP]
+        total_gap += gap
+        assert gap >= 0
+        if stats[predict.STAT_FEASIBLE]:  # a feasible answer: against the constrained optimum
+            assert st_e[predict.STAT_FEASIBLE] == 1
+            assert c >= c_e - 1e-9 and c - gap <= c_e + 1e-9
+        else:  # no feasible leaf found: against the optimum of all sequences
+            unc = p._replace(constrained=False)
+            c_u, _, _ = _solve(predict.exhaustive_solve, unc, st)
+            assert c >= c_u - 1e-9 and c - gap <= c_u + 1e-9
+    assert cuts > 20
+    assert stats[predict.STAT_CUT_SOLVES] == cuts
+    assert stats[predict.STAT_GAP_SUM] == pytest.approx(total_gap)
 
 
 def test_sdfs_prunes_without_losing_the_optimum_at_rest() -> None:
@@ -109,6 +191,25 @@ def test_problem_fields_are_named_and_checked() -> None:
     # a value in the wrong field is refused, naming the field
     for field, bad in (("switches", ms.table()), ("modes", ms.switch_matrix()),
                        ("prm", PRM[:-1]), ("n_moves", 4.0), ("n_delta", 0),
-                       ("constrained", 93.3), ("v_threshold_mm2", True), ("ts", 0.0)):
+                       ("constrained", 93.3), ("v_threshold_mm2", True), ("ts", 0.0),
+                       ("budget_steps", 0), ("budget_steps", -5), ("budget_steps", 1.5)):
         with pytest.raises(ValueError, match=f"SearchProblem.{field}"):
             predict.make_problem(**{**kw, field: bad})
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, True, 10**9])
+def test_a_bad_budget_is_refused_naming_the_key(bad: object) -> None:
+    from controller.dvmpc import DvmpcConfig
+
+    with pytest.raises(ValueError, match=f"budget_steps = {bad!r}"):
+        DvmpcConfig(budget_steps=bad)
+
+
+def test_a_horizon_the_budget_cannot_hold_is_refused_with_the_figure() -> None:
+    from controller.dvmpc import DvmpcConfig, make_dvmpc2
+
+    # 7 modes, N_m = 4, N_delta = 32: 2 x 4 x 32 + 4 x 7 x 32 = 1152 steps before any answer
+    with pytest.raises(ValueError, match="budget_steps = 1000 .* need 1152"):
+        make_dvmpc2(DvmpcConfig(budget_steps=1000), SEVEN_MODES)
+    make_dvmpc2(DvmpcConfig(budget_steps=1000))  # three modes: 640
+    make_dvmpc2(DvmpcConfig(budget_steps=1152), SEVEN_MODES)
