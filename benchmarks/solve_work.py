@@ -30,7 +30,8 @@ def _time(search: str, nm: int, nd: int, solves: int,
     c = ctl.config
     fn = predict.exhaustive_solve if search == "exhaustive" else predict.sdfs_solve
     seq = np.full(nm, -1, dtype=np.int64)
-    stats = np.zeros(4, dtype=np.int64)
+    stats = predict.new_stats()
+    problem = ctl._problem._replace(budget_steps=predict.NO_BUDGET)  # the exact solve
     np_ = c.horizon
     per_step = []
     most = 0
@@ -42,9 +43,8 @@ def _time(search: str, nm: int, nd: int, solves: int,
         vd = np.zeros(np_ + 1)
         seq[:] = -1
         t0 = time.perf_counter_ns()
-        fn(x0, ctl._past, 0, ctl.modes, ctl.switches, yd, vd, nm, nd, ctl.n_open, ctl.n_close,
-           c.lambda1, c.lambda2, c.constrained, c.v_threshold_mm2, c.d_s2, ctl.prm, ctl.ts,
-           seq, stats)
+        start = predict.SearchStart(x0=x0, past=ctl._past, prev_mode=0, yd=yd, vd=vd)
+        fn(problem, start, seq, stats)
         dt = time.perf_counter_ns() - t0
         bound = worst_case_work(nm, nd, 3, search)[1]
         assert stats[1] <= bound and (search != "exhaustive" or stats[1] == bound)

@@ -48,7 +48,8 @@ LYAPUNOV_REFERENCES = ("time", "terminal")
 #: on the 2-core development VM (``python benchmarks/solve_work.py``), so the bound
 #: is a worst case of 30-150 ms per solve; a 4 s Section 4 run (1000 solves) then
 #: takes at most a few minutes. The paper's DVMPC2 (N_m = 4, N_delta = 32, SDFS) needs 3,840,
-#: the largest point of the tuning space (N_m = 6, N_delta = 64) 69,888.
+#: the largest point of the tuning space (N_m = 6, N_delta = 64) 105,024 (tree, box bounds
+#: and warm starts; :func:`worst_case_work`).
 MAX_EULER_STEPS_PER_SOLVE = 1_000_000
 #: N_m above this is refused outright (3^64 sequences is far beyond any budget).
 MAX_MOVES = 64
