@@ -48,8 +48,8 @@ LYAPUNOV_REFERENCES = ("time", "terminal")
 #: on the 2-core development VM (``python benchmarks/solve_work.py``), so the bound
 #: is a worst case of 30-150 ms per solve; a 4 s Section 4 run (1000 solves) then
 #: takes at most a few minutes. The paper's DVMPC2 (N_m = 4, N_delta = 32, SDFS) needs 3,840,
-#: the largest point of the tuning space (N_m = 6, N_delta = 64) 105,024 (tree, box bounds
-#: and warm starts; :func:`worst_case_work`).
+#: the largest point of the tuning space (N_m = 6, N_delta = 64) 104,640 (tree, box bounds
+#: and warm start; :func:`worst_case_work`).
 MAX_EULER_STEPS_PER_SOLVE = 1_000_000
 #: N_m above this is refused outright (3^64 sequences is far beyond any budget).
 MAX_MOVES = 64
@@ -63,9 +63,9 @@ DEFAULT_BUDGET_STEPS = 20_000
 
 def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int) -> int:
     """Euler steps an SDFS solve spends before it holds an incumbent, in the worst case:
-    the two warm-start sequences (``2 Nm N_delta``) and the first dive
-    (``Nm M N_delta``). A step budget below this cannot be honoured."""
-    return 2 * n_moves * n_delta + n_moves * n_modes * n_delta
+    the warm-start sequence (``Nm N_delta``) and the first dive (``Nm M N_delta``). A
+    step budget below this cannot be honoured."""
+    return n_moves * n_delta + n_moves * n_modes * n_delta
 
 
 def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
@@ -75,8 +75,8 @@ def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
     SDFS without a budget: every node of the tree, ``M + M^2 + ... + M^Nm`` block
     predictions of N_delta steps each (what it visits when nothing is cut), plus the
     box bound of :func:`controller.predict.box_bounds` for every inner node (``M^i``
-    nodes at depth ``i`` with ``(Nm - i) N_delta`` steps each) and the two warm-start
-    sequences. With a budget: at most ``budget_steps`` once the first incumbent is held
+    nodes at depth ``i`` with ``(Nm - i) N_delta`` steps each) and the warm-start
+    sequence. With a budget: at most ``budget_steps`` once the first incumbent is held
     (:func:`first_incumbent_work`; a larger figure is refused by :func:`check_work`).
     Exhaustive: ``M^Nm`` sequences, each predicted over the whole horizon
     ``Nm N_delta`` from scratch (no budget).
@@ -85,7 +85,7 @@ def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
         seqs = n_modes ** n_moves
         return seqs, seqs * n_moves * n_delta
     nodes = sum(n_modes ** i for i in range(1, n_moves + 1))
-    steps = nodes * n_delta + 2 * n_moves * n_delta + sum(
+    steps = nodes * n_delta + n_moves * n_delta + sum(
         n_modes ** i * (n_moves - i) * n_delta for i in range(1, n_moves))
     if budget_steps is not None:
         steps = min(steps, max(budget_steps, first_incumbent_work(n_moves, n_delta, n_modes)))
@@ -122,7 +122,7 @@ def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
             raise ValueError(
                 f"{owner}: budget_steps = {budget_steps} Euler steps, but n_moves = "
                 f"{n_moves}, n_delta = {n_delta} with {m} modes need {first} before the "
-                f"search holds any answer (2 x {n_moves} x {n_delta} for the warm starts + "
+                f"search holds any answer ({n_moves} x {n_delta} for the warm start + "
                 f"{n_moves} x {m} x {n_delta} for the first dive): the solve cannot fit its "
                 "budget (the 1 ms sample by default); lower n_moves or n_delta, or raise "
                 "budget_steps")

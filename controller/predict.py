@@ -686,8 +686,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
         V(t_k) of (38).
     seq_out : ndarray (nm,) int
         In: a warm-start sequence (e.g. the previous optimum), tried first as an
-        incumbent, and shifted by one block as a second one, if its entries are valid
-        modes; out: the optimum (0-based).
+        incumbent if its entries are valid modes; out: the optimum (0-based).
     stats : ndarray (N_STATS,) float
         From :func:`new_stats`; receives ``STAT_NODES``, ``STAT_STEPS`` (Euler steps of
         the predictor and of :func:`box_bounds`), ``STAT_FEASIBLE`` (1/0),
@@ -748,30 +747,19 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     steps = 0
     leaves = 0
 
-    # incumbents from the warm start, as given and shifted by one block
+    # an incumbent from the warm start (shifted by one block it did not pay: measured)
     warm_ok = True
     for q in range(nm):
         if seq_out[q] < 0 or seq_out[q] >= m_count:
             warm_ok = False
     if warm_ok:
-        cand = seq_out.copy()
-        for trial in range(2 if nm > 1 else 1):
-            if trial == 1:
-                for q in range(nm - 1):
-                    cand[q] = seq_out[q + 1]
-                same = True
-                for q in range(nm):
-                    same = same and cand[q] == seq_out[q]
-                if same:
-                    break
-            cost, vn, _ = sequence_cost(problem, start, cand)
-            steps += np_
-            if cost < best_unc:
-                best_unc = cost
-                unc_seq[:] = cand
-            if ((not constrained) or vn < thr) and cost < best:
-                best = cost
-                best_seq[:] = cand
+        cost, vn, _ = sequence_cost(problem, start, seq_out)
+        steps += np_
+        best_unc = cost
+        unc_seq[:] = seq_out
+        if (not constrained) or vn < thr:
+            best = cost
+            best_seq[:] = seq_out
 
     # sub_inf[m]: no leaf below the current node at depth m can satisfy (38)
     sub_inf = np.zeros(nm + 1, dtype=np.bool_)

@@ -140,7 +140,7 @@ def test_budget_cut_returns_an_incumbent_with_a_proven_gap() -> None:
     for _ in range(300):
         p, st = _random_problem(rng, SEVEN_MODES, 3, 12)
         c_e, _, st_e = _solve(predict.exhaustive_solve, p, st)
-        first = 2 * 3 * 12 + 3 * 7 * 12  # warm starts + first dive (none given here)
+        first = 3 * 7 * 12  # the first dive (no warm start given here)
         budget = int(rng.integers(first, 3000))
         pb = p._replace(budget_steps=budget)
         seq = np.full(3, -1, dtype=np.int64)
@@ -208,8 +208,8 @@ def test_a_bad_budget_is_refused_naming_the_key(bad: object) -> None:
 def test_a_horizon_the_budget_cannot_hold_is_refused_with_the_figure() -> None:
     from controller.dvmpc import DvmpcConfig, make_dvmpc2
 
-    # 7 modes, N_m = 4, N_delta = 32: 2 x 4 x 32 + 4 x 7 x 32 = 1152 steps before any answer
-    with pytest.raises(ValueError, match="budget_steps = 1000 .* need 1152"):
+    # 7 modes, N_m = 4, N_delta = 32: 4 x 32 + 4 x 7 x 32 = 1024 steps before any answer
+    with pytest.raises(ValueError, match="budget_steps = 1000 .* need 1024"):
         make_dvmpc2(DvmpcConfig(budget_steps=1000), SEVEN_MODES)
-    make_dvmpc2(DvmpcConfig(budget_steps=1000))  # three modes: 640
-    make_dvmpc2(DvmpcConfig(budget_steps=1152), SEVEN_MODES)
+    make_dvmpc2(DvmpcConfig(budget_steps=1000))  # three modes: 512
+    make_dvmpc2(DvmpcConfig(budget_steps=1024), SEVEN_MODES)
