@@ -495,6 +495,14 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: flo
 
 
 @_jit_inline
+def _inflows_at(p: float, ps: float, p0: float, r: float, cf: float, cd: float,
+                cc: float) -> tuple:
+    """``(fill, exhaust)`` inflows of one chamber at pressure ``p``, (16)-(17) (kg/s)."""
+    return (flow.fill_branch(p, flow.fill_regime(p, ps, r), ps, cf, cc),
+            -flow.dis_branch(p, flow.dis_regime(p, p0, r), p0, cd, cc))
+
+
+@_jit_inline
 def _inflow_range(p_lo: float, p_hi: float, prm: np.ndarray) -> tuple:
     """``(min, max)`` of one chamber's net inflow (kg/s), eqs. (12)-(17), over every
     pressure in ``[p_lo, p_hi]`` and every state of its fill and exhaust valves.
@@ -509,29 +517,25 @@ def _inflow_range(p_lo: float, p_hi: float, prm: np.ndarray) -> tuple:
     cf = prm[layout.P_C_FILL]
     cd = prm[layout.P_C_DIS]
     cc = prm[layout.P_C_CHOKED]
-    f_mx = -math.inf
-    f_mn = math.inf
-    d_mx = -math.inf
-    d_mn = math.inf
-    for k in range(14):
-        if k == 0:
-            p = p_lo
-        elif k == 1:
-            p = p_hi
-        else:
-            q = (k - 2) // 3
-            b = r * ps if q == 0 else (ps / r if q == 1 else (r * p0 if q == 2 else p0 / r))
-            side = (k - 2) % 3
-            p = b if side == 0 else (np.nextafter(b, -math.inf) if side == 1
-                                     else np.nextafter(b, math.inf))
+    f_mx, d_mx = _inflows_at(p_lo, ps, p0, r, cf, cd, cc)
+    f_mn, d_mn = _inflows_at(p_hi, ps, p0, r, cf, cd, cc)
+    f_mx, f_mn = max(f_mx, f_mn), min(f_mx, f_mn)
+    d_mx, d_mn = max(d_mx, d_mn), min(d_mx, d_mn)
+    for q in range(4):
+        b = r * ps if q == 0 else (ps / r if q == 1 else (r * p0 if q == 2 else p0 / r))
+        if b * (1.0 + 1.0e-12) < p_lo or b * (1.0 - 1.0e-12) > p_hi:
+            continue
+        lo = np.nextafter(b, -math.inf)
+        hi = np.nextafter(b, math.inf)
+        for k in range(3):
+            p = b if k == 0 else (lo if k == 1 else hi)
             if p < p_lo or p > p_hi:
                 continue
-        f = flow.fill_branch(p, flow.fill_regime(p, ps, r), ps, cf, cc)
-        e = -flow.dis_branch(p, flow.dis_regime(p, p0, r), p0, cd, cc)
-        f_mx = max(f_mx, f)
-        f_mn = min(f_mn, f)
-        d_mx = max(d_mx, e)
-        d_mn = min(d_mn, e)
+            f, e = _inflows_at(p, ps, p0, r, cf, cd, cc)
+            f_mx = max(f_mx, f)
+            f_mn = min(f_mn, f)
+            d_mx = max(d_mx, e)
+            d_mn = min(d_mn, e)
     return min(0.0, f_mn) + min(0.0, d_mn), max(0.0, f_mx) + max(0.0, d_mx)
 
 
@@ -542,6 +546,11 @@ def _rate_range(n_lo: float, n_hi: float, vol_lo: float, vol_hi: float) -> tuple
     lo = n_lo / vol_lo if n_lo < 0.0 else n_lo / vol_hi
     return lo, hi
 
+
+#: A step of :func:`box_bounds` costs about this many Euler steps of the search (its
+#: flows and divisions over intervals; 130 ns against 30-50 ns): the step count and the
+#: budget weigh it so.
+BOX_STEP_COST = 3
 
 #: Per-step widening of the boxes of :func:`box_bounds` (m, m/s, Pa): covers the
 #: rounding of the predictor's own arithmetic, which groups the terms differently.
@@ -621,6 +630,16 @@ def box_bounds(x: np.ndarray, p_end: int, np_: int, yd: np.ndarray, vd: np.ndarr
         ny_hi = max(ny_hi, 0.0)
         nv_lo = min(max(nv_lo - _BOX_EPS_V, -V_CAP), V_CAP)
         nv_hi = max(min(nv_hi + _BOX_EPS_V, V_CAP), -V_CAP)
+        if a_lo <= _P_FLOOR and a_hi >= ps and b_lo <= _P_FLOOR and b_hi >= ps:
+            # both pressures may be anywhere in [P_FLOOR, P_s]: they stay so
+            y_lo, y_hi, v_lo, v_hi = ny_lo, ny_hi, nv_lo, nv_hi
+            if tail < limit:
+                r = yd[j]
+                e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
+                if e > 0.0:
+                    e *= 1000.0
+                    tail += e * e + lam1 * (j * ts) * e
+            continue
         # (8)-(9): dP_a = (g R T mdot_a - g A_a ydot P_a) / V_a, likewise for B
         va_lo = dead_a + aa * y_lo
         va_hi = dead_a + aa * y_hi
@@ -761,6 +780,14 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             best = cost
             best_seq[:] = seq_out
 
+    # use_box[m]: bound a child at depth m with box_bounds (in the fallback phase) only
+    # where the box costs less than the expansions of the subtree it may spare; else
+    # the cheap tail_bound (and no new certificate)
+    use_box = np.zeros(nm, dtype=np.bool_)
+    below = 0
+    for q in range(nm - 2, -1, -1):
+        below = 1 + m_count * below  # expansions in the subtree of a child at depth q
+        use_box[q] = 2 * BOX_STEP_COST * (np_ - (q + 1) * nd) < below * m_count * nd
     # sub_inf[m]: no leaf below the current node at depth m can satisfy (38)
     sub_inf = np.zeros(nm + 1, dtype=np.bool_)
     # (the root is not tried: over the whole horizon the box proves nothing on the
@@ -829,15 +856,19 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                     # leaves can satisfy (38) (the box bound on V proves it), and for the
                     # fallback (the unconstrained optimum) unless it cannot beat the best
                     # leaf so far
-                    if steps + (np_ - p_end) > budget:
-                        cut = True
-                        pending = cost
-                        open_depth = m + 1
-                        break
-                    tail, vlb = box_bounds(states[m, c], p_end, np_, yd, vd, lam1, d, prm,
-                                           ts, best_unc - cost)
-                    steps += np_ - p_end
-                    cert = cert or _v_certified(vlb, thr)
+                    if use_box[m]:
+                        if steps + BOX_STEP_COST * (np_ - p_end) > budget:
+                            cut = True
+                            pending = cost
+                            open_depth = m + 1
+                            break
+                        tail, vlb = box_bounds(states[m, c], p_end, np_, yd, vd, lam1, d, prm,
+                                               ts, best_unc - cost)
+                        steps += BOX_STEP_COST * (np_ - p_end)
+                        cert = cert or _v_certified(vlb, thr)
+                    elif cert:
+                        tail = tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd,
+                                          vb, ab, lam1, ts, stroke, best_unc - cost)
                     if cert and cost + tail >= best_unc:
                         continue
             path[m] = c
