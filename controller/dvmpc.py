@@ -45,45 +45,85 @@ LYAPUNOV_REFERENCES = ("time", "terminal")
 #: on the 2-core development VM (``python benchmarks/solve_work.py``), so the bound
 #: is a worst case of 30-150 ms per solve; a 4 s Section 4 run (1000 solves) then
 #: takes at most a few minutes. The paper's DVMPC2 (N_m = 4, N_delta = 32, SDFS) needs 3,840,
-#: the largest point of the tuning space (N_m = 6, N_delta = 64) 69,888.
+#: the largest point of the tuning space (N_m = 6, N_delta = 64) 173,376 (tree, box bounds
+#: and warm start; :func:`worst_case_work`).
 MAX_EULER_STEPS_PER_SOLVE = 1_000_000
 #: N_m above this is refused outright (3^64 sequences is far beyond any budget).
 MAX_MOVES = 64
 
 
-def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str) -> tuple[int, int]:
+#: Default step budget of one SDFS solve (Euler steps; ``DvmpcConfig.budget_steps``):
+#: sized for the 1 ms sample. A search step costs 30-50 ns on the 2-core development
+#: VM (``python benchmarks/solve_work.py``), so 20,000 steps are 0.6-1.0 ms.
+DEFAULT_BUDGET_STEPS = 20_000
+
+
+def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int) -> int:
+    """Euler steps an SDFS solve spends before it holds an incumbent, in the worst case:
+    the warm-start sequence (``Nm N_delta``) and the first dive (``Nm M N_delta``). A
+    step budget below this cannot be honoured."""
+    return n_moves * n_delta + n_moves * n_modes * n_delta
+
+
+def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
+                    budget_steps: int | None = None) -> tuple[int, int]:
     """``(nodes, Euler steps)`` of one solve in the worst case (exact integers).
 
-    SDFS: every node of the tree, ``M + M^2 + ... + M^Nm`` block predictions of
-    N_delta steps each (what it visits when (38) is infeasible and nothing is cut).
+    SDFS without a budget: every node of the tree, ``M + M^2 + ... + M^Nm`` block
+    predictions of N_delta steps each (what it visits when nothing is cut), plus the
+    box bound of :func:`controller.predict.box_bounds` for every inner node (``M^i``
+    nodes at depth ``i`` with ``(Nm - i) N_delta`` box steps each, weighed
+    ``BOX_STEP_COST``) and the warm-start
+    sequence. With a budget: at most ``budget_steps`` once the first incumbent is held
+    (:func:`first_incumbent_work`; a larger figure is refused by :func:`check_work`).
     Exhaustive: ``M^Nm`` sequences, each predicted over the whole horizon
-    ``Nm N_delta`` from scratch.
+    ``Nm N_delta`` from scratch (no budget).
     """
     if search == "exhaustive":
         seqs = n_modes ** n_moves
         return seqs, seqs * n_moves * n_delta
     nodes = sum(n_modes ** i for i in range(1, n_moves + 1))
-    return nodes, nodes * n_delta
+    steps = nodes * n_delta + n_moves * n_delta + predict.BOX_STEP_COST * sum(
+        n_modes ** i * (n_moves - i) * n_delta for i in range(1, n_moves))
+    if budget_steps is not None:
+        steps = min(steps, max(budget_steps, first_incumbent_work(n_moves, n_delta, n_modes)))
+    return nodes, steps
 
 
 def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
-               owner: str = "DvmpcConfig") -> None:
-    """ValueError unless one solve's worst case fits :data:`MAX_EULER_STEPS_PER_SOLVE`."""
+               owner: str = "DvmpcConfig", budget_steps: int | None = None) -> None:
+    """ValueError unless one solve's worst case fits :data:`MAX_EULER_STEPS_PER_SOLVE`
+    and, for the SDFS with a budget, the first incumbent fits ``budget_steps``.
+
+    The first bound is on the search without its budget (the work of an exact solve,
+    which the exactness tests and ``search = "exhaustive"`` rely on), so the budget
+    never licenses a tree that an exact solve could not finish in 30-150 ms.
+    """
     nodes, steps = worst_case_work(n_moves, n_delta, n_modes, search)
+    m = n_modes
     if steps > MAX_EULER_STEPS_PER_SOLVE:
-        m = n_modes
         if search == "exhaustive":
             work = (f"{m}^{n_moves} = {float(nodes):.3g} sequences x {n_moves} x {n_delta} "
                     "Euler steps")
         else:
             work = (f"{m} + ... + {m}^{n_moves} = {float(nodes):.3g} nodes x {n_delta} "
-                    "Euler steps")
+                    "Euler steps (and the bounds of the inner nodes)")
         raise ValueError(
             f"{owner}: n_moves = {n_moves}, n_delta = {n_delta} ({search}, {m} modes): "
             f"{work} = {float(steps):.3g} Euler steps per solve in the worst case; expected "
             f"at most {MAX_EULER_STEPS_PER_SOLVE:.0e} (30-150 ms per solve at 30-150 ns per "
             "step, against 3840 for the paper's N_m = 4, N_delta = 32 and its 4 ms hold): "
             "lower n_moves or n_delta")
+    if search == "sdfs" and budget_steps is not None:
+        first = first_incumbent_work(n_moves, n_delta, m)
+        if first > budget_steps:
+            raise ValueError(
+                f"{owner}: budget_steps = {budget_steps} Euler steps, but n_moves = "
+                f"{n_moves}, n_delta = {n_delta} with {m} modes need {first} before the "
+                f"search holds any answer ({n_moves} x {n_delta} for the warm start + "
+                f"{n_moves} x {m} x {n_delta} for the first dive): the solve cannot fit its "
+                "budget (the 1 ms sample by default); lower n_moves or n_delta, or raise "
+                "budget_steps")
 
 
 @dataclass(frozen=True)
@@ -114,6 +154,12 @@ class DvmpcConfig:
         Zero-order hold (samples); None = ``round(max(tau_open, tau_close) / Ts)``.
     nominal_mass : float
         Mass of the prediction model (kg), 2.14 in the paper.
+    budget_steps : int
+        Euler steps one SDFS solve may spend (the predictor's and the search bounds');
+        when the next expansion would pass it the solve returns its best incumbent and
+        is counted in ``stats()["budget_cut_solves"]`` with its proven optimality gap.
+        The default, :data:`DEFAULT_BUDGET_STEPS`, is sized for the 1 ms sample. The
+        exhaustive search ignores it.
     lyapunov_reference : {"time", "terminal"}
         Reference of V in (38). ``"time"`` (as written): ``V(t)`` uses ``y_d(t)``, so
         ``V(t_k)`` uses ``y_d(t_k)`` and ``V(t_k + Np Ts)`` uses ``y_d(t_k + Np Ts)``.
@@ -149,13 +195,17 @@ class DvmpcConfig:
     warm_start: bool = False
     lyapunov_reference: str = field(default="time", metadata=one_of(*LYAPUNOV_REFERENCES))
     modes: object = field(default="paper-3", metadata=rule(parse_modes))
+    budget_steps: int = field(default=DEFAULT_BUDGET_STEPS, metadata=bounds(
+        1, MAX_EULER_STEPS_PER_SOLVE, unit="Euler steps",
+        why="the step budget of one solve (the 1 ms sample: about 20,000)"))
 
     def __post_init__(self) -> None:
         # every field by its declaration (type, range, choices, the modes rule) ...
         check_fields(self, "DvmpcConfig")
         # ... and the one check that relates several fields: the search's worst case
         # over this config's own mode set, so a file is refused before any run starts
-        check_work(self.n_moves, self.n_delta, self.mode_set().n_modes, self.search)
+        check_work(self.n_moves, self.n_delta, self.mode_set().n_modes, self.search,
+                   budget_steps=self.budget_steps)
 
     def mode_set(self) -> ModeSet:
         """The :class:`~controller.modes.ModeSet` the ``modes`` field names or gives."""
@@ -238,6 +288,12 @@ def solve_stats(times_ns: np.ndarray, rows: np.ndarray, infeasible: int) -> dict
                    solve_max_us=float(t.max()),
                    nodes_mean=float(np.mean(rows[:, predict.STAT_NODES])),
                    euler_steps_mean=float(np.mean(rows[:, predict.STAT_STEPS])))
+    # solves the step budget cut short, with their proven optimality gaps
+    cut = rows[:, predict.STAT_BUDGET_CUT] != 0 if t.size else np.zeros(0, dtype=bool)
+    gaps = rows[cut, predict.STAT_GAP] if t.size else np.zeros(0)
+    out.update(budget_cut_solves=float(cut.sum()),
+               budget_gap_max=float(gaps.max()) if gaps.size else 0.0,
+               budget_gap_mean=float(gaps.mean()) if gaps.size else 0.0)
     return out
 
 
@@ -270,7 +326,8 @@ class Dvmpc:
         self.ts = check_ts("Dvmpc", ts)
         base = model if model is not None else PlantParams()
         check_work(self.config.n_moves, self.config.n_delta, len(mode_set.table()),
-                   self.config.search, owner=f"Dvmpc({name})")
+                   self.config.search, owner=f"Dvmpc({name})",
+                   budget_steps=self.config.budget_steps)
         self.model = base.with_values(mass=self.config.nominal_mass)
         self.prm = self.model.vector()
         v = self.model.valves
@@ -286,7 +343,7 @@ class Dvmpc:
             modes=self.modes, switches=self.switches, n_moves=c.n_moves, n_delta=c.n_delta,
             n_open=self.n_open, n_close=self.n_close, lambda1=c.lambda1, lambda2=c.lambda2,
             constrained=c.constrained, v_threshold_mm2=c.v_threshold_mm2, d_s2=c.d_s2,
-            prm=self.prm, ts=self.ts)
+            prm=self.prm, ts=self.ts, budget_steps=c.budget_steps)
         self.pi = np.zeros(kernels.N_DV_PI, dtype=np.int64)
         self.pi[kernels.DV_HOLD] = self.hold
         self.pi[kernels.DV_PREVIEW] = int(c.preview)
