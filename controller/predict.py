@@ -498,8 +498,8 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: flo
 def _inflows_at(p: float, ps: float, p0: float, r: float, cf: float, cd: float,
                 cc: float) -> tuple:
     """``(fill, exhaust)`` inflows of one chamber at pressure ``p``, (16)-(17) (kg/s)."""
-    return (flow.fill_branch(p, flow.fill_regime(p, ps, r), ps, cf, cc),
-            -flow.dis_branch(p, flow.dis_regime(p, p0, r), p0, cd, cc))
+    return (flow.fill_branch(p, flow.choke_regime(p, ps, r), ps, cf, cc),
+            -flow.dis_branch(p, flow.choke_regime(p, p0, r), p0, cd, cc))
 
 
 @_jit_inline
