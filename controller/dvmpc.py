@@ -45,8 +45,8 @@ LYAPUNOV_REFERENCES = ("time", "terminal")
 #: on the 2-core development VM (``python benchmarks/solve_work.py``), so the bound
 #: is a worst case of 30-150 ms per solve; a 4 s Section 4 run (1000 solves) then
 #: takes at most a few minutes. The paper's DVMPC2 (N_m = 4, N_delta = 32, SDFS) needs 3,840,
-#: the largest point of the tuning space (N_m = 6, N_delta = 64) 173,376 (tree, box bounds
-#: and warm start; :func:`worst_case_work`).
+#: the largest point of the tuning space (N_m = 6, N_delta = 64) 70,272 (tree and warm
+#: start; :func:`worst_case_work`).
 MAX_EULER_STEPS_PER_SOLVE = 1_000_000
 #: N_m above this is refused outright (3^64 sequences is far beyond any budget).
 MAX_MOVES = 64
@@ -71,10 +71,7 @@ def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
 
     SDFS without a budget: every node of the tree, ``M + M^2 + ... + M^Nm`` block
     predictions of N_delta steps each (what it visits when nothing is cut), plus the
-    box bound of :func:`controller.predict.box_bounds` for every inner node (``M^i``
-    nodes at depth ``i`` with ``(Nm - i) N_delta`` box steps each, weighed
-    ``BOX_STEP_COST``) and the warm-start
-    sequence. With a budget: at most ``budget_steps`` once the first incumbent is held
+    warm-start sequence. With a budget: at most ``budget_steps`` once the first incumbent is held
     (:func:`first_incumbent_work`; a larger figure is refused by :func:`check_work`).
     Exhaustive: ``M^Nm`` sequences, each predicted over the whole horizon
     ``Nm N_delta`` from scratch (no budget).
@@ -83,8 +80,7 @@ def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
         seqs = n_modes ** n_moves
         return seqs, seqs * n_moves * n_delta
     nodes = sum(n_modes ** i for i in range(1, n_moves + 1))
-    steps = nodes * n_delta + n_moves * n_delta + predict.BOX_STEP_COST * sum(
-        n_modes ** i * (n_moves - i) * n_delta for i in range(1, n_moves))
+    steps = nodes * n_delta + n_moves * n_delta
     if budget_steps is not None:
         steps = min(steps, max(budget_steps, first_incumbent_work(n_moves, n_delta, n_modes)))
     return nodes, steps
@@ -107,7 +103,7 @@ def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
                     "Euler steps")
         else:
             work = (f"{m} + ... + {m}^{n_moves} = {float(nodes):.3g} nodes x {n_delta} "
-                    "Euler steps (and the bounds of the inner nodes)")
+                    "Euler steps (and the warm start)")
         raise ValueError(
             f"{owner}: n_moves = {n_moves}, n_delta = {n_delta} ({search}, {m} modes): "
             f"{work} = {float(steps):.3g} Euler steps per solve in the worst case; expected "

@@ -494,193 +494,25 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: flo
     return lb
 
 
-@_jit_inline
-def _inflows_at(p: float, ps: float, p0: float, r: float, cf: float, cd: float,
-                cc: float) -> tuple:
-    """``(fill, exhaust)`` inflows of one chamber at pressure ``p``, (16)-(17) (kg/s)."""
-    return (flow.fill_branch(p, flow.choke_regime(p, ps, r), ps, cf, cc),
-            -flow.dis_branch(p, flow.choke_regime(p, p0, r), p0, cd, cc))
-
-
-@_jit_inline
-def _inflow_range(p_lo: float, p_hi: float, prm: np.ndarray) -> tuple:
-    """``(min, max)`` of one chamber's net inflow (kg/s), eqs. (12)-(17), over every
-    pressure in ``[p_lo, p_hi]`` and every state of its fill and exhaust valves.
-
-    Each branch of (16)-(17) is monotone in the chamber pressure, so the extremes lie at
-    the interval's ends or next to a regime boundary inside it (both sides of it are
-    evaluated): no assumption on how the branches join.
-    """
-    ps = prm[layout.P_SUPPLY]
-    p0 = prm[layout.P_ATM]
-    r = prm[layout.P_CRITICAL_RATIO]
-    cf = prm[layout.P_C_FILL]
-    cd = prm[layout.P_C_DIS]
-    cc = prm[layout.P_C_CHOKED]
-    f_mx, d_mx = _inflows_at(p_lo, ps, p0, r, cf, cd, cc)
-    f_mn, d_mn = _inflows_at(p_hi, ps, p0, r, cf, cd, cc)
-    f_mx, f_mn = max(f_mx, f_mn), min(f_mx, f_mn)
-    d_mx, d_mn = max(d_mx, d_mn), min(d_mx, d_mn)
-    for q in range(4):
-        b = r * ps if q == 0 else (ps / r if q == 1 else (r * p0 if q == 2 else p0 / r))
-        if b * (1.0 + 1.0e-12) < p_lo or b * (1.0 - 1.0e-12) > p_hi:
-            continue
-        lo = np.nextafter(b, -math.inf)
-        hi = np.nextafter(b, math.inf)
-        for k in range(3):
-            p = b if k == 0 else (lo if k == 1 else hi)
-            if p < p_lo or p > p_hi:
-                continue
-            f, e = _inflows_at(p, ps, p0, r, cf, cd, cc)
-            f_mx = max(f_mx, f)
-            f_mn = min(f_mn, f)
-            d_mx = max(d_mx, e)
-            d_mn = min(d_mn, e)
-    return min(0.0, f_mn) + min(0.0, d_mn), max(0.0, f_mx) + max(0.0, d_mx)
-
-
-@_jit_inline
-def _rate_range(n_lo: float, n_hi: float, vol_lo: float, vol_hi: float) -> tuple:
-    """``[n_lo, n_hi] / [vol_lo, vol_hi]`` for volumes > 0."""
-    hi = n_hi / vol_lo if n_hi >= 0.0 else n_hi / vol_hi
-    lo = n_lo / vol_lo if n_lo < 0.0 else n_lo / vol_hi
-    return lo, hi
-
-
-#: A step of :func:`box_bounds` costs about this many Euler steps of the search (its
-#: flows and divisions over intervals; 130 ns against 30-50 ns): the step count and the
-#: budget weigh it so.
-BOX_STEP_COST = 3
-
-#: Per-step widening of the boxes of :func:`box_bounds` (m, m/s, Pa): covers the
-#: rounding of the predictor's own arithmetic, which groups the terms differently.
-_BOX_EPS_Y = 1.0e-12
-_BOX_EPS_V = 1.0e-12
-_BOX_EPS_P = 1.0e-6
-
-
 @_jit
-def box_bounds(x: np.ndarray, p_end: int, np_: int, yd: np.ndarray, vd: np.ndarray,
-               lam1: float, d: float, prm: np.ndarray, ts: float, limit: float) -> tuple:
-    """Lower bounds on the rest of a subtree from its root state ``x`` at sample ``p_end``.
+def reach_interval(y: float, v: float, n: int, vb: float, ab: np.ndarray, ts: float,
+                   stroke: float) -> tuple:
+    """Positions the predictor can reach ``n`` samples after ``(y, v)``: ``(lo, hi)`` (m).
 
-    Interval Euler: a box ``[y] x [ydot] x [P_a] x [P_b]`` that contains the predictor's
-    state (:func:`euler_step`) at every later sample for *every* valve sequence, each step
-    the interval extension of (8)-(19) (flows by :func:`_inflow_range`, (8)-(9) with the
-    volumes and ``ydot P`` products over the box, the sliding, breakaway and static
-    branches of (19), the stiction rule, ``V_CAP`` and the end stops). Unlike
-    :func:`tail_bound` it starts from the sensed pressures, so a piston at rest needs
-    the pressure build-up before it can move.
-
-    Returns ``(tail, v_end)``: a lower bound on the tracking terms of (30) after
-    ``p_end`` (stops adding once it reaches ``limit``) and a lower bound on
-    V(t_k + Np Ts) of (38) (mm^2).
+    The extreme speed profiles of :func:`tail_bound`; if one reaches an end stop,
+    where the predictor resets the speed, the speed bound alone is used.
     """
-    m = prm[layout.P_MASS]
-    aa = prm[layout.P_AREA_A]
-    ab = prm[layout.P_AREA_B]
-    g = prm[layout.P_GAMMA]
-    grt = g * prm[layout.P_GAS_CONSTANT] * prm[layout.P_TEMPERATURE]
-    stroke = prm[layout.P_STROKE]
-    ps = prm[layout.P_SUPPLY]
-    fs_p = prm[layout.P_FS_POS]
-    fc_p = prm[layout.P_FC_POS]
-    fs_n = prm[layout.P_FS_NEG]
-    fc_n = prm[layout.P_FC_NEG]
-    kp = 1.0 - ts * prm[layout.P_CV_POS] / m  # v (1 - Ts C_v / M): increasing in v
-    kn = 1.0 - ts * prm[layout.P_CV_NEG] / m
-    dead_a = prm[layout.P_DEAD_VOLUME_A]
-    dead_b = prm[layout.P_DEAD_VOLUME_B]
-    y_lo = y_hi = x[0]
-    v_lo = v_hi = x[1]
-    a_lo = a_hi = x[2]
-    b_lo = b_hi = x[3]
-    tail = 0.0
-    for j in range(p_end + 1, np_ + 1):
-        f_lo = a_lo * aa - b_hi * ab
-        f_hi = a_hi * aa - b_lo * ab
-        nv_hi = -math.inf
-        nv_lo = math.inf
-        if v_hi > 0.0:  # sliding in +y: F_f >= min(F_s,p, F_c,p) + C_v,p v
-            nv_hi = max(nv_hi, v_hi * kp + ts * (f_hi - min(fs_p, fc_p)) / m)
-            nv_lo = min(nv_lo, max(v_lo, 0.0) * kp + ts * (f_lo - max(fs_p, fc_p)) / m)
-        if v_lo < 0.0:  # sliding in -y
-            nv_hi = max(nv_hi, min(v_hi, 0.0) * kn + ts * (f_hi + max(fs_n, fc_n)) / m)
-            nv_lo = min(nv_lo, v_lo * kn + ts * (f_lo + min(fs_n, fc_n)) / m)
-        if v_lo <= 0.0 <= v_hi:  # at rest: held, or breaking away
-            nv_hi = max(nv_hi, 0.0, ts * (f_hi - fs_p) / m)
-            nv_lo = min(nv_lo, 0.0, ts * (f_lo + fs_n) / m)
-        if y_lo <= 0.0 or y_hi >= stroke:  # an end stop may zero the acceleration
-            nv_lo = min(nv_lo, v_lo)
-            nv_hi = max(nv_hi, v_hi)
-        if min(v_lo, nv_lo) <= 0.0 <= max(v_hi, nv_hi):  # the stiction rule's v = 0
-            nv_lo = min(nv_lo, 0.0)
-            nv_hi = max(nv_hi, 0.0)
-        ny_lo = y_lo + ts * v_lo - _BOX_EPS_Y
-        ny_hi = y_hi + ts * v_hi + _BOX_EPS_Y
-        if ny_lo <= 0.0:
-            ny_lo = 0.0
-            nv_lo = min(nv_lo, 0.0)
-            nv_hi = max(nv_hi, 0.0)
-        if ny_hi >= stroke:
-            ny_hi = stroke
-            nv_lo = min(nv_lo, 0.0)
-            nv_hi = max(nv_hi, 0.0)
-        ny_lo = min(ny_lo, stroke)
-        ny_hi = max(ny_hi, 0.0)
-        nv_lo = min(max(nv_lo - _BOX_EPS_V, -V_CAP), V_CAP)
-        nv_hi = max(min(nv_hi + _BOX_EPS_V, V_CAP), -V_CAP)
-        if a_lo <= _P_FLOOR and a_hi >= ps and b_lo <= _P_FLOOR and b_hi >= ps:
-            # both pressures may be anywhere in [P_FLOOR, P_s]: they stay so
-            y_lo, y_hi, v_lo, v_hi = ny_lo, ny_hi, nv_lo, nv_hi
-            if tail < limit:
-                r = yd[j]
-                e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
-                if e > 0.0:
-                    e *= 1000.0
-                    tail += e * e + lam1 * (j * ts) * e
-            continue
-        # (8)-(9): dP_a = (g R T mdot_a - g A_a ydot P_a) / V_a, likewise for B
-        va_lo = dead_a + aa * y_lo
-        va_hi = dead_a + aa * y_hi
-        vb_lo = dead_b + ab * (stroke - y_hi)
-        vb_hi = dead_b + ab * (stroke - y_lo)
-        mn, mx = _inflow_range(a_lo, a_hi, prm)
-        vp_mn = v_lo * (a_hi if v_lo < 0.0 else a_lo)
-        vp_mx = v_hi * (a_hi if v_hi > 0.0 else a_lo)
-        r_lo, r_hi = _rate_range(grt * mn - g * aa * vp_mx, grt * mx - g * aa * vp_mn, va_lo,
-                                 va_hi)
-        na_lo = a_lo + ts * r_lo - _BOX_EPS_P
-        na_hi = a_hi + ts * r_hi + _BOX_EPS_P
-        mn, mx = _inflow_range(b_lo, b_hi, prm)
-        vp_mn = v_lo * (b_hi if v_lo < 0.0 else b_lo)
-        vp_mx = v_hi * (b_hi if v_hi > 0.0 else b_lo)
-        r_lo, r_hi = _rate_range(grt * mn + g * ab * vp_mn, grt * mx + g * ab * vp_mx, vb_lo,
-                                 vb_hi)
-        nb_lo = b_lo + ts * r_lo - _BOX_EPS_P
-        nb_hi = b_hi + ts * r_hi + _BOX_EPS_P
-        a_lo = min(max(na_lo, _P_FLOOR), ps)
-        a_hi = min(max(na_hi, _P_FLOOR), ps)
-        b_lo = min(max(nb_lo, _P_FLOOR), ps)
-        b_hi = min(max(nb_hi, _P_FLOOR), ps)
-        y_lo, y_hi, v_lo, v_hi = ny_lo, ny_hi, nv_lo, nv_hi
-        if tail < limit:
-            r = yd[j]
-            e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
-            if e > 0.0:
-                e *= 1000.0
-                tail += e * e + lam1 * (j * ts) * e
-    r = yd[np_]
-    e = ((r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)) * 1000.0
-    r = vd[np_]
-    ed = ((r - v_hi) if r > v_hi else ((v_lo - r) if r < v_lo else 0.0)) * 1000.0
-    return tail, e * e + d * ed * ed
-
-
-@_jit
-def _v_certified(vlb: float, thr: float) -> bool:
-    """A lower bound ``vlb`` on V(t_k + Np Ts) proves (38) false (``V >= thr``)."""
-    return vlb * (1.0 - 1.0e-9) >= thr
+    y_hi = y
+    y_lo = y
+    v_hi = v
+    v_lo = v
+    for _ in range(n):
+        y_hi += ts * v_hi
+        y_lo += ts * v_lo
+        v_hi, v_lo = _profile_step(v_hi, v_lo, ab, vb, ts)
+        if y_hi >= stroke or y_lo <= 0.0:
+            return max(0.0, y - vb * n * ts), min(stroke, y + vb * n * ts)
+    return y_lo, y_hi
 
 
 @_jit
@@ -708,7 +540,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
         incumbent if its entries are valid modes; out: the optimum (0-based).
     stats : ndarray (N_STATS,) float
         From :func:`new_stats`; receives ``STAT_NODES``, ``STAT_STEPS`` (Euler steps of
-        the predictor and of :func:`box_bounds`), ``STAT_FEASIBLE`` (1/0),
+        the predictor), ``STAT_FEASIBLE`` (1/0),
         ``STAT_LEAVES``, ``STAT_BUDGET_CUT`` (1/0) and ``STAT_GAP``, and adds to the
         running totals ``STAT_CUT_SOLVES``, ``STAT_GAP_SUM``, ``STAT_GAP_MAX``.
 
@@ -780,18 +612,14 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             best = cost
             best_seq[:] = seq_out
 
-    # use_box[m]: bound a child at depth m with box_bounds (in the fallback phase) only
-    # where the box costs less than the expansions of the subtree it may spare; else
-    # the cheap tail_bound (and no new certificate)
-    use_box = np.zeros(nm, dtype=np.bool_)
-    below = 0
-    for q in range(nm - 2, -1, -1):
-        below = 1 + m_count * below  # expansions in the subtree of a child at depth q
-        use_box[q] = 2 * BOX_STEP_COST * (np_ - (q + 1) * nd) < below * m_count * nd
     # sub_inf[m]: no leaf below the current node at depth m can satisfy (38)
     sub_inf = np.zeros(nm + 1, dtype=np.bool_)
-    # (the root is not tried: over the whole horizon the box proves nothing on the
-    # Section 4 run; from the first block's end on it does)
+    # the cheap certificate (position reach only): V >= e^2, so a leaf whose end position
+    # is e_max (m) or more from y_d(t_k + Np Ts) cannot satisfy (38)
+    e_max = math.sqrt(thr) * 1.0e-3
+    if constrained:
+        lo, hi = reach_interval(x0[0], x0[1], np_, vb, ab, ts, stroke)
+        sub_inf[0] = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
     for i in range(4):
         node[i] = x0[i]
     m = 0
@@ -850,26 +678,19 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                     if cost + tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd, vb,
                                          ab, lam1, ts, stroke, best - cost) >= best:
                         continue
-                elif constrained and best_unc < math.inf:
-                    # no feasible leaf yet, and the first dive's leaf was not one: the
-                    # subtree is needed for the constrained optimum unless none of its
-                    # leaves can satisfy (38) (the box bound on V proves it), and for the
-                    # fallback (the unconstrained optimum) unless it cannot beat the best
-                    # leaf so far
-                    if use_box[m]:
-                        if steps + BOX_STEP_COST * (np_ - p_end) > budget:
-                            cut = True
-                            pending = cost
-                            open_depth = m + 1
-                            break
-                        tail, vlb = box_bounds(states[m, c], p_end, np_, yd, vd, lam1, d, prm,
-                                               ts, best_unc - cost)
-                        steps += BOX_STEP_COST * (np_ - p_end)
-                        cert = cert or _v_certified(vlb, thr)
-                    elif cert:
-                        tail = tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd,
-                                          vb, ab, lam1, ts, stroke, best_unc - cost)
-                    if cert and cost + tail >= best_unc:
+                elif constrained:
+                    # no feasible leaf yet: the subtree is needed for the constrained
+                    # optimum unless none of its leaves can satisfy (38) (the position
+                    # reach proves it), and for the fallback (the unconstrained optimum)
+                    # unless it cannot beat the best leaf so far
+                    if not cert:
+                        lo, hi = reach_interval(states[m, c, 0], states[m, c, 1],
+                                                np_ - p_end, vb, ab, ts, stroke)
+                        cert = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
+                    if cert and best_unc < math.inf and (
+                            cost + tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd,
+                                              vb, ab, lam1, ts, stroke, best_unc - cost)
+                            >= best_unc):
                         continue
             path[m] = c
             if m == nm - 1:
