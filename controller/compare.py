@@ -97,6 +97,9 @@ def run_grid(cfg: ExperimentConfig, controllers: Sequence[str] = CONTROLLERS,
             rec["solve_max_us"] = float(times.max()) if times.size else None
             rec["solves"] = int(sum(r.stats.get("solves", 0) for r in runs))
             rec["infeasible_solves"] = int(sum(r.stats.get("infeasible", 0) for r in runs))
+            # solves the step budget cut short (DvmpcConfig.budget_steps), their largest gap
+            rec["budget_cut_solves"] = int(sum(r.stats.get("budget_cut_solves", 0) for r in runs))
+            rec["budget_gap_max"] = max(float(r.stats.get("budget_gap_max", 0.0)) for r in runs)
             rec["preview"] = (None if name == "smc3" else
                               bool(getattr(cfg, name).preview if preview is None else preview))
             # the mode set searched (a name, or the rows of a [<name>] modes key)

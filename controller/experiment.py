@@ -83,6 +83,8 @@ class RunResult:
         out["solve_time_max_us"] = float(st.max()) if st.size else None
         out["solves"] = int(self.stats.get("solves", 0))
         out["infeasible_solves"] = int(self.stats.get("infeasible", 0))
+        out["budget_cut_solves"] = int(self.stats.get("budget_cut_solves", 0))
+        out["budget_gap_max"] = float(self.stats.get("budget_gap_max", 0.0))
         out["controller"] = self.controller
         out["mass_kg"] = self.mass
         out["segments"] = {"os_mm": list(self.metrics.os_segments_mm),

@@ -101,3 +101,22 @@ def test_skipped_samples_use_the_real_time_step():
     fast.step(m0, REF)
     fast.step(Measurement(0.001, 0.2004, 1e5, 1e5, 6e5), REF)
     assert 0.0 < smc.velocity < fast.velocity  # same displacement over 4x the time
+
+
+def test_budget_cut_solves_reach_the_run_summary() -> None:
+    """A solve cut short by ``budget_steps`` is counted in metrics.json's summary (and so
+    in compare's results.json), not only in the controller's stats."""
+    from controller.modes import SEVEN_MODES
+
+    ref = multistep(steps_mm=(200.0,), step_period=0.3)
+    tight = dataclasses.replace(DVMPC2_DEFAULT, modes="seven", budget_steps=1100)
+    ctl = make_dvmpc2(tight, mode_set=SEVEN_MODES)
+    with InProcessPlant() as plant:
+        res = run_closed_loop(plant, ctl, ref)
+    summary = res.summary()
+    assert summary["budget_cut_solves"] == ctl.stats()["budget_cut_solves"] > 0
+    assert summary["budget_gap_max"] > 0.0
+    roomy = make_dvmpc2(dataclasses.replace(tight, budget_steps=1_000_000),
+                        mode_set=SEVEN_MODES)
+    with InProcessPlant() as plant:
+        assert run_closed_loop(plant, roomy, ref).summary()["budget_cut_solves"] == 0
