@@ -121,7 +121,7 @@ class ModeSet:
     def mode_of(self, command: Sequence[int]) -> int:
         """1-based mode whose valve states (bools or 0/1) equal ``command``, or 0 if none."""
         key = command if isinstance(command, tuple) else tuple(command)
-        m = self._index.get(key)  # type: ignore[arg-type]
+        m = self._index.get(key)
         if m is None:  # e.g. a truthy 2 or a numpy bool: compare as 0/1 (rare)
             m = self._index.get(tuple(int(bool(v)) for v in command), 0)
         return m

@@ -301,7 +301,7 @@ def _check_search_bounds(args: argparse.Namespace) -> None:
     if "modes" in dict(sp.fixed):
         from controller.modes import mode_set_of
 
-        n_modes = mode_set_of(dict(sp.fixed)["modes"]).n_modes
+        n_modes = mode_set_of(dict(sp.fixed)["modes"]).n_modes  # type: ignore[arg-type]
     corner: dict[str, Any] = {"n_moves": base.n_moves, "n_delta": base.n_delta,
                               "search": base.search, **dict(sp.fixed)}
     for p in sp.params:
