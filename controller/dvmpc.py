@@ -53,8 +53,11 @@ MAX_MOVES = 64
 
 
 #: Default step budget of one SDFS solve (Euler steps; ``DvmpcConfig.budget_steps``):
-#: sized for the 1 ms sample. A search step costs 30-50 ns on the 2-core development
-#: VM (``python benchmarks/solve_work.py``), so 20,000 steps are 0.6-1.0 ms.
+#: meant for the 1 ms sample. A three-mode search step costs 30-50 ns on the 2-core
+#: development VM (``python benchmarks/solve_work.py``), so 20,000 steps would be
+#: 0.6-1.0 ms; seven-mode solves cut at 20,000 steps were measured at up to 2.2 ms
+#: (``python benchmarks/bench_ctrl_dvmpc.py``): on that machine a seven-mode solve needs
+#: about 9,000 to fit 1 ms (issue 9, open).
 DEFAULT_BUDGET_STEPS = 20_000
 
 
@@ -154,7 +157,7 @@ class DvmpcConfig:
         Euler steps one SDFS solve may spend (the predictor's and the search bounds');
         when the next expansion would pass it the solve returns its best incumbent and
         is counted in ``stats()["budget_cut_solves"]`` with its proven optimality gap.
-        The default, :data:`DEFAULT_BUDGET_STEPS`, is sized for the 1 ms sample. The
+        The default, :data:`DEFAULT_BUDGET_STEPS`, is meant for the 1 ms sample (see there). The
         exhaustive search ignores it.
     lyapunov_reference : {"time", "terminal"}
         Reference of V in (38). ``"time"`` (as written): ``V(t)`` uses ``y_d(t)``, so
@@ -193,7 +196,7 @@ class DvmpcConfig:
     modes: object = field(default="paper-3", metadata=rule(parse_modes))
     budget_steps: int = field(default=DEFAULT_BUDGET_STEPS, metadata=bounds(
         1, MAX_EULER_STEPS_PER_SOLVE, unit="Euler steps",
-        why="the step budget of one solve (the 1 ms sample: about 20,000)"))
+        why="the step budget of one solve, meant for the 1 ms sample"))
 
     def __post_init__(self) -> None:
         # every field by its declaration (type, range, choices, the modes rule) ...
