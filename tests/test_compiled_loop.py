@@ -27,7 +27,8 @@ from plant_fmu.params import InitialState, PlantParams
 
 ARRAYS = ("t", "y_ref", "y", "y_true", "ydot_true", "pa", "pb", "mode", "valves")
 #: stats that do not depend on the machine (the solve times do)
-COUNTS = ("solves", "infeasible", "nodes_mean", "euler_steps_mean")
+COUNTS = ("solves", "infeasible", "nodes_mean", "euler_steps_mean", "budget_cut_solves",
+          "budget_gap_max")
 
 CASES = {
     "smc3": (lambda: Smc3(), 2.14, SensorConfig()),
@@ -42,6 +43,10 @@ CASES = {
                                                 warm_start=True, hold_samples=8,
                                                 lyapunov_reference="terminal"),
                             mode_set=SEVEN_MODES), 2.14, SensorConfig.testbed(seed=5)),
+    # the step budget binds (seven modes, the paper's horizon): cut solves alike too
+    "dvmpc7-budget-cut": (
+        lambda: make_dvmpc2(dataclasses.replace(DVMPC2_DEFAULT, modes="seven",
+                                                budget_steps=1500)), 2.14, SensorConfig()),
     "dvmpc1-no-preview-sdfs": (
         lambda: make_dvmpc1(dataclasses.replace(DVMPC1_DEFAULT, preview=False,
                                                 search="sdfs")), 2.14, SensorConfig()),
@@ -89,6 +94,8 @@ def test_compiled_loop_equals_fmu_path(case, fmu_path):
         assert np.all(fast.solve_times_us > 0)  # timed inside the compiled loop
         assert ctl2.record.nodes == ctl.record.nodes
         assert ctl2.record.infeasible_times == ctl.record.infeasible_times
+        if case.endswith("budget-cut"):
+            assert fast.stats["budget_cut_solves"] > 0
 
 
 def test_a_second_compiled_run_repeats_the_first():
