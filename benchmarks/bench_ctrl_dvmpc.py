@@ -79,6 +79,8 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
     times = []
     steps = []
     infeasible = 0
+    cuts = 0
+    gap_max = 0.0
     gc.disable()
     try:
         for rep in range(repeats):
@@ -92,14 +94,16 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
                 if rep == 0:
                     steps.append(stats[predict.STAT_STEPS])
                     infeasible += int(stats[predict.STAT_FEASIBLE] == 0)
+                    if stats[predict.STAT_BUDGET_CUT]:
+                        cuts += 1
+                        gap_max = max(gap_max, float(stats[predict.STAT_GAP]))
     finally:
         gc.enable()
     t = np.asarray(times, dtype=float) / 1e3
     return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
             "max_us": float(t.max()), "steps_mean": float(np.mean(steps)),
             "steps_max": float(np.max(steps)), "infeasible": infeasible,
-            "cuts": float(stats[predict.STAT_CUT_SOLVES]) / repeats,
-            "gap_max": float(stats[predict.STAT_GAP_MAX])}
+            "cuts": float(cuts), "gap_max": gap_max}
 
 
 def main() -> None:

@@ -77,13 +77,7 @@ STAT_FEASIBLE = 2
 STAT_LEAVES = 3
 STAT_BUDGET_CUT = 4
 STAT_GAP = 5
-#: Running totals over every solve that wrote into the same array since
-#: :func:`new_stats` made it (a controller keeps one array per run): budget-cut solves,
-#: the sum and the largest of their gaps.
-STAT_CUT_SOLVES = 6
-STAT_GAP_SUM = 7
-STAT_GAP_MAX = 8
-N_STATS = 9
+N_STATS = 6
 
 #: Default step budget of :func:`make_problem`: none (the search runs to its proof).
 NO_BUDGET = 2**62
@@ -541,8 +535,8 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     stats : ndarray (N_STATS,) float
         From :func:`new_stats`; receives ``STAT_NODES``, ``STAT_STEPS`` (Euler steps of
         the predictor), ``STAT_FEASIBLE`` (1/0),
-        ``STAT_LEAVES``, ``STAT_BUDGET_CUT`` (1/0) and ``STAT_GAP``, and adds to the
-        running totals ``STAT_CUT_SOLVES``, ``STAT_GAP_SUM``, ``STAT_GAP_MAX``.
+        ``STAT_LEAVES``, ``STAT_BUDGET_CUT`` (1/0) and ``STAT_GAP`` of this solve (a run's
+        counts are sums over its solves' rows: ``controller.dvmpc.solve_stats``).
 
     Returns
     -------
@@ -729,9 +723,6 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             if pos[q] < m_count:
                 lb = min(lb, costs[q, order[q, pos[q]]])
         gap = inc - lb
-        stats[STAT_CUT_SOLVES] += 1.0
-        stats[STAT_GAP_SUM] += gap
-        stats[STAT_GAP_MAX] = max(stats[STAT_GAP_MAX], gap)
     stats[STAT_NODES] = nodes
     stats[STAT_STEPS] = steps
     stats[STAT_LEAVES] = leaves

@@ -136,7 +136,6 @@ def test_budget_cut_returns_an_incumbent_with_a_proven_gap() -> None:
     rng = np.random.default_rng(5)
     cuts = 0
     stats = predict.new_stats()
-    total_gap = 0.0
     for _ in range(300):
         p, st = _random_problem(rng, SEVEN_MODES, 3, 12)
         c_e, _, st_e = _solve(predict.exhaustive_solve, p, st)
@@ -154,7 +153,6 @@ def test_budget_cut_returns_an_incumbent_with_a_proven_gap() -> None:
             continue
         cuts += 1
         gap = stats[predict.STAT_GAP]
-        total_gap += gap
         assert gap >= 0
         if stats[predict.STAT_FEASIBLE]:  # a feasible answer: against the constrained optimum
             assert st_e[predict.STAT_FEASIBLE] == 1
@@ -164,8 +162,6 @@ def test_budget_cut_returns_an_incumbent_with_a_proven_gap() -> None:
             c_u, _, _ = _solve(predict.exhaustive_solve, unc, st)
             assert c >= c_u - 1e-9 and c - gap <= c_u + 1e-9
     assert cuts > 20
-    assert stats[predict.STAT_CUT_SOLVES] == cuts
-    assert stats[predict.STAT_GAP_SUM] == pytest.approx(total_gap)
 
 
 def test_sdfs_prunes_without_losing_the_optimum_at_rest() -> None:
