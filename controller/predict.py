@@ -49,13 +49,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+from controller import reach as _tube
+from controller.reach import root_tube, tube_bound, tube_sound, valve_flags
 from plant_fmu import dynamics, flow, friction, layout
 from plant_fmu.jit import jit as _jit
 from plant_fmu.jit import jit_inline as _jit_inline
 from plant_fmu.jit import stamp_with_physics
 
 # before any function is compiled: its cache then follows the plant's physics modules
-stamp_with_physics(__file__)
+stamp_with_physics(__file__, _tube.__file__)
 
 P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
 _P_FLOOR = P_FLOOR
@@ -77,7 +79,8 @@ STAT_FEASIBLE = 2
 STAT_LEAVES = 3
 STAT_BUDGET_CUT = 4
 STAT_GAP = 5
-N_STATS = 6
+STAT_BOX_STEPS = 6
+N_STATS = 7
 
 #: Default step budget of :func:`make_problem`: none (the search runs to its proof).
 NO_BUDGET = 2**62
@@ -111,6 +114,9 @@ class SearchProblem(NamedTuple):
     #: Euler steps one SDFS solve may spend; when the next block expansion would pass
     #: it, the solve returns its best incumbent (:data:`NO_BUDGET`: never)
     budget_steps: int = NO_BUDGET
+    #: bound the rest of the horizon with the reach tube of :mod:`controller.reach`
+    #: (True when :func:`controller.reach.tube_sound` holds for ``prm`` and ``ts``)
+    tube: int = 0
 
 
 class SearchStart(NamedTuple):
@@ -124,10 +130,14 @@ class SearchStart(NamedTuple):
 
 
 class _Reach(NamedTuple):
-    """Per solve: the speed bound and the acceleration bounds of :func:`accel_bounds`."""
+    """Per solve: the speed bound, per-sample acceleration bounds and the tube's
+    positions (:func:`controller.reach.root_tube`, or :func:`accel_bounds` and the
+    stroke without the tube)."""
 
     vb: float
-    ab: np.ndarray
+    ab: np.ndarray  #: (Np, 4) acceleration bounds of the step from sample j
+    ylo: np.ndarray  #: (Np + 1,) lowest position at sample j (m)
+    yhi: np.ndarray  #: (Np + 1,) highest position at sample j (m)
 
 
 def _as_int(name: str, value: object, lo: int) -> int:
@@ -175,7 +185,8 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
         v_threshold_mm2=_as_float("v_threshold_mm2", v_threshold_mm2),
         d_s2=_as_float("d_s2", d_s2), prm=prm, ts=ts,
         budget_steps=NO_BUDGET if budget_steps is None else _as_int("budget_steps",
-                                                                     budget_steps, 1))
+                                                                     budget_steps, 1),
+        tube=15 if tube_sound(prm, ts, V_CAP) else 0)
 
 
 @_jit_inline
@@ -292,8 +303,6 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: n
     prm = problem.prm
     ts = problem.ts
     stroke = prm[layout.P_STROKE]
-    vb = reach.vb
-    ab = reach.ab
     y0 = node[0]
     v0 = node[1]
     a0 = node[2]
@@ -349,13 +358,13 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: n
             # last block, every 8 samples: partial cost + the tail bound from here
             # (exact cut; in earlier blocks the check costs more than it saves)
             j = p0 + s + 1
-            if j0 < bound and j0 + tail_bound(y0, v0, j, np_, yd, vb, ab, lam1, ts, stroke,
+            if j0 < bound and j0 + tail_bound(y0, v0, j, np_, yd, reach, lam1, ts, stroke,
                                               bound - j0) >= bound:
                 j0 = bound
-            if nc > 1 and j1 < bound and j1 + tail_bound(y1, v1, j, np_, yd, vb, ab, lam1, ts,
+            if nc > 1 and j1 < bound and j1 + tail_bound(y1, v1, j, np_, yd, reach, lam1, ts,
                                                          stroke, bound - j1) >= bound:
                 j1 = bound
-            if nc > 2 and j2 < bound and j2 + tail_bound(y2, v2, j, np_, yd, vb, ab, lam1, ts,
+            if nc > 2 and j2 < bound and j2 + tail_bound(y2, v2, j, np_, yd, reach, lam1, ts,
                                                          stroke, bound - j2) >= bound:
                 j2 = bound
         act0 = j0 < bound
@@ -429,46 +438,71 @@ def accel_bounds(prm: np.ndarray, vb: float) -> np.ndarray:
     return out
 
 
-@_jit
-def _profile_step(v_hi: float, v_lo: float, ab: np.ndarray, vb: float, ts: float) -> tuple:
-    """Advance the extreme speed profiles by one Euler step (see :func:`accel_bounds`)."""
+@_jit_inline
+def _profile_step(v_hi: float, v_lo: float, up_pos: float, up_neg: float, dn_neg: float,
+                  dn_pos: float, vb: float, ts: float) -> tuple:
+    """Advance the extreme speed profiles by one Euler step with the acceleration
+    bounds ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]`` of that step
+    (see :func:`accel_bounds`)."""
     if v_hi < 0.0:
-        v_hi = v_hi + ts * ab[1]
-    else:  # a speed just below 0 may gain ab[1] Ts
-        v_hi = max(v_hi + ts * ab[0], ts * ab[1])
+        v_hi = v_hi + ts * up_neg
+    else:  # a speed just below 0 may gain up_neg Ts
+        v_hi = max(v_hi + ts * up_pos, ts * up_neg)
     if v_lo > 0.0:
-        v_lo = v_lo - ts * ab[3]
+        v_lo = v_lo - ts * dn_pos
     else:
-        v_lo = min(v_lo - ts * ab[2], -ts * ab[3])
+        v_lo = min(v_lo - ts * dn_neg, -ts * dn_pos)
     return min(vb, v_hi), max(-vb, v_lo)
 
 
+@_jit_inline
+def _profile_clip(y_hi: float, y_lo: float, v_hi: float, v_lo: float, ylo: float, yhi: float,
+                  stroke: float) -> tuple:
+    """Intersect the profiles' positions at a sample with the solve's tube there
+    (``[ylo, yhi]``) and apply the end stops: a predicted position is clipped to
+    ``[0, L]`` and its speed reset there, so once a profile reaches a stop the other
+    profile's speed bound must allow the reset speed 0."""
+    if y_hi > yhi:
+        y_hi = yhi
+    if y_lo < ylo:
+        y_lo = ylo
+    if y_hi >= stroke:
+        y_hi = stroke
+        if v_lo > 0.0:
+            v_lo = 0.0
+    if y_lo <= 0.0:
+        y_lo = 0.0
+        if v_hi < 0.0:
+            v_hi = 0.0
+    return y_hi, y_lo, v_hi, v_lo
+
+
 @_jit
-def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: float,
-               ab: np.ndarray, lam1: float, ts: float, stroke: float, limit: float) -> float:
+def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, reach: _Reach,
+               lam1: float, ts: float, stroke: float, limit: float) -> float:
     """Lower bound on the tracking terms of (30) after sample ``p_end``.
 
     From ``(y, v)`` at ``p_end`` each Euler step changes the speed by at most the
-    bounds of :func:`accel_bounds` times Ts (and speeds stay within ``vb``), so the
-    predicted position lies between the two extreme speed profiles; ``|e_j|`` is
-    at least the distance from ``y_d(t_j)`` to that interval. If an extreme profile
-    reaches an end stop (where the predictor resets the speed) only the speed bound
-    ``vb`` is used.
-    Stops once the bound reaches ``limit``.
+    bounds ``reach.ab`` times Ts (and speeds stay within ``reach.vb``), so the
+    predicted position lies between the two extreme speed profiles, and within the
+    solve's tube (:func:`_profile_clip`); ``|e_j|`` is at least the distance from
+    ``y_d(t_j)`` to that interval. Stops once the bound reaches ``limit``.
     """
     lb = 0.0
     y_hi = y
     y_lo = y
     v_hi = v
     v_lo = v
-    use_acc = True
+    vb = reach.vb
+    ab = reach.ab
+    ylo = reach.ylo
+    yhi = reach.yhi
     for j in range(p_end + 1, np_ + 1):
         y_hi += ts * v_hi
         y_lo += ts * v_lo
-        v_hi, v_lo = _profile_step(v_hi, v_lo, ab, vb, ts)
-        if y_hi >= stroke or y_lo <= 0.0:
-            use_acc = False
-            break
+        v_hi, v_lo = _profile_step(v_hi, v_lo, ab[j - 1, 0], ab[j - 1, 1], ab[j - 1, 2],
+                                   ab[j - 1, 3], vb, ts)
+        y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[j], yhi[j], stroke)
         r = yd[j]
         e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
         e *= 1000.0
@@ -476,36 +510,28 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, vb: flo
             lb += e * e + lam1 * (j * ts) * e
             if lb >= limit:
                 return lb
-    if use_acc:
-        return lb
-    lb = 0.0
-    for j in range(p_end + 1, np_ + 1):
-        e = (abs(yd[j] - y) - vb * (j - p_end) * ts) * 1000.0
-        if e > 0.0:
-            lb += e * e + lam1 * (j * ts) * e
-            if lb >= limit:
-                break
     return lb
 
 
 @_jit
-def reach_interval(y: float, v: float, n: int, vb: float, ab: np.ndarray, ts: float,
+def reach_interval(y: float, v: float, p_end: int, np_: int, reach: _Reach, ts: float,
                    stroke: float) -> tuple:
-    """Positions the predictor can reach ``n`` samples after ``(y, v)``: ``(lo, hi)`` (m).
-
-    The extreme speed profiles of :func:`tail_bound`; if one reaches an end stop,
-    where the predictor resets the speed, the speed bound alone is used.
-    """
+    """Positions the predictor can reach at sample ``np_`` from ``(y, v)`` at sample
+    ``p_end``: ``(lo, hi)`` (m), the extreme speed profiles of :func:`tail_bound`."""
     y_hi = y
     y_lo = y
     v_hi = v
     v_lo = v
-    for _ in range(n):
+    vb = reach.vb
+    ab = reach.ab
+    ylo = reach.ylo
+    yhi = reach.yhi
+    for j in range(p_end + 1, np_ + 1):
         y_hi += ts * v_hi
         y_lo += ts * v_lo
-        v_hi, v_lo = _profile_step(v_hi, v_lo, ab, vb, ts)
-        if y_hi >= stroke or y_lo <= 0.0:
-            return max(0.0, y - vb * n * ts), min(stroke, y + vb * n * ts)
+        v_hi, v_lo = _profile_step(v_hi, v_lo, ab[j - 1, 0], ab[j - 1, 1], ab[j - 1, 2],
+                                   ab[j - 1, 3], vb, ts)
+        y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[j], yhi[j], stroke)
     return y_lo, y_hi
 
 
@@ -579,8 +605,19 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     # (38) holds iff V(t_k + Np Ts) < thr
     thr = max(v0, problem.v_threshold_mm2)
     vb = max(V_CAP, abs(x0[1]))  # no predicted speed exceeds this
-    ab = accel_bounds(prm, vb)
-    reach = _Reach(vb, ab)
+    ab = np.empty((np_, 4))
+    ylo = np.empty(np_ + 1)
+    yhi = np.empty(np_ + 1)
+    box_steps = 0
+    tflags = np.empty((max(problem.n_open, problem.n_close), 4))
+    if problem.tube != 0:
+        valve_flags(cmdbuf, h, 0, 0, modes[0], problem.n_open, problem.n_close, tflags)
+        box_steps += root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab, ylo, yhi)
+    else:
+        ab[:, :] = accel_bounds(prm, vb)
+        ylo[:] = 0.0
+        yhi[:] = prm[layout.P_STROKE]
+    reach = _Reach(vb, ab, ylo, yhi)
     stroke = prm[layout.P_STROKE]
     # two incumbents in one traversal: the best sequence satisfying (38) and the best of
     # all (the fallback when none satisfies it)
@@ -612,7 +649,8 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     # is e_max (m) or more from y_d(t_k + Np Ts) cannot satisfy (38)
     e_max = math.sqrt(thr) * 1.0e-3
     if constrained:
-        lo, hi = reach_interval(x0[0], x0[1], np_, vb, ab, ts, stroke)
+        lo = ylo[np_]
+        hi = yhi[np_]
         sub_inf[0] = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
     for i in range(4):
         node[i] = x0[i]
@@ -667,24 +705,50 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 continue  # no leaf here satisfies (38), and one that does is known
             if m < nm - 1:
                 p_end = (m + 1) * nd
+                sy = states[m, c, 0]
+                sv = states[m, c, 1]
                 if best < math.inf:
-                    # exact cut: partial cost + a lower bound on the rest of the horizon
-                    if cost + tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd, vb,
-                                         ab, lam1, ts, stroke, best - cost) >= best:
+                    # exact cut: partial cost + a lower bound on the rest of the horizon:
+                    # the speed profiles first (cheap), then the node's own tube
+                    lb = tail_bound(sy, sv, p_end, np_, yd, reach, lam1, ts, stroke,
+                                    best - cost)
+                    if cost + lb < best and (problem.tube >> m) & 1 != 0:
+                        valve_flags(cmdbuf, h, p_end, m * nd, modes[c], problem.n_open,
+                                    problem.n_close, tflags)
+                        lb, _, _, n_box = tube_bound(sy, sv, states[m, c, 2],
+                                                     states[m, c, 3], p_end, np_, yd, lam1,
+                                                     prm, ts, V_CAP, tflags, best - cost)
+                        box_steps += n_box
+                    if cost + lb >= best:
                         continue
                 elif constrained:
                     # no feasible leaf yet: the subtree is needed for the constrained
                     # optimum unless none of its leaves can satisfy (38) (the position
                     # reach proves it), and for the fallback (the unconstrained optimum)
                     # unless it cannot beat the best leaf so far
+                    limit = best_unc - cost if cert else math.inf
+                    lb = tail_bound(sy, sv, p_end, np_, yd, reach, lam1, ts, stroke, limit)
                     if not cert:
-                        lo, hi = reach_interval(states[m, c, 0], states[m, c, 1],
-                                                np_ - p_end, vb, ab, ts, stroke)
+                        if (problem.tube >> 4) & 1 != 0:
+                            valve_flags(cmdbuf, h, p_end, m * nd, modes[c], problem.n_open,
+                                        problem.n_close, tflags)
+                            lb2, lo, hi, n_box = tube_bound(sy, sv, states[m, c, 2],
+                                                            states[m, c, 3], p_end, np_, yd,
+                                                            lam1, prm, ts, V_CAP, tflags,
+                                                            math.inf)
+                            box_steps += n_box
+                            lb = max(lb, lb2)
+                        else:
+                            lo, hi = reach_interval(sy, sv, p_end, np_, reach, ts, stroke)
                         cert = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
-                    if cert and best_unc < math.inf and (
-                            cost + tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd,
-                                              vb, ab, lam1, ts, stroke, best_unc - cost)
-                            >= best_unc):
+                    elif cost + lb < best_unc and (problem.tube >> m) & 1 != 0:
+                        valve_flags(cmdbuf, h, p_end, m * nd, modes[c], problem.n_open,
+                                    problem.n_close, tflags)
+                        lb, _, _, n_box = tube_bound(sy, sv, states[m, c, 2],
+                                                     states[m, c, 3], p_end, np_, yd, lam1,
+                                                     prm, ts, V_CAP, tflags, limit)
+                        box_steps += n_box
+                    if cert and best_unc < math.inf and cost + lb >= best_unc:
                         continue
             path[m] = c
             if m == nm - 1:
@@ -728,6 +792,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     stats[STAT_LEAVES] = leaves
     stats[STAT_BUDGET_CUT] = 1.0 if cut else 0.0
     stats[STAT_GAP] = gap
+    stats[STAT_BOX_STEPS] = box_steps
     if best < math.inf:
         stats[STAT_FEASIBLE] = 1
         for q in range(nm):
@@ -830,6 +895,7 @@ def exhaustive_solve(problem: SearchProblem, start: SearchStart, seq_out: np.nda
     stats[STAT_LEAVES] = total
     stats[STAT_BUDGET_CUT] = 0
     stats[STAT_GAP] = 0
+    stats[STAT_BOX_STEPS] = 0
     if best < math.inf:
         stats[STAT_FEASIBLE] = 1
         seq_out[:] = best_seq

@@ -1,0 +1,383 @@
+"""Reach tube of the DVMPC predictor: what any valve sequence can do from a state.
+
+The sorted depth-first search (:mod:`controller.predict`) cuts a subtree when a lower
+bound on the rest of its horizon proves that no leaf below can beat the best one
+found, and it stops looking for leaves that satisfy (38) below a node once it can
+prove that none does. Both proofs need the set of positions the predictor
+(Algorithm 1 with the two additions of :func:`controller.predict.euler_step`) can
+reach from a node's end state under *any* valve commands. This module bounds that
+set by interval arithmetic on the predictor's own Euler step: a box
+``[y] x [ydot] x [P_a] x [P_b]`` is advanced one sample at a time to a box that holds
+every successor of every point of it, for every valve state.
+
+Why a box on the pressures and not only on the speed: with Table 1's valve
+coefficients a chamber fills fast only while the flow is choked (below
+``0.53 P_s``, eq. (16)); above that the subsonic fill ``c_fill sqrt(P_s - P)`` is
+about 17 times slower, and the exhaust's time constant is 50-200 ms. Over a
+128 ms horizon the chamber pressures, and so the force, stay far from the extremes
+``P_s A`` that a speed-only bound has to assume. Measured on the Section 4 grid's
+states, the box's end-of-horizon position interval is about 2.3 times as wide as
+the true reach of all 7^4 sequences, the speed-only bound's about 5 times
+(``benchmarks/bench_ctrl_dvmpc.py`` prints the search work either way).
+
+Each bound follows the mixed-monotone rule: a successor coordinate is increasing in
+its own coordinate (between the known jumps of the flow laws, where the box is also
+evaluated), so its supremum over the box is taken at the box's upper end of that
+coordinate (or at a jump's left limit) with the other coordinates at their worst.
+:func:`tube_sound` checks the conditions that make this hold for a parameter set
+(the Table 1 plant meets them with a wide margin); where they fail the search falls
+back to the speed-only bound.
+
+SI units: m, m/s, Pa absolute.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from plant_fmu import layout
+from numba import njit
+
+#: The box arithmetic is a bound, not a prediction: it may reassociate and contract
+#: (no ``nnan``/``ninf``: the limits passed in may be infinite); ROUNDING_MARGIN
+#: covers the difference from the predictor's rounding.
+_FASTMATH = frozenset({"contract", "arcp", "nsz", "reassoc"})
+_jit = njit(cache=True, error_model="numpy", fastmath=set(_FASTMATH))
+_jit_inline = njit(cache=True, error_model="numpy", fastmath=set(_FASTMATH), inline="always")
+from plant_fmu.jit import stamp_with_physics
+
+stamp_with_physics(__file__)
+
+#: Within this distance (Pa) of the supply pressure the subsonic fill law's Euler
+#: step is not monotone in the pressure for small volumes; an upper pressure bound
+#: that comes this close is set to ``P_s`` (the predictor's clamp).
+NEAR_SUPPLY_PA = 2000.0
+#: Relative widening of the final position interval and shrinking of the cost bound,
+#: for the rounding differences between the box's arithmetic and the predictor's.
+ROUNDING_MARGIN = 1.0e-9
+
+
+def tube_sound(prm: np.ndarray, ts: float, v_cap: float) -> bool:
+    """Whether the mixed-monotone conditions of this module hold for ``prm`` at ``ts``.
+
+    (i) ``v + Ts a(v)`` is increasing in ``v`` on each sliding branch of (19):
+    ``Ts / M (C_v + |F_s - F_c| sqrt(2/e) / v_s) < 1``; (ii) ``P + Ts dP/dt`` is
+    increasing in ``P`` on every branch of (16)-(17) at the smallest chamber volume
+    (the dead volume) and speeds up to ``v_cap``, except within
+    :data:`NEAR_SUPPLY_PA` of the supply.
+    """
+    p = prm
+    m = p[layout.P_MASS]
+    stri = math.sqrt(2.0 / math.e)
+    for fs, fc, cv, vs in ((p[layout.P_FS_POS], p[layout.P_FC_POS], p[layout.P_CV_POS],
+                            p[layout.P_VS_POS]),
+                           (p[layout.P_FS_NEG], p[layout.P_FC_NEG], p[layout.P_CV_NEG],
+                            p[layout.P_VS_NEG])):
+        if vs <= 0.0 or ts / m * (cv + abs(fs - fc) * stri / vs) >= 1.0:
+            return False
+    grt = p[layout.P_GAMMA] * p[layout.P_GAS_CONSTANT] * p[layout.P_TEMPERATURE]
+    for area, dead in ((p[layout.P_AREA_A], p[layout.P_DEAD_VOLUME_A]),
+                       (p[layout.P_AREA_B], p[layout.P_DEAD_VOLUME_B])):
+        if dead <= 0.0:
+            return False
+        comp = ts * p[layout.P_GAMMA] * area * v_cap / dead
+        if comp + ts * grt * max(p[layout.P_C_CHOKED], p[layout.P_C_DIS]) / dead >= 1.0:
+            return False
+        # subsonic fill: 1 - Ts grt c_fill / (2 V sqrt(P_s - P)) - comp > 0 off the band
+        if comp >= 1.0 or ts * grt * p[layout.P_C_FILL] / (
+                2.0 * dead * (1.0 - comp)) >= math.sqrt(NEAR_SUPPLY_PA):
+            return False
+    return True
+
+
+@_jit_inline
+def _step_to(p: float, inflow: float, vel: float, inv_small: float, inv_large: float,
+             sign: float, area: float, g: float, grt: float, ts: float) -> float:
+    """``P + Ts dP/dt`` of (8)-(9) at net inflow ``inflow`` (kg/s) and speed ``vel``,
+    with the volume that makes the step largest (``inv_small`` = 1/smallest volume
+    where the rate is positive) or smallest: both ends of the volume range are given
+    as inverses; the caller chooses the order."""
+    num = grt * inflow - sign * g * area * vel * p
+    return p + ts * num * (inv_small if num >= 0.0 else inv_large)
+
+
+@_jit_inline
+def _pressure_hi(lo: float, hi: float, vel: float, inv_small: float, inv_large: float,
+                 sign: float, area: float, fill_on: float, exh_on: float, prm: np.ndarray,
+                 ts: float) -> float:
+    """Upper end of a chamber pressure box after one step: any valve state, the
+    compression term ``-sign gamma A ydot P / V`` at speed ``vel`` (the speed that
+    raises the pressure most), the volume that raises it most.
+
+    Candidates: the box's top and the left limits of the two downward jumps of the
+    inflow inside the box (fill (16) choked below ``0.53 P_s``; air drawn in through
+    an exhaust valve (17) choked below ``0.53 P_0``); between them the step is
+    increasing in ``P`` (:func:`tube_sound`). ``fill_on``, ``exh_on``: 0.0 if that
+    valve cannot flow during this step (the valve delays), else 1.0."""
+    ps = prm[layout.P_SUPPLY]
+    if hi >= ps - NEAR_SUPPLY_PA:
+        return ps
+    p0 = prm[layout.P_ATM]
+    r = prm[layout.P_CRITICAL_RATIO]
+    cc = prm[layout.P_C_CHOKED]
+    g = prm[layout.P_GAMMA]
+    grt = g * prm[layout.P_GAS_CONSTANT] * prm[layout.P_TEMPERATURE]
+    b_fill = r * ps
+    b_atm = r * p0
+    choked_fill = cc * ps
+    if fill_on == 0.0:
+        choked_fill = 0.0
+        fill = 0.0
+    else:
+        fill = choked_fill if hi < b_fill else prm[layout.P_C_FILL] * math.sqrt(ps - hi)
+    if exh_on == 0.0 or hi >= p0:
+        drawn = 0.0
+    elif hi < b_atm:
+        drawn = cc * p0
+    else:
+        drawn = prm[layout.P_C_DIS] * (p0 - hi)
+    best = _step_to(hi, fill + drawn, vel, inv_small, inv_large, sign, area, g, grt, ts)
+    if fill_on != 0.0 and lo < b_fill <= hi:
+        drawn_b = 0.0 if exh_on == 0.0 else (cc * p0 if b_fill < b_atm else (
+            prm[layout.P_C_DIS] * (p0 - b_fill) if b_fill < p0 else 0.0))
+        best = max(best, _step_to(b_fill, choked_fill + drawn_b, vel, inv_small, inv_large,
+                                  sign, area, g, grt, ts))
+    if exh_on != 0.0 and lo < b_atm <= hi:
+        fill_b = 0.0 if fill_on == 0.0 else (
+            choked_fill if b_atm < b_fill else prm[layout.P_C_FILL] * math.sqrt(
+                max(0.0, ps - b_atm)))
+        best = max(best, _step_to(b_atm, fill_b + cc * p0, vel, inv_small, inv_large, sign,
+                                  area, g, grt, ts))
+    return min(best, ps)
+
+
+@_jit_inline
+def _pressure_lo(lo: float, hi: float, vel: float, inv_small: float, inv_large: float,
+                 sign: float, area: float, exh_on: float, prm: np.ndarray, ts: float) -> float:
+    """Lower end of a chamber pressure box after one step (see :func:`_pressure_hi`):
+    an exhaust valve open while it lets air out, no fill; candidates the box's bottom
+    and the right limit of the upward jump of the outflow (17) at ``P_0 / 0.53``."""
+    p0 = prm[layout.P_ATM]
+    cc = prm[layout.P_C_CHOKED]
+    g = prm[layout.P_GAMMA]
+    grt = g * prm[layout.P_GAS_CONSTANT] * prm[layout.P_TEMPERATURE]
+    b_exh = p0 / prm[layout.P_CRITICAL_RATIO]
+    if exh_on == 0.0:
+        out = 0.0
+    elif lo > b_exh:
+        out = cc * lo
+    elif lo > p0:
+        out = prm[layout.P_C_DIS] * (lo - p0)
+    else:
+        out = 0.0  # below P_0 an open exhaust valve lets air in: keep it shut
+    worst = _step_to(lo, -out, vel, inv_large, inv_small, sign, area, g, grt, ts)
+    if exh_on != 0.0 and lo <= b_exh < hi:
+        worst = min(worst, _step_to(b_exh, -cc * b_exh, vel, inv_large, inv_small, sign,
+                                    area, g, grt, ts))
+    return max(worst, 1.0)  # controller.predict.P_FLOOR
+
+
+@_jit_inline
+def _friction_floor(v: float, direction: int, prm: np.ndarray) -> float:
+    """A lower bound on the sliding friction of (19) at speed ``v`` of the branch
+    ``direction`` (for ``-1`` a lower bound on ``-F_f``), without ``exp``:
+    ``exp(-x) <= 1 / (1 + x)`` and ``exp(-x) >= 0`` for ``x >= 0``."""
+    if direction > 0:
+        fs = prm[layout.P_FS_POS]
+        fc = prm[layout.P_FC_POS]
+        vs = prm[layout.P_VS_POS]
+        cv = prm[layout.P_CV_POS] * v
+    else:
+        fs = prm[layout.P_FS_NEG]
+        fc = prm[layout.P_FC_NEG]
+        vs = prm[layout.P_VS_NEG]
+        cv = -prm[layout.P_CV_NEG] * v
+    if fs < fc:
+        return fc - (fc - fs) * vs * vs / (vs * vs + v * v) + cv
+    return fc + cv
+
+
+@_jit_inline
+def tube_step(yl: float, yh: float, vl: float, vh: float, al: float, ah: float, bl: float,
+              bh: float, o1: float, o2: float, o3: float, o4: float, prm: np.ndarray,
+              ts: float, v_cap: float) -> tuple:
+    """Advance the box ``[yl, yh] x [vl, vh] x [al, ah] x [bl, bh]`` one Euler step of
+    :func:`controller.predict.euler_step` under any valve state in which valve ``i``
+    flows only if ``o_i`` is not 0.0; returns the new box in the same order."""
+    area_a = prm[layout.P_AREA_A]
+    area_b = prm[layout.P_AREA_B]
+    stroke = prm[layout.P_STROKE]
+    tsm = ts / prm[layout.P_MASS]  # (rounding: ROUNDING_MARGIN)
+    fsp = prm[layout.P_FS_POS]
+    fcp = prm[layout.P_FC_POS]
+    fsn = prm[layout.P_FS_NEG]
+    fcn = prm[layout.P_FC_NEG]
+    # (18): the pneumatic force's range over the box
+    fh = ah * area_a - bl * area_b
+    fl = al * area_a - bh * area_b
+    vmag = max(abs(vl), abs(vh))
+    # from a speed just below (above) 0 the sliding friction helps most
+    dv_dn_sup = (fh + max(fsn, fcn) + prm[layout.P_CV_NEG] * vmag) * tsm
+    dv_up_inf = (fl - max(fsp, fcp) - prm[layout.P_CV_POS] * vmag) * tsm
+    # speed: sup at vh on its sliding branch (increasing there, tube_sound), breakaway
+    # from rest, and (if the box holds v < 0) the jump of (19) at v = 0
+    if vh > 0.0:
+        vh1 = max(vh + (fh - _friction_floor(vh, 1, prm)) * tsm, (fh - fsp) * tsm, 0.0)
+    elif vh == 0.0:
+        vh1 = max(0.0, (fh - fsp) * tsm)
+    else:
+        vh1 = vh + (fh + _friction_floor(vh, -1, prm)) * tsm
+    if vl < 0.0 <= vh:
+        vh1 = max(vh1, dv_dn_sup)
+    if vl < 0.0:
+        vl1 = min(vl + (fl + _friction_floor(vl, -1, prm)) * tsm, (fl + fsn) * tsm, 0.0)
+    elif vl == 0.0:
+        vl1 = min(0.0, (fl + fsn) * tsm)
+    else:
+        vl1 = vl + (fl - _friction_floor(vl, 1, prm)) * tsm
+    if vh > 0.0 >= vl:
+        vl1 = min(vl1, dv_up_inf)
+    if yl <= 0.0:  # at the lower stop the predictor's acceleration may be 0
+        vh1 = max(vh1, vh)
+    if yh >= stroke:
+        vl1 = min(vl1, vl)
+    # (8)-(9): chamber volumes over the box (A grows with y, B shrinks)
+    ia_s = 1.0 / (prm[layout.P_DEAD_VOLUME_A] + area_a * yl)
+    ia_l = 1.0 / (prm[layout.P_DEAD_VOLUME_A] + area_a * yh)
+    ib_s = 1.0 / (prm[layout.P_DEAD_VOLUME_B] + area_b * (stroke - yh))
+    ib_l = 1.0 / (prm[layout.P_DEAD_VOLUME_B] + area_b * (stroke - yl))
+    ah1 = _pressure_hi(al, ah, vl, ia_s, ia_l, 1.0, area_a, o1, o2, prm, ts)
+    al1 = _pressure_lo(al, ah, vh, ia_s, ia_l, 1.0, area_a, o2, prm, ts)
+    bh1 = _pressure_hi(bl, bh, vh, ib_s, ib_l, -1.0, area_b, o3, o4, prm, ts)
+    bl1 = _pressure_lo(bl, bh, vl, ib_s, ib_l, -1.0, area_b, o4, prm, ts)
+    yl1 = min(max(yl + ts * vl, 0.0), stroke)
+    yh1 = min(max(yh + ts * vh, 0.0), stroke)
+    if yl1 <= 0.0:  # end stops reset the speed
+        vh1 = max(vh1, 0.0)
+    if yh1 >= stroke:
+        vl1 = min(vl1, 0.0)
+    vh1 = min(max(vh1, -v_cap), v_cap)
+    vl1 = min(max(vl1, -v_cap), v_cap)
+    return yl1, yh1, vl1, vh1, al1, ah1, bl1, bh1
+
+
+@_jit
+def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
+               yd: np.ndarray, lam1: float, prm: np.ndarray, ts: float, v_cap: float,
+               flags: np.ndarray, limit: float) -> tuple:
+    """Lower bound on the tracking terms of (30) after sample ``p_end`` from the state
+    ``(y, v, pa, pb)`` there, and the positions reachable at ``np_``.
+
+    Returns ``(lb, lo, hi, n)``: ``|e_j| >= dist(y_d(t_j), [y_lo_j, y_hi_j])`` for
+    every sample of the tube; ``n`` box steps were done. If the bound reaches
+    ``limit`` it stops (``n < np_ - p_end``) and ``lo, hi`` are the whole stroke.
+    ``flags`` (lag, 4): for the first ``lag`` steps, 0.0 where a valve cannot flow
+    (its delayed command is known to be off, :func:`valve_flags`); later steps are free.
+    """
+    yl = y
+    yh = y
+    vl = v
+    vh = v
+    al = pa
+    ah = pa
+    bl = pb
+    bh = pb
+    lb = 0.0
+    n = 0
+    lag = flags.shape[0]
+    for j in range(p_end + 1, np_ + 1):
+        s = j - 1 - p_end
+        if s < lag:
+            o1, o2, o3, o4 = flags[s, 0], flags[s, 1], flags[s, 2], flags[s, 3]
+        else:
+            o1, o2, o3, o4 = 1.0, 1.0, 1.0, 1.0
+        yl, yh, vl, vh, al, ah, bl, bh = tube_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
+                                                   o4, prm, ts, v_cap)
+        n += 1
+        r = yd[j]
+        e = (r - yh) if r > yh else ((yl - r) if r < yl else 0.0)
+        if e > 0.0:
+            e *= 1000.0 * (1.0 - ROUNDING_MARGIN)
+            lb += e * e + lam1 * (j * ts) * e
+            if lb >= limit:
+                return lb, 0.0, prm[layout.P_STROKE], n
+    w = ROUNDING_MARGIN * (1.0 + yh - yl)
+    return lb, yl - w, yh + w, n
+
+
+@_jit
+def accel_bounds_box(al: float, ah: float, bl: float, bh: float, prm: np.ndarray, vb: float,
+                     out: np.ndarray) -> None:
+    """Bounds on the predictor's acceleration (m/s^2) from (18)-(19) while the chamber
+    pressures lie in ``[al, ah] x [bl, bh]`` and speeds within ``vb``; ``out`` receives
+    ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]``, the largest increase
+    and decrease of the speed per second in each case (see
+    :func:`controller.predict.accel_bounds`, the same bounds for the whole range
+    ``[P_FLOOR, P_s]``)."""
+    m = prm[layout.P_MASS]
+    f_up = ah * prm[layout.P_AREA_A] - bl * prm[layout.P_AREA_B]  # largest F_p
+    f_dn = bh * prm[layout.P_AREA_B] - al * prm[layout.P_AREA_A]  # largest -F_p
+    out[0] = max(0.0, f_up - min(prm[layout.P_FS_POS], prm[layout.P_FC_POS])) / m
+    out[1] = (f_up + max(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])
+              + prm[layout.P_CV_NEG] * vb) / m
+    out[2] = max(0.0, f_dn - min(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])) / m
+    out[3] = (f_dn + max(prm[layout.P_FS_POS], prm[layout.P_FC_POS])
+              + prm[layout.P_CV_POS] * vb) / m
+
+
+@_jit
+def root_tube(x0: np.ndarray, np_: int, prm: np.ndarray, ts: float, v_cap: float, vb: float,
+              flags: np.ndarray, ab: np.ndarray, ylo: np.ndarray, yhi: np.ndarray) -> int:
+    """The tube from the solve's initial state ``x0`` over the whole horizon, for bounds
+    shared by every node of the search: ``ylo[j], yhi[j]`` (m) hold every predicted
+    position at sample ``j = 0..np_``, and ``ab[j]`` (:func:`accel_bounds_box`) every
+    acceleration from sample ``j`` to ``j + 1``. ``flags`` as for :func:`tube_bound`.
+    Returns the box steps done (``np_``).
+    """
+    yl = x0[0]
+    yh = x0[0]
+    vl = x0[1]
+    vh = x0[1]
+    al = x0[2]
+    ah = x0[2]
+    bl = x0[3]
+    bh = x0[3]
+    ylo[0] = yl
+    yhi[0] = yh
+    lag = flags.shape[0]
+    for j in range(np_):
+        accel_bounds_box(al, ah, bl, bh, prm, vb, ab[j])
+        if j < lag:
+            o1, o2, o3, o4 = flags[j, 0], flags[j, 1], flags[j, 2], flags[j, 3]
+        else:
+            o1, o2, o3, o4 = 1.0, 1.0, 1.0, 1.0
+        yl, yh, vl, vh, al, ah, bl, bh = tube_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
+                                                   o4, prm, ts, v_cap)
+        w = ROUNDING_MARGIN * (1.0 + yh - yl)
+        ylo[j + 1] = yl - w
+        yhi[j + 1] = yh + w
+    return np_
+
+
+@_jit
+def valve_flags(cmdbuf: np.ndarray, h: int, p_end: int, block_start: int, mode: np.ndarray,
+                n_open: int, n_close: int, flags: np.ndarray) -> None:
+    """Which valves may flow in the first ``flags.shape[0]`` steps after sample ``p_end``.
+
+    By the delay rule of :mod:`controller.predict` valve ``i`` flows during step ``p``
+    iff it was commanded on at ``p - n_open`` and at ``p - n_close``; the commands
+    before ``p_end`` are known: rows ``h + q`` of ``cmdbuf`` for ``q < block_start``,
+    ``mode`` (the node's block) for ``block_start <= q < p_end``. ``flags[s, i]`` is 0.0
+    if one of the known commands of step ``p_end + s`` is off, else 1.0.
+    """
+    for s in range(flags.shape[0]):
+        for i in range(4):
+            ok = 1.0
+            for q in (p_end + s - n_open, p_end + s - n_close):
+                if q < p_end:
+                    c = mode[i] if q >= block_start else cmdbuf[h + q, i]
+                    if c == 0.0:
+                        ok = 0.0
+            flags[s, i] = ok
