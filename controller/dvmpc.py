@@ -38,6 +38,8 @@ from .schema import bounds, check_fields, one_of, rule
 
 SEARCHES = ("sdfs", "exhaustive")
 LYAPUNOV_REFERENCES = ("time", "terminal")
+#: What ``DvmpcConfig.bound`` accepts.
+BOUNDS = ("auto", "tube", "speed")
 
 #: Worst-case Euler steps of one solve (both searches); a configuration that could
 #: need more is refused before the run. An Euler step of the search costs 30-50 ns
@@ -61,11 +63,19 @@ MAX_MOVES = 64
 DEFAULT_BUDGET_STEPS = 20_000
 
 
-def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int) -> int:
-    """Euler steps an SDFS solve spends before it holds an incumbent, in the worst case:
-    the warm-start sequence (``Nm N_delta``) and the first dive (``Nm M N_delta``). A
-    step budget below this cannot be honoured."""
-    return n_moves * n_delta + n_moves * n_modes * n_delta
+def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int, tube: bool = False) -> int:
+    """Work (Euler steps; a box step counts ``predict.BOX_STEP_WORK``) an SDFS solve
+    spends before it holds an incumbent, in the worst case: the warm-start sequence
+    (``Nm N_delta``) and the first dive (``Nm M N_delta``); with the reach tube also
+    the solve's tube (``Np`` box steps) and a tube from every child of the dive above
+    the leaves (``M (Nm - 1 - m) N_delta`` at depth m). A step budget below this
+    cannot be honoured."""
+    work = n_moves * n_delta + n_moves * n_modes * n_delta
+    if tube:
+        box = n_moves * n_delta + sum(n_modes * (n_moves - 1 - m) * n_delta
+                                      for m in range(n_moves - 1))
+        work += predict.BOX_STEP_WORK * box
+    return work
 
 
 def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
@@ -90,7 +100,8 @@ def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
 
 
 def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
-               owner: str = "DvmpcConfig", budget_steps: int | None = None) -> None:
+               owner: str = "DvmpcConfig", budget_steps: int | None = None,
+               tube: bool = False) -> None:
     """ValueError unless one solve's worst case fits :data:`MAX_EULER_STEPS_PER_SOLVE`
     and, for the SDFS with a budget, the first incumbent fits ``budget_steps``.
 
@@ -114,15 +125,17 @@ def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
             "step, against 3840 for the paper's N_m = 4, N_delta = 32 and its 4 ms hold): "
             "lower n_moves or n_delta")
     if search == "sdfs" and budget_steps is not None:
-        first = first_incumbent_work(n_moves, n_delta, m)
+        first = first_incumbent_work(n_moves, n_delta, m, tube)
         if first > budget_steps:
+            tubes = (f" + {predict.BOX_STEP_WORK} x {first - first_incumbent_work(n_moves, n_delta, m) // predict.BOX_STEP_WORK}"
+                     " box steps of the reach tubes" if tube else "")
             raise ValueError(
                 f"{owner}: budget_steps = {budget_steps} Euler steps, but n_moves = "
                 f"{n_moves}, n_delta = {n_delta} with {m} modes need {first} before the "
                 f"search holds any answer ({n_moves} x {n_delta} for the warm start + "
-                f"{n_moves} x {m} x {n_delta} for the first dive): the solve cannot fit its "
-                "budget (the 1 ms sample by default); lower n_moves or n_delta, or raise "
-                "budget_steps")
+                f"{n_moves} x {m} x {n_delta} for the first dive{tubes}): the solve cannot "
+                "fit its budget (the 1 ms sample by default); lower n_moves or n_delta, or "
+                "raise budget_steps")
 
 
 @dataclass(frozen=True)
@@ -154,7 +167,8 @@ class DvmpcConfig:
     nominal_mass : float
         Mass of the prediction model (kg), 2.14 in the paper.
     budget_steps : int
-        Euler steps one SDFS solve may spend (the predictor's and the search bounds');
+        Work one SDFS solve may spend, in Euler steps of the predictor (a box step of the
+        reach tube counts as ``predict.BOX_STEP_WORK`` of them);
         when the next expansion would pass it the solve returns its best incumbent and
         is counted in ``stats()["budget_cut_solves"]`` with its proven optimality gap.
         The default, :data:`DEFAULT_BUDGET_STEPS`, is meant for the 1 ms sample (see there). The
@@ -172,6 +186,13 @@ class DvmpcConfig:
         The mode set searched over: a name of :data:`controller.modes.MODE_SETS`
         (``"paper-3"``, eq. (1), the default; ``"seven"``, DVMPC7's) or rows of valve
         states ``(v1, v2, v3, v4)`` of 0/1 (:func:`controller.modes.parse_modes`).
+    bound : {"auto", "tube", "speed"}
+        The SDFS's lower bounds on the rest of the horizon and its proof that no leaf
+        below a node satisfies (38): ``"tube"``, the reach tube of
+        :mod:`controller.reach` (boxes on position, speed and both pressures);
+        ``"speed"``, the speed profiles alone; ``"auto"`` (default), the tube for mode
+        sets of more than three modes. The optimum is the same either way; only the
+        work differs (docs/controllers.md has the measurements).
 
     Every field is checked by its declaration (type, range or choices in its metadata,
     :mod:`controller.schema`); the message names the field and the value.
@@ -197,6 +218,7 @@ class DvmpcConfig:
     budget_steps: int = field(default=DEFAULT_BUDGET_STEPS, metadata=bounds(
         1, MAX_EULER_STEPS_PER_SOLVE, unit="Euler steps",
         why="the step budget of one solve, meant for the 1 ms sample"))
+    bound: str = field(default="auto", metadata=one_of(*BOUNDS))
 
     def __post_init__(self) -> None:
         # every field by its declaration (type, range, choices, the modes rule) ...
@@ -204,7 +226,15 @@ class DvmpcConfig:
         # ... and the one check that relates several fields: the search's worst case
         # over this config's own mode set, so a file is refused before any run starts
         check_work(self.n_moves, self.n_delta, self.mode_set().n_modes, self.search,
-                   budget_steps=self.budget_steps)
+                   budget_steps=self.budget_steps, tube=self.uses_tube())
+
+    def uses_tube(self, n_modes: int | None = None) -> bool:
+        """Whether the SDFS bounds with the reach tube (``bound``; for ``"auto"`` the
+        tube above three modes: ``n_modes`` of the set searched, by default this
+        config's own)."""
+        if self.bound != "auto":
+            return self.bound == "tube"
+        return (self.mode_set().n_modes if n_modes is None else n_modes) > 3
 
     def mode_set(self) -> ModeSet:
         """The :class:`~controller.modes.ModeSet` the ``modes`` field names or gives."""
@@ -324,9 +354,10 @@ class Dvmpc:
         self.name = name
         self.ts = check_ts("Dvmpc", ts)
         base = model if model is not None else PlantParams()
+        tube = self.config.uses_tube(mode_set.n_modes)
         check_work(self.config.n_moves, self.config.n_delta, len(mode_set.table()),
                    self.config.search, owner=f"Dvmpc({name})",
-                   budget_steps=self.config.budget_steps)
+                   budget_steps=self.config.budget_steps, tube=tube)
         self.model = base.with_values(mass=self.config.nominal_mass)
         self.prm = self.model.vector()
         v = self.model.valves
@@ -342,7 +373,7 @@ class Dvmpc:
             modes=self.modes, switches=self.switches, n_moves=c.n_moves, n_delta=c.n_delta,
             n_open=self.n_open, n_close=self.n_close, lambda1=c.lambda1, lambda2=c.lambda2,
             constrained=c.constrained, v_threshold_mm2=c.v_threshold_mm2, d_s2=c.d_s2,
-            prm=self.prm, ts=self.ts, budget_steps=c.budget_steps)
+            prm=self.prm, ts=self.ts, budget_steps=c.budget_steps, tube=tube)
         self.pi = np.zeros(kernels.N_DV_PI, dtype=np.int64)
         self.pi[kernels.DV_HOLD] = self.hold
         self.pi[kernels.DV_PREVIEW] = int(c.preview)

@@ -84,6 +84,10 @@ N_STATS = 7
 
 #: Default step budget of :func:`make_problem`: none (the search runs to its proof).
 NO_BUDGET = 2**62
+#: Euler steps one box step of the reach tube counts as in the budget: it costs 2.2-2.4
+#: times an Euler step of the search (least-squares fit of solve time on both counts
+#: over the Section 4 grid's solves, printed by ``benchmarks/bench_ctrl_dvmpc.py``).
+BOX_STEP_WORK = 2
 
 
 def new_stats() -> np.ndarray:
@@ -115,8 +119,8 @@ class SearchProblem(NamedTuple):
     #: it, the solve returns its best incumbent (:data:`NO_BUDGET`: never)
     budget_steps: int = NO_BUDGET
     #: bound the rest of the horizon with the reach tube of :mod:`controller.reach`
-    #: (True when :func:`controller.reach.tube_sound` holds for ``prm`` and ``ts``)
-    tube: int = 0
+    #: (only where :func:`controller.reach.tube_sound` holds for ``prm`` and ``ts``)
+    tube: bool = False
 
 
 class SearchStart(NamedTuple):
@@ -146,6 +150,12 @@ def _as_int(name: str, value: object, lo: int) -> int:
     return int(value)
 
 
+def _as_bool(name: str, value: object) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"SearchProblem.{name} = {value!r}: expected true or false")
+    return bool(value)
+
+
 def _as_float(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
             or not math.isfinite(value) or value < 0:
@@ -156,11 +166,15 @@ def _as_float(name: str, value: object) -> float:
 def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_delta: int,
                  n_open: int, n_close: int, lambda1: float, lambda2: float,
                  constrained: bool, v_threshold_mm2: float, d_s2: float, prm: np.ndarray,
-                 ts: float, budget_steps: int | None = None) -> SearchProblem:
+                 ts: float, budget_steps: int | None = None,
+                 tube: bool = True) -> SearchProblem:
     """A :class:`SearchProblem` with every field checked and in the compiled types.
 
-    ``budget_steps``: Euler steps one SDFS solve may spend (None: no budget). The
-    exhaustive search ignores it.
+    ``budget_steps``: work one SDFS solve may spend, in Euler steps, a box step of the
+    reach tube counting as :data:`BOX_STEP_WORK` (None: no budget). ``tube``: bound the
+    search with the reach tube of :mod:`controller.reach` where
+    :func:`controller.reach.tube_sound` holds (else the speed profiles alone). The
+    exhaustive search ignores both.
     """
     modes = np.ascontiguousarray(modes, dtype=np.float64)
     switches = np.ascontiguousarray(switches, dtype=np.float64)
@@ -186,7 +200,7 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
         d_s2=_as_float("d_s2", d_s2), prm=prm, ts=ts,
         budget_steps=NO_BUDGET if budget_steps is None else _as_int("budget_steps",
                                                                      budget_steps, 1),
-        tube=15 if tube_sound(prm, ts, V_CAP) else 0)
+        tube=_as_bool("tube", tube) and tube_sound(prm, ts, V_CAP))
 
 
 @_jit_inline
@@ -610,7 +624,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     yhi = np.empty(np_ + 1)
     box_steps = 0
     tflags = np.empty((max(problem.n_open, problem.n_close), 4))
-    if problem.tube != 0:
+    if problem.tube:
         valve_flags(cmdbuf, h, 0, 0, modes[0], problem.n_open, problem.n_close, tflags)
         box_steps += root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab, ylo, yhi)
     else:
@@ -663,7 +677,8 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     while True:
         # --- budget: stop before an expansion that would pass it, once an incumbent
         # exists (the first dive always reaches a leaf: nothing is cut before one)
-        if steps + m_count * nd > budget and (best < math.inf or best_unc < math.inf):
+        if (steps + BOX_STEP_WORK * box_steps + m_count * nd > budget
+                and (best < math.inf or best_unc < math.inf)):
             cut = True
             pending = cost_here
             open_depth = m
@@ -703,53 +718,43 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             cert = sub_inf[m]
             if cert and best < math.inf:
                 continue  # no leaf here satisfies (38), and one that does is known
-            if m < nm - 1:
+            if m < nm - 1 and (best < math.inf or constrained):
+                # Once a feasible leaf is known: cut when the partial cost plus a lower
+                # bound on the rest of the horizon reaches it. Before that the subtree is
+                # needed for the constrained optimum unless none of its leaves can
+                # satisfy (38) (the position reach proves it), and for the fallback (the
+                # unconstrained optimum) unless it cannot beat the best leaf so far.
                 p_end = (m + 1) * nd
                 sy = states[m, c, 0]
                 sv = states[m, c, 1]
+                inc = best if best < math.inf else best_unc
+                need_reach = best == math.inf and not cert
+                limit = inc - cost if (best < math.inf or cert) else math.inf
+                # the speed profiles first (cheap), then the child's own tube
+                lb = tail_bound(sy, sv, p_end, np_, yd, reach, lam1, ts, stroke, limit)
+                if problem.tube and (need_reach or cost + lb < inc):
+                    if (inc < math.inf and steps + BOX_STEP_WORK * (box_steps + np_ - p_end)
+                            > budget):
+                        cut = True
+                        pending = cost
+                        open_depth = m + 1
+                        break
+                    valve_flags(cmdbuf, h, p_end, m * nd, modes[c], problem.n_open,
+                                problem.n_close, tflags)
+                    lb2, lo, hi, n_box = tube_bound(sy, sv, states[m, c, 2], states[m, c, 3],
+                                                    p_end, np_, yd, lam1, prm, ts, V_CAP,
+                                                    tflags, math.inf if need_reach else limit)
+                    box_steps += n_box
+                    lb = max(lb, lb2)
+                elif need_reach:
+                    lo, hi = reach_interval(sy, sv, p_end, np_, reach, ts, stroke)
+                if need_reach:
+                    cert = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
                 if best < math.inf:
-                    # exact cut: partial cost + a lower bound on the rest of the horizon:
-                    # the speed profiles first (cheap), then the node's own tube
-                    lb = tail_bound(sy, sv, p_end, np_, yd, reach, lam1, ts, stroke,
-                                    best - cost)
-                    if cost + lb < best and (problem.tube >> m) & 1 != 0:
-                        valve_flags(cmdbuf, h, p_end, m * nd, modes[c], problem.n_open,
-                                    problem.n_close, tflags)
-                        lb, _, _, n_box = tube_bound(sy, sv, states[m, c, 2],
-                                                     states[m, c, 3], p_end, np_, yd, lam1,
-                                                     prm, ts, V_CAP, tflags, best - cost)
-                        box_steps += n_box
                     if cost + lb >= best:
                         continue
-                elif constrained:
-                    # no feasible leaf yet: the subtree is needed for the constrained
-                    # optimum unless none of its leaves can satisfy (38) (the position
-                    # reach proves it), and for the fallback (the unconstrained optimum)
-                    # unless it cannot beat the best leaf so far
-                    limit = best_unc - cost if cert else math.inf
-                    lb = tail_bound(sy, sv, p_end, np_, yd, reach, lam1, ts, stroke, limit)
-                    if not cert:
-                        if (problem.tube >> 4) & 1 != 0:
-                            valve_flags(cmdbuf, h, p_end, m * nd, modes[c], problem.n_open,
-                                        problem.n_close, tflags)
-                            lb2, lo, hi, n_box = tube_bound(sy, sv, states[m, c, 2],
-                                                            states[m, c, 3], p_end, np_, yd,
-                                                            lam1, prm, ts, V_CAP, tflags,
-                                                            math.inf)
-                            box_steps += n_box
-                            lb = max(lb, lb2)
-                        else:
-                            lo, hi = reach_interval(sy, sv, p_end, np_, reach, ts, stroke)
-                        cert = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
-                    elif cost + lb < best_unc and (problem.tube >> m) & 1 != 0:
-                        valve_flags(cmdbuf, h, p_end, m * nd, modes[c], problem.n_open,
-                                    problem.n_close, tflags)
-                        lb, _, _, n_box = tube_bound(sy, sv, states[m, c, 2],
-                                                     states[m, c, 3], p_end, np_, yd, lam1,
-                                                     prm, ts, V_CAP, tflags, limit)
-                        box_steps += n_box
-                    if cert and best_unc < math.inf and cost + lb >= best_unc:
-                        continue
+                elif cert and best_unc < math.inf and cost + lb >= best_unc:
+                    continue
             path[m] = c
             if m == nm - 1:
                 leaves += 1

@@ -150,7 +150,7 @@ def _pressure_hi(lo: float, hi: float, vel: float, inv_small: float, inv_large: 
                 max(0.0, ps - b_atm)))
         best = max(best, _step_to(b_atm, fill_b + cc * p0, vel, inv_small, inv_large, sign,
                                   area, g, grt, ts))
-    return min(best, ps)
+    return max(min(best, ps), 1.0)  # the predictor's clamps (see _pressure_lo)
 
 
 @_jit_inline
@@ -176,27 +176,90 @@ def _pressure_lo(lo: float, hi: float, vel: float, inv_small: float, inv_large: 
     if exh_on != 0.0 and lo <= b_exh < hi:
         worst = min(worst, _step_to(b_exh, -cc * b_exh, vel, inv_large, inv_small, sign,
                                     area, g, grt, ts))
-    return max(worst, 1.0)  # controller.predict.P_FLOOR
+    # the predictor's clamps: P_FLOOR = 1 Pa below, P_s above (an Euler overshoot)
+    return min(max(worst, 1.0), prm[layout.P_SUPPLY])
 
 
 @_jit_inline
-def _friction_floor(v: float, direction: int, prm: np.ndarray) -> float:
-    """A lower bound on the sliding friction of (19) at speed ``v`` of the branch
-    ``direction`` (for ``-1`` a lower bound on ``-F_f``), without ``exp``:
-    ``exp(-x) <= 1 / (1 + x)`` and ``exp(-x) >= 0`` for ``x >= 0``."""
+def _stribeck(v: float, direction: int, prm: np.ndarray) -> tuple:
+    """The sliding branch ``direction`` of (19) as ``(F_c, F_s, v_s, C_v |v|)``."""
     if direction > 0:
-        fs = prm[layout.P_FS_POS]
-        fc = prm[layout.P_FC_POS]
-        vs = prm[layout.P_VS_POS]
-        cv = prm[layout.P_CV_POS] * v
-    else:
-        fs = prm[layout.P_FS_NEG]
-        fc = prm[layout.P_FC_NEG]
-        vs = prm[layout.P_VS_NEG]
-        cv = -prm[layout.P_CV_NEG] * v
+        return (prm[layout.P_FC_POS], prm[layout.P_FS_POS], prm[layout.P_VS_POS],
+                prm[layout.P_CV_POS] * abs(v))
+    return (prm[layout.P_FC_NEG], prm[layout.P_FS_NEG], prm[layout.P_VS_NEG],
+            prm[layout.P_CV_NEG] * abs(v))
+
+
+@_jit_inline
+def _resistance_lo(v: float, direction: int, prm: np.ndarray) -> float:
+    """A lower bound on how hard the sliding friction of (19) resists motion at speed
+    ``v`` on branch ``direction``: on ``F_f`` for +1, on ``-F_f`` for -1. The friction's
+    magnitude is ``F_c + (F_s - F_c) exp(-(v/v_s)^2) + C_v |v|``; without ``exp``:
+    ``exp(-x) <= 1 / (1 + x)`` and ``exp(-x) >= 0`` for ``x >= 0``."""
+    fc, fs, vs, cv = _stribeck(v, direction, prm)
     if fs < fc:
         return fc - (fc - fs) * vs * vs / (vs * vs + v * v) + cv
     return fc + cv
+
+
+@_jit_inline
+def _resistance_hi(v: float, direction: int, prm: np.ndarray) -> float:
+    """An upper bound on the same (see :func:`_resistance_lo`):
+    ``exp(-x) >= max(0, 1 - x/4)^4`` and ``exp(-x) <= 1`` for ``x >= 0``."""
+    fc, fs, vs, cv = _stribeck(v, direction, prm)
+    if fs < fc:
+        q = 1.0 - 0.25 * (v * v) / (vs * vs)
+        q = q * q if q > 0.0 else 0.0
+        return fc - (fc - fs) * q * q + cv
+    return fs + cv
+
+
+@_jit_inline
+def _motion_step(yl: float, yh: float, vl: float, vh: float, fl: float, fh: float,
+                 prm: np.ndarray, ts: float, v_cap: float) -> tuple:
+    """Position and speed boxes one Euler step on, while the pneumatic force (18) lies
+    in ``[fl, fh]``: ``(yl, yh, vl, vh)``."""
+    stroke = prm[layout.P_STROKE]
+    tsm = ts / prm[layout.P_MASS]  # (rounding: ROUNDING_MARGIN)
+    fsp = prm[layout.P_FS_POS]
+    fcp = prm[layout.P_FC_POS]
+    fsn = prm[layout.P_FS_NEG]
+    fcn = prm[layout.P_FC_NEG]
+    vmag = max(abs(vl), abs(vh))
+    # from a speed just below (above) 0 the sliding friction helps most
+    dv_dn_sup = (fh + max(fsn, fcn) + prm[layout.P_CV_NEG] * vmag) * tsm
+    dv_up_inf = (fl - max(fsp, fcp) - prm[layout.P_CV_POS] * vmag) * tsm
+    # speed: sup at vh on its sliding branch (increasing there, tube_sound), breakaway
+    # from rest, and (if the box holds v < 0) the jump of (19) at v = 0
+    if vh > 0.0:
+        vh1 = max(vh + (fh - _resistance_lo(vh, 1, prm)) * tsm, (fh - fsp) * tsm, 0.0)
+    elif vh == 0.0:
+        vh1 = max(0.0, (fh - fsp) * tsm)
+    else:
+        vh1 = vh + (fh + _resistance_hi(vh, -1, prm)) * tsm
+    if vl < 0.0 <= vh:
+        vh1 = max(vh1, dv_dn_sup)
+    if vl < 0.0:
+        vl1 = min(vl + (fl + _resistance_lo(vl, -1, prm)) * tsm, (fl + fsn) * tsm, 0.0)
+    elif vl == 0.0:
+        vl1 = min(0.0, (fl + fsn) * tsm)
+    else:
+        vl1 = vl + (fl - _resistance_hi(vl, 1, prm)) * tsm
+    if vh > 0.0 >= vl:
+        vl1 = min(vl1, dv_up_inf)
+    if yl <= 0.0:  # at the lower stop the predictor's acceleration may be 0
+        vh1 = max(vh1, vh)
+    if yh >= stroke:
+        vl1 = min(vl1, vl)
+    yl1 = min(max(yl + ts * vl, 0.0), stroke)
+    yh1 = min(max(yh + ts * vh, 0.0), stroke)
+    if yl1 <= 0.0:  # end stops reset the speed
+        vh1 = max(vh1, 0.0)
+    if yh1 >= stroke:
+        vl1 = min(vl1, 0.0)
+    vh1 = min(max(vh1, -v_cap), v_cap)
+    vl1 = min(max(vl1, -v_cap), v_cap)
+    return yl1, yh1, vl1, vh1
 
 
 @_jit_inline
@@ -209,40 +272,9 @@ def tube_step(yl: float, yh: float, vl: float, vh: float, al: float, ah: float, 
     area_a = prm[layout.P_AREA_A]
     area_b = prm[layout.P_AREA_B]
     stroke = prm[layout.P_STROKE]
-    tsm = ts / prm[layout.P_MASS]  # (rounding: ROUNDING_MARGIN)
-    fsp = prm[layout.P_FS_POS]
-    fcp = prm[layout.P_FC_POS]
-    fsn = prm[layout.P_FS_NEG]
-    fcn = prm[layout.P_FC_NEG]
     # (18): the pneumatic force's range over the box
-    fh = ah * area_a - bl * area_b
-    fl = al * area_a - bh * area_b
-    vmag = max(abs(vl), abs(vh))
-    # from a speed just below (above) 0 the sliding friction helps most
-    dv_dn_sup = (fh + max(fsn, fcn) + prm[layout.P_CV_NEG] * vmag) * tsm
-    dv_up_inf = (fl - max(fsp, fcp) - prm[layout.P_CV_POS] * vmag) * tsm
-    # speed: sup at vh on its sliding branch (increasing there, tube_sound), breakaway
-    # from rest, and (if the box holds v < 0) the jump of (19) at v = 0
-    if vh > 0.0:
-        vh1 = max(vh + (fh - _friction_floor(vh, 1, prm)) * tsm, (fh - fsp) * tsm, 0.0)
-    elif vh == 0.0:
-        vh1 = max(0.0, (fh - fsp) * tsm)
-    else:
-        vh1 = vh + (fh + _friction_floor(vh, -1, prm)) * tsm
-    if vl < 0.0 <= vh:
-        vh1 = max(vh1, dv_dn_sup)
-    if vl < 0.0:
-        vl1 = min(vl + (fl + _friction_floor(vl, -1, prm)) * tsm, (fl + fsn) * tsm, 0.0)
-    elif vl == 0.0:
-        vl1 = min(0.0, (fl + fsn) * tsm)
-    else:
-        vl1 = vl + (fl - _friction_floor(vl, 1, prm)) * tsm
-    if vh > 0.0 >= vl:
-        vl1 = min(vl1, dv_up_inf)
-    if yl <= 0.0:  # at the lower stop the predictor's acceleration may be 0
-        vh1 = max(vh1, vh)
-    if yh >= stroke:
-        vl1 = min(vl1, vl)
+    yl1, yh1, vl1, vh1 = _motion_step(yl, yh, vl, vh, al * area_a - bh * area_b,
+                                      ah * area_a - bl * area_b, prm, ts, v_cap)
     # (8)-(9): chamber volumes over the box (A grows with y, B shrinks)
     ia_s = 1.0 / (prm[layout.P_DEAD_VOLUME_A] + area_a * yl)
     ia_l = 1.0 / (prm[layout.P_DEAD_VOLUME_A] + area_a * yh)
@@ -252,14 +284,6 @@ def tube_step(yl: float, yh: float, vl: float, vh: float, al: float, ah: float, 
     al1 = _pressure_lo(al, ah, vh, ia_s, ia_l, 1.0, area_a, o2, prm, ts)
     bh1 = _pressure_hi(bl, bh, vh, ib_s, ib_l, -1.0, area_b, o3, o4, prm, ts)
     bl1 = _pressure_lo(bl, bh, vl, ib_s, ib_l, -1.0, area_b, o4, prm, ts)
-    yl1 = min(max(yl + ts * vl, 0.0), stroke)
-    yh1 = min(max(yh + ts * vh, 0.0), stroke)
-    if yl1 <= 0.0:  # end stops reset the speed
-        vh1 = max(vh1, 0.0)
-    if yh1 >= stroke:
-        vl1 = min(vl1, 0.0)
-    vh1 = min(max(vh1, -v_cap), v_cap)
-    vl1 = min(max(vl1, -v_cap), v_cap)
     return yl1, yh1, vl1, vh1, al1, ah1, bl1, bh1
 
 
@@ -381,3 +405,4 @@ def valve_flags(cmdbuf: np.ndarray, h: int, p_end: int, block_start: int, mode: 
                     if c == 0.0:
                         ok = 0.0
             flags[s, i] = ok
+
