@@ -8,9 +8,13 @@ plant. They are recorded once per mode set (three modes: the paper's; seven: the
 seven-mode set) and replayed through :func:`controller.predict.sdfs_solve`,
 ``--repeats`` times each, every call timed alone with ``perf_counter_ns`` (garbage
 collector off), with the step budget of the configuration (``budget_steps``) and
-without it; the exhaustive search is timed on the same problems (every
-``--exhaustive-every``-th one for seven modes, 30 ms each). Printed: median / p99 / max
-solve time, mean / max Euler steps per solve, the budget-cut count and largest gap.
+without it, and without it with each of the two bounds (``DvmpcConfig.bound``: the
+reach tube of :mod:`controller.reach`, the speed profiles alone); the exhaustive search
+is timed on the same problems (every ``--exhaustive-every``-th one for seven modes,
+30 ms each). Printed: median / p99 / max solve time, mean / max Euler steps and box
+steps (of the tube) per solve, the work the budget counts (Euler steps + BOX_STEP_WORK
+x box steps), the budget-cut count and largest gap, and a least-squares fit of the
+solve time on the two counts (what ``predict.BOX_STEP_WORK`` rests on).
 
 Run: ``python benchmarks/bench_ctrl_dvmpc.py [--repeats 3] [--seeds 5] [--warm on|off]``
 """
@@ -78,6 +82,7 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
     stats = predict.new_stats()
     times = []
     steps = []
+    boxes = []
     infeasible = 0
     cuts = 0
     gap_max = 0.0
@@ -93,6 +98,7 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
                 times.append(time.perf_counter_ns() - t0)
                 if rep == 0:
                     steps.append(stats[predict.STAT_STEPS])
+                    boxes.append(stats[predict.STAT_BOX_STEPS])
                     infeasible += int(stats[predict.STAT_FEASIBLE] == 0)
                     if stats[predict.STAT_BUDGET_CUT]:
                         cuts += 1
@@ -100,10 +106,19 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
     finally:
         gc.enable()
     t = np.asarray(times, dtype=float) / 1e3
+    e = np.asarray(steps)
+    b = np.asarray(boxes)
+    work = e + predict.BOX_STEP_WORK * b
+    # time ~ a Euler + b box (+ c), on each solve's fastest repeat
+    best = t.reshape(repeats, len(starts)).min(axis=0)
+    x = np.c_[e, b, np.ones_like(e)]
+    fit = np.linalg.lstsq(x, best * 1e3, rcond=None)[0] if b.any() else np.zeros(3)
     return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
-            "max_us": float(t.max()), "steps_mean": float(np.mean(steps)),
-            "steps_max": float(np.max(steps)), "infeasible": infeasible,
-            "cuts": float(cuts), "gap_max": gap_max}
+            "max_us": float(t.max()), "steps_mean": float(np.mean(e)),
+            "steps_max": float(np.max(e)), "box_mean": float(np.mean(b)),
+            "box_max": float(np.max(b)), "work_max": float(np.max(work)),
+            "infeasible": infeasible, "cuts": float(cuts), "gap_max": gap_max,
+            "ns_euler": float(fit[0]), "ns_box": float(fit[1])}
 
 
 def main() -> None:
@@ -120,16 +135,25 @@ def main() -> None:
         ctl, starts = grid_problems(ms, args.seeds, warm_start=warm)
         budget = ctl._problem.budget_steps
         exact = ctl._problem._replace(budget_steps=predict.NO_BUDGET)
+        own = "tube" if ctl._problem.tube else "speed"
         time_solves(exact, starts[:50], 1)  # warm-up (compiled code, caches)
+        time_solves(exact._replace(tube=not exact.tube), starts[:50], 1)
         print(f"{label}: {len(starts)} solves ({len(MASSES)} masses x {args.seeds} noise "
-              f"seeds), N_m = 4, N_delta = 32, warm start {args.warm}, x {args.repeats}")
-        for name, prob in ((f"SDFS, budget {budget} steps", ctl._problem),
-                           ("SDFS, no budget", exact)):
+              f"seeds), N_m = 4, N_delta = 32, warm start {args.warm}, x {args.repeats}; "
+              f"the controller's bound (DvmpcConfig.bound = \"auto\"): {own}")
+        rows = ((f"SDFS, {own}, budget {budget}", ctl._problem),
+                ("SDFS, tube, no budget", exact._replace(tube=True)),
+                ("SDFS, speed, no budget", exact._replace(tube=False)))
+        for name, prob in rows:
             r = time_solves(prob, starts, args.repeats, warm=warm)
-            print(f"  {name:<26} median {r['median_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  "
-                  f"max {r['max_us']:7.1f} us | Euler steps mean {r['steps_mean']:6.0f} "
-                  f"max {r['steps_max']:6.0f} | infeasible (38) {r['infeasible']} | "
-                  f"budget-cut {r['cuts']:.0f} (largest gap {r['gap_max']:.4g})")
+            fit = (f" | fit {r['ns_euler']:.0f} ns/Euler step, {r['ns_box']:.0f} ns/box step"
+                   if r["box_mean"] else "")
+            print(f"  {name:<30} median {r['median_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  "
+                  f"max {r['max_us']:7.1f} us | Euler steps mean {r['steps_mean']:6.0f} max "
+                  f"{r['steps_max']:6.0f} | box steps mean {r['box_mean']:5.0f} max "
+                  f"{r['box_max']:6.0f} | work max {r['work_max']:6.0f} | infeasible (38) "
+                  f"{r['infeasible']} | budget-cut {r['cuts']:.0f} (largest gap "
+                  f"{r['gap_max']:.4g}){fit}")
         every = 1 if ms.n_modes <= 3 else args.exhaustive_every
         sub = starts[::every]
         time_solves(exact, sub[:2], 1, fn=predict.exhaustive_solve)
@@ -137,9 +161,8 @@ def main() -> None:
         rs = time_solves(exact, sub, 1)
         print(f"  exhaustive on {len(sub)} of them  median {r['median_us']:7.1f} us  p99 "
               f"{r['p99_us']:7.1f} us  max {r['max_us']:7.1f} us | Euler steps "
-              f"{r['steps_mean']:.0f} (SDFS, no budget, on these: median {rs['median_us']:.1f}"
-              f" us, p99 {rs['p99_us']:.1f} us)")
-
+              f"{r['steps_mean']:.0f} (SDFS, {own}, no budget, on these: median "
+              f"{rs['median_us']:.1f} us, p99 {rs['p99_us']:.1f} us)")
 
 if __name__ == "__main__":
     main()

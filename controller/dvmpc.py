@@ -127,8 +127,9 @@ def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
     if search == "sdfs" and budget_steps is not None:
         first = first_incumbent_work(n_moves, n_delta, m, tube)
         if first > budget_steps:
-            tubes = (f" + {predict.BOX_STEP_WORK} x {first - first_incumbent_work(n_moves, n_delta, m) // predict.BOX_STEP_WORK}"
-                     " box steps of the reach tubes" if tube else "")
+            box = (first - first_incumbent_work(n_moves, n_delta, m)) // predict.BOX_STEP_WORK
+            tubes = (f" + {predict.BOX_STEP_WORK} x {box} box steps of the reach tubes"
+                     if tube else "")
             raise ValueError(
                 f"{owner}: budget_steps = {budget_steps} Euler steps, but n_moves = "
                 f"{n_moves}, n_delta = {n_delta} with {m} modes need {first} before the "

@@ -38,8 +38,18 @@ number of rows.
 
 Infeasibility of (38): if no sequence satisfies (38), both searches return the
 unconstrained optimum and report ``feasible = False`` (the controller counts
-these solves). Because nothing can be cut before a feasible leaf has been found,
-the SDFS then visits every node, so its unconstrained optimum is exact too.
+these solves). The SDFS keeps both incumbents in one traversal: before a leaf that
+satisfies (38) is known, a subtree is skipped only once it is proved to hold no such
+leaf and it cannot beat the best leaf of all, so its answer is exact either way.
+
+Bounds: a child is cut when its partial cost plus a lower bound on the tracking terms
+of the rest of the horizon reaches the incumbent, and proved to hold no leaf that
+satisfies (38) when its reachable end positions lie at least ``sqrt(V_thr)`` from
+``y_d(t_k + Np Ts)``. Both come from where the predictor can be: the extreme speed
+profiles of :func:`tail_bound` (per-sample acceleration bounds, clipped to the solve's
+tube) and, with ``SearchProblem.tube``, the child's own reach tube
+(:func:`controller.reach.tube_bound`: interval boxes over position, speed and both
+pressures, which the speed profiles alone cannot see).
 """
 
 from __future__ import annotations
@@ -72,7 +82,8 @@ V_CAP = 2.0
 #: expanded (one block prediction of one child), Euler steps, 1 if (38) was satisfiable
 #: else 0, leaves reached; 1 if the step budget cut this solve short, and then its proven
 #: optimality gap (the returned cost minus the best proven lower bound on the optimum of
-#: the problem it answered; 0 when not cut).
+#: the problem it answered; 0 when not cut); box steps of the reach tubes
+#: (:mod:`controller.reach`).
 STAT_NODES = 0
 STAT_STEPS = 1
 STAT_FEASIBLE = 2
@@ -115,8 +126,9 @@ class SearchProblem(NamedTuple):
     d_s2: float  #: weight d of V in (38) (s^2)
     prm: np.ndarray  #: plant-core parameter vector of the prediction model (layout P_*)
     ts: float  #: sampling period (s)
-    #: Euler steps one SDFS solve may spend; when the next block expansion would pass
-    #: it, the solve returns its best incumbent (:data:`NO_BUDGET`: never)
+    #: work one SDFS solve may spend (Euler steps; a box step of the reach tube counts
+    #: :data:`BOX_STEP_WORK`); when the next block expansion or tube would pass it, the
+    #: solve returns its best incumbent (:data:`NO_BUDGET`: never)
     budget_steps: int = NO_BUDGET
     #: bound the rest of the horizon with the reach tube of :mod:`controller.reach`
     #: (only where :func:`controller.reach.tube_sound` holds for ``prm`` and ``ts``)
@@ -436,7 +448,9 @@ def accel_bounds(prm: np.ndarray, vb: float) -> np.ndarray:
     friction opposes it with at least ``min(F_s,p, F_c,p)``; while it moves in -y
     the friction pushes +y with at most ``max(F_s,n, F_c,n) + C_v,n vb``. Returns
     ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]`` (all >= 0): the
-    largest increase and decrease of the speed per second in each case.
+    largest increase and decrease of the speed per second in each case. Without the
+    reach tube these bound every step of :func:`tail_bound`; with it,
+    :func:`controller.reach.accel_bounds_box` gives the same four per sample.
     """
     m = prm[layout.P_MASS]
     ps = prm[layout.P_SUPPLY]
@@ -575,8 +589,9 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     stats : ndarray (N_STATS,) float
         From :func:`new_stats`; receives ``STAT_NODES``, ``STAT_STEPS`` (Euler steps of
         the predictor), ``STAT_FEASIBLE`` (1/0),
-        ``STAT_LEAVES``, ``STAT_BUDGET_CUT`` (1/0) and ``STAT_GAP`` of this solve (a run's
-        counts are sums over its solves' rows: ``controller.dvmpc.solve_stats``).
+        ``STAT_LEAVES``, ``STAT_BUDGET_CUT`` (1/0), ``STAT_GAP`` and ``STAT_BOX_STEPS``
+        (box steps of the reach tubes) of this solve (a run's counts are sums over its
+        solves' rows: ``controller.dvmpc.solve_stats``).
 
     Returns
     -------

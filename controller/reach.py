@@ -36,17 +36,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from plant_fmu import layout
-from numba import njit
+from plant_fmu.jit import stamp_with_physics
 
 #: The box arithmetic is a bound, not a prediction: it may reassociate and contract
 #: (no ``nnan``/``ninf``: the limits passed in may be infinite); ROUNDING_MARGIN
-#: covers the difference from the predictor's rounding.
+#: covers the difference from the predictor's rounding. (The decorators of
+#: plant_fmu.jit compile with IEEE semantics; their cache stamping applies here too.)
 _FASTMATH = frozenset({"contract", "arcp", "nsz", "reassoc"})
 _jit = njit(cache=True, error_model="numpy", fastmath=set(_FASTMATH))
 _jit_inline = njit(cache=True, error_model="numpy", fastmath=set(_FASTMATH), inline="always")
-from plant_fmu.jit import stamp_with_physics
 
 stamp_with_physics(__file__)
 

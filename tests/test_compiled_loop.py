@@ -46,7 +46,7 @@ CASES = {
     # the step budget binds (seven modes, the paper's horizon): cut solves alike too
     "dvmpc7-budget-cut": (
         lambda: make_dvmpc2(dataclasses.replace(DVMPC2_DEFAULT, modes="seven",
-                                                budget_steps=1500)), 2.14, SensorConfig()),
+                                                budget_steps=4500)), 2.14, SensorConfig()),
     "dvmpc1-no-preview-sdfs": (
         lambda: make_dvmpc1(dataclasses.replace(DVMPC1_DEFAULT, preview=False,
                                                 search="sdfs")), 2.14, SensorConfig()),

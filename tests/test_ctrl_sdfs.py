@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from controller import predict
+from controller.dvmpc import first_incumbent_work
 from controller.modes import PAPER_THREE_MODES, SEVEN_MODES, ModeSet
 from plant_fmu.params import PlantParams
 
@@ -66,11 +67,13 @@ def _same_as_exhaustive(p: predict.SearchProblem, st: predict.SearchStart) -> np
     return st_s
 
 
-def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int) -> dict[str, float]:
+def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int,
+                tube: bool = True) -> dict[str, float]:
     rng = np.random.default_rng(seed)
     nodes = steps = feasible = infeasible = 0
     for _ in range(n):
         p, st = _random_problem(rng, ms, nm, nd)
+        p = p._replace(tube=tube)  # the reach tube's bounds, or the speed profiles alone
         infeasible += int(p.constrained and not _same_as_exhaustive(p, st)[
             predict.STAT_FEASIBLE])
         c_s, seq_s, st_s = _solve(predict.sdfs_solve, p, st)
@@ -89,9 +92,10 @@ def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int) -> dict[str, f
             "infeasible": infeasible}
 
 
-def test_sdfs_equals_exhaustive_paper_modes() -> None:
+@pytest.mark.parametrize("tube", [True, False], ids=["tube", "speed"])
+def test_sdfs_equals_exhaustive_paper_modes(tube: bool) -> None:
     nm, nd = 4, 32
-    r = _check_many(PAPER_THREE_MODES, nm, nd, 1000, seed=2024)
+    r = _check_many(PAPER_THREE_MODES, nm, nd, 1000, seed=2024, tube=tube)
     tree_nodes = sum(3 ** m for m in range(1, nm + 1))  # 120: exhaustive with shared prefixes
     print(f"\nSDFS over 1000 random states (Nm=4, N_delta=32): {r['nodes']:.1f} nodes of "
           f"{tree_nodes}, {r['steps']:.0f} Euler steps vs {tree_nodes * nd} (shared prefixes) "
@@ -101,8 +105,9 @@ def test_sdfs_equals_exhaustive_paper_modes() -> None:
     assert r["steps"] < tree_nodes * nd
 
 
-def test_sdfs_equals_exhaustive_seven_modes() -> None:
-    r = _check_many(SEVEN_MODES, 3, 12, 1000, seed=11)
+@pytest.mark.parametrize("tube", [True, False], ids=["tube", "speed"])
+def test_sdfs_equals_exhaustive_seven_modes(tube: bool) -> None:
+    r = _check_many(SEVEN_MODES, 3, 12, 1000, seed=11, tube=tube)
     assert r["nodes"] <= sum(7 ** m for m in range(1, 4))
     # feasible and infeasible (38) both exercised
     assert 0 < r["feasible"] < 1 and r["infeasible"] > 0
@@ -139,12 +144,15 @@ def test_budget_cut_returns_an_incumbent_with_a_proven_gap() -> None:
     for _ in range(300):
         p, st = _random_problem(rng, SEVEN_MODES, 3, 12)
         c_e, _, st_e = _solve(predict.exhaustive_solve, p, st)
-        first = 3 * 7 * 12  # the first dive (no warm start given here)
+        # the first dive, with its reach tubes (no warm start given here)
+        first = first_incumbent_work(3, 12, 7, tube=p.tube)
         budget = int(rng.integers(first, 3000))
         pb = p._replace(budget_steps=budget)
         seq = np.full(3, -1, dtype=np.int64)
         c = predict.sdfs_solve(pb, st, seq, stats)
-        assert stats[predict.STAT_STEPS] <= budget
+        # the budget holds all the work: Euler steps and the tubes' box steps
+        assert (stats[predict.STAT_STEPS]
+                + predict.BOX_STEP_WORK * stats[predict.STAT_BOX_STEPS]) <= budget
         c_check, _vn, _ = predict.sequence_cost(pb, st, seq)
         assert c_check == pytest.approx(c, rel=1e-10, abs=1e-9)
         if not stats[predict.STAT_BUDGET_CUT]:
@@ -204,8 +212,13 @@ def test_a_bad_budget_is_refused_naming_the_key(bad: object) -> None:
 def test_a_horizon_the_budget_cannot_hold_is_refused_with_the_figure() -> None:
     from controller.dvmpc import DvmpcConfig, make_dvmpc2
 
-    # 7 modes, N_m = 4, N_delta = 32: 4 x 32 + 4 x 7 x 32 = 1024 steps before any answer
+    # 7 modes, N_m = 4, N_delta = 32: 4 x 32 + 4 x 7 x 32 = 1024 Euler steps before any
+    # answer, and with the reach tube (bound "auto" over seven modes) 2 x (128 + 7 x (96
+    # + 64 + 32)) = 2944 for its box steps
+    with pytest.raises(ValueError, match="budget_steps = 3000 .* need 3968"):
+        make_dvmpc2(DvmpcConfig(budget_steps=3000), SEVEN_MODES)
+    make_dvmpc2(DvmpcConfig(budget_steps=3968), SEVEN_MODES)
     with pytest.raises(ValueError, match="budget_steps = 1000 .* need 1024"):
-        make_dvmpc2(DvmpcConfig(budget_steps=1000), SEVEN_MODES)
-    make_dvmpc2(DvmpcConfig(budget_steps=1000))  # three modes: 512
-    make_dvmpc2(DvmpcConfig(budget_steps=1024), SEVEN_MODES)
+        make_dvmpc2(DvmpcConfig(budget_steps=1000, bound="speed"), SEVEN_MODES)
+    make_dvmpc2(DvmpcConfig(budget_steps=1024, bound="speed"), SEVEN_MODES)
+    make_dvmpc2(DvmpcConfig(budget_steps=1000))  # three modes (speed bound): 512
