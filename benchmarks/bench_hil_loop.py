@@ -35,11 +35,11 @@ import numpy as np
 
 from controller.config import CONTROLLERS, ExperimentConfig
 from controller.experiment import run_closed_loop
-from controller.factory import make_controller
 from controller.plant import Measurement
 from controller.references import sinusoid
 from controller.sensors import SensorConfig, SensorLayer
 from hil.bridge import RigPlant
+from hil.cli import rig_controller
 from hil.config import RigConfig
 from hil.rt import IDLE_POLL_MODES
 from hil.virtual import VirtualDaq
@@ -57,7 +57,7 @@ def one_run(controller: str, duration: float, plant: str, realtime: bool,
                                    max_consecutive_overruns=100_000,
                                    watchdog_timeout_s=1.0))
     ref = sinusoid(offset=0.3, amplitude=0.1, frequency_hz=0.5, duration=duration)
-    ctrl = make_controller(controller, ExperimentConfig())
+    ctrl = rig_controller(controller, ExperimentConfig(), cfg)  # as pneumatic-hil run
     ctrl.reset()
     for _ in range(3):  # numba loads the predictor on first use
         ctrl.step(Measurement(0.0, ref.y_start, 1e5, 1e5, 6e5), ref)

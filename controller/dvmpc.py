@@ -54,13 +54,15 @@ MAX_EULER_STEPS_PER_SOLVE = 1_000_000
 MAX_MOVES = 64
 
 
-#: Default step budget of one SDFS solve (Euler steps; ``DvmpcConfig.budget_steps``):
-#: meant for the 1 ms sample. A three-mode search step costs 30-50 ns on the 2-core
-#: development VM (``python benchmarks/solve_work.py``), so 20,000 steps would be
-#: 0.6-1.0 ms; seven-mode solves cut at 20,000 steps were measured at up to 2.2 ms
-#: (``python benchmarks/bench_ctrl_dvmpc.py``): on that machine a seven-mode solve needs
-#: about 9,000 to fit 1 ms (issue 9, open).
-DEFAULT_BUDGET_STEPS = 20_000
+#: Default step budget of one SDFS solve (``DvmpcConfig.budget_steps``; Euler steps, a
+#: box step of the reach tube counting ``predict.BOX_STEP_WORK``), sized for the 1 ms
+#: sample: a unit of work costs about 30 ns in the grid's replayed solves
+#: (``python benchmarks/bench_ctrl_dvmpc.py``) and 35-60 ns in the closed loops, whose
+#: solves run with caches the plant or the bridge used in between; seven-mode solves
+#: cut at 16,000 took at most 0.84-0.97 ms in compare's FMU runs. Three-mode solves
+#: never reach it on the Section 4 grid (at most 2,808 Euler steps). On the rig the
+#: wall-clock ``deadline_us`` guards the sample as well (``[loop] solve_deadline_us``).
+DEFAULT_BUDGET_STEPS = 16_000
 
 
 def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int, tube: bool = False) -> int:
@@ -187,6 +189,11 @@ class DvmpcConfig:
         The mode set searched over: a name of :data:`controller.modes.MODE_SETS`
         (``"paper-3"``, eq. (1), the default; ``"seven"``, DVMPC7's) or rows of valve
         states ``(v1, v2, v3, v4)`` of 0/1 (:func:`controller.modes.parse_modes`).
+    deadline_us : float or None
+        Wall-clock time one SDFS solve may take (us; None, the default: no deadline, so
+        a run depends only on its inputs). Past it the solve returns its best
+        incumbent, counted with the budget cuts. ``pneumatic-hil run`` sets it from the
+        rig's ``[loop] solve_deadline_us`` when the controller's table does not.
     bound : {"auto", "tube", "speed"}
         The SDFS's lower bounds on the rest of the horizon and its proof that no leaf
         below a node satisfies (38): ``"tube"``, the reach tube of
@@ -220,6 +227,8 @@ class DvmpcConfig:
         1, MAX_EULER_STEPS_PER_SOLVE, unit="Euler steps",
         why="the step budget of one solve, meant for the 1 ms sample"))
     bound: str = field(default="auto", metadata=one_of(*BOUNDS))
+    deadline_us: float | None = field(default=None, metadata=bounds(
+        0.0, 1.0e6, strict_lo=True, unit="us", why="the wall-clock deadline of one solve"))
 
     def __post_init__(self) -> None:
         # every field by its declaration (type, range, choices, the modes rule) ...
@@ -317,7 +326,8 @@ def solve_stats(times_ns: np.ndarray, rows: np.ndarray, infeasible: int) -> dict
         out.update(solve_p50_us=float(np.median(t)), solve_p99_us=float(np.percentile(t, 99)),
                    solve_max_us=float(t.max()),
                    nodes_mean=float(np.mean(rows[:, predict.STAT_NODES])),
-                   euler_steps_mean=float(np.mean(rows[:, predict.STAT_STEPS])))
+                   euler_steps_mean=float(np.mean(rows[:, predict.STAT_STEPS])),
+                   box_steps_mean=float(np.mean(rows[:, predict.STAT_BOX_STEPS])))
     # solves the step budget cut short, with their proven optimality gaps
     cut = rows[:, predict.STAT_BUDGET_CUT] != 0 if t.size else np.zeros(0, dtype=bool)
     gaps = rows[cut, predict.STAT_GAP] if t.size else np.zeros(0)
@@ -374,7 +384,8 @@ class Dvmpc:
             modes=self.modes, switches=self.switches, n_moves=c.n_moves, n_delta=c.n_delta,
             n_open=self.n_open, n_close=self.n_close, lambda1=c.lambda1, lambda2=c.lambda2,
             constrained=c.constrained, v_threshold_mm2=c.v_threshold_mm2, d_s2=c.d_s2,
-            prm=self.prm, ts=self.ts, budget_steps=c.budget_steps, tube=tube)
+            prm=self.prm, ts=self.ts, budget_steps=c.budget_steps, tube=tube,
+            deadline_us=c.deadline_us)
         self.pi = np.zeros(kernels.N_DV_PI, dtype=np.int64)
         self.pi[kernels.DV_HOLD] = self.hold
         self.pi[kernels.DV_PREVIEW] = int(c.preview)

@@ -59,7 +59,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from controller import clock as _clock
 from controller import reach as _tube
+from controller.clock import now_ns
 from controller.reach import root_tube, tube_bound, tube_sound, valve_flags
 from plant_fmu import dynamics, flow, friction, layout
 from plant_fmu.jit import jit as _jit
@@ -67,7 +69,7 @@ from plant_fmu.jit import jit_inline as _jit_inline
 from plant_fmu.jit import stamp_with_physics
 
 # before any function is compiled: its cache then follows the plant's physics modules
-stamp_with_physics(__file__, _tube.__file__)
+stamp_with_physics(__file__, _tube.__file__, _clock.__file__)
 
 P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
 _P_FLOOR = P_FLOOR
@@ -133,6 +135,10 @@ class SearchProblem(NamedTuple):
     #: bound the rest of the horizon with the reach tube of :mod:`controller.reach`
     #: (only where :func:`controller.reach.tube_sound` holds for ``prm`` and ``ts``)
     tube: bool = False
+    #: wall-clock deadline of one SDFS solve (ns of ``CLOCK_MONOTONIC`` from its start;
+    #: 0: none): past it, before the next expansion or tube, the solve returns its best
+    #: incumbent, counted like a budget cut
+    deadline_ns: int = 0
 
 
 class SearchStart(NamedTuple):
@@ -162,6 +168,14 @@ def _as_int(name: str, value: object, lo: int) -> int:
     return int(value)
 
 
+def _deadline_ns(value: object) -> int:
+    us = _as_float("deadline_us", value)
+    if us <= 0.0 or us > 1.0e6:
+        raise ValueError(f"SearchProblem.deadline_us = {value!r}: expected a time in "
+                         "(0, 1e6] us")
+    return max(1, int(round(us * 1000.0)))
+
+
 def _as_bool(name: str, value: object) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise ValueError(f"SearchProblem.{name} = {value!r}: expected true or false")
@@ -179,14 +193,16 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
                  n_open: int, n_close: int, lambda1: float, lambda2: float,
                  constrained: bool, v_threshold_mm2: float, d_s2: float, prm: np.ndarray,
                  ts: float, budget_steps: int | None = None,
-                 tube: bool = True) -> SearchProblem:
+                 tube: bool = True, deadline_us: float | None = None) -> SearchProblem:
     """A :class:`SearchProblem` with every field checked and in the compiled types.
 
     ``budget_steps``: work one SDFS solve may spend, in Euler steps, a box step of the
     reach tube counting as :data:`BOX_STEP_WORK` (None: no budget). ``tube``: bound the
     search with the reach tube of :mod:`controller.reach` where
-    :func:`controller.reach.tube_sound` holds (else the speed profiles alone). The
-    exhaustive search ignores both.
+    :func:`controller.reach.tube_sound` holds (else the speed profiles alone).
+    ``deadline_us``: wall-clock time one SDFS solve may take (None: none), a guard for
+    real time on top of the (machine-independent) budget. The exhaustive search ignores
+    all three.
     """
     modes = np.ascontiguousarray(modes, dtype=np.float64)
     switches = np.ascontiguousarray(switches, dtype=np.float64)
@@ -212,7 +228,8 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
         d_s2=_as_float("d_s2", d_s2), prm=prm, ts=ts,
         budget_steps=NO_BUDGET if budget_steps is None else _as_int("budget_steps",
                                                                      budget_steps, 1),
-        tube=_as_bool("tube", tube) and tube_sound(prm, ts, V_CAP))
+        tube=_as_bool("tube", tube) and tube_sound(prm, ts, V_CAP),
+        deadline_ns=0 if deadline_us is None else _deadline_ns(deadline_us))
 
 
 @_jit_inline
@@ -614,6 +631,8 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     prm = problem.prm
     ts = problem.ts
     budget = problem.budget_steps
+    deadline = problem.deadline_ns
+    t_start = now_ns() if deadline > 0 else 0
     m_count = modes.shape[0]
     h = past.shape[0]
     np_ = nm * nd
@@ -692,8 +711,9 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     while True:
         # --- budget: stop before an expansion that would pass it, once an incumbent
         # exists (the first dive always reaches a leaf: nothing is cut before one)
-        if (steps + BOX_STEP_WORK * box_steps + m_count * nd > budget
-                and (best < math.inf or best_unc < math.inf)):
+        if (best < math.inf or best_unc < math.inf) and (
+                steps + BOX_STEP_WORK * box_steps + m_count * nd > budget
+                or (deadline > 0 and now_ns() - t_start >= deadline)):
             cut = True
             pending = cost_here
             open_depth = m
@@ -748,8 +768,9 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 # the speed profiles first (cheap), then the child's own tube
                 lb = tail_bound(sy, sv, p_end, np_, yd, reach, lam1, ts, stroke, limit)
                 if problem.tube and (need_reach or cost + lb < inc):
-                    if (inc < math.inf and steps + BOX_STEP_WORK * (box_steps + np_ - p_end)
-                            > budget):
+                    if inc < math.inf and (
+                            steps + BOX_STEP_WORK * (box_steps + np_ - p_end) > budget
+                            or (deadline > 0 and now_ns() - t_start >= deadline)):
                         cut = True
                         pending = cost
                         open_depth = m + 1

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.base import Controller
 from controller.cli import positive_float
 from controller.config import (
     CONTROLLERS,
@@ -51,7 +52,7 @@ from controller.references import (
 from controller.sensors import SensorConfig, SensorLayer
 from plant_fmu.params import InitialState, ParameterError
 
-from .config import RigConfigError, load_rig_config
+from .config import RigConfig, RigConfigError, load_rig_config
 from .daq import Daq, RigError
 
 EXIT_TRIP = 3
@@ -190,9 +191,20 @@ def _print_timing(tm: dict[str, object]) -> None:
         print("  tuning: off (--no-realtime or loop.realtime = false)")
 
 
+def rig_controller(name: str, exp: ExperimentConfig, rig_cfg: RigConfig) -> Controller:
+    """Controller ``name`` of ``exp`` at the rig's sample time; a DVMPC whose table sets
+    no ``deadline_us`` gets the rig's ``[loop] solve_deadline_us``."""
+    from controller.dvmpc import DvmpcConfig
+    from controller.factory import controller_config, make_controller
+
+    conf = controller_config(name, exp)
+    params = ({"deadline_us": rig_cfg.loop.solve_deadline_us}
+              if isinstance(conf, DvmpcConfig) and conf.deadline_us is None else None)
+    return make_controller(name, exp, rig_cfg.device.ts, params=params)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from controller.experiment import run_closed_loop
-    from controller.factory import make_controller
 
     from .bridge import ArmingError, RigPlant, SafetyTrip
     from .log import on_sample_grid, read_log
@@ -221,7 +233,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--mass {args.mass!r}: {exc}") from None
     ts = rig_cfg.device.ts
     ref = _reference(args, exp, rig_cfg, plant_params.cylinder.stroke, ts)
-    controller = make_controller(args.controller, exp, ts)
+    controller = rig_controller(args.controller, exp, rig_cfg)
     # warm-up outside the loop (numba loads/compiles the predictor on first use)
     from controller.progress import announce_compilation
 

@@ -352,6 +352,11 @@ class LoopConfig:
         allowed CPU that device interrupts hit least); ``"all"``: every CPU polls;
         ``"none"``: idle states untouched. Through the kernel's PM QoS files, as root;
         see hil/rt.py.
+    solve_deadline_us : float
+        Wall-clock deadline of one DVMPC search on the rig (us), applied when the
+        controller's own ``deadline_us`` is unset (``DvmpcConfig.deadline_us``): the
+        search returns its best incumbent past it, so the sample keeps room for the
+        conversion, the safety checks and the log within the 1 ms period.
     """
 
     realtime: bool = True
@@ -361,6 +366,8 @@ class LoopConfig:
     disable_gc: bool = True
     spin_s: float = field(default=2.0e-4, metadata=_b(0.0, 0.01, unit="s"))
     idle_poll: str = field(default="loop_cpu", metadata=_one_of("loop_cpu", "all", "none"))
+    solve_deadline_us: float = field(default=600.0, metadata=_b(
+        1.0, 1.0e6, unit="us", why="the wall-clock deadline of one DVMPC search"))
 
     def __post_init__(self) -> None:
         schema.check_fields(self, "loop", RigConfigError)
