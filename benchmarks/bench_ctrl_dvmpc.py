@@ -30,7 +30,7 @@ import numpy as np
 
 from controller import predict
 from controller.config import ExperimentConfig
-from controller.dvmpc import DVMPC2_DEFAULT, Dvmpc
+from controller.dvmpc import DVMPC2_DEFAULT, DVMPC7_DEFAULT, Dvmpc
 from controller.experiment import run_closed_loop
 from controller.modes import PAPER_THREE_MODES, SEVEN_MODES, ModeSet
 from controller.plant import InProcessPlant
@@ -52,11 +52,15 @@ class _Recording(Dvmpc):
 
 
 def grid_problems(mode_set: ModeSet, seeds: int = 1, masses: tuple[float, ...] = MASSES,
-                  warm_start: bool = False) -> tuple[Dvmpc, list[predict.SearchStart]]:
+                  warm_start: bool | None = False) -> tuple[Dvmpc, list[predict.SearchStart]]:
     """Every solve of DVMPC2 (over ``mode_set``) in the Section 4 grid's cells: each mass
-    with the testbed's sensors, noise seeds ``0 .. seeds-1``; the controller too."""
+    with the testbed's sensors, noise seeds ``0 .. seeds-1``; the controller too.
+    ``warm_start`` None: the default of the controller of that mode set (DVMPC7's for
+    seven modes)."""
     cfg = ExperimentConfig()
-    dv = dataclasses.replace(DVMPC2_DEFAULT, warm_start=warm_start)
+    base = DVMPC7_DEFAULT if mode_set.n_modes == SEVEN_MODES.n_modes else DVMPC2_DEFAULT
+    warm = base.warm_start if warm_start is None else warm_start
+    dv = dataclasses.replace(DVMPC2_DEFAULT, warm_start=warm)
     ctl = _Recording(dv, mode_set, cfg.model, 1.0e-3, name="dvmpc2")
     problems: list[predict.SearchStart] = []
     for mass in masses:
@@ -125,21 +129,24 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seeds", type=int, default=5, help="noise seeds per mass (grid: 5)")
-    ap.add_argument("--warm", choices=("on", "off"), default="off",
-                    help="pass the previous optimum as warm start (DvmpcConfig.warm_start)")
+    ap.add_argument("--warm", choices=("on", "off", "auto"), default="auto",
+                    help="pass the previous optimum as warm start (DvmpcConfig.warm_start); "
+                         "auto: each controller's default (DVMPC2 off, DVMPC7 on)")
     ap.add_argument("--exhaustive-every", type=int, default=20,
                     help="seven modes: time the exhaustive search on every n-th problem")
     args = ap.parse_args()
-    warm = args.warm == "on"
     for label, ms in (("three modes", PAPER_THREE_MODES), ("seven modes", SEVEN_MODES)):
-        ctl, starts = grid_problems(ms, args.seeds, warm_start=warm)
+        ctl, starts = grid_problems(ms, args.seeds, warm_start=None if args.warm == "auto"
+                                    else args.warm == "on")
+        warm = bool(ctl.config.warm_start)
         budget = ctl._problem.budget_steps
         exact = ctl._problem._replace(budget_steps=predict.NO_BUDGET)
         own = "tube" if ctl._problem.tube else "speed"
         time_solves(exact, starts[:50], 1)  # warm-up (compiled code, caches)
         time_solves(exact._replace(tube=not exact.tube), starts[:50], 1)
         print(f"{label}: {len(starts)} solves ({len(MASSES)} masses x {args.seeds} noise "
-              f"seeds), N_m = 4, N_delta = 32, warm start {args.warm}, x {args.repeats}; "
+              f"seeds), N_m = 4, N_delta = 32, warm start {'on' if warm else 'off'}, x "
+              f"{args.repeats}; "
               f"the controller's bound (DvmpcConfig.bound = \"auto\"): {own}")
         rows = ((f"SDFS, {own}, budget {budget}", ctl._problem),
                 ("SDFS, tube, no budget", exact._replace(tube=True)),

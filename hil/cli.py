@@ -194,10 +194,11 @@ def _print_timing(tm: dict[str, object]) -> None:
 def rig_controller(name: str, exp: ExperimentConfig, rig_cfg: RigConfig) -> Controller:
     """Controller ``name`` of ``exp`` at the rig's sample time; a DVMPC whose table sets
     no ``deadline_us`` gets the rig's ``[loop] solve_deadline_us``."""
+    from controller import factory
     from controller.dvmpc import DvmpcConfig
-    from controller.factory import controller_config, make_controller
+    from controller.factory import make_controller
 
-    conf = controller_config(name, exp)
+    conf = factory.controller_config(name, exp)
     params = ({"deadline_us": rig_cfg.loop.solve_deadline_us}
               if isinstance(conf, DvmpcConfig) and conf.deadline_us is None else None)
     return make_controller(name, exp, rig_cfg.device.ts, params=params)
