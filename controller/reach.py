@@ -16,9 +16,10 @@ coefficients a chamber fills fast only while the flow is choked (below
 about 17 times slower, and the exhaust's time constant is 50-200 ms. Over a
 128 ms horizon the chamber pressures, and so the force, stay far from the extremes
 ``P_s A`` that a speed-only bound has to assume. Measured on the Section 4 grid's
-states, the box's end-of-horizon position interval is about 2.3 times as wide as
-the true reach of all 7^4 sequences, the speed-only bound's about 5 times
-(``benchmarks/bench_ctrl_dvmpc.py`` prints the search work either way).
+states, the box's end-of-horizon position interval is 2.7 times as wide as the true
+reach of all 7^4 sequences (median; 3.0 at most), the speed-only bound's 5.5 times
+(``python benchmarks/tube_width.py``; ``benchmarks/bench_ctrl_dvmpc.py`` prints the
+search work either way).
 
 Each bound follows the mixed-monotone rule: a successor coordinate is increasing in
 its own coordinate (between the known jumps of the flow laws, where the box is also
