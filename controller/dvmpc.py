@@ -59,7 +59,8 @@ MAX_MOVES = 64
 #: sample: a unit of work costs about 30 ns in the grid's replayed solves
 #: (``python benchmarks/bench_ctrl_dvmpc.py``) and 35-60 ns in the closed loops, whose
 #: solves run with caches the plant or the bridge used in between; seven-mode solves
-#: cut at 16,000 took at most 0.84-0.97 ms in compare's FMU runs. Three-mode solves
+#: cut at 16,000 took at most 0.63-0.73 ms in compare's FMU runs (0.84-0.97 ms before
+#: DVMPC7's warm start). Three-mode solves
 #: never reach it on the Section 4 grid (at most 2,808 Euler steps). On the rig the
 #: wall-clock ``deadline_us`` guards the sample as well (``[loop] solve_deadline_us``).
 DEFAULT_BUDGET_STEPS = 16_000
