@@ -40,6 +40,11 @@ def test_post_init_has_no_hand_written_field_checks() -> None:
     ("hold_samples", 0, ">= 1 (samples)"),
     ("hold_samples", 1.5, "an integer"),
     ("modes", "eight", "unknown mode set"),
+    ("bound", "fast", "expected one of ('auto', 'tube', 'speed')"),
+    ("bound", 1, "got an integer"),
+    ("deadline_us", 0.0, "in (0, 1e+06] (us)"),
+    ("deadline_us", float("nan"), "not finite"),
+    ("deadline_us", "600", "got a string"),
 ])
 def test_every_bad_field_names_the_field_the_value_and_the_rule(field: str, value: object,
                                                                 expected: str) -> None:
