@@ -289,6 +289,15 @@ def tube_step(yl: float, yh: float, vl: float, vh: float, al: float, ah: float, 
     return yl1, yh1, vl1, vh1, al1, ah1, bl1, bh1
 
 
+@_jit_inline
+def _may_flow(flags: np.ndarray, s: int) -> tuple:
+    """Valves that may flow during step ``s`` of a tube: ``flags[s]`` while the valve
+    delays still reach back to known commands (:func:`valve_flags`), else all four."""
+    if s < flags.shape[0]:
+        return flags[s, 0], flags[s, 1], flags[s, 2], flags[s, 3]
+    return 1.0, 1.0, 1.0, 1.0
+
+
 @_jit
 def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
                yd: np.ndarray, lam1: float, prm: np.ndarray, ts: float, v_cap: float,
@@ -312,13 +321,8 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
     bh = pb
     lb = 0.0
     n = 0
-    lag = flags.shape[0]
     for j in range(p_end + 1, np_ + 1):
-        s = j - 1 - p_end
-        if s < lag:
-            o1, o2, o3, o4 = flags[s, 0], flags[s, 1], flags[s, 2], flags[s, 3]
-        else:
-            o1, o2, o3, o4 = 1.0, 1.0, 1.0, 1.0
+        o1, o2, o3, o4 = _may_flow(flags, j - 1 - p_end)
         yl, yh, vl, vh, al, ah, bl, bh = tube_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
                                                    o4, prm, ts, v_cap)
         n += 1
@@ -372,13 +376,9 @@ def root_tube(x0: np.ndarray, np_: int, prm: np.ndarray, ts: float, v_cap: float
     bh = x0[3]
     ylo[0] = yl
     yhi[0] = yh
-    lag = flags.shape[0]
     for j in range(np_):
         accel_bounds_box(al, ah, bl, bh, prm, vb, ab[j])
-        if j < lag:
-            o1, o2, o3, o4 = flags[j, 0], flags[j, 1], flags[j, 2], flags[j, 3]
-        else:
-            o1, o2, o3, o4 = 1.0, 1.0, 1.0, 1.0
+        o1, o2, o3, o4 = _may_flow(flags, j)
         yl, yh, vl, vh, al, ah, bl, bh = tube_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
                                                    o4, prm, ts, v_cap)
         w = ROUNDING_MARGIN * (1.0 + yh - yl)
