@@ -82,9 +82,9 @@ def main() -> None:
         reach.valve_flags(np.ascontiguousarray(st.past), st.past.shape[0], 0, 0,
                           prob.modes[0], prob.n_open, prob.n_close, flags)
         reach.root_tube(st.x0, np_, prob.prm, prob.ts, predict.V_CAP, vb, flags, ab, ylo, yhi)
-        plain = predict._Reach(vb, np.tile(predict.accel_bounds(prob.prm, vb), (np_, 1)),
-                               np.zeros(np_ + 1), np.full(np_ + 1, prob.prm[2]))
-        lo, hi = predict.reach_interval(st.x0[0], st.x0[1], 0, np_, plain, prob.ts,
+        plain = predict._Reach(vb, np.tile(predict.accel_bounds(prob.prm, vb), (1, np_, 1)),
+                               np.zeros((1, np_ + 1)), np.full((1, np_ + 1), prob.prm[2]))
+        lo, hi = predict.reach_interval(st.x0[0], st.x0[1], 0, np_, plain, 0, prob.ts,
                                         prob.prm[2])
         assert ylo[np_] <= ends.min() and yhi[np_] >= ends.max(), "the tube lost a sequence"
         assert lo <= ends.min() and hi >= ends.max(), "the speed profiles lost a sequence"

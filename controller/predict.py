@@ -29,8 +29,8 @@ what was sent before ``t_k``; this is the same rule the plant core applies.
 Search over mode sequences with move blocking, (29)-(38): ``Nm`` blocks of
 ``Nd`` samples, one mode per block, cost (30)-(32) with errors in mm and time in
 s, terminal constraint (38). :func:`sdfs_solve` is the sorted depth-first search
-(children ordered by partial cost, branches cut when their partial cost reaches
-the best feasible cost found); :func:`exhaustive_solve` enumerates every sequence
+(children ordered by partial cost plus a bound on the rest, branches cut when that
+sum reaches the best feasible cost found); :func:`exhaustive_solve` enumerates every sequence
 from scratch and is the reference the tests compare against. Both take a
 :class:`SearchProblem` (what stays fixed between solves, built by :func:`make_problem`)
 and a :class:`SearchStart` (what changes every solve); the mode set is a table of any
@@ -46,10 +46,19 @@ Bounds: a child is cut when its partial cost plus a lower bound on the tracking 
 of the rest of the horizon reaches the incumbent, and proved to hold no leaf that
 satisfies (38) when its reachable end positions lie at least ``sqrt(V_thr)`` from
 ``y_d(t_k + Np Ts)``. Both come from where the predictor can be: the extreme speed
-profiles of :func:`tail_bound` (per-sample acceleration bounds, clipped to the solve's
-tube) and, with ``SearchProblem.tube``, the child's own reach tube
+profiles of :func:`tail_bound` (per-sample acceleration bounds, clipped to a tube's
+positions) and, with ``SearchProblem.tube``, the child's own reach tube
 (:func:`controller.reach.tube_bound`: interval boxes over position, speed and both
-pressures, which the speed profiles alone cannot see).
+pressures, which the speed profiles alone cannot see). A node on the search path keeps
+its tube (acceleration bounds and positions per sample, intersected with its
+parent's), so the speed profiles of its children start from that instead of the
+solve's; and its per-sample bounds, summed from the end, cut a child inside its block
+as soon as the partial cost plus the bound on the samples left reaches the incumbent.
+
+Work saved without changing the answer: while the valve delays last, a child's valves
+follow commands already given, so children whose flows agree are predicted once
+(:func:`_lag_phase`); a leaf found inside the last block's expansion lowers the bound
+for the children predicted after it.
 """
 
 from __future__ import annotations
@@ -153,13 +162,14 @@ class SearchStart(NamedTuple):
 
 class _Reach(NamedTuple):
     """Per solve: the speed bound, per-sample acceleration bounds and the tube's
-    positions (:func:`controller.reach.root_tube`, or :func:`accel_bounds` and the
-    stroke without the tube)."""
+    positions, one row per depth: row 0 the solve's (:func:`controller.reach.root_tube`,
+    or :func:`accel_bounds` and the stroke without the tube), row ``d`` the tube of the
+    node at depth ``d`` on the search path, where one was computed."""
 
     vb: float
-    ab: np.ndarray  #: (Np, 4) acceleration bounds of the step from sample j
-    ylo: np.ndarray  #: (Np + 1,) lowest position at sample j (m)
-    yhi: np.ndarray  #: (Np + 1,) highest position at sample j (m)
+    ab: np.ndarray  #: (rows, Np, 4) acceleration bounds of the step from sample j
+    ylo: np.ndarray  #: (rows, Np + 1) lowest position at sample j (m)
+    yhi: np.ndarray  #: (rows, Np + 1) highest position at sample j (m)
 
 
 def _as_int(name: str, value: object, lo: int) -> int:
@@ -324,19 +334,23 @@ def _lag_flows(cmdbuf: np.ndarray, h: int, p0: int, lag: int, n_open: int, n_clo
 
 
 @_jit
-def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: np.ndarray,
-                  p0: int, lag: int, lagbuf: np.ndarray, c0: int, base: np.ndarray,
-                  bound: float, costs: np.ndarray, states: np.ndarray) -> int:
+def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int,
+                  p0: int, lag: int, lagstate: np.ndarray, c0: int, base: np.ndarray,
+                  bound: float, rest: np.ndarray, costs: np.ndarray, states: np.ndarray,
+                  scratch: np.ndarray) -> int:
     """Predict the block from sample ``p0`` for up to three children from ``c0`` on
     (``c0 .. c0+nc-1``, ``nc = min(3, M - c0)``) side by side.
 
     The children's Euler chains are independent; keeping them in registers and
     stepping them in one loop lets the CPU overlap their latencies. Child ``c``
-    starts from ``node`` with cost ``base[c]``; it is cut once its partial cost,
-    or (every 8 samples of the last block) its partial cost plus
-    :func:`tail_bound`, reaches ``bound``, and its cost is then reported as at
-    least ``bound``. The block stops
-    when every child is cut. Returns the number of Euler steps done.
+    continues from its state after the valve delays (``lagstate``, :func:`_lag_phase`)
+    with cost ``base[c]`` plus its tracking terms so far; it is cut once its partial
+    cost plus ``rest[j + 1]`` (the node's bound on samples ``j+1 .. Np``) reaches
+    ``bound`` after sample ``j``, or (every 4 samples of the last block) its partial
+    cost plus :func:`tail_bound` from its own state, and its cost is then reported as
+    ``inf`` (it is at least ``bound``). The block stops when every child is cut.
+    ``row``: the row of ``reach`` that holds the node's bounds. Returns the number of
+    Euler steps done.
     """
     modes = problem.modes
     nc = min(3, modes.shape[0] - c0)
@@ -346,18 +360,18 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: n
     prm = problem.prm
     ts = problem.ts
     stroke = prm[layout.P_STROKE]
-    y0 = node[0]
-    v0 = node[1]
-    a0 = node[2]
-    b0 = node[3]
-    y1, v1, a1, b1 = y0, v0, a0, b0
-    y2, v2, a2, b2 = y0, v0, a0, b0
     k0 = c0
     k1 = c0 + 1 if nc > 1 else c0
     k2 = c0 + 2 if nc > 2 else c0
-    j0 = base[k0]
-    j1 = base[k1]
-    j2 = base[k2]
+    y0, v0, a0, b0 = lagstate[k0, lag, 0], lagstate[k0, lag, 1], lagstate[k0, lag, 2], \
+        lagstate[k0, lag, 3]
+    y1, v1, a1, b1 = lagstate[k1, lag, 0], lagstate[k1, lag, 1], lagstate[k1, lag, 2], \
+        lagstate[k1, lag, 3]
+    y2, v2, a2, b2 = lagstate[k2, lag, 0], lagstate[k2, lag, 1], lagstate[k2, lag, 2], \
+        lagstate[k2, lag, 3]
+    j0 = bound if lagstate[k0, lag + 1, 1] != 0.0 else base[k0] + lagstate[k0, lag, 4]
+    j1 = bound if lagstate[k1, lag + 1, 1] != 0.0 else base[k1] + lagstate[k1, lag, 4]
+    j2 = bound if lagstate[k2, lag + 1, 1] != 0.0 else base[k2] + lagstate[k2, lag, 4]
     act0 = j0 < bound
     act1 = nc > 1 and j1 < bound
     act2 = nc > 2 and j2 < bound
@@ -366,23 +380,15 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: n
     p10, p11, p12, p13 = modes[k1, 0], modes[k1, 1], modes[k1, 2], modes[k1, 3]
     p20, p21, p22, p23 = modes[k2, 0], modes[k2, 1], modes[k2, 2], modes[k2, 3]
     steps = 0
-    for s in range(nd):
+    for s in range(lag, nd):
         if not (act0 or act1 or act2):
             break
         j = p0 + s + 1
         tj = j * ts
         ydj = yd[j]
-        if s < lag:
-            q00, q01, q02, q03 = lagbuf[k0, s, 0], lagbuf[k0, s, 1], lagbuf[k0, s, 2], \
-                lagbuf[k0, s, 3]
-            q10, q11, q12, q13 = lagbuf[k1, s, 0], lagbuf[k1, s, 1], lagbuf[k1, s, 2], \
-                lagbuf[k1, s, 3]
-            q20, q21, q22, q23 = lagbuf[k2, s, 0], lagbuf[k2, s, 1], lagbuf[k2, s, 2], \
-                lagbuf[k2, s, 3]
-        else:
-            q00, q01, q02, q03 = p00, p01, p02, p03
-            q10, q11, q12, q13 = p10, p11, p12, p13
-            q20, q21, q22, q23 = p20, p21, p22, p23
+        q00, q01, q02, q03 = p00, p01, p02, p03
+        q10, q11, q12, q13 = p10, p11, p12, p13
+        q20, q21, q22, q23 = p20, p21, p22, p23
         # all slots are stepped unconditionally: one basic block lets the compiler
         # interleave the three chains; a slot past the bound only wastes its work
         # (its cost only grows, so it stays cut)
@@ -397,35 +403,42 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: n
         j1 += e1 * e1 + w * abs(e1)
         j2 += e2 * e2 + w * abs(e2)
         steps += nc
-        if (s & 7) == 7 and s + 1 < nd and bound < math.inf and p0 + nd == np_:
-            # last block, every 8 samples: partial cost + the tail bound from here
-            # (exact cut; in earlier blocks the check costs more than it saves)
+        rj = rest[j + 1]  # bound on the rest of the horizon below this node
+        if j0 + rj >= bound:
+            j0 = bound
+        if j1 + rj >= bound:
+            j1 = bound
+        if j2 + rj >= bound:
+            j2 = bound
+        if (s & 3) == 3 and s + 1 < nd and bound < math.inf and p0 + nd == np_:
+            # last block, every 4 samples: partial cost + the tail bound from here
+            # (exact cut; in earlier blocks the check costs more time than it saves)
             j = p0 + s + 1
-            if j0 < bound and j0 + tail_bound(y0, v0, j, np_, yd, reach, lam1, ts, stroke,
-                                              bound - j0) >= bound:
+            if j0 < bound and j0 + tail_bound(y0, v0, j, np_, yd, reach, row, lam1, ts, stroke,
+                                              bound - j0, scratch) >= bound:
                 j0 = bound
-            if nc > 1 and j1 < bound and j1 + tail_bound(y1, v1, j, np_, yd, reach, lam1, ts,
-                                                         stroke, bound - j1) >= bound:
+            if nc > 1 and j1 < bound and j1 + tail_bound(y1, v1, j, np_, yd, reach, row, lam1, ts,
+                                                         stroke, bound - j1, scratch) >= bound:
                 j1 = bound
-            if nc > 2 and j2 < bound and j2 + tail_bound(y2, v2, j, np_, yd, reach, lam1, ts,
-                                                         stroke, bound - j2) >= bound:
+            if nc > 2 and j2 < bound and j2 + tail_bound(y2, v2, j, np_, yd, reach, row, lam1, ts,
+                                                         stroke, bound - j2, scratch) >= bound:
                 j2 = bound
         act0 = j0 < bound
         act1 = nc > 1 and j1 < bound
         act2 = nc > 2 and j2 < bound
-    costs[k0] = j0
+    costs[k0] = j0 if j0 < bound else math.inf  # cut: at least bound
     states[k0, 0] = y0
     states[k0, 1] = v0
     states[k0, 2] = a0
     states[k0, 3] = b0
     if nc > 1:
-        costs[k1] = j1
+        costs[k1] = j1 if j1 < bound else math.inf
         states[k1, 0] = y1
         states[k1, 1] = v1
         states[k1, 2] = a1
         states[k1, 3] = b1
     if nc > 2:
-        costs[k2] = j2
+        costs[k2] = j2 if j2 < bound else math.inf
         states[k2, 0] = y2
         states[k2, 1] = v2
         states[k2, 2] = a2
@@ -434,14 +447,19 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: n
 
 
 @_jit
-def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: np.ndarray,
+def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, node: np.ndarray,
             cmdbuf: np.ndarray, h: int, p0: int, base: np.ndarray, bound: float,
-            costs: np.ndarray, states: np.ndarray, lagbuf: np.ndarray) -> int:
+            rest: np.ndarray, costs: np.ndarray, states: np.ndarray, lagbuf: np.ndarray,
+            lagstate: np.ndarray, scratch: np.ndarray, leaf_mode: int, vd_end: float,
+            d: float, thr: float) -> int:
     """Predict the block ``p0 .. p0+nd-1`` for every child mode (in groups of three).
 
     ``cmdbuf`` holds the commands sent (rows ``0..h-1``) and the parent chain's;
-    writes each child's partial cost to ``costs`` and end state to ``states``;
-    returns the Euler steps done.
+    writes each child's partial cost to ``costs`` (``inf`` if cut: at least ``bound``)
+    and end state to ``states``; returns the Euler steps done. ``leaf_mode`` (last
+    block only, else 0): a finished child is an incumbent that lowers ``bound`` for
+    the groups after it, any child (1) or one that satisfies (38),
+    ``V(y, ydot; y_d(t_k + Np Ts), vd_end) < thr`` (2).
     """
     modes = problem.modes
     m_count = modes.shape[0]
@@ -449,10 +467,89 @@ def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, node: np.ndar
     if lag > problem.n_delta:
         lag = problem.n_delta
     _lag_flows(cmdbuf, h, p0, lag, problem.n_open, problem.n_close, modes, lagbuf)
-    steps = 0
+    steps = _lag_phase(problem, yd, node, p0, lag, lagbuf, base, bound, rest, lagstate)
     for c0 in range(0, m_count, 3):
-        steps += _expand_group(problem, yd, reach, node, p0, lag, lagbuf, c0, base, bound,
-                               costs, states)
+        steps += _expand_group(problem, yd, reach, row, p0, lag, lagstate, c0, base, bound,
+                               rest, costs, states, scratch)
+        if leaf_mode != 0:
+            # leaves: a finished child that counts as an incumbent lowers the bound the
+            # later groups are cut against
+            for c in range(c0, min(c0 + 3, m_count)):
+                if costs[c] < bound and (leaf_mode == 1 or lyapunov(
+                        states[c, 0], states[c, 1], yd[-1], vd_end, d) < thr):
+                    bound = costs[c]
+    return steps
+
+
+@_jit
+def _lag_phase(problem: SearchProblem, yd: np.ndarray, node: np.ndarray, p0: int, lag: int,
+               lagbuf: np.ndarray, base: np.ndarray, bound: float, rest: np.ndarray,
+               lagstate: np.ndarray) -> int:
+    """The first ``lag`` steps of every child's block, each distinct one predicted once.
+
+    While the valve delays last, a child's valves follow the commands already given
+    (``lagbuf``), so children whose flows agree up to a step share their prediction up
+    to it: child ``c`` continues from the earlier child with the longest such common
+    prefix. ``lagstate[c, s]`` receives ``[y, ydot, pa, pb, tracking cost]`` after
+    ``s`` steps (``s = 0..lag``); ``lagstate[c, lag + 1, 0]`` is 1.0 if the child was
+    predicted, ``lagstate[c, lag + 1, 1]`` 1.0 if it is cut: its cost ``base[c]`` plus
+    its tracking terms plus ``rest`` on the samples left reaches ``bound`` at the
+    block's start or after the lag. Returns the Euler steps done.
+    """
+    modes = problem.modes
+    m_count = modes.shape[0]
+    prm = problem.prm
+    ts = problem.ts
+    lam1 = problem.lambda1
+    steps = 0
+    for c in range(m_count):
+        lagstate[c, 0, 0] = node[0]
+        lagstate[c, 0, 1] = node[1]
+        lagstate[c, 0, 2] = node[2]
+        lagstate[c, 0, 3] = node[3]
+        lagstate[c, 0, 4] = 0.0
+        lagstate[c, lag + 1, 0] = 0.0  # predicted
+        lagstate[c, lag + 1, 1] = 1.0  # cut
+        if base[c] + rest[p0 + 1] >= bound:
+            for q in range(5):
+                lagstate[c, lag, q] = lagstate[c, 0, q]  # (stepped unused by the groups)
+            continue
+        lagstate[c, lag + 1, 0] = 1.0
+        # the earlier predicted child sharing the longest prefix of flows
+        src = -1
+        common = 0
+        for c2 in range(c):
+            if lagstate[c2, lag + 1, 0] == 0.0:
+                continue
+            k = 0
+            while k < lag and lagbuf[c2, k, 0] == lagbuf[c, k, 0] and \
+                    lagbuf[c2, k, 1] == lagbuf[c, k, 1] and \
+                    lagbuf[c2, k, 2] == lagbuf[c, k, 2] and lagbuf[c2, k, 3] == lagbuf[c, k, 3]:
+                k += 1
+            if k > common:
+                common = k
+                src = c2
+        for s in range(1, common + 1):
+            for q in range(5):
+                lagstate[c, s, q] = lagstate[src, s, q]
+        y = lagstate[c, common, 0]
+        v = lagstate[c, common, 1]
+        a = lagstate[c, common, 2]
+        b = lagstate[c, common, 3]
+        jc = lagstate[c, common, 4]
+        for s in range(common, lag):
+            y, v, a, b = euler_step(y, v, a, b, lagbuf[c, s, 0], lagbuf[c, s, 1],
+                                    lagbuf[c, s, 2], lagbuf[c, s, 3], prm, ts)
+            steps += 1
+            j = p0 + s + 1
+            e = (yd[j] - y) * 1000.0  # mm
+            jc += e * e + lam1 * (j * ts) * abs(e)  # (30)
+            lagstate[c, s + 1, 0] = y
+            lagstate[c, s + 1, 1] = v
+            lagstate[c, s + 1, 2] = a
+            lagstate[c, s + 1, 3] = b
+            lagstate[c, s + 1, 4] = jc
+        lagstate[c, lag + 1, 1] = 1.0 if base[c] + jc + rest[p0 + lag + 1] >= bound else 0.0
     return steps
 
 
@@ -519,12 +616,18 @@ def _profile_clip(y_hi: float, y_lo: float, v_hi: float, v_lo: float, ylo: float
         y_lo = 0.0
         if v_hi < 0.0:
             v_hi = 0.0
+    # the predictor's positions never leave [0, L]: a profile past a stop is clipped too
+    if y_hi < 0.0:
+        y_hi = 0.0
+    if y_lo > stroke:
+        y_lo = stroke
     return y_hi, y_lo, v_hi, v_lo
 
 
 @_jit
 def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, reach: _Reach,
-               lam1: float, ts: float, stroke: float, limit: float) -> float:
+               row: int, lam1: float, ts: float, stroke: float, limit: float,
+               terms: np.ndarray) -> float:
     """Lower bound on the tracking terms of (30) after sample ``p_end``.
 
     From ``(y, v)`` at ``p_end`` each Euler step changes the speed by at most the
@@ -532,6 +635,8 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, reach: 
     predicted position lies between the two extreme speed profiles, and within the
     solve's tube (:func:`_profile_clip`); ``|e_j|`` is at least the distance from
     ``y_d(t_j)`` to that interval. Stops once the bound reaches ``limit``.
+    ``row``: which row of ``reach`` bounds the subtree; ``terms[j]`` receives each
+    sample's term (up to where it stopped).
     """
     lb = 0.0
     y_hi = y
@@ -545,24 +650,29 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, reach: 
     for j in range(p_end + 1, np_ + 1):
         y_hi += ts * v_hi
         y_lo += ts * v_lo
-        v_hi, v_lo = _profile_step(v_hi, v_lo, ab[j - 1, 0], ab[j - 1, 1], ab[j - 1, 2],
-                                   ab[j - 1, 3], vb, ts)
-        y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[j], yhi[j], stroke)
+        v_hi, v_lo = _profile_step(v_hi, v_lo, ab[row, j - 1, 0], ab[row, j - 1, 1],
+                                   ab[row, j - 1, 2], ab[row, j - 1, 3], vb, ts)
+        y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[row, j],
+                                               yhi[row, j], stroke)
         r = yd[j]
         e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
         e *= 1000.0
+        term = 0.0
         if e > 0.0:
-            lb += e * e + lam1 * (j * ts) * e
-            if lb >= limit:
-                return lb
+            term = e * e + lam1 * (j * ts) * e
+            lb += term
+        terms[j] = term
+        if lb >= limit:
+            return lb
     return lb
 
 
 @_jit
-def reach_interval(y: float, v: float, p_end: int, np_: int, reach: _Reach, ts: float,
-                   stroke: float) -> tuple:
+def reach_interval(y: float, v: float, p_end: int, np_: int, reach: _Reach, row: int,
+                   ts: float, stroke: float) -> tuple:
     """Positions the predictor can reach at sample ``np_`` from ``(y, v)`` at sample
-    ``p_end``: ``(lo, hi)`` (m), the extreme speed profiles of :func:`tail_bound`."""
+    ``p_end``: ``(lo, hi)`` (m), the extreme speed profiles of :func:`tail_bound` with the
+    bounds of row ``row`` of ``reach``."""
     y_hi = y
     y_lo = y
     v_hi = v
@@ -574,9 +684,10 @@ def reach_interval(y: float, v: float, p_end: int, np_: int, reach: _Reach, ts: 
     for j in range(p_end + 1, np_ + 1):
         y_hi += ts * v_hi
         y_lo += ts * v_lo
-        v_hi, v_lo = _profile_step(v_hi, v_lo, ab[j - 1, 0], ab[j - 1, 1], ab[j - 1, 2],
-                                   ab[j - 1, 3], vb, ts)
-        y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[j], yhi[j], stroke)
+        v_hi, v_lo = _profile_step(v_hi, v_lo, ab[row, j - 1, 0], ab[row, j - 1, 1],
+                                   ab[row, j - 1, 2], ab[row, j - 1, 3], vb, ts)
+        y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[row, j],
+                                               yhi[row, j], stroke)
     return y_lo, y_hi
 
 
@@ -643,30 +754,51 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             cmdbuf[r, i] = past[r, i]
     states = np.empty((nm, m_count, 4))
     costs = np.empty((nm, m_count))
+    # sort keys: partial cost + the speed profiles' bound on the rest; the partial cost
+    # alone where the subtree is certified to hold no leaf that satisfies (38) (there
+    # the bound's order made the fallback's worst solve 15 % longer: measured)
+    keys = np.empty((nm, m_count))
+    lbs = np.zeros((nm, m_count))
+    # rest[d, j]: lower bound on the tracking terms of samples j..Np of every leaf below
+    # the current node at depth d (suffix sums of per-sample bounds)
+    rest = np.zeros((nm + 1, np_ + 2))
+    sterms = np.zeros((nm, m_count, np_ + 2))  # per-sample speed-profile bounds
+    tterms = np.zeros(np_ + 2)  # per-sample tube bounds of the child being bounded
+    scratch = np.zeros(np_ + 2)
     base = np.empty(m_count)
     order = np.empty((nm, m_count), dtype=np.int64)
     pos = np.zeros(nm, dtype=np.int64)
     path = np.zeros(nm, dtype=np.int64)
     node = np.empty(4)  # state at the start of the block being expanded
     lagbuf = np.empty((m_count, max(problem.n_open, problem.n_close, 1), 4))
+    lagstate = np.empty((m_count, max(problem.n_open, problem.n_close, 1) + 2, 5))
     v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
     # (38) holds iff V(t_k + Np Ts) < thr
     thr = max(v0, problem.v_threshold_mm2)
     vb = max(V_CAP, abs(x0[1]))  # no predicted speed exceeds this
-    ab = np.empty((np_, 4))
-    ylo = np.empty(np_ + 1)
-    yhi = np.empty(np_ + 1)
+    # reach rows: row 0 the solve's (root tube or stroke); row d the tube of the node at
+    # depth d on the current path where one was computed (rrow[d] says which row holds
+    # node d's bounds)
+    ab = np.empty((nm + 1, np_, 4))
+    ylo = np.empty((nm + 1, np_ + 1))
+    yhi = np.empty((nm + 1, np_ + 1))
+    rrow = np.zeros(nm + 1, dtype=np.int64)
     box_steps = 0
     tflags = np.empty((max(problem.n_open, problem.n_close), 4))
     if problem.tube:
         valve_flags(cmdbuf, h, 0, 0, modes[0], problem.n_open, problem.n_close, tflags)
-        box_steps += root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab, ylo, yhi)
+        box_steps += root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab[0], ylo[0], yhi[0])
     else:
-        ab[:, :] = accel_bounds(prm, vb)
-        ylo[:] = 0.0
-        yhi[:] = prm[layout.P_STROKE]
+        ab[0, :, :] = accel_bounds(prm, vb)
+        ylo[0, :] = 0.0
+        yhi[0, :] = prm[layout.P_STROKE]
     reach = _Reach(vb, ab, ylo, yhi)
     stroke = prm[layout.P_STROKE]
+    tail_bound(x0[0], x0[1], 0, np_, yd, reach, 0, lam1, ts, stroke, math.inf, scratch)
+    acc = 0.0
+    for j in range(np_, 0, -1):
+        acc += scratch[j]
+        rest[0, j] = acc
     # two incumbents in one traversal: the best sequence satisfying (38) and the best of
     # all (the fallback when none satisfies it)
     best = math.inf
@@ -697,8 +829,8 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     # is e_max (m) or more from y_d(t_k + Np Ts) cannot satisfy (38)
     e_max = math.sqrt(thr) * 1.0e-3
     if constrained:
-        lo = ylo[np_]
-        hi = yhi[np_]
+        lo = ylo[0, np_]
+        hi = yhi[0, np_]
         sub_inf[0] = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
     for i in range(4):
         node[i] = x0[i]
@@ -725,15 +857,31 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             sw = switches[parent, c] if parent >= 0 else 0.0
             base[c] = cost_here + psps * sw
         bnd = best if best < math.inf else (best_unc if sub_inf[m] else math.inf)
-        steps += _expand(problem, yd, reach, node, cmdbuf, h, m * nd, base, bnd, costs[m],
-                         states[m], lagbuf)
+        # leaves (see _expand): with (38) settled for this subtree any finished leaf is an
+        # incumbent (1); else one that satisfies (38) (2)
+        leaf_mode = 0
+        if m == nm - 1:
+            if sub_inf[m]:
+                leaf_mode = 1 if best == math.inf else 0
+            else:
+                leaf_mode = 2 if constrained else 1
+        steps += _expand(problem, yd, reach, rrow[m], node, cmdbuf, h, m * nd, base, bnd,
+                         rest[m], costs[m], states[m], lagbuf, lagstate, scratch, leaf_mode,
+                         vd[np_], d, thr)
         nodes += m_count
+        p_end = (m + 1) * nd
         for c in range(m_count):
             order[m, c] = c
-        for a in range(1, m_count):  # insertion sort by partial cost (M is small)
+            lbs[m, c] = 0.0
+            if m < nm - 1 and costs[m, c] < bnd:
+                lbs[m, c] = tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd,
+                                       reach, rrow[m], lam1, ts, stroke, math.inf,
+                                       sterms[m, c])
+            keys[m, c] = costs[m, c] + (0.0 if sub_inf[m] else lbs[m, c])
+        for a in range(1, m_count):  # insertion sort by partial cost + bound (M is small)
             key = order[m, a]
             b = a - 1
-            while b >= 0 and costs[m, order[m, b]] > costs[m, key]:
+            while b >= 0 and keys[m, order[m, b]] > keys[m, key]:
                 order[m, b + 1] = order[m, b]
                 b -= 1
             order[m, b + 1] = key
@@ -747,8 +895,9 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             c = order[m, pos[m]]
             pos[m] += 1
             cost = costs[m, c]
-            if cost >= best:
-                pos[m] = m_count  # sorted: every later sibling costs at least as much
+            tube_rest = False
+            if keys[m, c] >= best:
+                pos[m] = m_count  # sorted: every later sibling's bound is at least as high
                 continue
             cert = sub_inf[m]
             if cert and best < math.inf:
@@ -766,7 +915,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 need_reach = best == math.inf and not cert
                 limit = inc - cost if (best < math.inf or cert) else math.inf
                 # the speed profiles first (cheap), then the child's own tube
-                lb = tail_bound(sy, sv, p_end, np_, yd, reach, lam1, ts, stroke, limit)
+                lb = lbs[m, c]
                 if problem.tube and (need_reach or cost + lb < inc):
                     if inc < math.inf and (
                             steps + BOX_STEP_WORK * (box_steps + np_ - p_end) > budget
@@ -779,11 +928,21 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                                 problem.n_close, tflags)
                     lb2, lo, hi, n_box = tube_bound(sy, sv, states[m, c, 2], states[m, c, 3],
                                                     p_end, np_, yd, lam1, prm, ts, V_CAP,
-                                                    tflags, math.inf if need_reach else limit)
+                                                    tflags, math.inf if need_reach else limit,
+                                                    tterms, vb, ab[m + 1], ylo[m + 1],
+                                                    yhi[m + 1])
                     box_steps += n_box
-                    lb = max(lb, lb2)
+                    if n_box == np_ - p_end:  # ran to the end: per-sample max of both
+                        acc = 0.0
+                        for j in range(np_, p_end, -1):
+                            acc += max(tterms[j], sterms[m, c, j])
+                            rest[m + 1, j] = acc
+                        lb = max(lb, lb2, acc)
+                        tube_rest = True
+                    else:
+                        lb = max(lb, lb2)
                 elif need_reach:
-                    lo, hi = reach_interval(sy, sv, p_end, np_, reach, ts, stroke)
+                    lo, hi = reach_interval(sy, sv, p_end, np_, reach, rrow[m], ts, stroke)
                 if need_reach:
                     cert = yd[np_] - hi >= e_max or lo - yd[np_] >= e_max
                 if best < math.inf:
@@ -796,6 +955,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 leaves += 1
                 if cost < best_unc:
                     best_unc = cost
+
                     for q in range(nm):
                         unc_seq[q] = path[q]
                 ok = not cert  # (a cut child's end state is not its prediction)
@@ -807,6 +967,22 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                     for q in range(nm):
                         best_seq[q] = path[q]
                 continue
+            if tube_rest:
+                # the child's tube, intersected with its parent's bounds
+                pr = rrow[m]
+                for j in range((m + 1) * nd, np_):
+                    for q in range(4):
+                        ab[m + 1, j, q] = min(ab[m + 1, j, q], ab[pr, j, q])
+                    ylo[m + 1, j + 1] = max(ylo[m + 1, j + 1], ylo[pr, j + 1])
+                    yhi[m + 1, j + 1] = min(yhi[m + 1, j + 1], yhi[pr, j + 1])
+                rrow[m + 1] = m + 1
+            else:
+                rrow[m + 1] = rrow[m]
+            if not tube_rest:
+                acc = 0.0
+                for j in range(np_, (m + 1) * nd, -1):
+                    acc += sterms[m, c, j]
+                    rest[m + 1, j] = acc
             _fill(cmdbuf, h, m * nd, nd, modes, c)
             for i in range(4):
                 node[i] = states[m, c, i]

@@ -301,7 +301,8 @@ def _may_flow(flags: np.ndarray, s: int) -> tuple:
 @_jit
 def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
                yd: np.ndarray, lam1: float, prm: np.ndarray, ts: float, v_cap: float,
-               flags: np.ndarray, limit: float) -> tuple:
+               flags: np.ndarray, limit: float, terms: np.ndarray, vb: float,
+               ab_out: np.ndarray, ylo_out: np.ndarray, yhi_out: np.ndarray) -> tuple:
     """Lower bound on the tracking terms of (30) after sample ``p_end`` from the state
     ``(y, v, pa, pb)`` there, and the positions reachable at ``np_``.
 
@@ -310,6 +311,11 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
     ``limit`` it stops (``n < np_ - p_end``) and ``lo, hi`` are the whole stroke.
     ``flags`` (lag, 4): for the first ``lag`` steps, 0.0 where a valve cannot flow
     (its delayed command is known to be off, :func:`valve_flags`); later steps are free.
+    Per sample ``j`` (up to where it stopped) it writes the bound's term to
+    ``terms[j]``, the box's positions to ``ylo_out[j], yhi_out[j]`` (widened by the
+    rounding margin) and the acceleration bounds of the step from ``j - 1``
+    (:func:`accel_bounds_box`, speeds within ``vb``) to ``ab_out[j - 1]``: what the
+    search keeps for the node's subtree.
     """
     yl = y
     yh = y
@@ -323,18 +329,43 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
     n = 0
     for j in range(p_end + 1, np_ + 1):
         o1, o2, o3, o4 = _may_flow(flags, j - 1 - p_end)
+        u0, u1, u2, u3 = _accel4(al, ah, bl, bh, prm, vb)
+        ab_out[j - 1, 0] = u0
+        ab_out[j - 1, 1] = u1
+        ab_out[j - 1, 2] = u2
+        ab_out[j - 1, 3] = u3
         yl, yh, vl, vh, al, ah, bl, bh = tube_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
                                                    o4, prm, ts, v_cap)
+        w = ROUNDING_MARGIN * (1.0 + yh - yl)
+        ylo_out[j] = yl - w
+        yhi_out[j] = yh + w
         n += 1
         r = yd[j]
         e = (r - yh) if r > yh else ((yl - r) if r < yl else 0.0)
+        term = 0.0
         if e > 0.0:
             e *= 1000.0 * (1.0 - ROUNDING_MARGIN)
-            lb += e * e + lam1 * (j * ts) * e
-            if lb >= limit:
-                return lb, 0.0, prm[layout.P_STROKE], n
+            term = e * e + lam1 * (j * ts) * e
+            lb += term
+        terms[j] = term
+        if lb >= limit:
+            return lb, 0.0, prm[layout.P_STROKE], n
     w = ROUNDING_MARGIN * (1.0 + yh - yl)
     return lb, yl - w, yh + w, n
+
+
+@_jit_inline
+def _accel4(al: float, ah: float, bl: float, bh: float, prm: np.ndarray, vb: float) -> tuple:
+    """The four bounds of :func:`accel_bounds_box` as a tuple."""
+    m = prm[layout.P_MASS]
+    f_up = ah * prm[layout.P_AREA_A] - bl * prm[layout.P_AREA_B]  # largest F_p
+    f_dn = bh * prm[layout.P_AREA_B] - al * prm[layout.P_AREA_A]  # largest -F_p
+    return (max(0.0, f_up - min(prm[layout.P_FS_POS], prm[layout.P_FC_POS])) / m,
+            (f_up + max(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])
+             + prm[layout.P_CV_NEG] * vb) / m,
+            max(0.0, f_dn - min(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])) / m,
+            (f_dn + max(prm[layout.P_FS_POS], prm[layout.P_FC_POS])
+             + prm[layout.P_CV_POS] * vb) / m)
 
 
 @_jit
@@ -346,15 +377,7 @@ def accel_bounds_box(al: float, ah: float, bl: float, bh: float, prm: np.ndarray
     and decrease of the speed per second in each case (see
     :func:`controller.predict.accel_bounds`, the same bounds for the whole range
     ``[P_FLOOR, P_s]``)."""
-    m = prm[layout.P_MASS]
-    f_up = ah * prm[layout.P_AREA_A] - bl * prm[layout.P_AREA_B]  # largest F_p
-    f_dn = bh * prm[layout.P_AREA_B] - al * prm[layout.P_AREA_A]  # largest -F_p
-    out[0] = max(0.0, f_up - min(prm[layout.P_FS_POS], prm[layout.P_FC_POS])) / m
-    out[1] = (f_up + max(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])
-              + prm[layout.P_CV_NEG] * vb) / m
-    out[2] = max(0.0, f_dn - min(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])) / m
-    out[3] = (f_dn + max(prm[layout.P_FS_POS], prm[layout.P_FC_POS])
-              + prm[layout.P_CV_POS] * vb) / m
+    out[0], out[1], out[2], out[3] = _accel4(al, ah, bl, bh, prm, vb)
 
 
 @_jit

@@ -83,8 +83,10 @@ def test_tube_encloses_every_prediction(seed: int) -> None:
 
 
 def test_tube_bound_is_a_lower_bound_on_the_tracking_cost() -> None:
-    """tube_bound's cost bound is at most the tracking cost of every sequence, and its
-    end interval holds every end position."""
+    """tube_bound's cost bound is at most the tracking cost of every sequence, sample by
+    sample too, and its end interval and per-sample positions hold every prediction;
+    the speed profiles built on the bounds it keeps for the node (what the search uses
+    below a node) hold every end position and bound the cost as well."""
     rng = np.random.default_rng(7)
     modes = SEVEN_MODES.table()
     nm, nd = 2, 16
@@ -101,11 +103,71 @@ def test_tube_bound_is_a_lower_bound_on_the_tracking_cost() -> None:
         flags = np.empty((N_OPEN, 4))
         reach.valve_flags(np.ascontiguousarray(past), past.shape[0], 0, 0, modes[0], N_OPEN,
                           N_CLOSE, flags)
+        terms = np.full(np_ + 2, np.nan)
+        ab = np.full((1, np_, 4), np.nan)
+        ylo = np.full((1, np_ + 1), np.nan)
+        yhi = np.full((1, np_ + 1), np.nan)
+        ylo[0, 0] = yhi[0, 0] = x0[0]
+        vb = max(predict.V_CAP, abs(x0[1]))
         lb, lo, hi, n = reach.tube_bound(*x0, 0, np_, yd, lam1, PRM, TS, predict.V_CAP, flags,
-                                         np.inf)
+                                         np.inf, terms, vb, ab[0], ylo[0], yhi[0])
         assert n == np_
         assert lb <= costs.min() + 1e-9
         assert lo <= traj[:, -1, 0].min() and hi >= traj[:, -1, 0].max()
+        per_sample = e * e + lam1 * t[None, :] * np.abs(e)
+        assert np.all(terms[1:np_ + 1] <= per_sample.min(axis=0) + 1e-9)
+        assert np.isclose(terms[1:np_ + 1].sum(), lb, rtol=1e-12, atol=1e-9)
+        assert np.all(ylo[0, 1:] <= traj[:, :, 0].min(axis=0))
+        assert np.all(yhi[0, 1:] >= traj[:, :, 0].max(axis=0))
+        node = predict._Reach(vb, ab, ylo, yhi)
+        scratch = np.zeros(np_ + 2)
+        slb = predict.tail_bound(x0[0], x0[1], 0, np_, yd, node, 0, lam1, TS,
+                                 PRM[layout.P_STROKE], np.inf, scratch)
+        assert slb <= costs.min() + 1e-9
+        slo, shi = predict.reach_interval(x0[0], x0[1], 0, np_, node, 0, TS,
+                                          PRM[layout.P_STROKE])
+        assert slo <= traj[:, -1, 0].min() and shi >= traj[:, -1, 0].max()
+
+
+@pytest.mark.parametrize("bounds", ["plain", "root tube"])
+def test_speed_profiles_hold_every_prediction(bounds: str) -> None:
+    """The extreme speed profiles (:func:`predict.tail_bound`, :func:`predict.reach_interval`)
+    on the whole-range acceleration bounds or on the root tube's: from random states
+    (at and next to the stops, moving into them) the cost bound is at most every
+    sequence's tracking cost against a wandering reference and the end interval holds
+    every end position. (Found a profile left below the lower stop: its error against a
+    reference at the stop was counted though the predictor sits there.)"""
+    rng = np.random.default_rng(11)
+    modes = SEVEN_MODES.table()
+    nm, nd = 2, 16
+    np_ = nm * nd
+    stroke = PRM[layout.P_STROKE]
+    lam1 = 0.0269
+    t = np.arange(1, np_ + 1) * TS
+    for _ in range(60):
+        x0 = _random_state(rng)
+        past = modes[rng.integers(0, modes.shape[0], N_OPEN)]
+        traj = _predict_all(x0, past, modes, nm, nd)
+        yd = np.clip(x0[0] + np.cumsum(rng.uniform(-0.01, 0.01, np_ + 1)), 0.0, stroke)
+        e = (yd[1:][None, :] - traj[:, :, 0]) * 1000.0
+        costs = (e * e + lam1 * t[None, :] * np.abs(e)).sum(axis=1)
+        vb = max(predict.V_CAP, abs(x0[1]))
+        ab = np.empty((1, np_, 4))
+        ylo = np.zeros((1, np_ + 1))
+        yhi = np.full((1, np_ + 1), stroke)
+        if bounds == "plain":
+            ab[0] = predict.accel_bounds(PRM, vb)
+        else:
+            flags = np.empty((N_OPEN, 4))
+            reach.valve_flags(np.ascontiguousarray(past), past.shape[0], 0, 0, modes[0],
+                              N_OPEN, N_CLOSE, flags)
+            reach.root_tube(x0, np_, PRM, TS, predict.V_CAP, vb, flags, ab[0], ylo[0], yhi[0])
+        rows = predict._Reach(vb, ab, ylo, yhi)
+        lb = predict.tail_bound(x0[0], x0[1], 0, np_, yd, rows, 0, lam1, TS, stroke, np.inf,
+                                np.zeros(np_ + 2))
+        assert lb <= costs.min() + 1e-9, (x0, lb, costs.min())
+        lo, hi = predict.reach_interval(x0[0], x0[1], 0, np_, rows, 0, TS, stroke)
+        assert lo <= traj[:, -1, 0].min() and hi >= traj[:, -1, 0].max(), (x0, lo, hi)
 
 
 def test_tube_sound_refuses_what_breaks_its_monotonicity() -> None:
