@@ -73,6 +73,8 @@ def main() -> None:
     ab = np.empty((np_, 4))
     ylo = np.empty(np_ + 1)
     yhi = np.empty(np_ + 1)
+    vlo = np.empty(np_ + 1)
+    vhi = np.empty(np_ + 1)
     flags = np.empty((max(prob.n_open, prob.n_close), 4))
     vb = predict.V_CAP
     for i in picks:
@@ -81,9 +83,11 @@ def main() -> None:
         true_w = ends.max() - ends.min()
         reach.valve_flags(np.ascontiguousarray(st.past), st.past.shape[0], 0, 0,
                           prob.modes[0], prob.n_open, prob.n_close, flags)
-        reach.root_tube(st.x0, np_, prob.prm, prob.ts, predict.V_CAP, vb, flags, ab, ylo, yhi)
+        reach.root_tube(st.x0, np_, prob.prm, prob.ts, predict.V_CAP, vb, flags, ab, ylo, yhi,
+                        vlo, vhi)
         plain = predict._Reach(vb, np.tile(predict.accel_bounds(prob.prm, vb), (1, np_, 1)),
-                               np.zeros((1, np_ + 1)), np.full((1, np_ + 1), prob.prm[2]))
+                               np.zeros((1, np_ + 1)), np.full((1, np_ + 1), prob.prm[2]),
+                               np.full((1, np_ + 1), -vb), np.full((1, np_ + 1), vb))
         lo, hi = predict.reach_interval(st.x0[0], st.x0[1], 0, np_, plain, 0, prob.ts,
                                         prob.prm[2])
         assert ylo[np_] <= ends.min() and yhi[np_] >= ends.max(), "the tube lost a sequence"

@@ -170,6 +170,8 @@ class _Reach(NamedTuple):
     ab: np.ndarray  #: (rows, Np, 4) acceleration bounds of the step from sample j
     ylo: np.ndarray  #: (rows, Np + 1) lowest position at sample j (m)
     yhi: np.ndarray  #: (rows, Np + 1) highest position at sample j (m)
+    vlo: np.ndarray  #: (rows, Np + 1) lowest speed at sample j (m/s)
+    vhi: np.ndarray  #: (rows, Np + 1) highest speed at sample j (m/s)
 
 
 def _as_int(name: str, value: object, lo: int) -> int:
@@ -599,15 +601,19 @@ def _profile_step(v_hi: float, v_lo: float, up_pos: float, up_neg: float, dn_neg
 
 @_jit_inline
 def _profile_clip(y_hi: float, y_lo: float, v_hi: float, v_lo: float, ylo: float, yhi: float,
-                  stroke: float) -> tuple:
-    """Intersect the profiles' positions at a sample with the solve's tube there
-    (``[ylo, yhi]``) and apply the end stops: a predicted position is clipped to
+                  vlo: float, vhi: float, stroke: float) -> tuple:
+    """Intersect the profiles' positions and speeds at a sample with a tube there
+    (``[ylo, yhi]``, ``[vlo, vhi]``) and apply the end stops: a predicted position is clipped to
     ``[0, L]`` and its speed reset there, so once a profile reaches a stop the other
     profile's speed bound must allow the reset speed 0."""
     if y_hi > yhi:
         y_hi = yhi
     if y_lo < ylo:
         y_lo = ylo
+    if v_hi > vhi:
+        v_hi = vhi
+    if v_lo < vlo:
+        v_lo = vlo
     if y_hi >= stroke:
         y_hi = stroke
         if v_lo > 0.0:
@@ -647,13 +653,15 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, reach: 
     ab = reach.ab
     ylo = reach.ylo
     yhi = reach.yhi
+    vlo = reach.vlo
+    vhi = reach.vhi
     for j in range(p_end + 1, np_ + 1):
         y_hi += ts * v_hi
         y_lo += ts * v_lo
         v_hi, v_lo = _profile_step(v_hi, v_lo, ab[row, j - 1, 0], ab[row, j - 1, 1],
                                    ab[row, j - 1, 2], ab[row, j - 1, 3], vb, ts)
         y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[row, j],
-                                               yhi[row, j], stroke)
+                                               yhi[row, j], vlo[row, j], vhi[row, j], stroke)
         r = yd[j]
         e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
         e *= 1000.0
@@ -681,13 +689,15 @@ def reach_interval(y: float, v: float, p_end: int, np_: int, reach: _Reach, row:
     ab = reach.ab
     ylo = reach.ylo
     yhi = reach.yhi
+    vlo = reach.vlo
+    vhi = reach.vhi
     for j in range(p_end + 1, np_ + 1):
         y_hi += ts * v_hi
         y_lo += ts * v_lo
         v_hi, v_lo = _profile_step(v_hi, v_lo, ab[row, j - 1, 0], ab[row, j - 1, 1],
                                    ab[row, j - 1, 2], ab[row, j - 1, 3], vb, ts)
         y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[row, j],
-                                               yhi[row, j], stroke)
+                                               yhi[row, j], vlo[row, j], vhi[row, j], stroke)
     return y_lo, y_hi
 
 
@@ -782,17 +792,22 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     ab = np.empty((nm + 1, np_, 4))
     ylo = np.empty((nm + 1, np_ + 1))
     yhi = np.empty((nm + 1, np_ + 1))
+    vlo = np.empty((nm + 1, np_ + 1))
+    vhi = np.empty((nm + 1, np_ + 1))
     rrow = np.zeros(nm + 1, dtype=np.int64)
     box_steps = 0
     tflags = np.empty((max(problem.n_open, problem.n_close), 4))
     if problem.tube:
         valve_flags(cmdbuf, h, 0, 0, modes[0], problem.n_open, problem.n_close, tflags)
-        box_steps += root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab[0], ylo[0], yhi[0])
+        box_steps += root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab[0], ylo[0], yhi[0],
+                               vlo[0], vhi[0])
     else:
         ab[0, :, :] = accel_bounds(prm, vb)
         ylo[0, :] = 0.0
         yhi[0, :] = prm[layout.P_STROKE]
-    reach = _Reach(vb, ab, ylo, yhi)
+        vlo[0, :] = -vb
+        vhi[0, :] = vb
+    reach = _Reach(vb, ab, ylo, yhi, vlo, vhi)
     stroke = prm[layout.P_STROKE]
     tail_bound(x0[0], x0[1], 0, np_, yd, reach, 0, lam1, ts, stroke, math.inf, scratch)
     acc = 0.0
@@ -930,7 +945,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                                                     p_end, np_, yd, lam1, prm, ts, V_CAP,
                                                     tflags, math.inf if need_reach else limit,
                                                     tterms, vb, ab[m + 1], ylo[m + 1],
-                                                    yhi[m + 1])
+                                                    yhi[m + 1], vlo[m + 1], vhi[m + 1])
                     box_steps += n_box
                     if n_box == np_ - p_end:  # ran to the end: per-sample max of both
                         acc = 0.0
@@ -975,6 +990,8 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                         ab[m + 1, j, q] = min(ab[m + 1, j, q], ab[pr, j, q])
                     ylo[m + 1, j + 1] = max(ylo[m + 1, j + 1], ylo[pr, j + 1])
                     yhi[m + 1, j + 1] = min(yhi[m + 1, j + 1], yhi[pr, j + 1])
+                    vlo[m + 1, j + 1] = max(vlo[m + 1, j + 1], vlo[pr, j + 1])
+                    vhi[m + 1, j + 1] = min(vhi[m + 1, j + 1], vhi[pr, j + 1])
                 rrow[m + 1] = m + 1
             else:
                 rrow[m + 1] = rrow[m]

@@ -302,7 +302,8 @@ def _may_flow(flags: np.ndarray, s: int) -> tuple:
 def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
                yd: np.ndarray, lam1: float, prm: np.ndarray, ts: float, v_cap: float,
                flags: np.ndarray, limit: float, terms: np.ndarray, vb: float,
-               ab_out: np.ndarray, ylo_out: np.ndarray, yhi_out: np.ndarray) -> tuple:
+               ab_out: np.ndarray, ylo_out: np.ndarray, yhi_out: np.ndarray,
+               vlo_out: np.ndarray, vhi_out: np.ndarray) -> tuple:
     """Lower bound on the tracking terms of (30) after sample ``p_end`` from the state
     ``(y, v, pa, pb)`` there, and the positions reachable at ``np_``.
 
@@ -312,10 +313,10 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
     ``flags`` (lag, 4): for the first ``lag`` steps, 0.0 where a valve cannot flow
     (its delayed command is known to be off, :func:`valve_flags`); later steps are free.
     Per sample ``j`` (up to where it stopped) it writes the bound's term to
-    ``terms[j]``, the box's positions to ``ylo_out[j], yhi_out[j]`` (widened by the
-    rounding margin) and the acceleration bounds of the step from ``j - 1``
-    (:func:`accel_bounds_box`, speeds within ``vb``) to ``ab_out[j - 1]``: what the
-    search keeps for the node's subtree.
+    ``terms[j]``, the box's positions and speeds to ``ylo_out[j], yhi_out[j]`` and
+    ``vlo_out[j], vhi_out[j]`` (widened by the rounding margin) and the acceleration
+    bounds of the step from ``j - 1`` (:func:`accel_bounds_box`, speeds within ``vb``)
+    to ``ab_out[j - 1]``: what the search keeps for the node's subtree.
     """
     yl = y
     yh = y
@@ -339,6 +340,9 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
         w = ROUNDING_MARGIN * (1.0 + yh - yl)
         ylo_out[j] = yl - w
         yhi_out[j] = yh + w
+        w = ROUNDING_MARGIN * (1.0 + abs(vl) + abs(vh))
+        vlo_out[j] = vl - w
+        vhi_out[j] = vh + w
         n += 1
         r = yd[j]
         e = (r - yh) if r > yh else ((yl - r) if r < yl else 0.0)
@@ -382,11 +386,13 @@ def accel_bounds_box(al: float, ah: float, bl: float, bh: float, prm: np.ndarray
 
 @_jit
 def root_tube(x0: np.ndarray, np_: int, prm: np.ndarray, ts: float, v_cap: float, vb: float,
-              flags: np.ndarray, ab: np.ndarray, ylo: np.ndarray, yhi: np.ndarray) -> int:
+              flags: np.ndarray, ab: np.ndarray, ylo: np.ndarray, yhi: np.ndarray,
+              vlo: np.ndarray, vhi: np.ndarray) -> int:
     """The tube from the solve's initial state ``x0`` over the whole horizon, for bounds
     shared by every node of the search: ``ylo[j], yhi[j]`` (m) hold every predicted
-    position at sample ``j = 0..np_``, and ``ab[j]`` (:func:`accel_bounds_box`) every
-    acceleration from sample ``j`` to ``j + 1``. ``flags`` as for :func:`tube_bound`.
+    position at sample ``j = 0..np_``, ``vlo[j], vhi[j]`` (m/s) every speed, and
+    ``ab[j]`` (:func:`accel_bounds_box`) every acceleration from sample ``j`` to
+    ``j + 1``. ``flags`` as for :func:`tube_bound`.
     Returns the box steps done (``np_``).
     """
     yl = x0[0]
@@ -399,6 +405,8 @@ def root_tube(x0: np.ndarray, np_: int, prm: np.ndarray, ts: float, v_cap: float
     bh = x0[3]
     ylo[0] = yl
     yhi[0] = yh
+    vlo[0] = vl
+    vhi[0] = vh
     for j in range(np_):
         accel_bounds_box(al, ah, bl, bh, prm, vb, ab[j])
         o1, o2, o3, o4 = _may_flow(flags, j)
@@ -407,6 +415,9 @@ def root_tube(x0: np.ndarray, np_: int, prm: np.ndarray, ts: float, v_cap: float
         w = ROUNDING_MARGIN * (1.0 + yh - yl)
         ylo[j + 1] = yl - w
         yhi[j + 1] = yh + w
+        w = ROUNDING_MARGIN * (1.0 + abs(vl) + abs(vh))
+        vlo[j + 1] = vl - w
+        vhi[j + 1] = vh + w
     return np_
 
 

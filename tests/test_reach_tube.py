@@ -68,7 +68,9 @@ def test_tube_encloses_every_prediction(seed: int) -> None:
         ab = np.empty((np_, 4))
         ylo = np.empty(np_ + 1)
         yhi = np.empty(np_ + 1)
-        reach.root_tube(x0, np_, PRM, TS, predict.V_CAP, 2.0, flags, ab, ylo, yhi)
+        vlo = np.empty(np_ + 1)
+        vhi = np.empty(np_ + 1)
+        reach.root_tube(x0, np_, PRM, TS, predict.V_CAP, 2.0, flags, ab, ylo, yhi, vlo, vhi)
         for p in range(np_):
             o = flags[p] if p < N_OPEN else np.ones(4)
             box = list(reach.tube_step(*box, *o, PRM, TS, predict.V_CAP))
@@ -78,6 +80,7 @@ def test_tube_encloses_every_prediction(seed: int) -> None:
             assert np.all(np.array(box[0::2]) <= lo + tol), (x0, p, box, lo)
             assert np.all(np.array(box[1::2]) >= hi - tol), (x0, p, box, hi)
             assert ylo[p + 1] <= lo[0] and yhi[p + 1] >= hi[0]
+            assert vlo[p + 1] <= lo[1] and vhi[p + 1] >= hi[1]
         # the tube is a bound worth having: narrower than the stroke after the horizon
         assert yhi[np_] - ylo[np_] < PRM[layout.P_STROKE]
 
@@ -107,10 +110,14 @@ def test_tube_bound_is_a_lower_bound_on_the_tracking_cost() -> None:
         ab = np.full((1, np_, 4), np.nan)
         ylo = np.full((1, np_ + 1), np.nan)
         yhi = np.full((1, np_ + 1), np.nan)
+        vlo = np.full((1, np_ + 1), np.nan)
+        vhi = np.full((1, np_ + 1), np.nan)
         ylo[0, 0] = yhi[0, 0] = x0[0]
+        vlo[0, 0] = vhi[0, 0] = x0[1]
         vb = max(predict.V_CAP, abs(x0[1]))
         lb, lo, hi, n = reach.tube_bound(*x0, 0, np_, yd, lam1, PRM, TS, predict.V_CAP, flags,
-                                         np.inf, terms, vb, ab[0], ylo[0], yhi[0])
+                                         np.inf, terms, vb, ab[0], ylo[0], yhi[0], vlo[0],
+                                         vhi[0])
         assert n == np_
         assert lb <= costs.min() + 1e-9
         assert lo <= traj[:, -1, 0].min() and hi >= traj[:, -1, 0].max()
@@ -119,7 +126,9 @@ def test_tube_bound_is_a_lower_bound_on_the_tracking_cost() -> None:
         assert np.isclose(terms[1:np_ + 1].sum(), lb, rtol=1e-12, atol=1e-9)
         assert np.all(ylo[0, 1:] <= traj[:, :, 0].min(axis=0))
         assert np.all(yhi[0, 1:] >= traj[:, :, 0].max(axis=0))
-        node = predict._Reach(vb, ab, ylo, yhi)
+        assert np.all(vlo[0, 1:] <= traj[:, :, 1].min(axis=0))
+        assert np.all(vhi[0, 1:] >= traj[:, :, 1].max(axis=0))
+        node = predict._Reach(vb, ab, ylo, yhi, vlo, vhi)
         scratch = np.zeros(np_ + 2)
         slb = predict.tail_bound(x0[0], x0[1], 0, np_, yd, node, 0, lam1, TS,
                                  PRM[layout.P_STROKE], np.inf, scratch)
@@ -155,14 +164,17 @@ def test_speed_profiles_hold_every_prediction(bounds: str) -> None:
         ab = np.empty((1, np_, 4))
         ylo = np.zeros((1, np_ + 1))
         yhi = np.full((1, np_ + 1), stroke)
+        vlo = np.full((1, np_ + 1), -vb)
+        vhi = np.full((1, np_ + 1), vb)
         if bounds == "plain":
             ab[0] = predict.accel_bounds(PRM, vb)
         else:
             flags = np.empty((N_OPEN, 4))
             reach.valve_flags(np.ascontiguousarray(past), past.shape[0], 0, 0, modes[0],
                               N_OPEN, N_CLOSE, flags)
-            reach.root_tube(x0, np_, PRM, TS, predict.V_CAP, vb, flags, ab[0], ylo[0], yhi[0])
-        rows = predict._Reach(vb, ab, ylo, yhi)
+            reach.root_tube(x0, np_, PRM, TS, predict.V_CAP, vb, flags, ab[0], ylo[0], yhi[0],
+                            vlo[0], vhi[0])
+        rows = predict._Reach(vb, ab, ylo, yhi, vlo, vhi)
         lb = predict.tail_bound(x0[0], x0[1], 0, np_, yd, rows, 0, lam1, TS, stroke, np.inf,
                                 np.zeros(np_ + 2))
         assert lb <= costs.min() + 1e-9, (x0, lb, costs.min())
