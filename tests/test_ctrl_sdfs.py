@@ -113,6 +113,31 @@ def test_sdfs_equals_exhaustive_seven_modes(tube: bool) -> None:
     assert 0 < r["feasible"] < 1 and r["infeasible"] > 0
 
 
+@pytest.mark.parametrize("tube", [True, False], ids=["tube", "speed"])
+def test_sdfs_equals_exhaustive_with_other_delays_and_warm_starts(tube: bool) -> None:
+    """Valve delays from none to longer than a block (the children's shared prefixes
+    while the delays last), short blocks, and a random warm-start sequence: still the
+    exhaustive optimum."""
+    rng = np.random.default_rng(99)
+    ms = SEVEN_MODES
+    for _ in range(300):
+        nd = int(rng.choice([1, 2, 3, 8]))
+        p, st = _random_problem(rng, ms, 3, nd)
+        n_open = int(rng.choice([0, 1, 2, 5]))
+        n_close = int(rng.choice([0, 1, 3]))
+        h = max(n_open, n_close, 1)
+        past = ms.table()[rng.integers(0, ms.n_modes, h)]
+        p = p._replace(tube=tube, n_open=n_open, n_close=n_close)
+        st = st._replace(past=past)
+        c_e, _seq_e, st_e = _solve(predict.exhaustive_solve, p, st)
+        seq = rng.integers(0, ms.n_modes, 3).astype(np.int64)
+        stats = predict.new_stats()
+        c_s = predict.sdfs_solve(p, st, seq, stats)
+        assert stats[predict.STAT_FEASIBLE] == st_e[predict.STAT_FEASIBLE]
+        assert c_s == pytest.approx(c_e, rel=1e-10, abs=1e-9), (nd, n_open, n_close)
+        assert predict.sequence_cost(p, st, seq)[0] == pytest.approx(c_e, rel=1e-10, abs=1e-9)
+
+
 def _bench():
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_ctrl_dvmpc.py"
     spec = importlib.util.spec_from_file_location("bench_ctrl_dvmpc", path)
