@@ -57,8 +57,10 @@ as soon as the partial cost plus the bound on the samples left reaches the incum
 
 Work saved without changing the answer: while the valve delays last, a child's valves
 follow commands already given, so children whose flows agree are predicted once
-(:func:`_lag_phase`); a leaf found inside the last block's expansion lowers the bound
-for the children predicted after it.
+(:func:`_lag_phase`); only the children not yet cut are grouped for prediction; a leaf
+found inside the last block's expansion lowers the bound for the children predicted
+after it; and the warm-start sequence's blocks, predicted once for its incumbent, are
+reused while the search's path follows it.
 """
 
 from __future__ import annotations
@@ -337,11 +339,12 @@ def _lag_flows(cmdbuf: np.ndarray, h: int, p0: int, lag: int, n_open: int, n_clo
 
 @_jit
 def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int,
-                  p0: int, lag: int, lagstate: np.ndarray, c0: int, base: np.ndarray,
+                  p0: int, lag: int, lagstate: np.ndarray, live: np.ndarray, g: int,
+                  nc: int, base: np.ndarray,
                   bound: float, rest: np.ndarray, costs: np.ndarray, states: np.ndarray,
                   scratch: np.ndarray) -> int:
-    """Predict the block from sample ``p0`` for up to three children from ``c0`` on
-    (``c0 .. c0+nc-1``, ``nc = min(3, M - c0)``) side by side.
+    """Predict the block from sample ``p0`` for ``nc`` (1 to 3) children side by side,
+    ``live[g .. g+nc-1]``.
 
     The children's Euler chains are independent; keeping them in registers and
     stepping them in one loop lets the CPU overlap their latencies. Child ``c``
@@ -355,16 +358,15 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: in
     Euler steps done.
     """
     modes = problem.modes
-    nc = min(3, modes.shape[0] - c0)
     nd = problem.n_delta
     np_ = problem.n_moves * nd
     lam1 = problem.lambda1
     prm = problem.prm
     ts = problem.ts
     stroke = prm[layout.P_STROKE]
-    k0 = c0
-    k1 = c0 + 1 if nc > 1 else c0
-    k2 = c0 + 2 if nc > 2 else c0
+    k0 = live[g]
+    k1 = live[g + 1] if nc > 1 else k0
+    k2 = live[g + 2] if nc > 2 else k0
     y0, v0, a0, b0 = lagstate[k0, lag, 0], lagstate[k0, lag, 1], lagstate[k0, lag, 2], \
         lagstate[k0, lag, 3]
     y1, v1, a1, b1 = lagstate[k1, lag, 0], lagstate[k1, lag, 1], lagstate[k1, lag, 2], \
@@ -453,7 +455,7 @@ def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, nod
             cmdbuf: np.ndarray, h: int, p0: int, base: np.ndarray, bound: float,
             rest: np.ndarray, costs: np.ndarray, states: np.ndarray, lagbuf: np.ndarray,
             lagstate: np.ndarray, scratch: np.ndarray, leaf_mode: int, vd_end: float,
-            d: float, thr: float) -> int:
+            d: float, thr: float, known: int, live: np.ndarray) -> int:
     """Predict the block ``p0 .. p0+nd-1`` for every child mode (in groups of three).
 
     ``cmdbuf`` holds the commands sent (rows ``0..h-1``) and the parent chain's;
@@ -461,7 +463,9 @@ def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, nod
     and end state to ``states``; returns the Euler steps done. ``leaf_mode`` (last
     block only, else 0): a finished child is an incumbent that lowers ``bound`` for
     the groups after it, any child (1) or one that satisfies (38),
-    ``V(y, ydot; y_d(t_k + Np Ts), vd_end) < thr`` (2).
+    ``V(y, ydot; y_d(t_k + Np Ts), vd_end) < thr`` (2). ``known``: a child whose cost
+    and end state are already in ``costs`` and ``states`` (not predicted again; -1:
+    none). ``live``: scratch for the indices of the children predicted.
     """
     modes = problem.modes
     m_count = modes.shape[0]
@@ -469,14 +473,28 @@ def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, nod
     if lag > problem.n_delta:
         lag = problem.n_delta
     _lag_flows(cmdbuf, h, p0, lag, problem.n_open, problem.n_close, modes, lagbuf)
-    steps = _lag_phase(problem, yd, node, p0, lag, lagbuf, base, bound, rest, lagstate)
-    for c0 in range(0, m_count, 3):
-        steps += _expand_group(problem, yd, reach, row, p0, lag, lagstate, c0, base, bound,
-                               rest, costs, states, scratch)
+    steps = _lag_phase(problem, yd, node, p0, lag, lagbuf, base, bound, rest, lagstate, known)
+    # the children still to predict, in groups of three; the others are cut (or known)
+    n_live = 0
+    for c in range(m_count):
+        if lagstate[c, lag + 1, 2] != 0.0:
+            continue
+        if lagstate[c, lag + 1, 1] != 0.0:
+            costs[c] = math.inf
+            for i in range(4):
+                states[c, i] = lagstate[c, lag, i]
+            continue
+        live[n_live] = c
+        n_live += 1
+    for g in range(0, n_live, 3):
+        nc = min(3, n_live - g)
+        steps += _expand_group(problem, yd, reach, row, p0, lag, lagstate, live, g, nc, base,
+                               bound, rest, costs, states, scratch)
         if leaf_mode != 0:
             # leaves: a finished child that counts as an incumbent lowers the bound the
             # later groups are cut against
-            for c in range(c0, min(c0 + 3, m_count)):
+            for q in range(g, g + nc):
+                c = live[q]
                 if costs[c] < bound and (leaf_mode == 1 or lyapunov(
                         states[c, 0], states[c, 1], yd[-1], vd_end, d) < thr):
                     bound = costs[c]
@@ -484,9 +502,34 @@ def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, nod
 
 
 @_jit
+def _predict_block(problem: SearchProblem, yd: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int,
+                   node: np.ndarray, cost: float) -> float:
+    """One child's block alone: advance ``node`` (in place) over samples ``p0+1 ..
+    p0+nd`` with the commands in ``cmdbuf`` (the child's block filled in) and return
+    ``cost`` plus its tracking terms, as :func:`_expand_group` sums them."""
+    prm = problem.prm
+    ts = problem.ts
+    lam1 = problem.lambda1
+    y, v, a, b = node[0], node[1], node[2], node[3]
+    for s in range(problem.n_delta):
+        p = p0 + s
+        y, v, a, b = euler_step(y, v, a, b,
+                                _flowing(cmdbuf, h, p, 0, problem.n_open, problem.n_close),
+                                _flowing(cmdbuf, h, p, 1, problem.n_open, problem.n_close),
+                                _flowing(cmdbuf, h, p, 2, problem.n_open, problem.n_close),
+                                _flowing(cmdbuf, h, p, 3, problem.n_open, problem.n_close),
+                                prm, ts)
+        j = p + 1
+        e = (yd[j] - y) * 1000.0  # mm
+        cost += e * e + lam1 * (j * ts) * abs(e)  # (30)
+    node[0], node[1], node[2], node[3] = y, v, a, b
+    return cost
+
+
+@_jit
 def _lag_phase(problem: SearchProblem, yd: np.ndarray, node: np.ndarray, p0: int, lag: int,
                lagbuf: np.ndarray, base: np.ndarray, bound: float, rest: np.ndarray,
-               lagstate: np.ndarray) -> int:
+               lagstate: np.ndarray, known: int) -> int:
     """The first ``lag`` steps of every child's block, each distinct one predicted once.
 
     While the valve delays last, a child's valves follow the commands already given
@@ -512,7 +555,10 @@ def _lag_phase(problem: SearchProblem, yd: np.ndarray, node: np.ndarray, p0: int
         lagstate[c, 0, 4] = 0.0
         lagstate[c, lag + 1, 0] = 0.0  # predicted
         lagstate[c, lag + 1, 1] = 1.0  # cut
-        if base[c] + rest[p0 + 1] >= bound:
+        skip = c == known  # its cost and end state are given
+
+        lagstate[c, lag + 1, 2] = 1.0 if skip else 0.0
+        if skip or base[c] + rest[p0 + 1] >= bound:
             for q in range(5):
                 lagstate[c, lag, q] = lagstate[c, 0, q]  # (stepped unused by the groups)
             continue
@@ -776,6 +822,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     tterms = np.zeros(np_ + 2)  # per-sample tube bounds of the child being bounded
     scratch = np.zeros(np_ + 2)
     base = np.empty(m_count)
+    live = np.empty(m_count, dtype=np.int64)
     order = np.empty((nm, m_count), dtype=np.int64)
     pos = np.zeros(nm, dtype=np.int64)
     path = np.zeros(nm, dtype=np.int64)
@@ -825,18 +872,40 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     leaves = 0
 
     # an incumbent from the warm start (shifted by one block it did not pay: measured)
+    # It is predicted by the search's own block expansion, one child per depth; the
+    # search then reuses those blocks while its path follows the warm sequence.
     warm_ok = True
     for q in range(nm):
         if seq_out[q] < 0 or seq_out[q] >= m_count:
             warm_ok = False
+    warm = np.full(nm, -1, dtype=np.int64)
+    warm_cost = np.empty(nm)
+    warm_state = np.empty((nm, 4))
     if warm_ok:
-        cost, vn, _ = sequence_cost(problem, start, seq_out)
-        steps += np_
-        best_unc = cost
+        for i in range(4):
+            node[i] = x0[i]
+        parent = prev_mode
+        cost_here = 0.0
+        for q in range(nm):
+            c = seq_out[q]
+            _fill(cmdbuf, h, q * nd, nd, modes, c)
+            cost_here += psps * (switches[parent, c] if parent >= 0 else 0.0)
+            cost_here = _predict_block(problem, yd, cmdbuf, h, q * nd, node, cost_here)
+            steps += nd
+            for i in range(4):
+                warm_state[q, i] = node[i]
+            warm_cost[q] = cost_here
+            parent = c
+            warm[q] = c
+        vn = lyapunov(node[0], node[1], yd[np_], vd[np_], d)
+        best_unc = cost_here
         unc_seq[:] = seq_out
         if (not constrained) or vn < thr:
-            best = cost
+            best = cost_here
             best_seq[:] = seq_out
+    # on_warm[m]: the current node at depth m lies on the warm sequence's path
+    on_warm = np.zeros(nm + 1, dtype=np.bool_)
+    on_warm[0] = warm_ok
 
     # sub_inf[m]: no leaf below the current node at depth m can satisfy (38)
     sub_inf = np.zeros(nm + 1, dtype=np.bool_)
@@ -880,9 +949,15 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 leaf_mode = 1 if best == math.inf else 0
             else:
                 leaf_mode = 2 if constrained else 1
+        known = -1
+        if on_warm[m]:  # the warm sequence's block from here is predicted already
+            known = warm[m]
+            costs[m, known] = warm_cost[m]
+            for i in range(4):
+                states[m, known, i] = warm_state[m, i]
         steps += _expand(problem, yd, reach, rrow[m], node, cmdbuf, h, m * nd, base, bnd,
                          rest[m], costs[m], states[m], lagbuf, lagstate, scratch, leaf_mode,
-                         vd[np_], d, thr)
+                         vd[np_], d, thr, known, live)
         nodes += m_count
         p_end = (m + 1) * nd
         for c in range(m_count):
@@ -1006,6 +1081,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             cost_here = cost
             parent = c
             sub_inf[m + 1] = cert
+            on_warm[m + 1] = on_warm[m] and c == warm[m]
             m += 1
             descended = True
         if cut or not descended:
