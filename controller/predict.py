@@ -373,9 +373,9 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: in
         lagstate[k1, lag, 3]
     y2, v2, a2, b2 = lagstate[k2, lag, 0], lagstate[k2, lag, 1], lagstate[k2, lag, 2], \
         lagstate[k2, lag, 3]
-    j0 = bound if lagstate[k0, lag + 1, 1] != 0.0 else base[k0] + lagstate[k0, lag, 4]
-    j1 = bound if lagstate[k1, lag + 1, 1] != 0.0 else base[k1] + lagstate[k1, lag, 4]
-    j2 = bound if lagstate[k2, lag + 1, 1] != 0.0 else base[k2] + lagstate[k2, lag, 4]
+    j0 = bound if lagstate[k0, lag + 1, 1] != 0.0 else _lag_cost(lagstate, k0, lag, base[k0])
+    j1 = bound if lagstate[k1, lag + 1, 1] != 0.0 else _lag_cost(lagstate, k1, lag, base[k1])
+    j2 = bound if lagstate[k2, lag + 1, 1] != 0.0 else _lag_cost(lagstate, k2, lag, base[k2])
     act0 = j0 < bound
     act1 = nc > 1 and j1 < bound
     act2 = nc > 2 and j2 < bound
@@ -501,6 +501,16 @@ def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, nod
     return steps
 
 
+@_jit_inline
+def _lag_cost(lagstate: np.ndarray, c: int, lag: int, base: float) -> float:
+    """``base`` plus child ``c``'s terms of (30) over the lag, in step order: the same
+    sum, to the last bit, as when the child is predicted alone."""
+    j = base
+    for s in range(1, lag + 1):
+        j += lagstate[c, s, 4]
+    return j
+
+
 @_jit
 def _predict_block(problem: SearchProblem, yd: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int,
                    node: np.ndarray, cost: float) -> float:
@@ -535,11 +545,12 @@ def _lag_phase(problem: SearchProblem, yd: np.ndarray, node: np.ndarray, p0: int
     While the valve delays last, a child's valves follow the commands already given
     (``lagbuf``), so children whose flows agree up to a step share their prediction up
     to it: child ``c`` continues from the earlier child with the longest such common
-    prefix. ``lagstate[c, s]`` receives ``[y, ydot, pa, pb, tracking cost]`` after
-    ``s`` steps (``s = 0..lag``); ``lagstate[c, lag + 1, 0]`` is 1.0 if the child was
-    predicted, ``lagstate[c, lag + 1, 1]`` 1.0 if it is cut: its cost ``base[c]`` plus
-    its tracking terms plus ``rest`` on the samples left reaches ``bound`` at the
-    block's start or after the lag. Returns the Euler steps done.
+    prefix. ``lagstate[c, s]`` receives ``[y, ydot, pa, pb, term]`` after ``s`` steps
+    (``s = 0..lag``; ``term``: that step's term of (30), added to the child's cost in
+    step order by :func:`_lag_cost`); ``lagstate[c, lag + 1]`` holds three flags: 1.0
+    if the child was predicted; 1.0 if it is cut (its cost ``base[c]`` plus its terms
+    plus ``rest`` on the samples left reaches ``bound`` at the block's start or after
+    the lag); 1.0 if it is ``known`` (left alone). Returns the Euler steps done.
     """
     modes = problem.modes
     m_count = modes.shape[0]
@@ -584,20 +595,19 @@ def _lag_phase(problem: SearchProblem, yd: np.ndarray, node: np.ndarray, p0: int
         v = lagstate[c, common, 1]
         a = lagstate[c, common, 2]
         b = lagstate[c, common, 3]
-        jc = lagstate[c, common, 4]
         for s in range(common, lag):
             y, v, a, b = euler_step(y, v, a, b, lagbuf[c, s, 0], lagbuf[c, s, 1],
                                     lagbuf[c, s, 2], lagbuf[c, s, 3], prm, ts)
             steps += 1
             j = p0 + s + 1
             e = (yd[j] - y) * 1000.0  # mm
-            jc += e * e + lam1 * (j * ts) * abs(e)  # (30)
             lagstate[c, s + 1, 0] = y
             lagstate[c, s + 1, 1] = v
             lagstate[c, s + 1, 2] = a
             lagstate[c, s + 1, 3] = b
-            lagstate[c, s + 1, 4] = jc
-        lagstate[c, lag + 1, 1] = 1.0 if base[c] + jc + rest[p0 + lag + 1] >= bound else 0.0
+            lagstate[c, s + 1, 4] = e * e + lam1 * (j * ts) * abs(e)  # (30)
+        jc = _lag_cost(lagstate, c, lag, base[c])
+        lagstate[c, lag + 1, 1] = 1.0 if jc + rest[p0 + lag + 1] >= bound else 0.0
     return steps
 
 
