@@ -308,14 +308,14 @@ def lyapunov(y: float, v: float, yd: float, vd: float, d: float) -> float:
     return e * e + d * ed * ed
 
 
-@_jit
+@_jit_inline
 def _fill(cmdbuf: np.ndarray, h: int, p0: int, nd: int, modes: np.ndarray, c: int) -> None:
     for s in range(nd):
         for i in range(4):
             cmdbuf[h + p0 + s, i] = modes[c, i]
 
 
-@_jit
+@_jit_inline
 def _lag_flows(cmdbuf: np.ndarray, h: int, p0: int, lag: int, n_open: int, n_close: int,
                modes: np.ndarray, lagbuf: np.ndarray) -> None:
     """Valve flowing states of every child for the first ``lag`` steps of a block.
@@ -337,7 +337,10 @@ def _lag_flows(cmdbuf: np.ndarray, h: int, p0: int, lag: int, n_open: int, n_clo
                 lagbuf[c, s, i] = 1.0 if (a != 0.0 and b != 0.0) else 0.0
 
 
-@_jit
+# _expand_group, _lag_phase, _lag_flows and _fill are inlined into _expand: as calls,
+# the reference counting of their many array arguments (the NamedTuples' arrays
+# included) made a three-mode solve about 20 % slower (measured side by side)
+@_jit_inline
 def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int,
                   p0: int, lag: int, lagstate: np.ndarray, live: np.ndarray, g: int,
                   nc: int, base: np.ndarray,
@@ -536,7 +539,7 @@ def _predict_block(problem: SearchProblem, yd: np.ndarray, cmdbuf: np.ndarray, h
     return cost
 
 
-@_jit
+@_jit_inline
 def _lag_phase(problem: SearchProblem, yd: np.ndarray, node: np.ndarray, p0: int, lag: int,
                lagbuf: np.ndarray, base: np.ndarray, bound: float, rest: np.ndarray,
                lagstate: np.ndarray, known: int) -> int:
@@ -820,17 +823,13 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             cmdbuf[r, i] = past[r, i]
     states = np.empty((nm, m_count, 4))
     costs = np.empty((nm, m_count))
-    # sort keys: partial cost + the speed profiles' bound on the rest; the partial cost
-    # alone where the subtree is certified to hold no leaf that satisfies (38) (there
-    # the bound's order made the fallback's worst solve 15 % longer: measured)
-    keys = np.empty((nm, m_count))
-    lbs = np.zeros((nm, m_count))
     # rest[d, j]: lower bound on the tracking terms of samples j..Np of every leaf below
     # the current node at depth d (suffix sums of per-sample bounds)
-    rest = np.zeros((nm + 1, np_ + 2))
-    sterms = np.zeros((nm, m_count, np_ + 2))  # per-sample speed-profile bounds
-    tterms = np.zeros(np_ + 2)  # per-sample tube bounds of the child being bounded
-    scratch = np.zeros(np_ + 2)
+    rest = np.empty((nm + 1, np_ + 2))
+    rest[:, np_ + 1] = 0.0
+    sterms = np.empty(np_ + 2)  # per-sample speed-profile bounds of the child bounded
+    tterms = np.empty(np_ + 2)  # per-sample tube bounds of the same
+    scratch = np.empty(np_ + 2)
     base = np.empty(m_count)
     live = np.empty(m_count, dtype=np.int64)
     order = np.empty((nm, m_count), dtype=np.int64)
@@ -969,19 +968,12 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                          rest[m], costs[m], states[m], lagbuf, lagstate, scratch, leaf_mode,
                          vd[np_], d, thr, known, live)
         nodes += m_count
-        p_end = (m + 1) * nd
         for c in range(m_count):
             order[m, c] = c
-            lbs[m, c] = 0.0
-            if m < nm - 1 and costs[m, c] < bnd:
-                lbs[m, c] = tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd,
-                                       reach, rrow[m], lam1, ts, stroke, math.inf,
-                                       sterms[m, c])
-            keys[m, c] = costs[m, c] + (0.0 if sub_inf[m] else lbs[m, c])
-        for a in range(1, m_count):  # insertion sort by partial cost + bound (M is small)
+        for a in range(1, m_count):  # insertion sort by partial cost (M is small)
             key = order[m, a]
             b = a - 1
-            while b >= 0 and keys[m, order[m, b]] > keys[m, key]:
+            while b >= 0 and costs[m, order[m, b]] > costs[m, key]:
                 order[m, b + 1] = order[m, b]
                 b -= 1
             order[m, b + 1] = key
@@ -995,9 +987,10 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             c = order[m, pos[m]]
             pos[m] += 1
             cost = costs[m, c]
-            tube_rest = False
-            if keys[m, c] >= best:
-                pos[m] = m_count  # sorted: every later sibling's bound is at least as high
+            tube_rest = False  # rest[m + 1] holds this child's bounds (tube and speed)
+            have_sterms = False  # sterms holds its speed profiles' terms
+            if cost >= best:
+                pos[m] = m_count  # sorted: every later sibling costs at least as much
                 continue
             cert = sub_inf[m]
             if cert and best < math.inf:
@@ -1015,7 +1008,9 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 need_reach = best == math.inf and not cert
                 limit = inc - cost if (best < math.inf or cert) else math.inf
                 # the speed profiles first (cheap), then the child's own tube
-                lb = lbs[m, c]
+                lb = tail_bound(sy, sv, p_end, np_, yd, reach, rrow[m], lam1, ts, stroke, limit,
+                                sterms)
+                have_sterms = True  # (complete unless it stopped at limit: then cut below)
                 if problem.tube and (need_reach or cost + lb < inc):
                     if inc < math.inf and (
                             steps + BOX_STEP_WORK * (box_steps + np_ - p_end) > budget
@@ -1035,7 +1030,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                     if n_box == np_ - p_end:  # ran to the end: per-sample max of both
                         acc = 0.0
                         for j in range(np_, p_end, -1):
-                            acc += max(tterms[j], sterms[m, c, j])
+                            acc += max(tterms[j], sterms[j])
                             rest[m + 1, j] = acc
                         lb = max(lb, lb2, acc)
                         tube_rest = True
@@ -1081,9 +1076,13 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             else:
                 rrow[m + 1] = rrow[m]
             if not tube_rest:
+                p_end = (m + 1) * nd
+                if not have_sterms:
+                    tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd, reach,
+                               rrow[m], lam1, ts, stroke, math.inf, sterms)
                 acc = 0.0
-                for j in range(np_, (m + 1) * nd, -1):
-                    acc += sterms[m, c, j]
+                for j in range(np_, p_end, -1):
+                    acc += sterms[j]
                     rest[m + 1, j] = acc
             _fill(cmdbuf, h, m * nd, nd, modes, c)
             for i in range(4):
