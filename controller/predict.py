@@ -828,6 +828,9 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     rest = np.empty((nm + 1, np_ + 2))
     rest[:, np_ + 1] = 0.0
     sterms = np.empty(np_ + 2)  # per-sample speed-profile bounds of the child bounded
+    sterms_all = np.empty((nm, m_count, np_ + 2))  # the same per child, when sorted by them
+    keys = np.empty((nm, m_count))
+    lbs = np.empty((nm, m_count))
     tterms = np.empty(np_ + 2)  # per-sample tube bounds of the same
     scratch = np.empty(np_ + 2)
     base = np.empty(m_count)
@@ -968,12 +971,25 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                          rest[m], costs[m], states[m], lagbuf, lagstate, scratch, leaf_mode,
                          vd[np_], d, thr, known, live)
         nodes += m_count
+        # sort keys: the partial cost; with the tube, plus the speed profiles' bound on the
+        # rest (then computed for every child here: a better-informed dive, so a budget
+        # cut returns a better incumbent) except where no leaf below can satisfy (38)
+        # (there the bound's order made the fallback's worst solve 15 % longer)
+        p_end = (m + 1) * nd
         for c in range(m_count):
             order[m, c] = c
-        for a in range(1, m_count):  # insertion sort by partial cost (M is small)
+            keys[m, c] = costs[m, c]
+            lbs[m, c] = -1.0  # not computed
+            if problem.tube and m < nm - 1 and costs[m, c] < bnd:
+                lbs[m, c] = tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd,
+                                       reach, rrow[m], lam1, ts, stroke, math.inf,
+                                       sterms_all[m, c])
+                if not sub_inf[m]:
+                    keys[m, c] += lbs[m, c]
+        for a in range(1, m_count):  # insertion sort by key (M is small)
             key = order[m, a]
             b = a - 1
-            while b >= 0 and costs[m, order[m, b]] > costs[m, key]:
+            while b >= 0 and keys[m, order[m, b]] > keys[m, key]:
                 order[m, b + 1] = order[m, b]
                 b -= 1
             order[m, b + 1] = key
@@ -989,8 +1005,8 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             cost = costs[m, c]
             tube_rest = False  # rest[m + 1] holds this child's bounds (tube and speed)
             have_sterms = False  # sterms holds its speed profiles' terms
-            if cost >= best:
-                pos[m] = m_count  # sorted: every later sibling costs at least as much
+            if keys[m, c] >= best:
+                pos[m] = m_count  # sorted: every later sibling's key is at least as high
                 continue
             cert = sub_inf[m]
             if cert and best < math.inf:
@@ -1008,9 +1024,14 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 need_reach = best == math.inf and not cert
                 limit = inc - cost if (best < math.inf or cert) else math.inf
                 # the speed profiles first (cheap), then the child's own tube
-                lb = tail_bound(sy, sv, p_end, np_, yd, reach, rrow[m], lam1, ts, stroke, limit,
-                                sterms)
-                have_sterms = True  # (complete unless it stopped at limit: then cut below)
+                if lbs[m, c] >= 0.0:  # computed for the sort, to the end
+                    lb = lbs[m, c]
+                    sterms[p_end + 1:np_ + 1] = sterms_all[m, c, p_end + 1:np_ + 1]
+                    have_sterms = True
+                else:
+                    lb = tail_bound(sy, sv, p_end, np_, yd, reach, rrow[m], lam1, ts, stroke,
+                                    limit, sterms)
+                    have_sterms = lb < limit  # it stops once the bound reaches limit
                 if problem.tube and (need_reach or cost + lb < inc):
                     if inc < math.inf and (
                             steps + BOX_STEP_WORK * (box_steps + np_ - p_end) > budget
