@@ -868,11 +868,14 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
         vhi[0, :] = vb
     reach = _Reach(vb, ab, ylo, yhi, vlo, vhi)
     stroke = prm[layout.P_STROKE]
-    tail_bound(x0[0], x0[1], 0, np_, yd, reach, 0, lam1, ts, stroke, math.inf, scratch)
-    acc = 0.0
-    for j in range(np_, 0, -1):
-        acc += scratch[j]
-        rest[0, j] = acc
+    if problem.tube:
+        tail_bound(x0[0], x0[1], 0, np_, yd, reach, 0, lam1, ts, stroke, math.inf, scratch)
+        acc = 0.0
+        for j in range(np_, 0, -1):
+            acc += scratch[j]
+            rest[0, j] = acc
+    else:
+        rest[0, :] = 0.0
     # two incumbents in one traversal: the best sequence satisfying (38) and the best of
     # all (the fallback when none satisfies it)
     best = math.inf
@@ -1096,7 +1099,13 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 rrow[m + 1] = m + 1
             else:
                 rrow[m + 1] = rrow[m]
-            if not tube_rest:
+            if not tube_rest and not problem.tube:
+                # the speed bound alone: no per-sample bound below the node (measured:
+                # building one cost a three-mode solve more time than its cuts saved)
+                p_end = (m + 1) * nd
+                for j in range(p_end + 1, np_ + 1):
+                    rest[m + 1, j] = 0.0
+            elif not tube_rest:
                 p_end = (m + 1) * nd
                 if not have_sterms:
                     tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd, reach,
