@@ -29,9 +29,10 @@ what was sent before ``t_k``; this is the same rule the plant core applies.
 Search over mode sequences with move blocking, (29)-(38): ``Nm`` blocks of
 ``Nd`` samples, one mode per block, cost (30)-(32) with errors in mm and time in
 s, terminal constraint (38). :func:`sdfs_solve` is the sorted depth-first search
-(children ordered by partial cost plus a bound on the rest, branches cut when that
-sum reaches the best feasible cost found); :func:`exhaustive_solve` enumerates every sequence
-from scratch and is the reference the tests compare against. Both take a
+(children ordered by partial cost, with the reach tube plus a bound on the rest;
+branches cut when partial cost plus that bound reaches the best feasible cost found);
+:func:`exhaustive_solve` enumerates every sequence from scratch and is the reference
+the tests compare against. Both take a
 :class:`SearchProblem` (what stays fixed between solves, built by :func:`make_problem`)
 and a :class:`SearchStart` (what changes every solve); the mode set is a table of any
 number of rows.
