@@ -500,7 +500,8 @@ def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, nod
             for q in range(g, g + nc):
                 c = live[q]
                 if costs[c] < bound and (leaf_mode == 1 or lyapunov(
-                        states[c, 0], states[c, 1], yd[-1], vd_end, d) < thr):
+                        states[c, 0], states[c, 1], yd[p0 + problem.n_delta], vd_end,
+                        d) < thr):
                     bound = costs[c]
     return steps
 
