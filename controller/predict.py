@@ -691,6 +691,21 @@ def _profile_clip(y_hi: float, y_lo: float, v_hi: float, v_lo: float, ylo: float
     return y_hi, y_lo, v_hi, v_lo
 
 
+@_jit_inline
+def _profile_advance(y_hi: float, y_lo: float, v_hi: float, v_lo: float, reach: _Reach,
+                     row: int, j: int, ts: float, stroke: float) -> tuple:
+    """The extreme speed profiles from sample ``j - 1`` to ``j``: positions by the
+    speeds, speeds by the acceleration bounds of row ``row`` of ``reach``
+    (:func:`_profile_step`), then clipped to that row's tube (:func:`_profile_clip`)."""
+    y_hi += ts * v_hi
+    y_lo += ts * v_lo
+    ab = reach.ab
+    v_hi, v_lo = _profile_step(v_hi, v_lo, ab[row, j - 1, 0], ab[row, j - 1, 1],
+                               ab[row, j - 1, 2], ab[row, j - 1, 3], reach.vb, ts)
+    return _profile_clip(y_hi, y_lo, v_hi, v_lo, reach.ylo[row, j], reach.yhi[row, j],
+                         reach.vlo[row, j], reach.vhi[row, j], stroke)
+
+
 @_jit
 def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, reach: _Reach,
                row: int, lam1: float, ts: float, stroke: float, limit: float,
@@ -710,19 +725,9 @@ def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, reach: 
     y_lo = y
     v_hi = v
     v_lo = v
-    vb = reach.vb
-    ab = reach.ab
-    ylo = reach.ylo
-    yhi = reach.yhi
-    vlo = reach.vlo
-    vhi = reach.vhi
     for j in range(p_end + 1, np_ + 1):
-        y_hi += ts * v_hi
-        y_lo += ts * v_lo
-        v_hi, v_lo = _profile_step(v_hi, v_lo, ab[row, j - 1, 0], ab[row, j - 1, 1],
-                                   ab[row, j - 1, 2], ab[row, j - 1, 3], vb, ts)
-        y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[row, j],
-                                               yhi[row, j], vlo[row, j], vhi[row, j], stroke)
+        y_hi, y_lo, v_hi, v_lo = _profile_advance(y_hi, y_lo, v_hi, v_lo, reach, row, j, ts,
+                                                  stroke)
         r = yd[j]
         e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
         e *= 1000.0
@@ -746,19 +751,9 @@ def reach_interval(y: float, v: float, p_end: int, np_: int, reach: _Reach, row:
     y_lo = y
     v_hi = v
     v_lo = v
-    vb = reach.vb
-    ab = reach.ab
-    ylo = reach.ylo
-    yhi = reach.yhi
-    vlo = reach.vlo
-    vhi = reach.vhi
     for j in range(p_end + 1, np_ + 1):
-        y_hi += ts * v_hi
-        y_lo += ts * v_lo
-        v_hi, v_lo = _profile_step(v_hi, v_lo, ab[row, j - 1, 0], ab[row, j - 1, 1],
-                                   ab[row, j - 1, 2], ab[row, j - 1, 3], vb, ts)
-        y_hi, y_lo, v_hi, v_lo = _profile_clip(y_hi, y_lo, v_hi, v_lo, ylo[row, j],
-                                               yhi[row, j], vlo[row, j], vhi[row, j], stroke)
+        y_hi, y_lo, v_hi, v_lo = _profile_advance(y_hi, y_lo, v_hi, v_lo, reach, row, j, ts,
+                                                  stroke)
     return y_lo, y_hi
 
 
