@@ -692,6 +692,16 @@ def _profile_clip(y_hi: float, y_lo: float, v_hi: float, v_lo: float, ylo: float
 
 
 @_jit_inline
+def _suffix_sums(terms: np.ndarray, p_end: int, np_: int, out: np.ndarray) -> None:
+    """``out[j] = terms[j] + ... + terms[np_]`` for ``j = p_end+1 .. np_``: a bound on the
+    samples from ``j`` on, from per-sample bounds."""
+    acc = 0.0
+    for j in range(np_, p_end, -1):
+        acc += terms[j]
+        out[j] = acc
+
+
+@_jit_inline
 def _profile_advance(y_hi: float, y_lo: float, v_hi: float, v_lo: float, reach: _Reach,
                      row: int, j: int, ts: float, stroke: float) -> tuple:
     """The extreme speed profiles from sample ``j - 1`` to ``j``: positions by the
@@ -822,10 +832,10 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     costs = np.empty((nm, m_count))
     # rest[d, j]: lower bound on the tracking terms of samples j..Np of every leaf below
     # the current node at depth d (suffix sums of per-sample bounds)
-    rest = np.empty((nm + 1, np_ + 2))
+    rest = np.empty((nm + 1, np_ + 2)) if problem.tube else np.zeros((nm + 1, np_ + 2))
     rest[:, np_ + 1] = 0.0
-    sterms = np.empty(np_ + 2)  # per-sample speed-profile bounds of the child bounded
-    sterms_all = np.empty((nm, m_count, np_ + 2))  # the same per child, when sorted by them
+    # per-sample speed-profile bounds of each child (for the sort or the walk)
+    sterms = np.empty((nm, m_count, np_ + 2))
     keys = np.empty((nm, m_count))
     lbs = np.empty((nm, m_count))
     tterms = np.empty(np_ + 2)  # per-sample tube bounds of the same
@@ -867,12 +877,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     stroke = prm[layout.P_STROKE]
     if problem.tube:
         tail_bound(x0[0], x0[1], 0, np_, yd, reach, 0, lam1, ts, stroke, math.inf, scratch)
-        acc = 0.0
-        for j in range(np_, 0, -1):
-            acc += scratch[j]
-            rest[0, j] = acc
-    else:
-        rest[0, :] = 0.0
+        _suffix_sums(scratch, 0, np_, rest[0])
     # two incumbents in one traversal: the best sequence satisfying (38) and the best of
     # all (the fallback when none satisfies it)
     best = math.inf
@@ -883,9 +888,8 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     steps = 0
     leaves = 0
 
-    # an incumbent from the warm start (shifted by one block it did not pay: measured)
-    # It is predicted by the search's own block expansion, one child per depth; the
-    # search then reuses those blocks while its path follows the warm sequence.
+    # an incumbent from the warm start (shifted by one block it did not pay: measured);
+    # its blocks are kept, and reused while the search's path follows it
     warm_ok = True
     for q in range(nm):
         if seq_out[q] < 0 or seq_out[q] >= m_count:
@@ -983,7 +987,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             if problem.tube and m < nm - 1 and costs[m, c] < bnd:
                 lbs[m, c] = tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd,
                                        reach, rrow[m], lam1, ts, stroke, math.inf,
-                                       sterms_all[m, c])
+                                       sterms[m, c])
                 if not sub_inf[m]:
                     keys[m, c] += lbs[m, c]
         for a in range(1, m_count):  # insertion sort by key (M is small)
@@ -1004,7 +1008,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             pos[m] += 1
             cost = costs[m, c]
             tube_rest = False  # rest[m + 1] holds this child's bounds (tube and speed)
-            have_sterms = False  # sterms holds its speed profiles' terms
+            have_sterms = False  # sterms[m, c] holds its speed profiles' terms
             if keys[m, c] >= best:
                 pos[m] = m_count  # sorted: every later sibling's key is at least as high
                 continue
@@ -1026,11 +1030,10 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 # the speed profiles first (cheap), then the child's own tube
                 if lbs[m, c] >= 0.0:  # computed for the sort, to the end
                     lb = lbs[m, c]
-                    sterms[p_end + 1:np_ + 1] = sterms_all[m, c, p_end + 1:np_ + 1]
                     have_sterms = True
                 else:
                     lb = tail_bound(sy, sv, p_end, np_, yd, reach, rrow[m], lam1, ts, stroke,
-                                    limit, sterms)
+                                    limit, sterms[m, c])
                     have_sterms = lb < limit  # it stops once the bound reaches limit
                 if problem.tube and (need_reach or cost + lb < inc):
                     if inc < math.inf and (
@@ -1049,11 +1052,10 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                                                     yhi[m + 1], vlo[m + 1], vhi[m + 1])
                     box_steps += n_box
                     if n_box == np_ - p_end:  # ran to the end: per-sample max of both
-                        acc = 0.0
-                        for j in range(np_, p_end, -1):
-                            acc += max(tterms[j], sterms[j])
-                            rest[m + 1, j] = acc
-                        lb = max(lb, lb2, acc)
+                        for j in range(p_end + 1, np_ + 1):
+                            tterms[j] = max(tterms[j], sterms[m, c, j])
+                        _suffix_sums(tterms, p_end, np_, rest[m + 1])
+                        lb = max(lb, lb2, rest[m + 1, p_end + 1])
                         tube_rest = True
                     else:
                         lb = max(lb, lb2)
@@ -1071,7 +1073,6 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 leaves += 1
                 if cost < best_unc:
                     best_unc = cost
-
                     for q in range(nm):
                         unc_seq[q] = path[q]
                 ok = not cert  # (a cut child's end state is not its prediction)
@@ -1096,21 +1097,14 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                 rrow[m + 1] = m + 1
             else:
                 rrow[m + 1] = rrow[m]
-            if not tube_rest and not problem.tube:
-                # the speed bound alone: no per-sample bound below the node (measured:
-                # building one cost a three-mode solve more time than its cuts saved)
-                p_end = (m + 1) * nd
-                for j in range(p_end + 1, np_ + 1):
-                    rest[m + 1, j] = 0.0
-            elif not tube_rest:
+            if problem.tube and not tube_rest:
+                # (with the speed bound alone rest stays 0: building it cost a three-mode
+                # solve more time than its cuts saved, measured)
                 p_end = (m + 1) * nd
                 if not have_sterms:
                     tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd, reach,
-                               rrow[m], lam1, ts, stroke, math.inf, sterms)
-                acc = 0.0
-                for j in range(np_, p_end, -1):
-                    acc += sterms[j]
-                    rest[m + 1, j] = acc
+                               rrow[m], lam1, ts, stroke, math.inf, sterms[m, c])
+                _suffix_sums(sterms[m, c], p_end, np_, rest[m + 1])
             _fill(cmdbuf, h, m * nd, nd, modes, c)
             for i in range(4):
                 node[i] = states[m, c, i]
