@@ -35,6 +35,7 @@ SI units: m, m/s, Pa absolute.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -94,21 +95,85 @@ def tube_sound(prm: np.ndarray, ts: float, v_cap: float) -> bool:
     return True
 
 
+class BoxConstants(NamedTuple):
+    """What one box step reads of the plant's parameters, derived once per tube
+    (:func:`box_constants`): products, quotients and reciprocals of Table 1's entries,
+    so that the step itself divides only by the chamber volumes and the Stribeck
+    bound's ``v_s^2 + v^2`` (rounding: :data:`ROUNDING_MARGIN`)."""
+
+    ts: float  # s
+    tsm: float  # Ts / M (s/kg)
+    inv_m: float  # 1 / M (1/kg)
+    stroke: float  # m
+    area_a: float  # m^2
+    area_b: float
+    dead_a: float  # m^3
+    dead_b: float
+    ps: float  # supply, Pa
+    p0: float  # atmosphere, Pa
+    near_supply: float  # P_s - NEAR_SUPPLY_PA
+    g: float  # gamma
+    grt: float  # gamma R T
+    cf: float  # (16) subsonic coefficient
+    cd: float  # (17) subsonic coefficient
+    cc: float  # choked coefficient
+    b_fill: float  # 0.53 P_s: (16) choked below
+    b_atm: float  # 0.53 P_0: air drawn in through (17) choked below
+    b_exh: float  # P_0 / 0.53: (17) choked above
+    choked_fill: float  # c_choked P_s
+    choked_atm: float  # c_choked P_0
+    fsp: float  # (19) F_s,p, F_c,p, v_s,p^2, C_v,p, 1 / (4 v_s,p^2)
+    fcp: float
+    vs2p: float
+    cvp: float
+    q4p: float
+    fsn: float  # the same for the negative direction
+    fcn: float
+    vs2n: float
+    cvn: float
+    q4n: float
+
+
+@_jit_inline
+def box_constants(prm: np.ndarray, ts: float) -> BoxConstants:
+    """The :class:`BoxConstants` of the parameter vector ``prm`` at sample time ``ts``."""
+    m = prm[layout.P_MASS]
+    ps = prm[layout.P_SUPPLY]
+    p0 = prm[layout.P_ATM]
+    r = prm[layout.P_CRITICAL_RATIO]
+    cc = prm[layout.P_C_CHOKED]
+    g = prm[layout.P_GAMMA]
+    vsp = prm[layout.P_VS_POS]
+    vsn = prm[layout.P_VS_NEG]
+    return BoxConstants(
+        ts=ts, tsm=ts / m, inv_m=1.0 / m, stroke=prm[layout.P_STROKE],
+        area_a=prm[layout.P_AREA_A], area_b=prm[layout.P_AREA_B],
+        dead_a=prm[layout.P_DEAD_VOLUME_A], dead_b=prm[layout.P_DEAD_VOLUME_B],
+        ps=ps, p0=p0, near_supply=ps - NEAR_SUPPLY_PA, g=g,
+        grt=g * prm[layout.P_GAS_CONSTANT] * prm[layout.P_TEMPERATURE],
+        cf=prm[layout.P_C_FILL], cd=prm[layout.P_C_DIS], cc=cc,
+        b_fill=r * ps, b_atm=r * p0, b_exh=p0 / r, choked_fill=cc * ps, choked_atm=cc * p0,
+        fsp=prm[layout.P_FS_POS], fcp=prm[layout.P_FC_POS], vs2p=vsp * vsp,
+        cvp=prm[layout.P_CV_POS], q4p=0.25 / (vsp * vsp),
+        fsn=prm[layout.P_FS_NEG], fcn=prm[layout.P_FC_NEG], vs2n=vsn * vsn,
+        cvn=prm[layout.P_CV_NEG], q4n=0.25 / (vsn * vsn))
+
+
 @_jit_inline
 def _step_to(p: float, inflow: float, vel: float, inv_small: float, inv_large: float,
-             sign: float, area: float, g: float, grt: float, ts: float) -> float:
+             sign: float, area: float, k: BoxConstants) -> float:
     """``P + Ts dP/dt`` of (8)-(9) at net inflow ``inflow`` (kg/s) and speed ``vel``,
     with the volume that makes the step largest (``inv_small`` = 1/smallest volume
     where the rate is positive) or smallest: both ends of the volume range are given
     as inverses; the caller chooses the order."""
-    num = grt * inflow - sign * g * area * vel * p
-    return p + ts * num * (inv_small if num >= 0.0 else inv_large)
+    num = k.grt * inflow - sign * k.g * area * vel * p
+    return p + k.ts * num * (inv_small if num >= 0.0 else inv_large)
 
 
 @_jit_inline
 def _pressure_hi(lo: float, hi: float, vel: float, inv_small: float, inv_large: float,
-                 sign: float, area: float, fill_on: float, exh_on: float, prm: np.ndarray,
-                 ts: float) -> float:
+                 sign: float, area: float, fill_on: float, exh_on: float,
+                 k: BoxConstants) -> float:
     """Upper end of a chamber pressure box after one step: any valve state, the
     compression term ``-sign gamma A ydot P / V`` at speed ``vel`` (the speed that
     raises the pressure most), the volume that raises it most.
@@ -118,99 +183,89 @@ def _pressure_hi(lo: float, hi: float, vel: float, inv_small: float, inv_large: 
     an exhaust valve (17) choked below ``0.53 P_0``); between them the step is
     increasing in ``P`` (:func:`tube_sound`). ``fill_on``, ``exh_on``: 0.0 if that
     valve cannot flow during this step (the valve delays), else 1.0."""
-    ps = prm[layout.P_SUPPLY]
-    if hi >= ps - NEAR_SUPPLY_PA:
+    ps = k.ps
+    if hi >= k.near_supply:
         return ps
-    p0 = prm[layout.P_ATM]
-    r = prm[layout.P_CRITICAL_RATIO]
-    cc = prm[layout.P_C_CHOKED]
-    g = prm[layout.P_GAMMA]
-    grt = g * prm[layout.P_GAS_CONSTANT] * prm[layout.P_TEMPERATURE]
-    b_fill = r * ps
-    b_atm = r * p0
-    choked_fill = cc * ps
+    p0 = k.p0
+    b_fill = k.b_fill
+    b_atm = k.b_atm
+    choked_fill = k.choked_fill
     if fill_on == 0.0:
         choked_fill = 0.0
         fill = 0.0
     else:
-        fill = choked_fill if hi < b_fill else prm[layout.P_C_FILL] * math.sqrt(ps - hi)
+        fill = choked_fill if hi < b_fill else k.cf * math.sqrt(ps - hi)
     if exh_on == 0.0 or hi >= p0:
         drawn = 0.0
     elif hi < b_atm:
-        drawn = cc * p0
+        drawn = k.choked_atm
     else:
-        drawn = prm[layout.P_C_DIS] * (p0 - hi)
-    best = _step_to(hi, fill + drawn, vel, inv_small, inv_large, sign, area, g, grt, ts)
+        drawn = k.cd * (p0 - hi)
+    best = _step_to(hi, fill + drawn, vel, inv_small, inv_large, sign, area, k)
     if fill_on != 0.0 and lo < b_fill <= hi:
-        drawn_b = 0.0 if exh_on == 0.0 else (cc * p0 if b_fill < b_atm else (
-            prm[layout.P_C_DIS] * (p0 - b_fill) if b_fill < p0 else 0.0))
+        drawn_b = 0.0 if exh_on == 0.0 else (k.choked_atm if b_fill < b_atm else (
+            k.cd * (p0 - b_fill) if b_fill < p0 else 0.0))
         best = max(best, _step_to(b_fill, choked_fill + drawn_b, vel, inv_small, inv_large,
-                                  sign, area, g, grt, ts))
+                                  sign, area, k))
     if exh_on != 0.0 and lo < b_atm <= hi:
         fill_b = 0.0 if fill_on == 0.0 else (
-            choked_fill if b_atm < b_fill else prm[layout.P_C_FILL] * math.sqrt(
-                max(0.0, ps - b_atm)))
-        best = max(best, _step_to(b_atm, fill_b + cc * p0, vel, inv_small, inv_large, sign,
-                                  area, g, grt, ts))
+            choked_fill if b_atm < b_fill else k.cf * math.sqrt(max(0.0, ps - b_atm)))
+        best = max(best, _step_to(b_atm, fill_b + k.choked_atm, vel, inv_small, inv_large,
+                                  sign, area, k))
     return max(min(best, ps), 1.0)  # the predictor's clamps (see _pressure_lo)
 
 
 @_jit_inline
 def _pressure_lo(lo: float, hi: float, vel: float, inv_small: float, inv_large: float,
-                 sign: float, area: float, exh_on: float, prm: np.ndarray, ts: float) -> float:
+                 sign: float, area: float, exh_on: float, k: BoxConstants) -> float:
     """Lower end of a chamber pressure box after one step (see :func:`_pressure_hi`):
     an exhaust valve open while it lets air out, no fill; candidates the box's bottom
     and the right limit of the upward jump of the outflow (17) at ``P_0 / 0.53``."""
-    p0 = prm[layout.P_ATM]
-    cc = prm[layout.P_C_CHOKED]
-    g = prm[layout.P_GAMMA]
-    grt = g * prm[layout.P_GAS_CONSTANT] * prm[layout.P_TEMPERATURE]
-    b_exh = p0 / prm[layout.P_CRITICAL_RATIO]
+    b_exh = k.b_exh
     if exh_on == 0.0:
         out = 0.0
     elif lo > b_exh:
-        out = cc * lo
-    elif lo > p0:
-        out = prm[layout.P_C_DIS] * (lo - p0)
+        out = k.cc * lo
+    elif lo > k.p0:
+        out = k.cd * (lo - k.p0)
     else:
         out = 0.0  # below P_0 an open exhaust valve lets air in: keep it shut
-    worst = _step_to(lo, -out, vel, inv_large, inv_small, sign, area, g, grt, ts)
+    worst = _step_to(lo, -out, vel, inv_large, inv_small, sign, area, k)
     if exh_on != 0.0 and lo <= b_exh < hi:
-        worst = min(worst, _step_to(b_exh, -cc * b_exh, vel, inv_large, inv_small, sign,
-                                    area, g, grt, ts))
+        worst = min(worst, _step_to(b_exh, -k.cc * b_exh, vel, inv_large, inv_small, sign,
+                                    area, k))
     # the predictor's clamps: P_FLOOR = 1 Pa below, P_s above (an Euler overshoot)
-    return min(max(worst, 1.0), prm[layout.P_SUPPLY])
+    return min(max(worst, 1.0), k.ps)
 
 
 @_jit_inline
-def _stribeck(v: float, direction: int, prm: np.ndarray) -> tuple:
-    """The sliding branch ``direction`` of (19) as ``(F_c, F_s, v_s, C_v |v|)``."""
+def _stribeck(v: float, direction: int, k: BoxConstants) -> tuple:
+    """The sliding branch ``direction`` of (19) as ``(F_c, F_s, v_s^2, C_v |v|,
+    1 / (4 v_s^2))``."""
     if direction > 0:
-        return (prm[layout.P_FC_POS], prm[layout.P_FS_POS], prm[layout.P_VS_POS],
-                prm[layout.P_CV_POS] * abs(v))
-    return (prm[layout.P_FC_NEG], prm[layout.P_FS_NEG], prm[layout.P_VS_NEG],
-            prm[layout.P_CV_NEG] * abs(v))
+        return k.fcp, k.fsp, k.vs2p, k.cvp * abs(v), k.q4p
+    return k.fcn, k.fsn, k.vs2n, k.cvn * abs(v), k.q4n
 
 
 @_jit_inline
-def _resistance_lo(v: float, direction: int, prm: np.ndarray) -> float:
+def _resistance_lo(v: float, direction: int, k: BoxConstants) -> float:
     """A lower bound on how hard the sliding friction of (19) resists motion at speed
     ``v`` on branch ``direction``: on ``F_f`` for +1, on ``-F_f`` for -1. The friction's
     magnitude is ``F_c + (F_s - F_c) exp(-(v/v_s)^2) + C_v |v|``; without ``exp``:
     ``exp(-x) <= 1 / (1 + x)`` and ``exp(-x) >= 0`` for ``x >= 0``."""
-    fc, fs, vs, cv = _stribeck(v, direction, prm)
+    fc, fs, vs2, cv, _q4 = _stribeck(v, direction, k)
     if fs < fc:
-        return fc - (fc - fs) * vs * vs / (vs * vs + v * v) + cv
+        return fc - (fc - fs) * vs2 / (vs2 + v * v) + cv
     return fc + cv
 
 
 @_jit_inline
-def _resistance_hi(v: float, direction: int, prm: np.ndarray) -> float:
+def _resistance_hi(v: float, direction: int, k: BoxConstants) -> float:
     """An upper bound on the same (see :func:`_resistance_lo`):
     ``exp(-x) >= max(0, 1 - x/4)^4`` and ``exp(-x) <= 1`` for ``x >= 0``."""
-    fc, fs, vs, cv = _stribeck(v, direction, prm)
+    fc, fs, _vs2, cv, q4 = _stribeck(v, direction, k)
     if fs < fc:
-        q = 1.0 - 0.25 * (v * v) / (vs * vs)
+        q = 1.0 - (v * v) * q4
         q = q * q if q > 0.0 else 0.0
         return fc - (fc - fs) * q * q + cv
     return fs + cv
@@ -218,35 +273,36 @@ def _resistance_hi(v: float, direction: int, prm: np.ndarray) -> float:
 
 @_jit_inline
 def _motion_step(yl: float, yh: float, vl: float, vh: float, fl: float, fh: float,
-                 prm: np.ndarray, ts: float, v_cap: float) -> tuple:
+                 k: BoxConstants, v_cap: float) -> tuple:
     """Position and speed boxes one Euler step on, while the pneumatic force (18) lies
     in ``[fl, fh]``: ``(yl, yh, vl, vh)``."""
-    stroke = prm[layout.P_STROKE]
-    tsm = ts / prm[layout.P_MASS]  # (rounding: ROUNDING_MARGIN)
-    fsp = prm[layout.P_FS_POS]
-    fcp = prm[layout.P_FC_POS]
-    fsn = prm[layout.P_FS_NEG]
-    fcn = prm[layout.P_FC_NEG]
+    stroke = k.stroke
+    ts = k.ts
+    tsm = k.tsm
+    fsp = k.fsp
+    fcp = k.fcp
+    fsn = k.fsn
+    fcn = k.fcn
     vmag = max(abs(vl), abs(vh))
     # from a speed just below (above) 0 the sliding friction helps most
-    dv_dn_sup = (fh + max(fsn, fcn) + prm[layout.P_CV_NEG] * vmag) * tsm
-    dv_up_inf = (fl - max(fsp, fcp) - prm[layout.P_CV_POS] * vmag) * tsm
+    dv_dn_sup = (fh + max(fsn, fcn) + k.cvn * vmag) * tsm
+    dv_up_inf = (fl - max(fsp, fcp) - k.cvp * vmag) * tsm
     # speed: sup at vh on its sliding branch (increasing there, tube_sound), breakaway
     # from rest, and (if the box holds v < 0) the jump of (19) at v = 0
     if vh > 0.0:
-        vh1 = max(vh + (fh - _resistance_lo(vh, 1, prm)) * tsm, (fh - fsp) * tsm, 0.0)
+        vh1 = max(vh + (fh - _resistance_lo(vh, 1, k)) * tsm, (fh - fsp) * tsm, 0.0)
     elif vh == 0.0:
         vh1 = max(0.0, (fh - fsp) * tsm)
     else:
-        vh1 = vh + (fh + _resistance_hi(vh, -1, prm)) * tsm
+        vh1 = vh + (fh + _resistance_hi(vh, -1, k)) * tsm
     if vl < 0.0 <= vh:
         vh1 = max(vh1, dv_dn_sup)
     if vl < 0.0:
-        vl1 = min(vl + (fl + _resistance_lo(vl, -1, prm)) * tsm, (fl + fsn) * tsm, 0.0)
+        vl1 = min(vl + (fl + _resistance_lo(vl, -1, k)) * tsm, (fl + fsn) * tsm, 0.0)
     elif vl == 0.0:
         vl1 = min(0.0, (fl + fsn) * tsm)
     else:
-        vl1 = vl + (fl - _resistance_hi(vl, 1, prm)) * tsm
+        vl1 = vl + (fl - _resistance_hi(vl, 1, k)) * tsm
     if vh > 0.0 >= vl:
         vl1 = min(vl1, dv_up_inf)
     if yl <= 0.0:  # at the lower stop the predictor's acceleration may be 0
@@ -265,28 +321,36 @@ def _motion_step(yl: float, yh: float, vl: float, vh: float, fl: float, fh: floa
 
 
 @_jit_inline
+def box_step(yl: float, yh: float, vl: float, vh: float, al: float, ah: float, bl: float,
+             bh: float, o1: float, o2: float, o3: float, o4: float, k: BoxConstants,
+             v_cap: float) -> tuple:
+    """:func:`tube_step` with the parameters' :class:`BoxConstants` derived already."""
+    area_a = k.area_a
+    area_b = k.area_b
+    # (18): the pneumatic force's range over the box
+    yl1, yh1, vl1, vh1 = _motion_step(yl, yh, vl, vh, al * area_a - bh * area_b,
+                                      ah * area_a - bl * area_b, k, v_cap)
+    # (8)-(9): chamber volumes over the box (A grows with y, B shrinks)
+    ia_s = 1.0 / (k.dead_a + area_a * yl)
+    ia_l = 1.0 / (k.dead_a + area_a * yh)
+    ib_s = 1.0 / (k.dead_b + area_b * (k.stroke - yh))
+    ib_l = 1.0 / (k.dead_b + area_b * (k.stroke - yl))
+    ah1 = _pressure_hi(al, ah, vl, ia_s, ia_l, 1.0, area_a, o1, o2, k)
+    al1 = _pressure_lo(al, ah, vh, ia_s, ia_l, 1.0, area_a, o2, k)
+    bh1 = _pressure_hi(bl, bh, vh, ib_s, ib_l, -1.0, area_b, o3, o4, k)
+    bl1 = _pressure_lo(bl, bh, vl, ib_s, ib_l, -1.0, area_b, o4, k)
+    return yl1, yh1, vl1, vh1, al1, ah1, bl1, bh1
+
+
+@_jit_inline
 def tube_step(yl: float, yh: float, vl: float, vh: float, al: float, ah: float, bl: float,
               bh: float, o1: float, o2: float, o3: float, o4: float, prm: np.ndarray,
               ts: float, v_cap: float) -> tuple:
     """Advance the box ``[yl, yh] x [vl, vh] x [al, ah] x [bl, bh]`` one Euler step of
     :func:`controller.predict.euler_step` under any valve state in which valve ``i``
     flows only if ``o_i`` is not 0.0; returns the new box in the same order."""
-    area_a = prm[layout.P_AREA_A]
-    area_b = prm[layout.P_AREA_B]
-    stroke = prm[layout.P_STROKE]
-    # (18): the pneumatic force's range over the box
-    yl1, yh1, vl1, vh1 = _motion_step(yl, yh, vl, vh, al * area_a - bh * area_b,
-                                      ah * area_a - bl * area_b, prm, ts, v_cap)
-    # (8)-(9): chamber volumes over the box (A grows with y, B shrinks)
-    ia_s = 1.0 / (prm[layout.P_DEAD_VOLUME_A] + area_a * yl)
-    ia_l = 1.0 / (prm[layout.P_DEAD_VOLUME_A] + area_a * yh)
-    ib_s = 1.0 / (prm[layout.P_DEAD_VOLUME_B] + area_b * (stroke - yh))
-    ib_l = 1.0 / (prm[layout.P_DEAD_VOLUME_B] + area_b * (stroke - yl))
-    ah1 = _pressure_hi(al, ah, vl, ia_s, ia_l, 1.0, area_a, o1, o2, prm, ts)
-    al1 = _pressure_lo(al, ah, vh, ia_s, ia_l, 1.0, area_a, o2, prm, ts)
-    bh1 = _pressure_hi(bl, bh, vh, ib_s, ib_l, -1.0, area_b, o3, o4, prm, ts)
-    bl1 = _pressure_lo(bl, bh, vl, ib_s, ib_l, -1.0, area_b, o4, prm, ts)
-    return yl1, yh1, vl1, vh1, al1, ah1, bl1, bh1
+    return box_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3, o4, box_constants(prm, ts),
+                    v_cap)
 
 
 @_jit_inline
@@ -328,15 +392,16 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
     bh = pb
     lb = 0.0
     n = 0
+    k = box_constants(prm, ts)
     for j in range(p_end + 1, np_ + 1):
         o1, o2, o3, o4 = _may_flow(flags, j - 1 - p_end)
-        u0, u1, u2, u3 = _accel4(al, ah, bl, bh, prm, vb)
+        u0, u1, u2, u3 = _accel4(al, ah, bl, bh, k, vb)
         ab_out[j - 1, 0] = u0
         ab_out[j - 1, 1] = u1
         ab_out[j - 1, 2] = u2
         ab_out[j - 1, 3] = u3
-        yl, yh, vl, vh, al, ah, bl, bh = tube_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
-                                                   o4, prm, ts, v_cap)
+        yl, yh, vl, vh, al, ah, bl, bh = box_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
+                                                  o4, k, v_cap)
         w = ROUNDING_MARGIN * (1.0 + yh - yl)
         ylo_out[j] = yl - w
         yhi_out[j] = yh + w
@@ -359,17 +424,14 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
 
 
 @_jit_inline
-def _accel4(al: float, ah: float, bl: float, bh: float, prm: np.ndarray, vb: float) -> tuple:
+def _accel4(al: float, ah: float, bl: float, bh: float, k: BoxConstants, vb: float) -> tuple:
     """The four bounds of :func:`accel_bounds_box` as a tuple."""
-    m = prm[layout.P_MASS]
-    f_up = ah * prm[layout.P_AREA_A] - bl * prm[layout.P_AREA_B]  # largest F_p
-    f_dn = bh * prm[layout.P_AREA_B] - al * prm[layout.P_AREA_A]  # largest -F_p
-    return (max(0.0, f_up - min(prm[layout.P_FS_POS], prm[layout.P_FC_POS])) / m,
-            (f_up + max(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])
-             + prm[layout.P_CV_NEG] * vb) / m,
-            max(0.0, f_dn - min(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])) / m,
-            (f_dn + max(prm[layout.P_FS_POS], prm[layout.P_FC_POS])
-             + prm[layout.P_CV_POS] * vb) / m)
+    f_up = ah * k.area_a - bl * k.area_b  # largest F_p
+    f_dn = bh * k.area_b - al * k.area_a  # largest -F_p
+    return (max(0.0, f_up - min(k.fsp, k.fcp)) * k.inv_m,
+            (f_up + max(k.fsn, k.fcn) + k.cvn * vb) * k.inv_m,
+            max(0.0, f_dn - min(k.fsn, k.fcn)) * k.inv_m,
+            (f_dn + max(k.fsp, k.fcp) + k.cvp * vb) * k.inv_m)
 
 
 @_jit
@@ -381,7 +443,7 @@ def accel_bounds_box(al: float, ah: float, bl: float, bh: float, prm: np.ndarray
     and decrease of the speed per second in each case (see
     :func:`controller.predict.accel_bounds`, the same bounds for the whole range
     ``[P_FLOOR, P_s]``)."""
-    out[0], out[1], out[2], out[3] = _accel4(al, ah, bl, bh, prm, vb)
+    out[0], out[1], out[2], out[3] = _accel4(al, ah, bl, bh, box_constants(prm, 1.0), vb)
 
 
 @_jit
@@ -407,11 +469,12 @@ def root_tube(x0: np.ndarray, np_: int, prm: np.ndarray, ts: float, v_cap: float
     yhi[0] = yh
     vlo[0] = vl
     vhi[0] = vh
+    k = box_constants(prm, ts)
     for j in range(np_):
-        accel_bounds_box(al, ah, bl, bh, prm, vb, ab[j])
+        ab[j, 0], ab[j, 1], ab[j, 2], ab[j, 3] = _accel4(al, ah, bl, bh, k, vb)
         o1, o2, o3, o4 = _may_flow(flags, j)
-        yl, yh, vl, vh, al, ah, bl, bh = tube_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
-                                                   o4, prm, ts, v_cap)
+        yl, yh, vl, vh, al, ah, bl, bh = box_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
+                                                  o4, k, v_cap)
         w = ROUNDING_MARGIN * (1.0 + yh - yl)
         ylo[j + 1] = yl - w
         yhi[j + 1] = yh + w
