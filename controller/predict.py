@@ -77,6 +77,7 @@ from controller.clock import now_ns
 from controller.reach import root_tube, tube_bound, tube_sound, valve_flags
 from plant_fmu import dynamics, flow, friction, layout
 from plant_fmu.jit import jit as _jit
+from plant_fmu.jit import jit_borrowed as _jit_borrowed
 from plant_fmu.jit import jit_inline as _jit_inline
 from plant_fmu.jit import stamp_with_physics
 
@@ -175,6 +176,38 @@ class _Reach(NamedTuple):
     yhi: np.ndarray  #: (rows, Np + 1) highest position at sample j (m)
     vlo: np.ndarray  #: (rows, Np + 1) lowest speed at sample j (m/s)
     vhi: np.ndarray  #: (rows, Np + 1) highest speed at sample j (m/s)
+
+
+class _Work(NamedTuple):
+    """Per solve: the search's scratch arrays (allocated by :func:`sdfs_solve`, used by
+    :func:`_search`; shapes there)."""
+
+    cmdbuf: np.ndarray
+    states: np.ndarray
+    costs: np.ndarray
+    rest: np.ndarray
+    sterms: np.ndarray
+    keys: np.ndarray
+    lbs: np.ndarray
+    tterms: np.ndarray
+    scratch: np.ndarray
+    base: np.ndarray
+    live: np.ndarray
+    order: np.ndarray
+    pos: np.ndarray
+    path: np.ndarray
+    node: np.ndarray
+    lagbuf: np.ndarray
+    lagstate: np.ndarray
+    rrow: np.ndarray
+    tflags: np.ndarray
+    best_seq: np.ndarray
+    unc_seq: np.ndarray
+    warm: np.ndarray
+    warm_cost: np.ndarray
+    warm_state: np.ndarray
+    on_warm: np.ndarray
+    sub_inf: np.ndarray
 
 
 def _as_int(name: str, value: object, lo: int) -> int:
@@ -454,7 +487,8 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: in
     return steps
 
 
-@_jit
+# without reference counting, like _search (plant_fmu.jit.jit_borrowed)
+@_jit_borrowed
 def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, node: np.ndarray,
             cmdbuf: np.ndarray, h: int, p0: int, base: np.ndarray, bound: float,
             rest: np.ndarray, costs: np.ndarray, states: np.ndarray, lagbuf: np.ndarray,
@@ -804,26 +838,14 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     """
     x0 = start.x0
     past = start.past
-    prev_mode = start.prev_mode
-    yd = start.yd
-    vd = start.vd
     modes = problem.modes
-    switches = problem.switches
     nm = problem.n_moves
-    nd = problem.n_delta
-    lam1 = problem.lambda1
-    lam2 = problem.lambda2
-    constrained = problem.constrained
-    d = problem.d_s2
     prm = problem.prm
     ts = problem.ts
-    budget = problem.budget_steps
-    deadline = problem.deadline_ns
-    t_start = now_ns() if deadline > 0 else 0
+    t_start = now_ns() if problem.deadline_ns > 0 else 0
     m_count = modes.shape[0]
     h = past.shape[0]
-    np_ = nm * nd
-    psps = lam2 / (4.0 * np_ * ts)  # lam2 * N_psps per valve switch, (31)
+    np_ = nm * problem.n_delta
     cmdbuf = np.empty((h + np_, 4))
     for r in range(h):
         for i in range(4):
@@ -848,9 +870,6 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     node = np.empty(4)  # state at the start of the block being expanded
     lagbuf = np.empty((m_count, max(problem.n_open, problem.n_close, 1), 4))
     lagstate = np.empty((m_count, max(problem.n_open, problem.n_close, 1) + 2, 5))
-    v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
-    # (38) holds iff V(t_k + Np Ts) < thr
-    thr = max(v0, problem.v_threshold_mm2)
     vb = max(V_CAP, abs(x0[1]))  # no predicted speed exceeds this
     # reach rows: row 0 the solve's (root tube or stroke); row d the tube of the node at
     # depth d on the current path where one was computed (rrow[d] says which row holds
@@ -861,12 +880,10 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     vlo = np.empty((nm + 1, np_ + 1))
     vhi = np.empty((nm + 1, np_ + 1))
     rrow = np.zeros(nm + 1, dtype=np.int64)
-    box_steps = 0
     tflags = np.empty((max(problem.n_open, problem.n_close), 4))
-    if problem.tube:
+    if problem.tube:  # (np_ box steps, counted by _search)
         valve_flags(cmdbuf, h, 0, 0, modes[0], problem.n_open, problem.n_close, tflags)
-        box_steps += root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab[0], ylo[0], yhi[0],
-                               vlo[0], vhi[0])
+        root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab[0], ylo[0], yhi[0], vlo[0], vhi[0])
     else:
         ab[0, :, :] = accel_bounds(prm, vb)
         ylo[0, :] = 0.0
@@ -874,6 +891,57 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
         vlo[0, :] = -vb
         vhi[0, :] = vb
     reach = _Reach(vb, ab, ylo, yhi, vlo, vhi)
+    best_seq = np.zeros(nm, dtype=np.int64)
+    unc_seq = np.zeros(nm, dtype=np.int64)
+    warm = np.full(nm, -1, dtype=np.int64)
+    warm_cost = np.empty(nm)
+    warm_state = np.empty((nm, 4))
+    on_warm = np.zeros(nm + 1, dtype=np.bool_)
+    sub_inf = np.zeros(nm + 1, dtype=np.bool_)
+    work = _Work(cmdbuf, states, costs, rest, sterms, keys, lbs, tterms, scratch, base, live,
+                 order, pos, path, node, lagbuf, lagstate, rrow, tflags, best_seq, unc_seq, warm,
+                 warm_cost, warm_state, on_warm, sub_inf)
+    return _search(problem, start, seq_out, stats, reach, work, t_start)
+
+
+# Compiled without reference counting (plant_fmu.jit.jit_borrowed): it allocates nothing
+# and only reads and writes the arrays sdfs_solve owns; with it, the atomic increments and
+# decrements around every view and call took about a sixth of a seven-mode solve
+@_jit_borrowed
+def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, stats: np.ndarray,
+            reach: _Reach, work: _Work, t_start: int) -> float:
+    """The search of :func:`sdfs_solve` over its allocated ``work`` arrays, from the solve's
+    bounds ``reach`` (row 0 filled in); ``t_start``: the solve's start (ns), for its
+    deadline."""
+    x0 = start.x0
+    past = start.past
+    prev_mode = start.prev_mode
+    yd = start.yd
+    vd = start.vd
+    modes = problem.modes
+    switches = problem.switches
+    nm = problem.n_moves
+    nd = problem.n_delta
+    lam1 = problem.lambda1
+    lam2 = problem.lambda2
+    constrained = problem.constrained
+    d = problem.d_s2
+    prm = problem.prm
+    ts = problem.ts
+    budget = problem.budget_steps
+    deadline = problem.deadline_ns
+    m_count = modes.shape[0]
+    h = past.shape[0]
+    np_ = nm * nd
+    psps = lam2 / (4.0 * np_ * ts)  # lam2 * N_psps per valve switch, (31)
+    (cmdbuf, states, costs, rest, sterms, keys, lbs, tterms, scratch, base, live, order, pos,
+     path, node, lagbuf, lagstate, rrow, tflags, best_seq, unc_seq, warm, warm_cost, warm_state,
+     on_warm, sub_inf) = work
+    ab, ylo, yhi, vlo, vhi = reach.ab, reach.ylo, reach.yhi, reach.vlo, reach.vhi
+    v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
+    thr = max(v0, problem.v_threshold_mm2)  # (38) holds iff V(t_k + Np Ts) < thr
+    vb = reach.vb
+    box_steps = np_ if problem.tube else 0  # the root tube's (sdfs_solve)
     stroke = prm[layout.P_STROKE]
     if problem.tube:
         tail_bound(x0[0], x0[1], 0, np_, yd, reach, 0, lam1, ts, stroke, math.inf, scratch)
@@ -882,8 +950,6 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     # all (the fallback when none satisfies it)
     best = math.inf
     best_unc = math.inf
-    best_seq = np.zeros(nm, dtype=np.int64)
-    unc_seq = np.zeros(nm, dtype=np.int64)
     nodes = 0
     steps = 0
     leaves = 0
@@ -894,9 +960,6 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     for q in range(nm):
         if seq_out[q] < 0 or seq_out[q] >= m_count:
             warm_ok = False
-    warm = np.full(nm, -1, dtype=np.int64)
-    warm_cost = np.empty(nm)
-    warm_state = np.empty((nm, 4))
     if warm_ok:
         for i in range(4):
             node[i] = x0[i]
@@ -915,16 +978,16 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             warm[q] = c
         vn = lyapunov(node[0], node[1], yd[np_], vd[np_], d)
         best_unc = cost_here
-        unc_seq[:] = seq_out
+        for q in range(nm):
+            unc_seq[q] = seq_out[q]
         if (not constrained) or vn < thr:
             best = cost_here
-            best_seq[:] = seq_out
+            for q in range(nm):
+                best_seq[q] = seq_out[q]
     # on_warm[m]: the current node at depth m lies on the warm sequence's path
-    on_warm = np.zeros(nm + 1, dtype=np.bool_)
     on_warm[0] = warm_ok
 
     # sub_inf[m]: no leaf below the current node at depth m can satisfy (38)
-    sub_inf = np.zeros(nm + 1, dtype=np.bool_)
     # the cheap certificate (position reach only): V >= e^2, so a leaf whose end position
     # is e_max (m) or more from y_d(t_k + Np Ts) cannot satisfy (38)
     e_max = math.sqrt(thr) * 1.0e-3

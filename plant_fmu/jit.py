@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+from typing import Any
 
 from numba import njit
 
@@ -121,3 +122,25 @@ jit = njit(cache=True, error_model="numpy")
 #: separate calls, the atomic reference counting of ``prm`` around each took about
 #: 40 % of a DVMPC2 solve.
 jit_inline = njit(cache=True, error_model="numpy", inline="always")
+
+
+def _without_refcounts() -> object:
+    """``njit`` with numba's ``_nrt=False`` option, or :data:`jit` where the installed
+    numba does not have it."""
+    try:
+        from numba.core.cpu import CPUTargetOptions
+    except ImportError:
+        return jit
+    if not hasattr(CPUTargetOptions, "_nrt"):
+        return jit
+    options: dict[str, Any] = {"_nrt": False}  # (not in numba's type stubs)
+    return njit(cache=True, error_model="numpy", **options)
+
+
+#: The same, without numba's reference counting (its ``_nrt=False`` option): for a
+#: function that allocates nothing and only reads and writes arrays its caller owns
+#: (``controller.predict._search``). Numba otherwise increments and decrements, with
+#: atomic instructions, the count of every array argument and every view it takes; in
+#: the DVMPC search that was about a sixth of a solve. If a numba release drops the
+#: option, this is :data:`jit`.
+jit_borrowed: Any = _without_refcounts()
