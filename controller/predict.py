@@ -110,10 +110,12 @@ N_STATS = 7
 
 #: Default step budget of :func:`make_problem`: none (the search runs to its proof).
 NO_BUDGET = 2**62
-#: Euler steps one box step of the reach tube counts as in the budget: it costs 2.2-2.4
-#: times an Euler step of the search (least-squares fit of solve time on both counts
-#: over the Section 4 grid's solves, printed by ``benchmarks/bench_ctrl_dvmpc.py``).
-BOX_STEP_WORK = 2
+#: Euler steps one box step of the reach tube counts as in the budget: since the box step
+#: reads its constants once per tube (:class:`controller.reach.BoxConstants`) it costs
+#: about as much as an Euler step of the search (least-squares fit of solve time on both
+#: counts over the Section 4 grid's solves, printed by ``benchmarks/bench_ctrl_dvmpc.py``;
+#: 2.2-2.4 before).
+BOX_STEP_WORK = 1
 
 
 def new_stats() -> np.ndarray:

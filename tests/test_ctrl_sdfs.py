@@ -238,11 +238,12 @@ def test_a_horizon_the_budget_cannot_hold_is_refused_with_the_figure() -> None:
     from controller.dvmpc import DvmpcConfig, make_dvmpc2
 
     # 7 modes, N_m = 4, N_delta = 32: 4 x 32 + 4 x 7 x 32 = 1024 Euler steps before any
-    # answer, and with the reach tube (bound "auto" over seven modes) 2 x (128 + 7 x (96
-    # + 64 + 32)) = 2944 for its box steps
-    with pytest.raises(ValueError, match="budget_steps = 3000 .* need 3968"):
-        make_dvmpc2(DvmpcConfig(budget_steps=3000), SEVEN_MODES)
-    make_dvmpc2(DvmpcConfig(budget_steps=3968), SEVEN_MODES)
+    # answer, and with the reach tube (bound "auto" over seven modes) 128 + 7 x (96 + 64 +
+    # 32) = 1472 box steps, each counted as BOX_STEP_WORK Euler steps
+    need = 1024 + predict.BOX_STEP_WORK * 1472
+    with pytest.raises(ValueError, match=f"budget_steps = {need - 1} .* need {need}"):
+        make_dvmpc2(DvmpcConfig(budget_steps=need - 1), SEVEN_MODES)
+    make_dvmpc2(DvmpcConfig(budget_steps=need), SEVEN_MODES)
     with pytest.raises(ValueError, match="budget_steps = 1000 .* need 1024"):
         make_dvmpc2(DvmpcConfig(budget_steps=1000, bound="speed"), SEVEN_MODES)
     make_dvmpc2(DvmpcConfig(budget_steps=1024, bound="speed"), SEVEN_MODES)
