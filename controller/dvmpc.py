@@ -185,8 +185,9 @@ class DvmpcConfig:
         infeasibility in the Np samples before a reference step).
     warm_start : bool
         Seed the SDFS with the previous optimum as a first incumbent (exactness is
-        kept). Off by default (DVMPC2: on the Section 4 run it did not reduce the work);
-        on in :data:`DVMPC7_DEFAULT`, where it does.
+        kept). On by default: on the Section 4 grid's solves it cuts the work of three
+        modes by a sixth and of seven by a third, and makes both faster
+        (docs/controllers.md, "Warm start").
     modes : str or tuple of rows
         The mode set searched over: a name of :data:`controller.modes.MODE_SETS`
         (``"paper-3"``, eq. (1), the default; ``"seven"``, DVMPC7's) or rows of valve
@@ -222,7 +223,7 @@ class DvmpcConfig:
     search: str = field(default="sdfs", metadata=one_of(*SEARCHES))
     hold_samples: int | None = field(default=None, metadata=bounds(1, unit="samples"))
     nominal_mass: float = field(default=2.14, metadata=bounds(0.0, strict_lo=True, unit="kg"))
-    warm_start: bool = False
+    warm_start: bool = True
     lyapunov_reference: str = field(default="time", metadata=one_of(*LYAPUNOV_REFERENCES))
     modes: object = field(default="paper-3", metadata=rule(parse_modes))
     budget_steps: int = field(default=DEFAULT_BUDGET_STEPS, metadata=bounds(
@@ -264,11 +265,8 @@ DVMPC1_DEFAULT = DvmpcConfig(n_moves=1, n_delta=61, lambda1=0.0, lambda2=0.0,
 #: Section 4: N_m = 4, N_delta = 32, lambda1 = 0.0269, lambda2 = 2.50,
 #: V_threshold = 93.3 mm^2, d = 1.94e-5 s^2.
 DVMPC2_DEFAULT = DvmpcConfig()
-#: DVMPC2's Section 4 parameters over the seven modes (the paper's closing extension),
-#: warm-started: with the reach tube the previous optimum as first incumbent cuts the
-#: seven-mode search's mean work by a quarter on the grid's solves (exactness kept;
-#: docs/controllers.md), where for three modes it does not pay.
-DVMPC7_DEFAULT = DvmpcConfig(modes="seven", warm_start=True)
+#: DVMPC2's Section 4 parameters over the seven modes (the paper's closing extension).
+DVMPC7_DEFAULT = DvmpcConfig(modes="seven")
 
 
 @dataclass

@@ -109,7 +109,7 @@ def test_budget_cut_solves_reach_the_run_summary() -> None:
     from controller.modes import SEVEN_MODES
 
     ref = multistep(steps_mm=(200.0,), step_period=0.3)
-    tight = dataclasses.replace(DVMPC2_DEFAULT, modes="seven", budget_steps=4200)
+    tight = dataclasses.replace(DVMPC2_DEFAULT, modes="seven", budget_steps=2600)
     ctl = make_dvmpc2(tight, mode_set=SEVEN_MODES)
     with InProcessPlant() as plant:
         res = run_closed_loop(plant, ctl, ref)

@@ -120,8 +120,8 @@ def test_dvmpc7_is_dvmpc2_over_the_seven_modes(tmp_path) -> None:
     c7, c2 = make_controller("dvmpc7"), make_controller("dvmpc2")
     assert c7.name == "dvmpc7" and c7.mode_set is SEVEN_MODES
     assert c2.mode_set is PAPER_THREE_MODES
-    # the same formulation; DVMPC7 is warm-started by default (an exact search either way)
-    assert c7.config.warm_start and not c2.config.warm_start
+    # the same formulation, both warm-started by default (an exact search either way)
+    assert c7.config.warm_start and c2.config.warm_start
     assert dataclasses_replace_modes(c7.config) == c2.config
     # a [dvmpc7] table takes [dvmpc2]'s keys and reaches only dvmpc7
     p = tmp_path / "p.toml"
@@ -142,7 +142,7 @@ def test_dvmpc7_is_dvmpc2_over_the_seven_modes(tmp_path) -> None:
 def dataclasses_replace_modes(conf):
     import dataclasses
 
-    return dataclasses.replace(conf, modes="paper-3", warm_start=False)
+    return dataclasses.replace(conf, modes="paper-3")
 
 
 def test_dvmpc7_reaches_the_tuning_path_with_its_modes() -> None:
