@@ -34,8 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.config import CONTROLLERS, ExperimentConfig
-from controller.experiment import run_closed_loop
-from controller.plant import Measurement
+from controller.experiment import run_closed_loop, warm_up
 from controller.references import sinusoid
 from controller.sensors import SensorConfig, SensorLayer
 from hil.bridge import RigPlant
@@ -58,16 +57,14 @@ def one_run(controller: str, duration: float, plant: str, realtime: bool,
                                    watchdog_timeout_s=1.0))
     ref = sinusoid(offset=0.3, amplitude=0.1, frequency_hz=0.5, duration=duration)
     ctrl = rig_controller(controller, ExperimentConfig(), cfg)  # as pneumatic-hil run
-    ctrl.reset()
-    for _ in range(3):  # numba loads the predictor on first use
-        ctrl.step(Measurement(0.0, ref.y_start, 1e5, 1e5, 6e5), ref)
+    sensors = SensorLayer(SensorConfig(quantise=False))
+    warm_up(ctrl, sensors, ref, 1e5, 6e5)  # as pneumatic-hil run: numba loads on first use
     daq = VirtualDaq(cfg)
     rig = RigPlant(daq, cfg, reference=ref, mode_set=ctrl.mode_set,
                    log_path=out / "timeseries.csv", arm_after_reset=True)
     t0 = time.perf_counter()
     with rig:
-        res = run_closed_loop(rig, ctrl, ref, SensorLayer(SensorConfig(quantise=False)),
-                              InitialState(y0=ref.y_start))
+        res = run_closed_loop(rig, ctrl, ref, sensors, InitialState(y0=ref.y_start))
     wall = time.perf_counter() - t0
     tm = rig.timing()
     tm["wall_s"] = wall

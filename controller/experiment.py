@@ -18,7 +18,7 @@ from plant_fmu.params import InitialState
 from .base import Controller
 from .metrics import Metrics, compute_metrics
 from .outputs import atomic_open, csv_field
-from .plant import Plant
+from .plant import Measurement, Plant
 from .references import Reference
 from .sensors import SensorLayer
 
@@ -99,6 +99,26 @@ def check_same_ts(reference: Reference, plant: Plant) -> None:
     if abs(reference.ts - plant.ts) > 1e-15:
         raise ValueError(f"reference.ts = {reference.ts!r} s differs from plant.ts = "
                          f"{plant.ts!r} s")
+
+
+def warm_up(controller: Controller, sensors: SensorLayer, reference: Reference,
+            p_atm: float, p_supply: float, samples: int = 3) -> None:
+    """Call every compiled per-sample function once, before a real-time loop starts.
+
+    numba loads each compiled function from its cache on its first call: about 5 ms for
+    the sensor kernel alone, so a 1 kHz loop that starts cold misses its first
+    deadlines (measured on the virtual rig: sample 0 took 5.5-6.4 ms, and one run
+    stopped in the safe state on it). This runs the controller on the sensors' reading
+    of a piston at rest at ``reference.y_start`` (chambers at ``p_atm``, supply
+    ``p_supply``, Pa) for ``samples`` samples, then resets both.
+    """
+    at_rest = Measurement(0.0, reference.y_start, p_atm, p_atm, p_supply)
+    controller.reset()
+    sensors.reset()
+    for _ in range(samples):
+        controller.step(sensors.measure(at_rest), reference)
+    controller.reset()
+    sensors.reset()
 
 
 def run_closed_loop(plant: Plant, controller: Controller, reference: Reference,

@@ -40,7 +40,6 @@ from controller.config import (
 )
 from controller.metrics import compute_metrics
 from controller.outputs import OutputError, claim_dir, message, write_json
-from controller.plant import Measurement
 from controller.references import (
     MAX_SAMPLES,
     PAD,
@@ -205,7 +204,7 @@ def rig_controller(name: str, exp: ExperimentConfig, rig_cfg: RigConfig) -> Cont
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from controller.experiment import run_closed_loop
+    from controller.experiment import run_closed_loop, warm_up
 
     from .bridge import ArmingError, RigPlant, SafetyTrip
     from .log import on_sample_grid, read_log
@@ -235,15 +234,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     ts = rig_cfg.device.ts
     ref = _reference(args, exp, rig_cfg, plant_params.cylinder.stroke, ts)
     controller = rig_controller(args.controller, exp, rig_cfg)
-    # warm-up outside the loop (numba loads/compiles the predictor on first use)
+    # warm-up outside the loop: numba loads (or compiles) each kernel on first use
     from controller.progress import announce_compilation
 
     announce_compilation()
-    warm = Measurement(0.0, ref.y_start, 1.0e5, 1.0e5, plant_params.supply.p_supply)
-    controller.reset()
-    for _ in range(3):
-        controller.step(warm, ref)
-    controller.reset()
+    sensors = SensorLayer(SensorConfig(quantise=False), ts=ts)
+    warm_up(controller, sensors, ref, plant_params.supply.p_atm, plant_params.supply.p_supply)
 
     daq: Daq
     if args.rig == "virtual":
@@ -271,9 +267,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     stopped: str | None = None
     try:
         with rig:
-            result = run_closed_loop(rig, controller, ref,
-                                     sensors=SensorLayer(SensorConfig(quantise=False), ts=ts),
-                                     initial=initial, mass=plant_params.mass)
+            result = run_closed_loop(rig, controller, ref, sensors=sensors, initial=initial,
+                                     mass=plant_params.mass)
     except SafetyTrip as exc:
         stopped = exc.reason
         status = EXIT_TRIP

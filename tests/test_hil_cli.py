@@ -90,3 +90,51 @@ def test_short_virtual_run_of_dvmpc7(tmp_path: Path, capsys: pytest.CaptureFixtu
     for k in range(0, 1000, 50):
         row = tuple(int(log[v][k]) for v in ("v1", "v2", "v3", "v4"))
         assert SEVEN_MODES.mode_of(row) == int(log["mode"][k])
+
+
+_SPY_ON_FIRST_USE = r"""
+import sys
+from numba.core import dispatcher
+import controller.experiment as ex
+state = {"in_loop": False, "loaded": []}
+first_use = dispatcher.Dispatcher._compile_for_args
+
+def spy(self, *args, **kwargs):  # a call with no loaded machine code for its types
+    if state["in_loop"]:
+        state["loaded"].append(self.py_func.__qualname__)
+    return first_use(self, *args, **kwargs)
+
+dispatcher.Dispatcher._compile_for_args = spy
+python_loop = ex.run_python_loop
+
+def loop(*args, **kwargs):
+    state["in_loop"] = True
+    try:
+        return python_loop(*args, **kwargs)
+    finally:
+        state["in_loop"] = False
+
+ex.run_python_loop = loop
+from hil.cli import main
+status = main(["run", "--rig", "virtual", "--controller", sys.argv[1], "--duration", "0.03",
+               "--no-realtime", "--max-lateness", "1.0", "--out", sys.argv[2]])
+print("STATUS", status)
+print("LOADED", ",".join(state["loaded"]))
+"""
+
+
+@pytest.mark.parametrize("controller", ["smc3", "dvmpc7"])
+def test_the_rig_loop_loads_no_compiled_code_after_the_warm_up(tmp_path, controller) -> None:
+    """Every compiled function the 1 kHz loop calls is loaded before its first sample: a
+    first call inside the loop makes numba load it from its cache (5-6 ms for the sensor
+    kernel: sample 0 missed its deadline and one run stopped in the safe state). A fresh
+    interpreter, so that nothing an earlier test ran has loaded it already."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SPY_ON_FIRST_USE, controller,
+                          str(tmp_path / "run")], capture_output=True, text=True, timeout=600)
+    lines = dict(line.split(" ", 1) for line in out.stdout.splitlines()
+                 if line.startswith(("STATUS ", "LOADED ")))
+    assert lines.get("STATUS") == "0", out.stdout + out.stderr
+    assert lines.get("LOADED", "?") == "", f"loaded inside the loop: {lines.get('LOADED')}"
