@@ -837,6 +837,9 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     -------
     float
         The optimal cost J (the best incumbent's if the budget cut the solve).
+
+    This function allocates the search's arrays and the solve's bounds (the root tube or
+    the speed bound's rows); :func:`_search` does the search in them.
     """
     x0 = start.x0
     past = start.past
@@ -907,8 +910,8 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
 
 
 # Compiled without reference counting (plant_fmu.jit.jit_borrowed): it allocates nothing
-# and only reads and writes the arrays sdfs_solve owns; with it, the atomic increments and
-# decrements around every view and call took about a sixth of a seven-mode solve
+# and only reads and writes the arrays sdfs_solve owns. numba's atomic reference-count
+# updates around every array argument and view took about a sixth of a seven-mode solve.
 @_jit_borrowed
 def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, stats: np.ndarray,
             reach: _Reach, work: _Work, t_start: int) -> float:
