@@ -886,9 +886,11 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     vhi = np.empty((nm + 1, np_ + 1))
     rrow = np.zeros(nm + 1, dtype=np.int64)
     tflags = np.empty((max(problem.n_open, problem.n_close), 4))
-    if problem.tube:  # (np_ box steps, counted by _search)
+    root_box_steps = 0
+    if problem.tube:
         valve_flags(cmdbuf, h, 0, 0, modes[0], problem.n_open, problem.n_close, tflags)
-        root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab[0], ylo[0], yhi[0], vlo[0], vhi[0])
+        root_box_steps = root_tube(x0, np_, prm, ts, V_CAP, vb, tflags, ab[0], ylo[0], yhi[0],
+                                   vlo[0], vhi[0])
     else:
         ab[0, :, :] = accel_bounds(prm, vb)
         ylo[0, :] = 0.0
@@ -906,7 +908,7 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     work = _Work(cmdbuf, states, costs, rest, sterms, keys, lbs, tterms, scratch, base, live,
                  order, pos, path, node, lagbuf, lagstate, rrow, tflags, best_seq, unc_seq, warm,
                  warm_cost, warm_state, on_warm, sub_inf)
-    return _search(problem, start, seq_out, stats, reach, work, t_start)
+    return _search(problem, start, seq_out, stats, reach, work, t_start, root_box_steps)
 
 
 # Compiled without reference counting (plant_fmu.jit.jit_borrowed): it allocates nothing
@@ -914,10 +916,10 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
 # updates around every array argument and view took about a sixth of a seven-mode solve.
 @_jit_borrowed
 def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, stats: np.ndarray,
-            reach: _Reach, work: _Work, t_start: int) -> float:
+            reach: _Reach, work: _Work, t_start: int, box_steps: int) -> float:
     """The search of :func:`sdfs_solve` over its allocated ``work`` arrays, from the solve's
     bounds ``reach`` (row 0 filled in); ``t_start``: the solve's start (ns), for its
-    deadline."""
+    deadline; ``box_steps``: those the root tube took."""
     x0 = start.x0
     past = start.past
     prev_mode = start.prev_mode
@@ -946,7 +948,6 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
     v0 = lyapunov(x0[0], x0[1], yd[0], vd[0], d)
     thr = max(v0, problem.v_threshold_mm2)  # (38) holds iff V(t_k + Np Ts) < thr
     vb = reach.vb
-    box_steps = np_ if problem.tube else 0  # the root tube's (sdfs_solve)
     stroke = prm[layout.P_STROKE]
     if problem.tube:
         tail_bound(x0[0], x0[1], 0, np_, yd, reach, 0, lam1, ts, stroke, math.inf, scratch)

@@ -395,7 +395,7 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
     k = box_constants(prm, ts)
     for j in range(p_end + 1, np_ + 1):
         o1, o2, o3, o4 = _may_flow(flags, j - 1 - p_end)
-        u0, u1, u2, u3 = _accel4(al, ah, bl, bh, k, vb)
+        u0, u1, u2, u3 = accel_bounds_box(al, ah, bl, bh, k, vb)
         ab_out[j - 1, 0] = u0
         ab_out[j - 1, 1] = u1
         ab_out[j - 1, 2] = u2
@@ -424,26 +424,20 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
 
 
 @_jit_inline
-def _accel4(al: float, ah: float, bl: float, bh: float, k: BoxConstants, vb: float) -> tuple:
-    """The four bounds of :func:`accel_bounds_box` as a tuple."""
+def accel_bounds_box(al: float, ah: float, bl: float, bh: float, k: BoxConstants,
+                     vb: float) -> tuple:
+    """Bounds on the predictor's acceleration (m/s^2) from (18)-(19) while the chamber
+    pressures lie in ``[al, ah] x [bl, bh]`` and speeds within ``vb``:
+    ``(up | v >= 0, up | v < 0, down | v <= 0, down | v > 0)``, the largest increase
+    and decrease of the speed per second in each case (see
+    :func:`controller.predict.accel_bounds`, the same bounds for the whole range
+    ``[P_FLOOR, P_s]``)."""
     f_up = ah * k.area_a - bl * k.area_b  # largest F_p
     f_dn = bh * k.area_b - al * k.area_a  # largest -F_p
     return (max(0.0, f_up - min(k.fsp, k.fcp)) * k.inv_m,
             (f_up + max(k.fsn, k.fcn) + k.cvn * vb) * k.inv_m,
             max(0.0, f_dn - min(k.fsn, k.fcn)) * k.inv_m,
             (f_dn + max(k.fsp, k.fcp) + k.cvp * vb) * k.inv_m)
-
-
-@_jit
-def accel_bounds_box(al: float, ah: float, bl: float, bh: float, prm: np.ndarray, vb: float,
-                     out: np.ndarray) -> None:
-    """Bounds on the predictor's acceleration (m/s^2) from (18)-(19) while the chamber
-    pressures lie in ``[al, ah] x [bl, bh]`` and speeds within ``vb``; ``out`` receives
-    ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]``, the largest increase
-    and decrease of the speed per second in each case (see
-    :func:`controller.predict.accel_bounds`, the same bounds for the whole range
-    ``[P_FLOOR, P_s]``)."""
-    out[0], out[1], out[2], out[3] = _accel4(al, ah, bl, bh, box_constants(prm, 1.0), vb)
 
 
 @_jit
@@ -471,7 +465,7 @@ def root_tube(x0: np.ndarray, np_: int, prm: np.ndarray, ts: float, v_cap: float
     vhi[0] = vh
     k = box_constants(prm, ts)
     for j in range(np_):
-        ab[j, 0], ab[j, 1], ab[j, 2], ab[j, 3] = _accel4(al, ah, bl, bh, k, vb)
+        ab[j, 0], ab[j, 1], ab[j, 2], ab[j, 3] = accel_bounds_box(al, ah, bl, bh, k, vb)
         o1, o2, o3, o4 = _may_flow(flags, j)
         yl, yh, vl, vh, al, ah, bl, bh = box_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3,
                                                   o4, k, v_cap)
