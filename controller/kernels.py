@@ -311,10 +311,13 @@ class DvmpcState(NamedTuple):
     x0: np.ndarray  #: (4,) start state of the last solve
     yd: np.ndarray  #: (Np + 1,) reference over the horizon (m)
     vd: np.ndarray  #: (Np + 1,) its derivative (m/s)
+    work: predict.SearchWork  #: the search's scratch arrays (predict.new_work)
 
 
-def new_dvmpc_state(h: int, n_moves: int, horizon: int, first_mode: int) -> DvmpcState:
-    """The state after ``reset()``: nothing sent, no optimum, mode ``first_mode``."""
+def new_dvmpc_state(h: int, n_moves: int, horizon: int, first_mode: int,
+                    problem: predict.SearchProblem) -> DvmpcState:
+    """The state after ``reset()``: nothing sent, no optimum, mode ``first_mode``; the
+    search's arrays for ``problem`` (allocated here, once, not in every solve)."""
     i = np.zeros(N_DV_I, dtype=np.int64)
     i[BD_K_PREV] = -1
     i[DV_K_SOLVE] = -1
@@ -322,7 +325,8 @@ def new_dvmpc_state(h: int, n_moves: int, horizon: int, first_mode: int) -> Dvmp
     i[DV_FEASIBLE] = 1
     return DvmpcState(np.zeros(N_DV_F), i, np.zeros((h, 4)),
                       np.full(n_moves, -1, dtype=np.int64), predict.new_stats(), np.empty(4),
-                      np.empty(horizon + 1), np.empty(horizon + 1))
+                      np.empty(horizon + 1), np.empty(horizon + 1),
+                      predict.new_work(problem, h))
 
 
 @_jit_inline
@@ -385,7 +389,8 @@ def dvmpc_solve(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState,
                 prev_mode: int) -> int:
     """One optimisation from ``st.x0``, ``st.yd``, ``st.vd`` and ``st.past`` with
     ``prev_mode`` (1-based, 0 = none) in force; the search of
-    :func:`controller.predict.sdfs_solve` or :func:`~controller.predict.exhaustive_solve`.
+    :func:`controller.predict.sdfs_solve` (in the arrays ``st.work``:
+    :func:`~controller.predict.sdfs_solve_in`) or :func:`~controller.predict.exhaustive_solve`.
 
     Returns the 1-based mode; the cost goes to ``st.f[DV_COST]``, (38)'s
     satisfiability to ``st.i[DV_FEASIBLE]``, the solve's duration (ns) to
@@ -399,7 +404,7 @@ def dvmpc_solve(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState,
     start = predict.SearchStart(st.x0, st.past, prev_mode - 1, st.yd, st.vd)
     t0 = now_ns()
     if sdfs:
-        cost = predict.sdfs_solve(problem, start, seq, st.stats)
+        cost = predict.sdfs_solve_in(problem, start, seq, st.stats, st.work)
     else:
         cost = predict.exhaustive_solve(problem, start, seq, st.stats)
     st.i[DV_SOLVE_NS] = now_ns() - t0
