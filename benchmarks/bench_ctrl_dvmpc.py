@@ -5,18 +5,24 @@ The problems are every solve of DVMPC2's cells of the Section 4 grid (what
 3.36 and 0.95 kg, the model at 2.14 kg, paper parameters (N_m = 4, N_delta = 32),
 the testbed's sensors (noise on) with ``--seeds`` noise seeds per mass, in-process
 plant. They are recorded once per mode set (three modes: the paper's; seven: the
-seven-mode set) and replayed through :func:`controller.predict.sdfs_solve`,
-``--repeats`` times each, every call timed alone with ``perf_counter_ns`` (garbage
-collector off), with the step budget of the configuration (``budget_steps``) and
-without it, and without it with each of the two bounds (``DvmpcConfig.bound``: the
-reach tube of :mod:`controller.reach`, the speed profiles alone); the exhaustive search
-is timed on the same problems (every ``--exhaustive-every``-th one for seven modes,
-30 ms each). Printed: median / p99 / max solve time, mean / max Euler steps and box
-steps (of the tube) per solve, the work the budget counts (Euler steps + BOX_STEP_WORK
-x box steps), the budget-cut count and largest gap, and a least-squares fit of the
-solve time on the two counts (what ``predict.BOX_STEP_WORK`` rests on).
+seven-mode set) and replayed ``--repeats`` times each through
+:func:`controller.predict.sdfs_solve_in` in the arrays of one
+:func:`~controller.predict.new_work`, as the controller calls it: from compiled code,
+each solve timed alone with ``CLOCK_MONOTONIC`` around the call (how the controller
+times its solves; no Python call in the timing), with the step budget of the
+configuration (``budget_steps``) and without it, without it with each of the two
+bounds (``DvmpcConfig.bound``: the reach tube of :mod:`controller.reach`, the speed
+profiles alone), and with the budget on ``--threads`` threads (``DvmpcConfig.threads``;
+skipped where numba has no fast threading layer); the exhaustive search is timed on the
+same problems (every ``--exhaustive-every``-th one for seven modes, 30 ms each).
+Printed: median / p99 / max solve time, mean / max Euler steps and box steps (of the
+tube) per solve, the work the budget counts (Euler steps + BOX_STEP_WORK x box steps;
+with threads, summed over them, and the busiest thread's mean / p99 / max), the
+budget-cut count and largest gap, and a least-squares fit of the solve time on the two
+counts (what ``predict.BOX_STEP_WORK`` rests on).
 
-Run: ``python benchmarks/bench_ctrl_dvmpc.py [--repeats 3] [--seeds 5] [--warm on|off]``
+Run: ``python benchmarks/bench_ctrl_dvmpc.py [--repeats 3] [--seeds 5] [--warm on|off]
+[--threads 2]``
 """
 
 from __future__ import annotations
@@ -24,17 +30,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
-import time
 
 import numpy as np
 
 from controller import predict
+from controller.clock import now_ns
 from controller.config import ExperimentConfig
-from controller.dvmpc import DVMPC2_DEFAULT, DVMPC7_DEFAULT, Dvmpc
+from controller.dvmpc import DVMPC2_DEFAULT, DVMPC7_DEFAULT, FAST_THREADING_LAYERS, Dvmpc
 from controller.experiment import run_closed_loop
 from controller.modes import PAPER_THREE_MODES, SEVEN_MODES, ModeSet
 from controller.plant import InProcessPlant
 from controller.sensors import SensorConfig, SensorLayer
+from plant_fmu.jit import jit, stamp_with_physics
+
+# the replay's compiled cache follows the search's sources (plant_fmu.jit)
+stamp_with_physics(__file__, predict.__file__)
 
 MASSES = (2.14, 3.36, 0.95)
 
@@ -75,53 +85,69 @@ def grid_problems(mode_set: ModeSet, seeds: int = 1, masses: tuple[float, ...] =
     return ctl, problems
 
 
+@jit
+def _replay(problem: predict.SearchProblem, work: predict.SearchWork, x0: np.ndarray,
+            past: np.ndarray, prev: np.ndarray, yd: np.ndarray, vd: np.ndarray, warm: bool,
+            sdfs: bool, times: np.ndarray, stats: np.ndarray) -> None:
+    """Solve every recorded problem in order, each timed alone (ns) as
+    ``controller.kernels.dvmpc_solve`` times it; ``stats[i]``: solve i's stats."""
+    seq = np.full(problem.n_moves, -1, dtype=np.int64)
+    for i in range(x0.shape[0]):
+        if not warm:
+            seq[:] = -1
+        start = predict.SearchStart(x0[i], past[i], prev[i], yd[i], vd[i])
+        t0 = now_ns()
+        if sdfs:
+            predict.sdfs_solve_in(problem, start, seq, stats[i], work)
+        else:
+            predict.exhaustive_solve(problem, start, seq, stats[i])
+        times[i] = now_ns() - t0
+
+
 def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart],
-                repeats: int, fn=predict.sdfs_solve, warm: bool = False) -> dict[str, float]:
-    """Time ``fn`` on every start ``repeats`` times; work figures from the first pass.
+                repeats: int, sdfs: bool = True, warm: bool = False) -> dict[str, float]:
+    """Time the SDFS (or the exhaustive search) on every start ``repeats`` times; work
+    figures from the first pass.
 
     ``warm``: pass each solve the previous problem's optimum (as the controller does
     with ``warm_start``)."""
-    nm = problem.n_moves
-    seq = np.full(nm, -1, dtype=np.int64)
-    stats = predict.new_stats()
-    times = []
-    steps = []
-    boxes = []
-    infeasible = 0
-    cuts = 0
-    gap_max = 0.0
+    x0 = np.array([s.x0 for s in starts])
+    past = np.array([s.past for s in starts])
+    prev = np.array([s.prev_mode for s in starts], dtype=np.int64)
+    yd = np.array([s.yd for s in starts])
+    vd = np.array([s.vd for s in starts])
+    work = predict.new_work(problem, past.shape[1])
+    n = len(starts)
+    times = np.empty((repeats, n), dtype=np.int64)
+    stats = np.zeros((n, predict.N_STATS))
     gc.disable()
     try:
         for rep in range(repeats):
-            seq[:] = -1
-            for start in starts:
-                if not warm:
-                    seq[:] = -1
-                t0 = time.perf_counter_ns()
-                fn(problem, start, seq, stats)
-                times.append(time.perf_counter_ns() - t0)
-                if rep == 0:
-                    steps.append(stats[predict.STAT_STEPS])
-                    boxes.append(stats[predict.STAT_BOX_STEPS])
-                    infeasible += int(stats[predict.STAT_FEASIBLE] == 0)
-                    if stats[predict.STAT_BUDGET_CUT]:
-                        cuts += 1
-                        gap_max = max(gap_max, float(stats[predict.STAT_GAP]))
+            _replay(problem, work, x0, past, prev, yd, vd, warm, sdfs, times[rep], stats)
+            if rep == 0:
+                first = stats.copy()
     finally:
         gc.enable()
-    t = np.asarray(times, dtype=float) / 1e3
-    e = np.asarray(steps)
-    b = np.asarray(boxes)
-    work = e + predict.BOX_STEP_WORK * b
+    t = times.ravel().astype(float) / 1e3
+    e = first[:, predict.STAT_STEPS]
+    b = first[:, predict.STAT_BOX_STEPS]
+    work_sum = e + predict.BOX_STEP_WORK * b
+    busiest = first[:, predict.STAT_THREAD_WORK]
+    cut = first[:, predict.STAT_BUDGET_CUT] != 0
     # time ~ a Euler + b box (+ c), on each solve's fastest repeat
-    best = t.reshape(repeats, len(starts)).min(axis=0)
+    best = times.min(axis=0).astype(float) / 1e3
     x = np.c_[e, b, np.ones_like(e)]
     fit = np.linalg.lstsq(x, best * 1e3, rcond=None)[0] if b.any() else np.zeros(3)
     return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
             "max_us": float(t.max()), "steps_mean": float(np.mean(e)),
             "steps_max": float(np.max(e)), "box_mean": float(np.mean(b)),
-            "box_max": float(np.max(b)), "work_max": float(np.max(work)),
-            "infeasible": infeasible, "cuts": float(cuts), "gap_max": gap_max,
+            "box_max": float(np.max(b)), "work_max": float(np.max(work_sum)),
+            "thread_mean": float(np.mean(busiest)),
+            "thread_p99": float(np.percentile(busiest, 99)),
+            "thread_max": float(np.max(busiest)),
+            "infeasible": int(np.sum(first[:, predict.STAT_FEASIBLE] == 0)),
+            "cuts": float(np.sum(cut)),
+            "gap_max": float(first[cut, predict.STAT_GAP].max()) if cut.any() else 0.0,
             "ns_euler": float(fit[0]), "ns_box": float(fit[1])}
 
 
@@ -134,7 +160,15 @@ def main() -> None:
                          "auto: each controller's default (DVMPC2 off, DVMPC7 on)")
     ap.add_argument("--exhaustive-every", type=int, default=20,
                     help="seven modes: time the exhaustive search on every n-th problem")
+    ap.add_argument("--threads", type=int, default=2,
+                    help="the threads of the last row (DvmpcConfig.threads; 1: no such row)")
     args = ap.parse_args()
+    threads = args.threads
+    if threads > 1 and (predict.threading_layer() not in FAST_THREADING_LAYERS
+                        or predict.parallel_threads() < threads):
+        print(f"(no {threads}-thread rows: numba runs '{predict.threading_layer()}' on "
+              f"{predict.parallel_threads()} threads here)")
+        threads = 1
     for label, ms in (("three modes", PAPER_THREE_MODES), ("seven modes", SEVEN_MODES)):
         ctl, starts = grid_problems(ms, args.seeds, warm_start=None if args.warm == "auto"
                                     else args.warm == "on")
@@ -144,27 +178,35 @@ def main() -> None:
         own = "tube" if ctl._problem.tube else "speed"
         time_solves(exact, starts[:50], 1)  # warm-up (compiled code, caches)
         time_solves(exact._replace(tube=not exact.tube), starts[:50], 1)
+        if threads > 1:  # numba's threads start on their first parallel loop
+            time_solves(exact._replace(threads=threads), starts[:50], 1)
         print(f"{label}: {len(starts)} solves ({len(MASSES)} masses x {args.seeds} noise "
               f"seeds), N_m = 4, N_delta = 32, warm start {'on' if warm else 'off'}, x "
               f"{args.repeats}; "
               f"the controller's bound (DvmpcConfig.bound = \"auto\"): {own}")
-        rows = ((f"SDFS, {own}, budget {budget}", ctl._problem),
+        rows = [(f"SDFS, {own}, budget {budget}", ctl._problem),
                 ("SDFS, tube, no budget", exact._replace(tube=True)),
-                ("SDFS, speed, no budget", exact._replace(tube=False)))
+                ("SDFS, speed, no budget", exact._replace(tube=False))]
+        if threads > 1:
+            rows.append((f"SDFS, {own}, budget, {threads} threads",
+                         ctl._problem._replace(threads=threads)))
         for name, prob in rows:
             r = time_solves(prob, starts, args.repeats, warm=warm)
             fit = (f" | fit {r['ns_euler']:.0f} ns/Euler step, {r['ns_box']:.0f} ns/box step"
-                   if r["box_mean"] else "")
-            print(f"  {name:<30} median {r['median_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  "
+                   if r["box_mean"] and prob.threads == 1 else "")
+            busiest = (f" | busiest thread's work mean {r['thread_mean']:5.0f} p99 "
+                       f"{r['thread_p99']:6.0f} max {r['thread_max']:6.0f}"
+                       if prob.threads > 1 else "")
+            print(f"  {name:<34} median {r['median_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  "
                   f"max {r['max_us']:7.1f} us | Euler steps mean {r['steps_mean']:6.0f} max "
                   f"{r['steps_max']:6.0f} | box steps mean {r['box_mean']:5.0f} max "
-                  f"{r['box_max']:6.0f} | work max {r['work_max']:6.0f} | infeasible (38) "
-                  f"{r['infeasible']} | budget-cut {r['cuts']:.0f} (largest gap "
-                  f"{r['gap_max']:.4g}){fit}")
+                  f"{r['box_max']:6.0f} | work max {r['work_max']:6.0f}{busiest} | "
+                  f"infeasible (38) {r['infeasible']} | budget-cut {r['cuts']:.0f} (largest "
+                  f"gap {r['gap_max']:.4g}){fit}")
         every = 1 if ms.n_modes <= 3 else args.exhaustive_every
         sub = starts[::every]
-        time_solves(exact, sub[:2], 1, fn=predict.exhaustive_solve)
-        r = time_solves(exact, sub, 1, fn=predict.exhaustive_solve)
+        time_solves(exact, sub[:2], 1, sdfs=False)
+        r = time_solves(exact, sub, 1, sdfs=False)
         rs = time_solves(exact, sub, 1)
         print(f"  exhaustive on {len(sub)} of them  median {r['median_us']:7.1f} us  p99 "
               f"{r['p99_us']:7.1f} us  max {r['max_us']:7.1f} us | Euler steps "
