@@ -12,17 +12,14 @@ each solve timed alone with ``CLOCK_MONOTONIC`` around the call (how the control
 times its solves; no Python call in the timing), with the step budget of the
 configuration (``budget_steps``) and without it, without it with each of the two
 bounds (``DvmpcConfig.bound``: the reach tube of :mod:`controller.reach`, the speed
-profiles alone), and with the budget on ``--threads`` threads (``DvmpcConfig.threads``;
-skipped where numba has no fast threading layer); the exhaustive search is timed on the
-same problems (every ``--exhaustive-every``-th one for seven modes, 30 ms each).
-Printed: median / p99 / max solve time, mean / max Euler steps and box steps (of the
-tube) per solve, the work the budget counts (Euler steps + BOX_STEP_WORK x box steps;
-with threads, summed over them, and the busiest thread's mean / p99 / max), the
-budget-cut count and largest gap, and a least-squares fit of the solve time on the two
-counts (what ``predict.BOX_STEP_WORK`` rests on).
+profiles alone); the exhaustive search is timed on the same problems (every
+``--exhaustive-every``-th one for seven modes, 30 ms each). Printed: median / p99 / max
+solve time, mean / max Euler steps and box steps (of the tube) per solve, the work the
+budget counts (Euler steps + BOX_STEP_WORK x box steps), the budget-cut count and
+largest gap, and a least-squares fit of the solve time on the two counts (what
+``predict.BOX_STEP_WORK`` rests on).
 
-Run: ``python benchmarks/bench_ctrl_dvmpc.py [--repeats 3] [--seeds 5] [--warm on|off]
-[--threads 2]``
+Run: ``python benchmarks/bench_ctrl_dvmpc.py [--repeats 3] [--seeds 5] [--warm on|off]``
 """
 
 from __future__ import annotations
@@ -36,7 +33,7 @@ import numpy as np
 from controller import predict
 from controller.clock import now_ns
 from controller.config import ExperimentConfig
-from controller.dvmpc import DVMPC2_DEFAULT, DVMPC7_DEFAULT, FAST_THREADING_LAYERS, Dvmpc
+from controller.dvmpc import DVMPC2_DEFAULT, DVMPC7_DEFAULT, Dvmpc
 from controller.experiment import run_closed_loop
 from controller.modes import PAPER_THREE_MODES, SEVEN_MODES, ModeSet
 from controller.plant import InProcessPlant
@@ -131,8 +128,7 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
     t = times.ravel().astype(float) / 1e3
     e = first[:, predict.STAT_STEPS]
     b = first[:, predict.STAT_BOX_STEPS]
-    work_sum = e + predict.BOX_STEP_WORK * b
-    busiest = first[:, predict.STAT_THREAD_WORK]
+    work = e + predict.BOX_STEP_WORK * b
     cut = first[:, predict.STAT_BUDGET_CUT] != 0
     # time ~ a Euler + b box (+ c), on each solve's fastest repeat
     best = times.min(axis=0).astype(float) / 1e3
@@ -141,10 +137,7 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
     return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
             "max_us": float(t.max()), "steps_mean": float(np.mean(e)),
             "steps_max": float(np.max(e)), "box_mean": float(np.mean(b)),
-            "box_max": float(np.max(b)), "work_max": float(np.max(work_sum)),
-            "thread_mean": float(np.mean(busiest)),
-            "thread_p99": float(np.percentile(busiest, 99)),
-            "thread_max": float(np.max(busiest)),
+            "box_max": float(np.max(b)), "work_max": float(np.max(work)),
             "infeasible": int(np.sum(first[:, predict.STAT_FEASIBLE] == 0)),
             "cuts": float(np.sum(cut)),
             "gap_max": float(first[cut, predict.STAT_GAP].max()) if cut.any() else 0.0,
@@ -160,15 +153,7 @@ def main() -> None:
                          "auto: each controller's default (DVMPC2 off, DVMPC7 on)")
     ap.add_argument("--exhaustive-every", type=int, default=20,
                     help="seven modes: time the exhaustive search on every n-th problem")
-    ap.add_argument("--threads", type=int, default=2,
-                    help="the threads of the last row (DvmpcConfig.threads; 1: no such row)")
     args = ap.parse_args()
-    threads = args.threads
-    if threads > 1 and (predict.threading_layer() not in FAST_THREADING_LAYERS
-                        or predict.parallel_threads() < threads):
-        print(f"(no {threads}-thread rows: numba runs '{predict.threading_layer()}' on "
-              f"{predict.parallel_threads()} threads here)")
-        threads = 1
     for label, ms in (("three modes", PAPER_THREE_MODES), ("seven modes", SEVEN_MODES)):
         ctl, starts = grid_problems(ms, args.seeds, warm_start=None if args.warm == "auto"
                                     else args.warm == "on")
@@ -178,31 +163,23 @@ def main() -> None:
         own = "tube" if ctl._problem.tube else "speed"
         time_solves(exact, starts[:50], 1)  # warm-up (compiled code, caches)
         time_solves(exact._replace(tube=not exact.tube), starts[:50], 1)
-        if threads > 1:  # numba's threads start on their first parallel loop
-            time_solves(exact._replace(threads=threads), starts[:50], 1)
         print(f"{label}: {len(starts)} solves ({len(MASSES)} masses x {args.seeds} noise "
               f"seeds), N_m = 4, N_delta = 32, warm start {'on' if warm else 'off'}, x "
               f"{args.repeats}; "
               f"the controller's bound (DvmpcConfig.bound = \"auto\"): {own}")
-        rows = [(f"SDFS, {own}, budget {budget}", ctl._problem),
+        rows = ((f"SDFS, {own}, budget {budget}", ctl._problem),
                 ("SDFS, tube, no budget", exact._replace(tube=True)),
-                ("SDFS, speed, no budget", exact._replace(tube=False))]
-        if threads > 1:
-            rows.append((f"SDFS, {own}, budget, {threads} threads",
-                         ctl._problem._replace(threads=threads)))
+                ("SDFS, speed, no budget", exact._replace(tube=False)))
         for name, prob in rows:
             r = time_solves(prob, starts, args.repeats, warm=warm)
             fit = (f" | fit {r['ns_euler']:.0f} ns/Euler step, {r['ns_box']:.0f} ns/box step"
-                   if r["box_mean"] and prob.threads == 1 else "")
-            busiest = (f" | busiest thread's work mean {r['thread_mean']:5.0f} p99 "
-                       f"{r['thread_p99']:6.0f} max {r['thread_max']:6.0f}"
-                       if prob.threads > 1 else "")
-            print(f"  {name:<34} median {r['median_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  "
+                   if r["box_mean"] else "")
+            print(f"  {name:<30} median {r['median_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  "
                   f"max {r['max_us']:7.1f} us | Euler steps mean {r['steps_mean']:6.0f} max "
                   f"{r['steps_max']:6.0f} | box steps mean {r['box_mean']:5.0f} max "
-                  f"{r['box_max']:6.0f} | work max {r['work_max']:6.0f}{busiest} | "
-                  f"infeasible (38) {r['infeasible']} | budget-cut {r['cuts']:.0f} (largest "
-                  f"gap {r['gap_max']:.4g}){fit}")
+                  f"{r['box_max']:6.0f} | work max {r['work_max']:6.0f} | infeasible (38) "
+                  f"{r['infeasible']} | budget-cut {r['cuts']:.0f} (largest gap "
+                  f"{r['gap_max']:.4g}){fit}")
         every = 1 if ms.n_modes <= 3 else args.exhaustive_every
         sub = starts[::every]
         time_solves(exact, sub[:2], 1, sdfs=False)

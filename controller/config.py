@@ -14,7 +14,7 @@ unknown tables or keys are errors::
     [dvmpc1]      # DvmpcConfig fields: n_moves, n_delta, lambda1, lambda2, constrained,
     [dvmpc2]      # v_threshold_mm2, d_s2, preview, search, hold_samples, warm_start,
     [dvmpc7]      # nominal_mass, lyapunov_reference, modes (a mode-set name or rows),
-                  # budget_steps, bound, deadline_us, threads
+                  # budget_steps, bound, deadline_us
     [trajectory]  # kind = "multistep" | "sine" | "csv" and its fields (see below)
 
 ``[trajectory]``: multistep: ``y_start`` (m), ``steps_mm``, ``step_period`` (s);

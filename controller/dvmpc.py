@@ -102,30 +102,6 @@ def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
     return nodes, steps
 
 
-#: numba threading layers whose launch is cheap enough for a solve's threads (a few us;
-#: numba's own ``workqueue`` took 140-210 us per launch on the project's machine)
-FAST_THREADING_LAYERS = ("omp", "tbb")
-
-
-def check_threads(threads: int, owner: str = "DvmpcConfig") -> None:
-    """Refuse ``threads > 1`` where it cannot pay: no threading layer but numba's slow
-    ``workqueue`` (:data:`FAST_THREADING_LAYERS`), or fewer numba threads than that
-    (:func:`controller.predict.parallel_threads`)."""
-    if threads <= 1:
-        return
-    layer = predict.threading_layer()
-    have = predict.parallel_threads()
-    if threads > have:
-        raise ValueError(f"{owner}: threads = {threads}, but numba runs parallel code on "
-                         f"{have} threads here (NUMBA_NUM_THREADS, by default the number of "
-                         f"cores); set threads <= {have}")
-    if layer not in FAST_THREADING_LAYERS:
-        raise ValueError(f"{owner}: threads = {threads} needs numba's OpenMP or TBB "
-                         f"threading layer, but it runs '{layer}' here, whose launch costs "
-                         "more than the split saves (install libgomp1 or the tbb package, "
-                         "or set threads = 1)")
-
-
 def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
                owner: str = "DvmpcConfig", budget_steps: int | None = None,
                tube: bool = False) -> None:
@@ -228,13 +204,6 @@ class DvmpcConfig:
         ``"speed"``, the speed profiles alone; ``"auto"`` (default), the tube for mode
         sets of more than three modes. The optimum is the same either way; only the
         work differs (docs/controllers.md has the measurements).
-    threads : int
-        Threads one SDFS solve splits the root's children over (1, the default: none;
-        at most ``predict.MAX_THREADS``). The answer is the same, and does not depend on
-        the threads' timing (:func:`controller.predict.sdfs_solve`); a long solve takes
-        about two thirds of the time on two threads, a short one a few us more. Needs
-        numba's OpenMP or TBB threading layer and that many of numba's threads
-        (:func:`check_threads`, when the controller is built).
 
     Every field is checked by its declaration (type, range or choices in its metadata,
     :mod:`controller.schema`); the message names the field and the value.
@@ -263,8 +232,6 @@ class DvmpcConfig:
     bound: str = field(default="auto", metadata=one_of(*BOUNDS))
     deadline_us: float | None = field(default=None, metadata=bounds(
         0.0, 1.0e6, strict_lo=True, unit="us", why="the wall-clock deadline of one solve"))
-    threads: int = field(default=1, metadata=bounds(
-        1, predict.MAX_THREADS, unit="threads", why="the threads of one SDFS solve"))
 
     def __post_init__(self) -> None:
         # every field by its declaration (type, range, choices, the modes rule) ...
@@ -402,8 +369,6 @@ class Dvmpc:
         self.ts = check_ts("Dvmpc", ts)
         base = model if model is not None else PlantParams()
         tube = self.config.uses_tube(mode_set.n_modes)
-        if self.config.search == "sdfs":
-            check_threads(self.config.threads, owner=f"Dvmpc({name})")
         check_work(self.config.n_moves, self.config.n_delta, len(mode_set.table()),
                    self.config.search, owner=f"Dvmpc({name})",
                    budget_steps=self.config.budget_steps, tube=tube)
@@ -423,7 +388,7 @@ class Dvmpc:
             n_open=self.n_open, n_close=self.n_close, lambda1=c.lambda1, lambda2=c.lambda2,
             constrained=c.constrained, v_threshold_mm2=c.v_threshold_mm2, d_s2=c.d_s2,
             prm=self.prm, ts=self.ts, budget_steps=c.budget_steps, tube=tube,
-            deadline_us=c.deadline_us, threads=c.threads)
+            deadline_us=c.deadline_us)
         self.pi = np.zeros(kernels.N_DV_PI, dtype=np.int64)
         self.pi[kernels.DV_HOLD] = self.hold
         self.pi[kernels.DV_PREVIEW] = int(c.preview)

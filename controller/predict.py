@@ -70,7 +70,6 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
 
 from controller import clock as _clock
 from controller import reach as _tube
@@ -84,9 +83,6 @@ from plant_fmu.jit import stamp_with_physics
 
 # before any function is compiled: its cache then follows the plant's physics modules
 stamp_with_physics(__file__, _tube.__file__, _clock.__file__)
-#: :data:`plant_fmu.jit.jit` with numba's ``parallel`` (for :func:`_sdfs_threads` only;
-#: kept here so that the plant's FMU carries no threading)
-_jit_parallel = njit(cache=True, error_model="numpy", parallel=True)
 
 P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
 _P_FLOOR = P_FLOOR
@@ -102,8 +98,7 @@ V_CAP = 2.0
 #: else 0, leaves reached; 1 if the step budget cut this solve short, and then its proven
 #: optimality gap (the returned cost minus the best proven lower bound on the optimum of
 #: the problem it answered; 0 when not cut); box steps of the reach tubes
-#: (:mod:`controller.reach`); the work of the busiest thread (Euler steps plus
-#: :data:`BOX_STEP_WORK` per box step; with one thread, the solve's whole work).
+#: (:mod:`controller.reach`).
 STAT_NODES = 0
 STAT_STEPS = 1
 STAT_FEASIBLE = 2
@@ -111,8 +106,7 @@ STAT_LEAVES = 3
 STAT_BUDGET_CUT = 4
 STAT_GAP = 5
 STAT_BOX_STEPS = 6
-STAT_THREAD_WORK = 7
-N_STATS = 8
+N_STATS = 7
 
 #: Default step budget of :func:`make_problem`: none (the search runs to its proof).
 NO_BUDGET = 2**62
@@ -160,13 +154,6 @@ class SearchProblem(NamedTuple):
     #: 0: none): past it, before the next expansion or tube, the solve returns its best
     #: incumbent, counted like a budget cut
     deadline_ns: int = 0
-    #: threads the SDFS splits the root's children over (1: none); see
-    #: :func:`sdfs_solve`
-    threads: int = 1
-
-
-#: Most threads one SDFS solve may use (:func:`make_problem`).
-MAX_THREADS = 8
 
 
 class SearchStart(NamedTuple):
@@ -194,8 +181,8 @@ class _Reach(NamedTuple):
 
 
 class _Work(NamedTuple):
-    """One thread's scratch arrays of a solve (row ``t`` of a :class:`SearchWork`'s arrays,
-    shapes there; used by :func:`_search`)."""
+    """The search's scratch arrays (views of a :class:`SearchWork`'s buffers, shapes in
+    :func:`_carve`; used by :func:`_search`)."""
 
     cmdbuf: np.ndarray
     states: np.ndarray
@@ -229,15 +216,15 @@ class SearchWork(NamedTuple):
     """The scratch arrays of the SDFS solves of one problem, built once by
     :func:`new_work` and reused by every solve (:func:`sdfs_solve_in`), so that a solve
     allocates nothing (``malloc``, and the page faults of a heap that ``free`` had
-    trimmed, were a large and erratic part of a short solve). One row per thread
-    (``problem.threads``) of each buffer; :func:`_carve` cuts a row into that thread's
-    :class:`_Work`, reach rows (:class:`_Reach`) and answer. Rows are padded apart, so two
-    threads never write to one cache line. A SearchWork serves one solve at a time.
+    trimmed, were a large and erratic part of a short solve): three flat buffers, which
+    :func:`_carve` cuts into the search's :class:`_Work` and reach rows (:class:`_Reach`)
+    (three arrays also cross from Python to compiled code faster than thirty). A
+    SearchWork serves one solve at a time.
     """
 
-    f: np.ndarray  #: (T, n_f) float64
-    i: np.ndarray  #: (T, n_i) int64
-    b: np.ndarray  #: (T, n_b) bool
+    f: np.ndarray  #: (n_f,) float64
+    i: np.ndarray  #: (n_i,) int64
+    b: np.ndarray  #: (n_b,) bool
     h: int  #: the number of commands sent (``SearchStart.past`` rows) it was built for
 
 
@@ -268,34 +255,11 @@ def _as_float(name: str, value: object) -> float:
     return float(value)
 
 
-@_jit_parallel
-def _probe_threads(out: np.ndarray) -> None:
-    for t in prange(out.shape[0]):
-        out[t] = t
-
-
-def threading_layer() -> str:
-    """The threading layer numba runs parallel code on (``"omp"``, ``"tbb"`` or
-    ``"workqueue"``), after launching it once."""
-    import numba
-
-    _probe_threads(np.zeros(2))
-    return str(numba.threading_layer())
-
-
-def parallel_threads() -> int:
-    """How many threads numba runs a parallel loop on (``numba.get_num_threads()``)."""
-    import numba
-
-    return int(numba.get_num_threads())
-
-
 def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_delta: int,
                  n_open: int, n_close: int, lambda1: float, lambda2: float,
                  constrained: bool, v_threshold_mm2: float, d_s2: float, prm: np.ndarray,
                  ts: float, budget_steps: int | None = None,
-                 tube: bool = True, deadline_us: float | None = None,
-                 threads: int = 1) -> SearchProblem:
+                 tube: bool = True, deadline_us: float | None = None) -> SearchProblem:
     """A :class:`SearchProblem` with every field checked and in the compiled types.
 
     ``budget_steps``: work one SDFS solve may spend, in Euler steps, a box step of the
@@ -303,9 +267,8 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
     search with the reach tube of :mod:`controller.reach` where
     :func:`controller.reach.tube_sound` holds (else the speed profiles alone).
     ``deadline_us``: wall-clock time one SDFS solve may take (None: none), a guard for
-    real time on top of the (machine-independent) budget. ``threads``: how many threads
-    one SDFS solve splits its root's children over (1 to :data:`MAX_THREADS`; see
-    :func:`sdfs_solve`). The exhaustive search ignores all four.
+    real time on top of the (machine-independent) budget. The exhaustive search ignores
+    all three.
     """
     modes = np.ascontiguousarray(modes, dtype=np.float64)
     switches = np.ascontiguousarray(switches, dtype=np.float64)
@@ -319,9 +282,6 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
         raise ValueError(f"SearchProblem.prm: shape {prm.shape}, expected ({layout.N_PARAMS},)")
     if not isinstance(constrained, (bool, np.bool_)):
         raise ValueError(f"SearchProblem.constrained = {constrained!r}: expected true or false")
-    threads = _as_int("threads", threads, 1)
-    if threads > MAX_THREADS:
-        raise ValueError(f"SearchProblem.threads = {threads}: expected at most {MAX_THREADS}")
     ts = _as_float("ts", ts)
     if ts <= 0:
         raise ValueError(f"SearchProblem.ts = {ts!r}: expected a sampling period > 0 s")
@@ -335,8 +295,7 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
         budget_steps=NO_BUDGET if budget_steps is None else _as_int("budget_steps",
                                                                      budget_steps, 1),
         tube=_as_bool("tube", tube) and tube_sound(prm, ts, V_CAP),
-        deadline_ns=0 if deadline_us is None else _deadline_ns(deadline_us),
-        threads=threads)
+        deadline_ns=0 if deadline_us is None else _deadline_ns(deadline_us))
 
 
 @_jit_inline
@@ -884,11 +843,11 @@ def _take3(buf: np.ndarray, o: int, a: int, b: int, c: int) -> tuple:
 @_jit_inline
 def _carve(problem: SearchProblem, h: int, f: np.ndarray, iv: np.ndarray,
            bv: np.ndarray) -> tuple:
-    """One thread's arrays, cut from its rows ``f``, ``iv``, ``bv`` of a
+    """The search's arrays, cut from the buffers ``f``, ``iv``, ``bv`` of a
     :class:`SearchWork` (views; shapes as below, M modes, nm = N_m, Np = N_m N_delta,
     h commands sent, L = max(n_open, n_close, 1)). Returns ``(work, ab, ylo, yhi, vlo,
-    vhi, seq, stats, cost, n_f, n_i, n_b)``: the :class:`_Work`, the reach rows, the
-    thread's answer, stats and cost (1,), and how much of each row was used."""
+    vhi, n_f, n_i, n_b)``: the :class:`_Work`, the reach rows and how much of each buffer
+    was used."""
     nm = problem.n_moves
     m = problem.modes.shape[0]
     np_ = nm * problem.n_delta
@@ -915,8 +874,6 @@ def _carve(problem: SearchProblem, h: int, f: np.ndarray, iv: np.ndarray,
     yhi, o = _take2(f, o, nm + 1, np_ + 1)
     vlo, o = _take2(f, o, nm + 1, np_ + 1)
     vhi, o = _take2(f, o, nm + 1, np_ + 1)
-    stats, o = _take1(f, o, N_STATS)
-    cost, o = _take1(f, o, 1)
     k = 0
     live, k = _take1(iv, k, m)  # children still predicted
     order, k = _take2(iv, k, nm, m)  # children by key
@@ -926,19 +883,18 @@ def _carve(problem: SearchProblem, h: int, f: np.ndarray, iv: np.ndarray,
     best_seq, k = _take1(iv, k, nm)
     unc_seq, k = _take1(iv, k, nm)
     warm, k = _take1(iv, k, nm)
-    seq, k = _take1(iv, k, nm)
     q = 0
     on_warm, q = _take1(bv, q, nm + 1)
     sub_inf, q = _take1(bv, q, nm + 1)
     work = _Work(cmdbuf, states, costs, rest, sterms, keys, lbs, tterms, scratch, base, live,
                  order, pos, path, node, lagbuf, lagstate, rrow, tflags, best_seq, unc_seq,
                  warm, warm_cost, warm_state, on_warm, sub_inf)
-    return work, ab, ylo, yhi, vlo, vhi, seq, stats, cost, o, k, q
+    return work, ab, ylo, yhi, vlo, vhi, o, k, q
 
 
 @_jit
 def _work_sizes(problem: SearchProblem, h: int) -> tuple:
-    """How much of each buffer one thread's :func:`_carve` uses: ``(n_f, n_i, n_b)``."""
+    """How much of each buffer :func:`_carve` uses: ``(n_f, n_i, n_b)``."""
     nm = problem.n_moves
     m = problem.modes.shape[0]
     np_ = nm * problem.n_delta
@@ -946,26 +902,21 @@ def _work_sizes(problem: SearchProblem, h: int) -> tuple:
     n_f = ((h + np_) * 4 + nm * m * 4 + nm * m + (nm + 1) * (np_ + 2)
            + nm * m * (np_ + 2) + 2 * nm * m + 2 * (np_ + 2) + m + 4 + m * lag * 4
            + m * (lag + 2) * 5 + max(problem.n_open, problem.n_close) * 4 + nm + nm * 4
-           + (nm + 1) * np_ * 4 + 4 * (nm + 1) * (np_ + 1) + N_STATS + 1)
-    n_i = m + nm * m + 2 * nm + (nm + 1) + 4 * nm
+           + (nm + 1) * np_ * 4 + 4 * (nm + 1) * (np_ + 1))
+    n_i = m + nm * m + 2 * nm + (nm + 1) + 3 * nm
     n_b = 2 * (nm + 1)
     return n_f, n_i, n_b
-
-
-#: Padding after each thread's row of a SearchWork buffer (elements; 128 bytes of float64)
-_ROW_PAD = 16
 
 
 @_jit
 def new_work(problem: SearchProblem, h: int) -> SearchWork:
     """The :class:`SearchWork` of ``problem``'s SDFS solves with ``h`` commands sent
-    (``SearchStart.past`` rows): one row of each buffer per thread, padded apart."""
-    n = problem.threads
+    (``SearchStart.past`` rows)."""
     n_f, n_i, n_b = _work_sizes(problem, h)
-    work = SearchWork(np.zeros((n, n_f + _ROW_PAD)), np.zeros((n, n_i + _ROW_PAD), dtype=np.int64),
-                      np.zeros((n, n_b + 8 * _ROW_PAD), dtype=np.bool_), h)
-    used = _carve(problem, h, work.f[0], work.i[0], work.b[0])
-    if used[9] != n_f or used[10] != n_i or used[11] != n_b:
+    work = SearchWork(np.zeros(n_f), np.zeros(n_i, dtype=np.int64), np.zeros(n_b, dtype=np.bool_),
+                      h)
+    used = _carve(problem, h, work.f, work.i, work.b)
+    if used[6] != n_f or used[7] != n_i or used[8] != n_b:
         raise ValueError("new_work: the carved arrays do not match _work_sizes")
     return work
 
@@ -1005,14 +956,6 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     float
         The optimal cost J (the best incumbent's if the budget cut the solve).
 
-    With ``problem.threads = n > 1`` the root's children, in their sorted order, are
-    dealt out to ``n`` threads (child ``i`` to thread ``i mod n``), each searching its
-    share from the same warm start with its own incumbents and budget
-    (:func:`_sdfs_threads`); the answer is the best of theirs (a feasible one first;
-    ties to the lower thread), so it is as exact as one thread's and, not sharing
-    incumbents, does not depend on the threads' timing. ``stats`` then sums the work of
-    all threads, ``STAT_THREAD_WORK`` is the busiest one's.
-
     This allocates the search's arrays for the call (:func:`new_work`); a controller
     builds them once and calls :func:`sdfs_solve_in`, the same search.
     """
@@ -1025,25 +968,21 @@ def sdfs_solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarra
     """:func:`sdfs_solve` in the arrays ``work`` (:func:`new_work` of this problem and
     history length), allocating nothing."""
     n_f, n_i, n_b = _work_sizes(problem, start.past.shape[0])
-    if work.f.shape[0] != problem.threads or work.i.shape[0] != problem.threads or \
-            work.b.shape[0] != problem.threads or work.h != start.past.shape[0] or \
-            work.f.shape[1] < n_f or work.i.shape[1] < n_i or work.b.shape[1] < n_b:
+    if work.h != start.past.shape[0] or work.f.shape[0] != n_f or \
+            work.i.shape[0] != n_i or work.b.shape[0] != n_b:
         raise ValueError("sdfs_solve_in: the SearchWork was built for another problem or "
                          "another number of commands sent; expected new_work(problem, H)")
-    if problem.threads > 1:
-        return _sdfs_threads(problem, start, seq_out, stats, work)
-    return _sdfs_part(problem, start, seq_out, stats, work, 0, 1)
+    return _solve_in(problem, start, seq_out, stats, work)
 
 
 # without reference counting (plant_fmu.jit.jit_borrowed): it allocates nothing, and its
 # views of ``work`` would otherwise cost two atomic updates each per solve
 @_jit_borrowed
-def _sdfs_part(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
-               stats: np.ndarray, work: SearchWork, part: int, n_parts: int) -> float:
-    """:func:`sdfs_solve` over the root's children ``part``, ``part + n_parts``, ... of
-    their sorted order (all of them with ``n_parts = 1``), in row ``part`` of ``work``:
-    sets up the solve's bounds (the root tube or the speed bound's rows); :func:`_search`
-    does the search."""
+def _solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
+              stats: np.ndarray, work: SearchWork) -> float:
+    """:func:`sdfs_solve_in` once ``work`` is checked: the solve's bounds (the root tube
+    or the speed bound's rows) in the arrays of ``work``; :func:`_search` does the
+    search."""
     x0 = start.x0
     past = start.past
     modes = problem.modes
@@ -1053,8 +992,7 @@ def _sdfs_part(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     t_start = now_ns() if problem.deadline_ns > 0 else 0
     h = past.shape[0]
     np_ = nm * problem.n_delta
-    w, ab, ylo, yhi, vlo, vhi, _, _, _, _, _, _ = _carve(problem, h, work.f[part],
-                                                        work.i[part], work.b[part])
+    w, ab, ylo, yhi, vlo, vhi, _, _, _ = _carve(problem, h, work.f, work.i, work.b)
     cmdbuf = w.cmdbuf
     for r in range(h):
         for i in range(4):
@@ -1101,65 +1039,7 @@ def _sdfs_part(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             vlo[0, j] = -vb
             vhi[0, j] = vb
     reach = _Reach(vb, ab, ylo, yhi, vlo, vhi)
-    return _search(problem, start, seq_out, stats, reach, w, t_start, root_box_steps, part,
-                   n_parts)
-
-
-@_jit_parallel
-def _sdfs_threads(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
-                  stats: np.ndarray, work: SearchWork) -> float:
-    """:func:`sdfs_solve` on ``problem.threads`` threads (see there): one
-    :func:`_sdfs_part` per thread, then the best answer and the summed counts."""
-    n = problem.threads
-    nm = problem.n_moves
-    h = start.past.shape[0]
-    for t in prange(n):
-        _, _, _, _, _, _, seq, st, cost, _, _, _ = _carve(problem, h, work.f[t], work.i[t],
-                                                          work.b[t])
-        for q in range(nm):
-            seq[q] = seq_out[q]
-        cost[0] = _sdfs_part(problem, start, seq, st, work, t, n)
-    # each thread's answer (carved again: the views of the loop are its own)
-    seqs = np.empty((n, nm), dtype=np.int64)
-    sts = np.empty((n, N_STATS))
-    costs = np.empty(n)
-    for t in range(n):
-        _, _, _, _, _, _, seq, st, cost, _, _, _ = _carve(problem, h, work.f[t], work.i[t],
-                                                          work.b[t])
-        for q in range(nm):
-            seqs[t, q] = seq[q]
-        for i in range(N_STATS):
-            sts[t, i] = st[i]
-        costs[t] = cost[0]
-    win = 0
-    for t in range(1, n):
-        if sts[t, STAT_FEASIBLE] > sts[win, STAT_FEASIBLE] or (
-                sts[t, STAT_FEASIBLE] == sts[win, STAT_FEASIBLE] and costs[t] < costs[win]):
-            win = t
-    cut = 0.0
-    lb = costs[win]
-    for t in range(n):
-        cut = max(cut, sts[t, STAT_BUDGET_CUT])
-        if sts[t, STAT_BUDGET_CUT] != 0.0:
-            lb = min(lb, costs[t] - sts[t, STAT_GAP])
-        elif sts[t, STAT_FEASIBLE] == sts[win, STAT_FEASIBLE]:
-            lb = min(lb, costs[t])
-        # (a thread that proved its share holds no leaf satisfying (38) bounds nothing
-        # of a feasible answer)
-    for i in range(N_STATS):
-        stats[i] = 0.0
-    for t in range(n):
-        stats[STAT_NODES] += sts[t, STAT_NODES]
-        stats[STAT_STEPS] += sts[t, STAT_STEPS]
-        stats[STAT_LEAVES] += sts[t, STAT_LEAVES]
-        stats[STAT_BOX_STEPS] += sts[t, STAT_BOX_STEPS]
-        stats[STAT_THREAD_WORK] = max(stats[STAT_THREAD_WORK], sts[t, STAT_THREAD_WORK])
-    stats[STAT_FEASIBLE] = sts[win, STAT_FEASIBLE]
-    stats[STAT_BUDGET_CUT] = cut
-    stats[STAT_GAP] = costs[win] - lb if cut != 0.0 else 0.0
-    for q in range(nm):
-        seq_out[q] = seqs[win, q]
-    return costs[win]
+    return _search(problem, start, seq_out, stats, reach, w, t_start, root_box_steps)
 
 
 # Compiled without reference counting (plant_fmu.jit.jit_borrowed): it allocates nothing
@@ -1167,12 +1047,10 @@ def _sdfs_threads(problem: SearchProblem, start: SearchStart, seq_out: np.ndarra
 # updates around every array argument and view took about a sixth of a seven-mode solve.
 @_jit_borrowed
 def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, stats: np.ndarray,
-            reach: _Reach, work: _Work, t_start: int, box_steps: int, part: int,
-            n_parts: int) -> float:
+            reach: _Reach, work: _Work, t_start: int, box_steps: int) -> float:
     """The search of :func:`sdfs_solve` over its allocated ``work`` arrays, from the solve's
     bounds ``reach`` (row 0 filled in); ``t_start``: the solve's start (ns), for its
-    deadline; ``box_steps``: those the root tube took; ``part``, ``n_parts``: the share of
-    the root's children searched (:func:`_sdfs_part`)."""
+    deadline; ``box_steps``: those the root tube took."""
     x0 = start.x0
     past = start.past
     prev_mode = start.prev_mode
@@ -1328,8 +1206,6 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
                 continue
             c = order[m, pos[m]]
             pos[m] += 1
-            if m == 0 and (pos[0] - 1) % n_parts != part:
-                continue  # another thread's share
             cost = costs[m, c]
             tube_rest = False  # rest[m + 1] holds this child's bounds (tube and speed)
             have_sterms = False  # sterms[m, c] holds its speed profiles' terms
@@ -1457,7 +1333,6 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
     stats[STAT_BUDGET_CUT] = 1.0 if cut else 0.0
     stats[STAT_GAP] = gap
     stats[STAT_BOX_STEPS] = box_steps
-    stats[STAT_THREAD_WORK] = steps + BOX_STEP_WORK * box_steps
     if best < math.inf:
         stats[STAT_FEASIBLE] = 1
         for q in range(nm):

@@ -53,18 +53,10 @@ def _solve(fn, problem: predict.SearchProblem,
     return cost, seq, stats
 
 
-def _same_as_exhaustive(p: predict.SearchProblem, st: predict.SearchStart,
-                        *variants: predict.SearchProblem) -> np.ndarray:
-    """Assert the un-budgeted SDFS returns the exhaustive optimum (with ``p`` and with
-    each of the ``variants`` of it); its stats with ``p``."""
+def _same_as_exhaustive(p: predict.SearchProblem, st: predict.SearchStart) -> np.ndarray:
+    """Assert the un-budgeted SDFS returns the exhaustive optimum; its stats."""
     c_s, seq_s, st_s = _solve(predict.sdfs_solve, p, st)
     c_e, _seq_e, st_e = _solve(predict.exhaustive_solve, p, st)
-    for q in variants:
-        c_q, seq_q, st_q = _solve(predict.sdfs_solve, q, st)
-        assert st_q[predict.STAT_FEASIBLE] == st_e[predict.STAT_FEASIBLE], q.threads
-        assert c_q == pytest.approx(c_e, rel=1e-10, abs=1e-9), q.threads
-        assert predict.sequence_cost(p, st, seq_q)[0] == pytest.approx(c_e, rel=1e-10,
-                                                                       abs=1e-9)
     assert st_s[predict.STAT_FEASIBLE] == st_e[predict.STAT_FEASIBLE], "feasibility differs"
     assert st_s[predict.STAT_BUDGET_CUT] == 0
     assert c_s == pytest.approx(c_e, rel=1e-10, abs=1e-9)
@@ -158,15 +150,13 @@ def _bench():
 @pytest.mark.parametrize("ms", [PAPER_THREE_MODES, SEVEN_MODES], ids=["three", "seven"])
 def test_sdfs_equals_exhaustive_on_every_grid_solve(ms: ModeSet) -> None:
     """Every solve of DVMPC2's Section 4 grid cells (three masses, testbed sensors, noise
-    seed 0), replayed without a budget: the exhaustive optimum, (38) both ways, on one
-    thread and split over two."""
+    seed 0), replayed without a budget: the exhaustive optimum, (38) both ways."""
     ctl, starts = _bench().grid_problems(ms, seeds=1)
     assert len(starts) == 3 * 1000
     p = ctl._problem._replace(budget_steps=predict.NO_BUDGET)
     counts = {0: 0, 1: 0}
     for st in starts:
-        counts[int(_same_as_exhaustive(p, st, p._replace(threads=2))[
-            predict.STAT_FEASIBLE])] += 1
+        counts[int(_same_as_exhaustive(p, st)[predict.STAT_FEASIBLE])] += 1
     assert counts[0] > 0 and counts[1] > 0, counts
 
 
@@ -260,158 +250,36 @@ def test_a_horizon_the_budget_cannot_hold_is_refused_with_the_figure() -> None:
     make_dvmpc2(DvmpcConfig(budget_steps=1000))  # three modes (speed bound): 512
 
 
-# --- one solve on several threads (SearchProblem.threads) -----------------------------
+# --- the search's arrays, built once (SearchWork) -----------------------------------
 
-def _threads_available(n: int) -> bool:
-    from controller.dvmpc import FAST_THREADING_LAYERS
-
-    return predict.threading_layer() in FAST_THREADING_LAYERS and \
-        predict.parallel_threads() >= n
-
-
-@pytest.mark.parametrize("threads", [2, 3])
-@pytest.mark.parametrize("case", ["three", "seven"])
-def test_threads_return_the_exhaustive_optimum_whatever_their_timing(case: str,
-                                                                    threads: int) -> None:
-    """Each thread searches its share of the root's children: the answer is the exhaustive
-    optimum, (38) both ways, and a second solve gives the same sequence and counts (the
-    threads share no incumbent, so nothing depends on which one runs first). With more
-    threads than cores numba runs them in turn: the same answer."""
-    ms, nm, nd, seed = ((PAPER_THREE_MODES, 4, 32, 7) if case == "three"
-                        else (SEVEN_MODES, 3, 12, 8))
-    rng = np.random.default_rng(seed)
-    feasible = {0: 0, 1: 0}
-    less_work = 0
-    for _ in range(200):
-        p, st = _random_problem(rng, ms, nm, nd)
-        c_e, _, st_e = _solve(predict.exhaustive_solve, p, st)
-        c_1, _, st_1 = _solve(predict.sdfs_solve, p, st)
-        pt = p._replace(threads=threads)
-        c_t, seq_t, st_t = _solve(predict.sdfs_solve, pt, st)
-        assert st_t[predict.STAT_FEASIBLE] == st_e[predict.STAT_FEASIBLE]
-        assert c_t == pytest.approx(c_e, rel=1e-10, abs=1e-9)
-        assert predict.sequence_cost(p, st, seq_t)[0] == pytest.approx(c_e, rel=1e-10, abs=1e-9)
-        assert st_t[predict.STAT_BUDGET_CUT] == 0 and st_t[predict.STAT_GAP] == 0
-        # the counts: the busiest thread's work is part of the whole
-        work_t = st_t[predict.STAT_STEPS] + predict.BOX_STEP_WORK * st_t[predict.STAT_BOX_STEPS]
-        assert 0 < st_t[predict.STAT_THREAD_WORK] <= work_t
-        work_1 = st_1[predict.STAT_STEPS] + predict.BOX_STEP_WORK * st_1[predict.STAT_BOX_STEPS]
-        assert st_1[predict.STAT_THREAD_WORK] == work_1
-        less_work += int(st_t[predict.STAT_THREAD_WORK] < work_1)
-        again = _solve(predict.sdfs_solve, pt, st)
-        assert again[0] == c_t and list(again[1]) == list(seq_t)
-        assert list(again[2]) == list(st_t)
-        feasible[int(st_t[predict.STAT_FEASIBLE])] += 1
-        assert c_1 == pytest.approx(c_t, rel=1e-10, abs=1e-9)
-    assert feasible[0] > 0 and feasible[1] > 0, feasible
-    assert less_work > 100  # the split shortens most solves' longest thread
-
-
-def test_threads_keep_the_budget_per_thread_and_a_proven_gap() -> None:
-    """With a budget each thread spends at most the budget; a cut answer is a real
-    sequence, at least the optimum, and cost - gap is at most the optimum."""
-    rng = np.random.default_rng(6)
-    cuts = 0
-    for _ in range(200):
-        p, st = _random_problem(rng, SEVEN_MODES, 3, 12)
-        c_e, _, st_e = _solve(predict.exhaustive_solve, p, st)
-        budget = first_incumbent_work(3, 12, 7, tube=p.tube) + int(rng.integers(0, 600))
-        pb = p._replace(budget_steps=budget, threads=2)
-        c, seq, stats = _solve(predict.sdfs_solve, pb, st)
-        assert stats[predict.STAT_THREAD_WORK] <= budget
-        assert predict.sequence_cost(pb, st, seq)[0] == pytest.approx(c, rel=1e-10, abs=1e-9)
-        if not stats[predict.STAT_BUDGET_CUT]:
-            assert c == pytest.approx(c_e, rel=1e-10, abs=1e-9)
-            assert stats[predict.STAT_GAP] == 0
-            continue
-        cuts += 1
-        gap = stats[predict.STAT_GAP]
-        assert gap >= 0
-        if stats[predict.STAT_FEASIBLE]:
-            assert st_e[predict.STAT_FEASIBLE] == 1
-            assert c >= c_e - 1e-9 and c - gap <= c_e + 1e-9
-        else:
-            c_u, _, _ = _solve(predict.exhaustive_solve, p._replace(constrained=False), st)
-            assert c >= c_u - 1e-9 and c - gap <= c_u + 1e-9
-    assert cuts > 20
+def test_a_search_work_reused_gives_each_solve_its_own_answer() -> None:
+    """sdfs_solve_in solves in the arrays of one new_work, over and over: each answer,
+    sequence and count equals a solve in fresh arrays, whatever the solves before left
+    there (problems of the same sizes alternate between the tube's bounds and the speed
+    profiles', whose rest-of-horizon rows must read zero)."""
+    rng = np.random.default_rng(3)
+    p, st = _random_problem(rng, SEVEN_MODES, 3, 12)
+    work = predict.new_work(p, st.past.shape[0])
+    for k in range(80):
+        q, s = _random_problem(rng, SEVEN_MODES, 3, 12)
+        q = q._replace(tube=bool(k % 2))
+        warm = rng.integers(-1, 7, 3).astype(np.int64)
+        seq_in, seq_new = warm.copy(), warm.copy()
+        st_in, st_new = predict.new_stats(), predict.new_stats()
+        c_in = predict.sdfs_solve_in(q, s, seq_in, st_in, work)
+        c_new = predict.sdfs_solve(q, s, seq_new, st_new)
+        assert c_in == c_new and list(seq_in) == list(seq_new) and list(st_in) == list(st_new)
 
 
 def test_a_search_work_serves_only_the_problem_it_was_built_for() -> None:
-    """sdfs_solve_in reuses the arrays of new_work and allocates nothing; arrays built for
-    another problem or another history length are refused, not overrun."""
+    """Arrays built for other sizes (horizon, modes, commands sent) are refused with a
+    clear error, not overrun."""
     p, st = _random_problem(np.random.default_rng(3), SEVEN_MODES, 3, 12)
     work = predict.new_work(p, st.past.shape[0])
-    c = predict.sdfs_solve_in(p, st, np.full(3, -1, dtype=np.int64), predict.new_stats(), work)
-    assert c == _solve(predict.sdfs_solve, p, st)[0]
-    # the same arrays again, after another problem's solve in them: the same answer
-    p2, st2 = _random_problem(np.random.default_rng(4), SEVEN_MODES, 3, 12)
-    p2 = p2._replace(tube=not p.tube)
-    c2 = predict.sdfs_solve_in(p2, st2, np.full(3, -1, dtype=np.int64), predict.new_stats(),
-                               predict.new_work(p2, st2.past.shape[0]))
-    assert c2 == pytest.approx(_solve(predict.exhaustive_solve, p2, st2)[0], rel=1e-10,
-                               abs=1e-9)
-    assert predict.sdfs_solve_in(p, st, np.full(3, -1, dtype=np.int64), predict.new_stats(),
-                                 work) == c
-    for other, start in ((p._replace(threads=2), st), (p._replace(n_moves=4, n_delta=9), st),
+    for other, start in ((p._replace(n_moves=4, n_delta=9), st),
+                         (p._replace(modes=PAPER_THREE_MODES.table(),
+                                     switches=PAPER_THREE_MODES.switch_matrix()), st),
                          (p, st._replace(past=np.zeros((6, 4))))):
         with pytest.raises(ValueError, match="SearchWork was built for another problem"):
             predict.sdfs_solve_in(other, start, np.full(other.n_moves, -1, dtype=np.int64),
                                   predict.new_stats(), work)
-
-
-@pytest.mark.parametrize("bad", [0, -2, 9, 1.5, True, "2"])
-def test_a_bad_thread_count_is_refused_naming_the_key(bad: object) -> None:
-    from controller.dvmpc import DvmpcConfig
-
-    with pytest.raises(ValueError, match=f"threads = {bad!r}"):
-        DvmpcConfig(threads=bad)
-    ms = PAPER_THREE_MODES
-    with pytest.raises(ValueError, match="SearchProblem.threads"):
-        predict.make_problem(modes=ms.table(), switches=ms.switch_matrix(), n_moves=2,
-                             n_delta=4, n_open=1, n_close=1, lambda1=0.0, lambda2=0.0,
-                             constrained=False, v_threshold_mm2=1.0, d_s2=1.0e-5, prm=PRM,
-                             ts=TS, threads=bad)
-
-
-def test_threads_are_refused_where_they_cannot_pay(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Only numba's slow workqueue layer, or fewer numba threads than asked for: a clear
-    error naming the key, the value and the reason, when the controller is built."""
-    from controller import dvmpc
-
-    monkeypatch.setattr(predict, "threading_layer", lambda: "workqueue")
-    monkeypatch.setattr(predict, "parallel_threads", lambda: 4)
-    with pytest.raises(ValueError, match="threads = 2 needs numba's OpenMP or TBB .*'workqueue'"):
-        dvmpc.make_dvmpc7(dvmpc.DvmpcConfig(modes="seven", threads=2))
-    monkeypatch.setattr(predict, "threading_layer", lambda: "omp")
-    monkeypatch.setattr(predict, "parallel_threads", lambda: 2)
-    with pytest.raises(ValueError, match="threads = 3, but numba runs parallel code on 2"):
-        dvmpc.make_dvmpc7(dvmpc.DvmpcConfig(modes="seven", threads=3))
-    dvmpc.check_threads(1)  # one thread needs nothing
-
-
-def test_a_two_thread_controller_runs_the_same_closed_loop() -> None:
-    """DVMPC7 with threads = 2 in the compiled closed loop: the same modes as one thread
-    on the Section 4 run at 2.14 kg (no tie there), and its solves' longest thread does
-    less work."""
-    if not _threads_available(2):
-        pytest.skip(f"numba's threading layer here is {predict.threading_layer()!r} on "
-                    f"{predict.parallel_threads()} threads")
-    from controller.config import ExperimentConfig
-    from controller.dvmpc import DvmpcConfig, make_dvmpc7
-    from controller.experiment import run_closed_loop
-    from controller.plant import InProcessPlant
-    from controller.sensors import SensorConfig, SensorLayer
-
-    cfg = ExperimentConfig()
-    reference = cfg.trajectory.build(1.0e-3, cfg.plant.cylinder.stroke)
-    runs = []
-    for threads in (1, 2):
-        ctl = make_dvmpc7(DvmpcConfig(modes="seven", threads=threads))
-        with InProcessPlant(cfg.plant) as plant:
-            res = run_closed_loop(plant, ctl, reference,
-                                  SensorLayer(SensorConfig.testbed(seed=0), 1.0e-3), cfg.initial)
-        runs.append((res, ctl.record.stats_array()))
-    (r1, s1), (r2, s2) = runs
-    assert len(s1) == len(s2) > 500
-    assert np.array_equal(r1.mode, r2.mode)
-    assert s2[:, predict.STAT_THREAD_WORK].sum() < 0.9 * s1[:, predict.STAT_THREAD_WORK].sum()
