@@ -225,7 +225,9 @@ class SearchWork(NamedTuple):
     f: np.ndarray  #: (n_f,) float64
     i: np.ndarray  #: (n_i,) int64
     b: np.ndarray  #: (n_b,) bool
-    h: int  #: the number of commands sent (``SearchStart.past`` rows) it was built for
+    #: (6,) int64, what it was built for: commands sent (``SearchStart.past`` rows),
+    #: N_m, modes, N_delta, n_open, n_close
+    dims: np.ndarray
 
 
 def _as_int(name: str, value: object, lo: int) -> int:
@@ -909,12 +911,25 @@ def _work_sizes(problem: SearchProblem, h: int) -> tuple:
 
 
 @_jit
+def _work_dims(problem: SearchProblem, h: int) -> np.ndarray:
+    """:attr:`SearchWork.dims` of ``problem`` with ``h`` commands sent."""
+    dims = np.empty(6, dtype=np.int64)
+    dims[0] = h
+    dims[1] = problem.n_moves
+    dims[2] = problem.modes.shape[0]
+    dims[3] = problem.n_delta
+    dims[4] = problem.n_open
+    dims[5] = problem.n_close
+    return dims
+
+
+@_jit
 def new_work(problem: SearchProblem, h: int) -> SearchWork:
     """The :class:`SearchWork` of ``problem``'s SDFS solves with ``h`` commands sent
     (``SearchStart.past`` rows)."""
     n_f, n_i, n_b = _work_sizes(problem, h)
     work = SearchWork(np.zeros(n_f), np.zeros(n_i, dtype=np.int64), np.zeros(n_b, dtype=np.bool_),
-                      h)
+                      _work_dims(problem, h))
     used = _carve(problem, h, work.f, work.i, work.b)
     if used[6] != n_f or used[7] != n_i or used[8] != n_b:
         raise ValueError("new_work: the carved arrays do not match _work_sizes")
@@ -967,8 +982,12 @@ def sdfs_solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarra
                   stats: np.ndarray, work: SearchWork) -> float:
     """:func:`sdfs_solve` in the arrays ``work`` (:func:`new_work` of this problem and
     history length), allocating nothing."""
-    n_f, n_i, n_b = _work_sizes(problem, start.past.shape[0])
-    if work.h != start.past.shape[0] or work.f.shape[0] != n_f or \
+    h = start.past.shape[0]
+    n_f, n_i, n_b = _work_sizes(problem, h)
+    d = work.dims
+    if d.shape[0] != 6 or d[0] != h or d[1] != problem.n_moves or \
+            d[2] != problem.modes.shape[0] or d[3] != problem.n_delta or \
+            d[4] != problem.n_open or d[5] != problem.n_close or work.f.shape[0] != n_f or \
             work.i.shape[0] != n_i or work.b.shape[0] != n_b:
         raise ValueError("sdfs_solve_in: the SearchWork was built for another problem or "
                          "another number of commands sent; expected new_work(problem, H)")
@@ -1043,7 +1062,7 @@ def _solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
 
 
 # Compiled without reference counting (plant_fmu.jit.jit_borrowed): it allocates nothing
-# and only reads and writes the arrays sdfs_solve owns. numba's atomic reference-count
+# and only reads and writes the arrays of the solve's SearchWork. numba's atomic reference-count
 # updates around every array argument and view took about a sixth of a seven-mode solve.
 @_jit_borrowed
 def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, stats: np.ndarray,

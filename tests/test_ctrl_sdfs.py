@@ -279,6 +279,7 @@ def test_a_search_work_serves_only_the_problem_it_was_built_for() -> None:
     for other, start in ((p._replace(n_moves=4, n_delta=9), st),
                          (p._replace(modes=PAPER_THREE_MODES.table(),
                                      switches=PAPER_THREE_MODES.switch_matrix()), st),
+                         (p._replace(n_open=2), st),
                          (p, st._replace(past=np.zeros((6, 4))))):
         with pytest.raises(ValueError, match="SearchWork was built for another problem"):
             predict.sdfs_solve_in(other, start, np.full(other.n_moves, -1, dtype=np.int64),
