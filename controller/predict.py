@@ -67,9 +67,12 @@ reused while the search's path follows it.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
+from numba.core import types
+from numba.core.errors import TypingError
+from numba.extending import overload
 
 from controller import clock as _clock
 from controller import reach as _tube
@@ -977,11 +980,39 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     return sdfs_solve_in(problem, start, seq_out, stats, new_work(problem, start.past.shape[0]))
 
 
+def _check_work_types(work: SearchWork) -> None:
+    """Compiled away; refuses, while numba compiles its caller, a :class:`SearchWork`
+    whose buffers are not float64, int64 and bool, or whose ``dims`` are not int64
+    (built other than by :func:`new_work`): a float32 buffer would otherwise run the
+    search in single precision and return a different optimum without a word."""
+
+
+_CACHED: Any = {"cache": True}  # (numba's type stubs do not list it)
+
+
+@overload(_check_work_types, jit_options=_CACHED)
+def _check_work_types_typed(work: Any) -> Any:
+    want = (("f", types.float64), ("i", types.int64), ("b", types.boolean),
+            ("dims", types.int64))
+    fields = getattr(work, "types", ())
+    for k, (name, dtype) in enumerate(want):
+        got = fields[k] if k < len(fields) else None
+        if not (isinstance(got, types.Array) and got.dtype == dtype and got.ndim == 1):
+            raise TypingError(f"SearchWork.{name} is {got}: expected a 1-d {dtype} array "
+                              "(build it with controller.predict.new_work)")
+
+    def no_check(work: Any) -> None:  # the types are right: nothing left to do
+        return None
+
+    return no_check
+
+
 @_jit
 def sdfs_solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                   stats: np.ndarray, work: SearchWork) -> float:
     """:func:`sdfs_solve` in the arrays ``work`` (:func:`new_work` of this problem and
     history length), allocating nothing."""
+    _check_work_types(work)
     h = start.past.shape[0]
     n_f, n_i, n_b = _work_sizes(problem, h)
     d = work.dims

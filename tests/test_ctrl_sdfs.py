@@ -284,3 +284,18 @@ def test_a_search_work_serves_only_the_problem_it_was_built_for() -> None:
         with pytest.raises(ValueError, match="SearchWork was built for another problem"):
             predict.sdfs_solve_in(other, start, np.full(other.n_moves, -1, dtype=np.int64),
                                   predict.new_stats(), work)
+
+
+@pytest.mark.parametrize("field, dtype", [("f", np.float32), ("f", np.int64), ("i", np.float64),
+                                          ("b", np.int64), ("dims", np.float64)])
+def test_a_search_work_of_other_types_is_refused_not_run(field: str, dtype: type) -> None:
+    """A SearchWork built by hand with buffers of other types (a float32 buffer would run
+    the search in single precision and return another optimum) is refused, naming the
+    buffer, before anything runs."""
+    from numba.core.errors import TypingError
+
+    p, st = _random_problem(np.random.default_rng(5), PAPER_THREE_MODES, 2, 8)
+    work = predict.new_work(p, st.past.shape[0])
+    bad = work._replace(**{field: getattr(work, field).astype(dtype)})
+    with pytest.raises(TypingError, match=f"SearchWork.{field} is array"):
+        predict.sdfs_solve_in(p, st, np.full(2, -1, dtype=np.int64), predict.new_stats(), bad)
