@@ -64,6 +64,16 @@ MAX_MOVES = 64
 #: never reach it on the Section 4 grid (at most 2,808 Euler steps). On the rig the
 #: wall-clock ``deadline_us`` guards the sample as well (``[loop] solve_deadline_us``).
 DEFAULT_BUDGET_STEPS = 16_000
+#: The shortest wall-clock deadline of one solve (us) a config may set
+#: (``DvmpcConfig.deadline_us``, the rig's ``[loop] solve_deadline_us``): below it no
+#: solve gets past its first dive on the machines measured (the paper's DVMPC2 needs
+#: 512 Euler steps for it, 15-25 us), so every solve would be cut.
+MIN_DEADLINE_US = 10.0
+#: Cost of one Euler step of the exhaustive search (ns) assumed when checking that it
+#: fits a deadline it cannot honour (:func:`exhaustive_fits`): the slow end of the
+#: 100-150 ns measured on the 2-core development VM (``bench_ctrl_dvmpc.py``: 948 us
+#: for the 10,368 steps of the paper's DVMPC2 tree).
+EXHAUSTIVE_NS_PER_STEP = 150.0
 
 
 def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int, tube: bool = False) -> int:
@@ -100,6 +110,43 @@ def worst_case_work(n_moves: int, n_delta: int, n_modes: int, search: str,
     if budget_steps is not None:
         steps = min(steps, max(budget_steps, first_incumbent_work(n_moves, n_delta, n_modes)))
     return nodes, steps
+
+
+def exhaustive_fits(conf: DvmpcConfig, deadline_us: float, where: str) -> None:
+    """ValueError unless the exhaustive search of ``conf`` fits ``deadline_us`` in the
+    worst case. It cannot stop early (no budget, no deadline), so on a rig its whole
+    tree, at :data:`EXHAUSTIVE_NS_PER_STEP`, must fit the time a solve may take; the
+    SDFS is guarded by its budget and deadline instead. ``where`` names the table."""
+    if conf.search != "exhaustive":
+        return
+    m = conf.mode_set().n_modes
+    seqs, steps = worst_case_work(conf.n_moves, conf.n_delta, m, "exhaustive")
+    t_us = steps * EXHAUSTIVE_NS_PER_STEP * 1e-3
+    if t_us > deadline_us:
+        raise ValueError(
+            f"{where}: search = 'exhaustive' with {m} modes, n_moves = {conf.n_moves}, "
+            f"n_delta = {conf.n_delta}: {m}^{conf.n_moves} = {seqs} sequences x "
+            f"{conf.n_moves * conf.n_delta} = {steps} Euler steps per solve, about "
+            f"{t_us:.0f} us at {EXHAUSTIVE_NS_PER_STEP:.0f} ns per step; expected at most "
+            f"the {deadline_us:g} us a solve may take on the rig. The exhaustive search "
+            "cannot stop early: use search = 'sdfs' (exact, with a budget and a deadline), "
+            "or lower n_moves or n_delta")
+
+
+def check_stopping(search: str, budget_steps: int, deadline_us: float | None) -> None:
+    """ValueError for a step budget or a deadline given to the exhaustive search, which
+    enumerates every sequence and cannot stop early (they would be ignored). The budget
+    is checked against its default, the value every config carries."""
+    if search != "exhaustive":
+        return
+    if deadline_us is not None:
+        raise ValueError(f"deadline_us = {deadline_us!r} us with search = 'exhaustive': the "
+                         "exhaustive search cannot stop early; a deadline applies to "
+                         "search = 'sdfs'")
+    if budget_steps != DEFAULT_BUDGET_STEPS:
+        raise ValueError(f"budget_steps = {budget_steps!r} with search = 'exhaustive': the "
+                         "exhaustive search cannot stop early; a step budget applies to "
+                         "search = 'sdfs'")
 
 
 def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
@@ -210,8 +257,9 @@ class DvmpcConfig:
     """
 
     n_moves: int = field(default=4, metadata=bounds(
-        1, MAX_MOVES, unit="moves", why=f"the search grows as M^n_moves over M modes: "
-                                        f"3^{MAX_MOVES} = {3.0 ** MAX_MOVES:.1e} leaves"))
+        1, MAX_MOVES, unit="moves", why=f"the search grows as M^n_moves over M >= 2 modes: "
+                                        f"at least 2^{MAX_MOVES} = {2.0 ** MAX_MOVES:.1e} "
+                                        "leaves"))
     n_delta: int = field(default=32, metadata=bounds(1, unit="samples"))
     lambda1: float = field(default=0.0269, metadata=bounds(0.0, unit="mm/s"))
     lambda2: float = field(default=2.50, metadata=bounds(0.0, unit="mm^2 s"))
@@ -231,7 +279,9 @@ class DvmpcConfig:
         why="the step budget of one solve, meant for the 1 ms sample"))
     bound: str = field(default="auto", metadata=one_of(*BOUNDS))
     deadline_us: float | None = field(default=None, metadata=bounds(
-        0.0, 1.0e6, strict_lo=True, unit="us", why="the wall-clock deadline of one solve"))
+        MIN_DEADLINE_US, 1.0e6, unit="us",
+        why=f"the wall-clock deadline of one solve; below {MIN_DEADLINE_US:g} us no solve "
+            "gets past its first dive"))
 
     def __post_init__(self) -> None:
         # every field by its declaration (type, range, choices, the modes rule) ...
@@ -240,6 +290,7 @@ class DvmpcConfig:
         # over this config's own mode set, so a file is refused before any run starts
         check_work(self.n_moves, self.n_delta, self.mode_set().n_modes, self.search,
                    budget_steps=self.budget_steps, tube=self.uses_tube())
+        check_stopping(self.search, self.budget_steps, self.deadline_us)
 
     def uses_tube(self, n_modes: int | None = None) -> bool:
         """Whether the SDFS bounds with the reach tube (``bound``; for ``"auto"`` the

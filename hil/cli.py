@@ -198,9 +198,36 @@ def rig_controller(name: str, exp: ExperimentConfig, rig_cfg: RigConfig) -> Cont
     from controller.factory import make_controller
 
     conf = factory.controller_config(name, exp)
-    params = ({"deadline_us": rig_cfg.loop.solve_deadline_us}
-              if isinstance(conf, DvmpcConfig) and conf.deadline_us is None else None)
+    params = None
+    if isinstance(conf, DvmpcConfig):
+        check_fits_sample(name, conf, rig_cfg)
+        if conf.deadline_us is None and conf.search == "sdfs":
+            params = {"deadline_us": rig_cfg.loop.solve_deadline_us}
     return make_controller(name, exp, rig_cfg.device.ts, params=params)
+
+
+def check_fits_sample(name: str, conf: Any, rig_cfg: RigConfig) -> None:
+    """ConfigError unless a solve of DVMPC config ``conf`` is bounded below the rig's
+    sample period: its deadline (``[name] deadline_us``, else the rig's ``[loop]
+    solve_deadline_us``) must be shorter than the period, and an exhaustive search,
+    which no deadline can cut, must fit that deadline in its worst case."""
+    from controller.dvmpc import exhaustive_fits
+
+    period_us = rig_cfg.device.ts * 1e6
+    own = conf.deadline_us is not None
+    deadline = conf.deadline_us if own else rig_cfg.loop.solve_deadline_us
+    key = f"[{name}] deadline_us" if own else "the rig's [loop] solve_deadline_us"
+    if conf.search == "sdfs" and deadline >= period_us:
+        raise ConfigError(f"{key} = {deadline:g} us: expected less than the sample period, "
+                          f"{period_us:g} us at [device] rate_hz = "
+                          f"{rig_cfg.device.rate_hz:g} (the sample also reads the sensors, "
+                          f"runs the safety checks and writes the valves)")
+    try:
+        exhaustive_fits(conf, min(rig_cfg.loop.solve_deadline_us, period_us), f"[{name}]")
+    except ValueError as exc:
+        raise ConfigError(f"{exc} (the rig's [loop] solve_deadline_us = "
+                          f"{rig_cfg.loop.solve_deadline_us:g} us, sample period "
+                          f"{period_us:g} us)") from None
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -209,11 +236,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .bridge import ArmingError, RigPlant, SafetyTrip
     from .log import on_sample_grid, read_log
 
-    try:  # before the rig is touched; held to the end
-        claim = claim_dir(args.out, files=("timeseries.csv", "timeseries.partial.csv",
-                                           "metrics.json"))
-    except OutputError as exc:  # bad input: exit status 2
-        raise ConfigError(message(exc)) from None
     rig_cfg = load_rig_config(args.config)
     exp: ExperimentConfig = load_config(args.params)
     if args.noise is not None or args.plant is not None:
@@ -234,6 +256,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     ts = rig_cfg.device.ts
     ref = _reference(args, exp, rig_cfg, plant_params.cylinder.stroke, ts)
     controller = rig_controller(args.controller, exp, rig_cfg)
+    try:  # once the inputs are checked (a refused run creates nothing), before the rig is
+        # touched; held to the end
+        claim = claim_dir(args.out, files=("timeseries.csv", "timeseries.partial.csv",
+                                           "metrics.json"))
+    except OutputError as exc:  # bad input: exit status 2
+        raise ConfigError(message(exc)) from None
     # warm-up outside the loop: numba loads (or compiles) each kernel on first use
     from controller.progress import announce_compilation
 

@@ -34,6 +34,7 @@ from typing import Any
 
 from controller import schema
 from controller.config import read_toml
+from controller.dvmpc import MIN_DEADLINE_US
 from plant_fmu.params import SupplyParams
 
 PSI_PA = 6894.757293168361  # Pa per psi (1 lbf/in^2)
@@ -367,7 +368,9 @@ class LoopConfig:
     spin_s: float = field(default=2.0e-4, metadata=_b(0.0, 0.01, unit="s"))
     idle_poll: str = field(default="loop_cpu", metadata=_one_of("loop_cpu", "all", "none"))
     solve_deadline_us: float = field(default=600.0, metadata=_b(
-        1.0, 1.0e6, unit="us", why="the wall-clock deadline of one DVMPC search"))
+        MIN_DEADLINE_US, 1.0e6, unit="us",
+        why=f"the wall-clock deadline of one DVMPC search; below {MIN_DEADLINE_US:g} us no "
+            "solve gets past its first dive, and it must be below the sample period"))
 
     def __post_init__(self) -> None:
         schema.check_fields(self, "loop", RigConfigError)

@@ -146,6 +146,10 @@ class BadTypeError(Exception):
     """Internal to the checkers: the value does not fit the declared type."""
 
 
+#: The largest float magnitude the type rule takes as an integer: 2^53.
+_EXACT_INT = float(2**53)
+
+
 def coerce(tp: Any, value: object) -> object:
     """``value`` converted to the declared type ``tp``, or :class:`BadTypeError`."""
     if tp is float:
@@ -158,7 +162,9 @@ def coerce(tp: Any, value: object) -> object:
         if isinstance(value, numbers.Integral):
             return int(value)
         v = float(value)  # type: ignore[arg-type]
-        if math.isfinite(v) and v == int(v):
+        # an integral float, within the range where a float is one exact integer (past
+        # 2^53 neighbouring integers share a float, so 1e20 is no integer anyone wrote)
+        if math.isfinite(v) and v == int(v) and abs(v) <= _EXACT_INT:
             return int(v)
         raise BadTypeError
     if tp is bool:

@@ -17,7 +17,7 @@ def test_post_init_has_no_hand_written_field_checks() -> None:
     assert not [n for n in ast.walk(tree) if isinstance(n, ast.Raise | ast.If)]
     calls = {n.func.id for n in ast.walk(tree)
              if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
-    assert calls == {"check_fields", "check_work"}
+    assert calls == {"check_fields", "check_work", "check_stopping"}
 
 
 @pytest.mark.parametrize(("field", "value", "expected"), [
@@ -42,7 +42,11 @@ def test_post_init_has_no_hand_written_field_checks() -> None:
     ("modes", "eight", "unknown mode set"),
     ("bound", "fast", "expected one of ('auto', 'tube', 'speed')"),
     ("bound", 1, "got an integer"),
-    ("deadline_us", 0.0, "in (0, 1e+06] (us)"),
+    ("deadline_us", 0.0, "in [10, 1e+06] (us)"),
+    ("deadline_us", 1e-300, "no solve gets past its first dive"),
+    ("deadline_us", 9.99, "in [10, 1e+06] (us)"),
+    ("n_delta", 1e20, "got a float"),
+    ("n_moves", 2.0**60, "got a float"),
     ("deadline_us", float("nan"), "not finite"),
     ("deadline_us", "600", "got a string"),
 ])
@@ -70,3 +74,20 @@ def test_the_work_bound_counts_the_configs_own_modes() -> None:
     with pytest.raises(ValueError, match="7 modes.*Euler steps"):
         DvmpcConfig(n_moves=5, n_delta=64, modes="seven")
     assert DVMPC7_DEFAULT.mode_set().n_modes == 7
+
+
+@pytest.mark.parametrize("kw", [{"deadline_us": 500.0}, {"deadline_us": 1.0e6},
+                                {"budget_steps": 1000}, {"budget_steps": 999_999}])
+def test_the_exhaustive_search_takes_no_budget_or_deadline(kw: dict[str, object],
+                                                           tmp_path) -> None:
+    key = next(iter(kw))
+    with pytest.raises(ValueError, match=f"{key} = .*'exhaustive': the exhaustive search "
+                                         "cannot stop early"):
+        DvmpcConfig(search="exhaustive", **kw)
+    DvmpcConfig(search="sdfs", **kw)  # the SDFS honours both
+    from controller.config import ConfigError, load_config
+
+    f = tmp_path / "p.toml"
+    f.write_text(f'[dvmpc1]\n{key} = {kw[key]!r}\n')  # DVMPC1 is exhaustive by default
+    with pytest.raises(ConfigError, match=rf"\[dvmpc1\]: {key} = "):
+        load_config(f)

@@ -138,3 +138,18 @@ def test_the_rig_loop_loads_no_compiled_code_after_the_warm_up(tmp_path, control
                  if line.startswith(("STATUS ", "LOADED ")))
     assert lines.get("STATUS") == "0", out.stdout + out.stderr
     assert lines.get("LOADED", "?") == "", f"loaded inside the loop: {lines.get('LOADED')}"
+
+
+@pytest.mark.parametrize("table", ['[dvmpc7]\nmodes = "SEVEN"\n',
+                                   "[dvmpc7]\ndeadline_us = 2000.0\n",
+                                   '[dvmpc7]\nsearch = "exhaustive"\n'])
+def test_a_refused_run_creates_no_output_directory(tmp_path: Path, table: str,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "p.toml"
+    f.write_text(table)
+    out = tmp_path / "out"
+    rc = main(["run", "--rig", "virtual", "--controller", "dvmpc7", "--params", str(f),
+               "--duration", "0.1", "--no-realtime", "--out", str(out)])
+    assert rc == 2
+    assert "dvmpc7" in capsys.readouterr().err
+    assert not out.exists()

@@ -85,3 +85,51 @@ def test_the_rig_sets_its_deadline_unless_the_table_does() -> None:
 def test_a_bad_rig_deadline_is_refused_naming_the_key(bad: object) -> None:
     with pytest.raises(RigConfigError, match="solve_deadline_us"):
         config_from_dict({"loop": {"solve_deadline_us": bad}})
+
+
+@pytest.mark.parametrize(("rig", "table", "key"), [
+    ({"loop": {"solve_deadline_us": 1000.0}}, {}, "solve_deadline_us = 1000 us"),
+    ({"loop": {"solve_deadline_us": 5.0e5}}, {}, "solve_deadline_us = 500000 us"),
+    ({}, {"deadline_us": 1.0e6}, "[dvmpc7] deadline_us = 1e+06 us"),
+    ({}, {"deadline_us": 1000.0}, "[dvmpc7] deadline_us = 1000 us"),
+    ({"device": {"rate_hz": 2000.0}}, {}, "solve_deadline_us = 600 us"),  # 500 us period
+])
+def test_the_rig_refuses_a_solve_deadline_past_its_sample(rig: dict, table: dict,
+                                                         key: str) -> None:
+    from controller.config import ConfigError
+
+    exp = ExperimentConfig(dvmpc7=DvmpcConfig(modes="seven", **table))
+    with pytest.raises(ConfigError) as exc:
+        rig_controller("dvmpc7", exp, config_from_dict(rig))
+    assert key in str(exc.value) and "sample period" in str(exc.value)
+
+
+def test_the_rig_takes_a_deadline_inside_its_sample() -> None:
+    exp = ExperimentConfig(dvmpc7=DvmpcConfig(modes="seven", deadline_us=999.0))
+    assert rig_controller("dvmpc7", exp, config_from_dict({}))._problem.deadline_ns == 999_000
+    slow = config_from_dict({"device": {"rate_hz": 500.0}, "loop": {"solve_deadline_us": 1500.0}})
+    assert rig_controller("dvmpc7", ExperimentConfig(), slow)._problem.deadline_ns == 1_500_000
+
+
+@pytest.mark.parametrize(("name", "conf", "steps"), [
+    ("dvmpc7", DvmpcConfig(modes="seven", search="exhaustive"), "307328 Euler steps"),
+    ("dvmpc2", DvmpcConfig(search="exhaustive"), "10368 Euler steps"),
+    ("dvmpc1", DvmpcConfig(n_moves=2, n_delta=61, search="exhaustive", constrained=False,
+                           warm_start=False), "1098 Euler steps"),  # 9 x 122: 165 us < 600
+])
+def test_the_rig_refuses_an_exhaustive_search_that_cannot_fit_its_deadline(
+        name: str, conf: DvmpcConfig, steps: str) -> None:
+    """No deadline can cut the exhaustive search, so its whole tree must fit the time a
+    solve may take on the rig (at 150 ns per Euler step)."""
+    from controller.config import ConfigError
+
+    exp = ExperimentConfig(**{name: conf})
+    rig = config_from_dict({"loop": {"solve_deadline_us": 100.0}})
+    with pytest.raises(ConfigError) as exc:
+        rig_controller(name, exp, rig)
+    assert steps in str(exc.value) and "search = 'sdfs'" in str(exc.value)
+    if name == "dvmpc1":  # the same search fits a longer deadline; it gets none itself
+        ctl = rig_controller(name, exp, config_from_dict({}))
+        assert ctl.config.deadline_us is None
+    # the paper's DVMPC1 (exhaustive, 3 x 61 steps) fits any rig deadline allowed
+    assert rig_controller("dvmpc1", ExperimentConfig(), rig).config.deadline_us is None
