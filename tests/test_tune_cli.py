@@ -73,3 +73,87 @@ def test_tune_dvmpc7_bounds_count_its_seven_modes(tmp_path, capsys) -> None:
                  "--bound", "n_moves=1:5"])
     err = capsys.readouterr().err
     assert code == 2 and "7 modes" in err and "Euler steps" in err, err
+
+
+@pytest.mark.parametrize("table", ['[dvmpc7]\nmodes = "SEVEN"\n', "[dvmpc2]\nbudget_steps = 0\n",
+                                   "[dvmpc8]\nn_moves = 4\n", "[trajectory]\nn_moves = 4\n",
+                                   '[sensors]\nbound = "x"\n'])
+@pytest.mark.parametrize("command", ["tune", "sweep"])
+def test_tune_and_sweep_refuse_what_run_refuses_in_any_table(tmp_path, capsys, table: str,
+                                                             command: str) -> None:
+    """Every table of --params is checked, not only the one of the controller run."""
+    f = tmp_path / "p.toml"
+    f.write_text("[smc3]\nomega = 86.9\n" + table)
+    out = tmp_path / "out"
+    args = {"tune": [*BASE, "--max-evals", "1", "--out", str(out / "t.toml")],
+            "sweep": ["sweep", "--controller", "smc3", "--trajectory", "short", "--workers",
+                      "0", "--no-plots", "--grid", "mass=2.14", "--out", str(out)]}[command]
+    assert main([*args, "--params", str(f)]) == 2
+    err = capsys.readouterr().err
+    head = table.splitlines()[0]
+    assert str(f) in err and (head.strip("[]") in err), err
+    assert not out.exists()  # refused before anything is written
+
+
+def _start(tmp_path, controller: str, table: str, bound: tuple[str, ...] = ()):
+    import argparse
+
+    from controller.tuning.cli import _start_from_params
+
+    f = tmp_path / "p.toml"
+    f.write_text(f"[{controller}]\n{table}\n")
+    return _start_from_params(argparse.Namespace(params=f, controller=controller,
+                                                 bound=list(bound)))
+
+
+def test_a_tune_start_may_restate_the_tuners_own_settings(tmp_path) -> None:
+    from controller.modes import SEVEN_MODES
+
+    assert _start(tmp_path, "dvmpc2", 'modes = "paper-3"\nlambda1 = 0.03') == {"lambda1": 0.03}
+    assert _start(tmp_path, "dvmpc2", "budget_steps = 16000") == {}
+    rows = [list(r) for r in SEVEN_MODES.valves]
+    assert _start(tmp_path, "dvmpc7", f"modes = {rows}") == {}  # "seven", written out
+
+
+@pytest.mark.parametrize(("controller", "table", "bound", "message"), [
+    ("dvmpc2", 'modes = "seven"', (), "modes = 'seven' is not tuned (the tuner uses its "
+                                     "default, 'paper-3')"),
+    ("dvmpc7", 'modes = "paper-3"', (), "modes = 'paper-3' is not tuned (the tuner keeps it "
+                                       "at 'seven')"),
+    ("dvmpc7", "budget_steps = 12000", (), "budget_steps = 12000 is not tuned"),
+    ("dvmpc7", "n_moves = 5", (), "n_moves = 5 is outside the tuner's search bounds [1, 4] "
+                                  "for n_moves, so it cannot be the start; widen them with "
+                                  "--bound n_moves=LO:HI"),
+    ("dvmpc2", "n_moves = 3", ("n_moves=4:6",), "n_moves = 3 is outside the tuner's search "
+                                                "bounds [4, 6]"),
+])
+def test_a_tune_start_the_tuner_cannot_use_is_refused_naming_the_file(
+        tmp_path, controller: str, table: str, bound: tuple[str, ...], message: str) -> None:
+    from controller.tuning.space import TuningInputError
+
+    with pytest.raises(TuningInputError) as exc:
+        _start(tmp_path, controller, table, bound)
+    msg = str(exc.value)
+    assert message in msg and str(tmp_path / "p.toml") in msg and f"[{controller}]" in msg, msg
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("", "no name"), (",", "no name"), (" , ", "no name"),
+    ("dvmpc7,,smc3", "an empty name between commas"), ("smc3,", "an empty name"),
+    ("dvmpc7,dvmpc7", "['dvmpc7'] named more than once"),
+    ("smc3, dvmpc2,smc3 ", "['smc3'] named more than once"),
+    ("DVMPC7", "unknown ['DVMPC7']"), ("dvmpc7;smc3", "unknown ['dvmpc7;smc3']"),
+])
+def test_sweep_controllers_are_each_named_once(text: str, message: str) -> None:
+    from controller.tuning.cli import parse_controllers
+    from controller.tuning.space import TuningInputError
+
+    with pytest.raises(TuningInputError) as exc:
+        parse_controllers(text)
+    assert message in str(exc.value) and repr(text) in str(exc.value)
+
+
+def test_sweep_controllers_may_be_spaced() -> None:
+    from controller.tuning.cli import parse_controllers
+
+    assert parse_controllers(" dvmpc7, smc3") == ["dvmpc7", "smc3"]

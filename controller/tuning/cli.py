@@ -273,18 +273,58 @@ def _start_from_params(args: argparse.Namespace) -> dict[str, float]:
     """
     if not getattr(args, "params", None):
         return {}
-    from .paramfile import load_controller_params
+    from .paramfile import check_file, load_controller_params
+
+    check_file(args.params)
+    from controller.factory import controller_config
 
     sp = SPACES[args.controller]
     table = load_controller_params(args.params, args.controller)
     fixed = dict(sp.fixed)
+    # what the tuner runs with, against what the file asks for: both normalised by the
+    # config itself (a mode set written as rows equals its name, 4.0 equals 4)
+    from controller.config import ConfigError
+
+    def setting(conf: Any, k: str) -> object:
+        return conf.mode_set().valves if k == "modes" else getattr(conf, k)
+
+    base = controller_config(args.controller, params=fixed)
     for k, v in table.items():
-        if k not in sp.names and (k not in fixed or fixed[k] != v):
-            keep = f"keeps it at {fixed[k]!r}" if k in fixed else "uses its default"
-            raise TuningInputError(f"--params {args.params!r} [{args.controller}]: {k} = "
-                                   f"{v!r} is not tuned (the tuner {keep}); tuned: "
+        if k in sp.names:
+            continue
+        try:
+            asked = setting(controller_config(args.controller, params={**fixed, k: v}), k)
+        except ConfigError as exc:
+            raise TuningInputError(f"--params {str(args.params)!r} [{args.controller}]: "
+                                   f"{exc}") from None
+        if asked != setting(base, k):
+            shown = _setting(getattr(base, k))
+            keep = f"keeps it at {shown}" if k in fixed else f"uses its default, {shown}"
+            raise TuningInputError(f"--params {str(args.params)!r} [{args.controller}]: {k} = "
+                                   f"{_setting(v)} is not tuned (the tuner {keep}); tuned: "
                                    f"{list(sp.names)}")
-    return {k: float(v) for k, v in table.items() if k in sp.names}
+    start = {k: float(v) for k, v in table.items() if k in sp.names}
+    bounds = dict(parse_bound(b) for b in args.bound)
+    for p in sp.with_bounds(bounds).params:
+        if p.name in start and not p.contains(start[p.name]):
+            raise TuningInputError(
+                f"--params {str(args.params)!r} [{args.controller}]: {p.name} = "
+                f"{_setting(table[p.name])} is outside the tuner's search bounds "
+                f"[{_setting(p.lower)}, {_setting(p.upper)}] for {p.name}, so it cannot "
+                f"be the start; widen them with --bound {p.name}=LO:HI")
+    return start
+
+
+def _setting(v: object) -> str:
+    """A setting as a parameters file writes it (a mode set as its rows or name, an
+    integral float without its '.0')."""
+    from controller.modes import modes_value
+
+    from .space import _num
+
+    if isinstance(v, tuple) and v and all(isinstance(r, tuple) for r in v):
+        return repr(modes_value(v))
+    return _num(v)
 
 
 def _check_search_bounds(args: argparse.Namespace) -> None:
@@ -410,10 +450,28 @@ def _reference_at(spec: str, params: Any, where: str) -> None:
         raise TuningInputError(f"{where}: {exc}") from None
 
 
+def parse_controllers(text: str) -> list[str]:
+    """``--controller`` of ``sweep``: comma-separated names of :data:`CONTROLLERS`, each
+    once (spaces around a name are dropped); TuningInputError says what is wrong."""
+    expected = f"expected a comma-separated subset of {list(CONTROLLERS)}, each named once"
+    names = [c.strip() for c in text.split(",")]
+    if any(not c for c in names):
+        what = "no name" if not any(names) else "an empty name between commas"
+        raise TuningInputError(f"--controller {text!r}: {what}; {expected}")
+    bad = [c for c in names if c not in CONTROLLERS]
+    if bad:
+        raise TuningInputError(f"--controller {text!r}: unknown {bad}; {expected}")
+    twice = sorted({c for c in names if names.count(c) > 1})
+    if twice:
+        raise TuningInputError(f"--controller {text!r}: {twice} named more than once; "
+                               f"{expected}")
+    return names
+
+
 def run_sweep(args: argparse.Namespace) -> int:
     """The ``sweep`` command (returns the exit code)."""
     from .evaluators import EvaluatorError
-    from .paramfile import load_controller_params, load_model, read
+    from .paramfile import check_file, load_controller_params, load_model, read
     from .sweep import (
         PAPER_MASSES,
         grid_points,
@@ -426,15 +484,12 @@ def run_sweep(args: argparse.Namespace) -> int:
     )
 
     try:
-        controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
-        bad = [c for c in controllers if c not in CONTROLLERS]
-        if bad or not controllers:
-            raise TuningInputError(f"--controller {args.controller!r}: unknown {bad}; expected "
-                                   f"a comma-separated subset of {list(CONTROLLERS)}")
+        controllers = parse_controllers(args.controller)
         params: dict[str, dict[str, Any]] = {}
         base_plant: dict[str, float] = {}
         model: dict[str, float] = {}
         if args.params:
+            check_file(args.params)
             data = read(args.params)
             for c in controllers:
                 if c in data:

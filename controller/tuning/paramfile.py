@@ -37,8 +37,8 @@ from controller.config import PRESET_DIR, list_presets, read_toml, resolve_param
 
 from .space import CONTROLLERS, TuningInputError
 
-__all__ = ["PRESET_DIR", "dumps", "list_presets", "load_controller_params", "read", "resolve",
-           "write"]
+__all__ = ["PRESET_DIR", "check_file", "dumps", "list_presets", "load_controller_params", "read",
+           "resolve", "write"]
 
 
 def _toml_value(v: object) -> str:
@@ -85,6 +85,21 @@ def write(path: str | Path, data: Mapping[str, Any], comment: str = "") -> Path:
 def read(path: str | Path) -> dict[str, Any]:
     """Parse a parameters file or preset; TuningInputError for a missing or malformed one."""
     return read_toml(resolve(path), "parameters file", TuningInputError)
+
+
+def check_file(path: str | Path) -> None:
+    """Every table of a parameters file checked as ``run``/``compare --params`` check it
+    (:func:`controller.config.load_config`: unknown tables and keys, every value, the
+    trajectory), so ``tune`` and ``sweep`` refuse what the other commands refuse, even in
+    a table they do not use. TuningInputError names the file, the table, the key and the
+    value."""
+    from controller.config import ConfigError, load_config
+
+    read(path)  # a missing or malformed file: TuningInputError naming it
+    try:
+        load_config(resolve(path))
+    except ConfigError as exc:
+        raise TuningInputError(str(exc)) from None
 
 
 def resolve(path: str | Path) -> Path:

@@ -181,9 +181,11 @@ class SearchSpace:
             v = check_value("", f"{self.controller}.{p.name}", values[p.name], float, p.unit,
                             error=TuningInputError)
             if not p.contains(v):  # type: ignore[arg-type]
+                unit = f" {p.unit}" if p.unit and p.unit != "-" else ""
                 raise TuningInputError(
-                    f"{self.controller}.{p.name} = {v!r} {p.unit} is outside its bounds "
-                    f"[{p.lower!r}, {p.upper!r}]")
+                    f"{self.controller}.{p.name} = {_num(values[p.name])}{unit} is outside "
+                    f"the tuner's search bounds [{_num(p.lower)}, {_num(p.upper)}]; widen "
+                    f"them with --bound {p.name}=LO:HI")
 
     def paper_point(self) -> dict[str, float]:
         """The paper's Section 4 optimum for the tuned parameters."""
@@ -249,6 +251,13 @@ CONTROLLERS = _CONTROLLERS
 if tuple(SPACES) != CONTROLLERS:  # a new controller needs its search space here
     raise ImportError(f"controller.tuning.space: SPACES has {tuple(SPACES)}, "
                       f"controller.config.CONTROLLERS {CONTROLLERS}")
+
+
+def _num(v: object) -> str:
+    """A number as a parameters file writes it (an integral float without '.0')."""
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
+        return str(int(v))
+    return repr(v)
 
 
 def get_space(controller: str) -> SearchSpace:
