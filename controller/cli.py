@@ -241,7 +241,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"  solve time p50 {summary['solve_time_p50_us']:.1f} us, p99 "
               f"{summary['solve_time_p99_us']:.1f} us, max {summary['solve_time_max_us']:.1f}"
               f" us; {summary['solves']} solves, {summary['infeasible_solves']} infeasible, "
-              f"{summary['budget_cut_solves']} cut by the step budget")
+              f"{summary['budget_cut_solves']} cut by the step budget or the deadline")
     print(f"  wrote {out / 'timeseries.csv'}, {out / 'metrics.json'}, {out / 'figure.png'}")
     claim.release()
     return 0
