@@ -10,9 +10,10 @@ seven-mode set) and replayed ``--repeats`` times each through
 :func:`~controller.predict.new_work`, as the controller calls it: from compiled code,
 each solve timed alone with ``CLOCK_MONOTONIC`` around the call (how the controller
 times its solves; no Python call in the timing), with the step budget of the
-configuration (``budget_steps``) and without it, without it with each of the two
-bounds (``DvmpcConfig.bound``: the reach tube of :mod:`controller.reach`, the speed
-profiles alone); the exhaustive search is timed on the same problems (every
+configuration (``budget_steps``) and without it, without it with each of the three
+bounds (``DvmpcConfig.bound``: the reach tube of :mod:`controller.reach` from the root,
+the speed profiles first and the tubes after ``TUBE_AFTER_WORK``, the speed profiles
+alone); the exhaustive search is timed on the same problems (every
 ``--exhaustive-every``-th one for seven modes, 30 ms each). Printed: median / p99 / max
 solve time, mean / max Euler steps and box steps (of the tube) per solve, the work the
 budget counts (Euler steps + BOX_STEP_WORK x box steps), the budget-cut count and
@@ -33,7 +34,7 @@ import numpy as np
 from controller import predict
 from controller.clock import now_ns
 from controller.config import ExperimentConfig
-from controller.dvmpc import DVMPC2_DEFAULT, DVMPC7_DEFAULT, Dvmpc
+from controller.dvmpc import DVMPC2_DEFAULT, DVMPC7_DEFAULT, TUBE_AFTER_WORK, Dvmpc
 from controller.experiment import run_closed_loop
 from controller.modes import PAPER_THREE_MODES, SEVEN_MODES, ModeSet
 from controller.plant import InProcessPlant
@@ -144,6 +145,13 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
             "ns_euler": float(fit[0]), "ns_box": float(fit[1])}
 
 
+def _bound_name(problem: predict.SearchProblem) -> str:
+    """``DvmpcConfig.bound`` as the problem carries it: tube, hybrid or speed."""
+    if not problem.tube:
+        return "speed"
+    return "tube" if problem.tube_after == 0 else "hybrid"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -160,16 +168,18 @@ def main() -> None:
         warm = bool(ctl.config.warm_start)
         budget = ctl._problem.budget_steps
         exact = ctl._problem._replace(budget_steps=predict.NO_BUDGET)
-        own = "tube" if ctl._problem.tube else "speed"
-        time_solves(exact, starts[:50], 1)  # warm-up (compiled code, caches)
-        time_solves(exact._replace(tube=not exact.tube), starts[:50], 1)
+        own = _bound_name(ctl._problem)
+        variants = (("tube", exact._replace(tube=True, tube_after=0)),
+                    ("hybrid", exact._replace(tube=True, tube_after=TUBE_AFTER_WORK)),
+                    ("speed", exact._replace(tube=False)))
+        for _, prob in variants:  # warm-up (compiled code, caches)
+            time_solves(prob, starts[:50], 1)
         print(f"{label}: {len(starts)} solves ({len(MASSES)} masses x {args.seeds} noise "
               f"seeds), N_m = 4, N_delta = 32, warm start {'on' if warm else 'off'}, x "
               f"{args.repeats}; "
               f"the controller's bound (DvmpcConfig.bound = \"auto\"): {own}")
         rows = ((f"SDFS, {own}, budget {budget}", ctl._problem),
-                ("SDFS, tube, no budget", exact._replace(tube=True)),
-                ("SDFS, speed, no budget", exact._replace(tube=False)))
+                *((f"SDFS, {name}, no budget", prob) for name, prob in variants))
         for name, prob in rows:
             r = time_solves(prob, starts, args.repeats, warm=warm)
             fit = (f" | fit {r['ns_euler']:.0f} ns/Euler step, {r['ns_box']:.0f} ns/box step"

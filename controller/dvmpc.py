@@ -39,7 +39,18 @@ from .schema import bounds, check_fields, one_of, rule
 SEARCHES = ("sdfs", "exhaustive")
 LYAPUNOV_REFERENCES = ("time", "terminal")
 #: What ``DvmpcConfig.bound`` accepts.
-BOUNDS = ("auto", "tube", "speed")
+BOUNDS = ("auto", "tube", "speed", "hybrid")
+#: ``bound = "hybrid"`` (and ``"auto"``): the work (Euler steps plus box steps, as the
+#: budget counts them) after which a solve adds the children's reach tubes to the speed
+#: profiles. The warm start takes 128 of it at the paper's horizon, so a solve settled
+#: by its first expansion or two never computes a tube. Measured on 15,000 recorded
+#: Section 4 grid solves per mode set (docs/controllers.md, "Tubes late"), work mean /
+#: p99 per solve: three modes 833 / 1572 at 1 (tubes from the start, none at the root),
+#: 701 / 1510 at 200, 690 / 1534 at 300 (481 of it Euler steps), 634 / 1484 at 600
+#: (575 Euler), against 957 / 1700 with the tube from the root and 657 / 1965 with the
+#: speed profiles alone; seven modes 1845 / 9523 at 300 against 2049 / 9505 from the
+#: root, the largest solve 14,351 Euler steps at both.
+TUBE_AFTER_WORK = 300
 
 #: Worst-case Euler steps of one solve (both searches); a configuration that could
 #: need more is refused before the run. An Euler step of the search costs 30-50 ns
@@ -76,17 +87,19 @@ MIN_DEADLINE_US = 10.0
 EXHAUSTIVE_NS_PER_STEP = 150.0
 
 
-def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int, tube: bool = False) -> int:
+def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int, tube: bool = False,
+                         root: bool = True) -> int:
     """Work (Euler steps; a box step counts ``predict.BOX_STEP_WORK``) an SDFS solve
     spends before it holds an incumbent, in the worst case: the warm-start sequence
     (``Nm N_delta``) and the first dive (``Nm M N_delta``); with the reach tube also
-    the solve's tube (``Np`` box steps) and a tube from every child of the dive above
-    the leaves (``M (Nm - 1 - m) N_delta`` at depth m). A step budget below this
-    cannot be honoured."""
+    the solve's tube (``Np`` box steps; ``root``: ``bound = "tube"``, not
+    ``"hybrid"``) and a tube from every child of the dive above the leaves
+    (``M (Nm - 1 - m) N_delta`` at depth m). A step budget below this cannot be
+    honoured."""
     work = n_moves * n_delta + n_moves * n_modes * n_delta
     if tube:
-        box = n_moves * n_delta + sum(n_modes * (n_moves - 1 - m) * n_delta
-                                      for m in range(n_moves - 1))
+        box = (n_moves * n_delta if root else 0) + sum(n_modes * (n_moves - 1 - m) * n_delta
+                                                       for m in range(n_moves - 1))
         work += predict.BOX_STEP_WORK * box
     return work
 
@@ -151,7 +164,7 @@ def check_stopping(search: str, budget_steps: int, deadline_us: float | None) ->
 
 def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
                owner: str = "DvmpcConfig", budget_steps: int | None = None,
-               tube: bool = False) -> None:
+               tube: bool = False, root_tube: bool = True) -> None:
     """ValueError unless one solve's worst case fits :data:`MAX_EULER_STEPS_PER_SOLVE`
     and, for the SDFS with a budget, the first incumbent fits ``budget_steps``.
 
@@ -175,7 +188,7 @@ def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
             "step, against 3840 for the paper's N_m = 4, N_delta = 32 and its 4 ms hold): "
             "lower n_moves or n_delta")
     if search == "sdfs" and budget_steps is not None:
-        first = first_incumbent_work(n_moves, n_delta, m, tube)
+        first = first_incumbent_work(n_moves, n_delta, m, tube, root_tube)
         if first > budget_steps:
             box = (first - first_incumbent_work(n_moves, n_delta, m)) // predict.BOX_STEP_WORK
             tubes = (f" + {predict.BOX_STEP_WORK} x {box} box steps of the reach tubes"
@@ -244,13 +257,16 @@ class DvmpcConfig:
         a run depends only on its inputs). Past it the solve returns its best
         incumbent, counted with the budget cuts. ``pneumatic-hil run`` sets it from the
         rig's ``[loop] solve_deadline_us`` when the controller's table does not.
-    bound : {"auto", "tube", "speed"}
+    bound : {"auto", "tube", "speed", "hybrid"}
         The SDFS's lower bounds on the rest of the horizon and its proof that no leaf
         below a node satisfies (38): ``"tube"``, the reach tube of
-        :mod:`controller.reach` (boxes on position, speed and both pressures);
-        ``"speed"``, the speed profiles alone; ``"auto"`` (default), the tube for mode
-        sets of more than three modes. The optimum is the same either way; only the
-        work differs (docs/controllers.md has the measurements).
+        :mod:`controller.reach` (boxes on position, speed and both pressures) from the
+        root; ``"speed"``, the speed profiles alone; ``"hybrid"``, the speed profiles
+        first and the children's tubes once the solve's work passes
+        :data:`TUBE_AFTER_WORK`; ``"auto"`` (default): hybrid, for any mode set (the
+        least work per solve, mean and tail, on the Section 4 grid for three modes and
+        seven). The optimum is the same either way; only the work differs
+        (docs/controllers.md has the measurements).
 
     Every field is checked by its declaration (type, range or choices in its metadata,
     :mod:`controller.schema`); the message names the field and the value.
@@ -289,16 +305,21 @@ class DvmpcConfig:
         # ... and the one check that relates several fields: the search's worst case
         # over this config's own mode set, so a file is refused before any run starts
         check_work(self.n_moves, self.n_delta, self.mode_set().n_modes, self.search,
-                   budget_steps=self.budget_steps, tube=self.uses_tube())
+                   budget_steps=self.budget_steps, tube=self.uses_tube(),
+                   root_tube=self.tube_after() == 0)
         check_stopping(self.search, self.budget_steps, self.deadline_us)
 
-    def uses_tube(self, n_modes: int | None = None) -> bool:
-        """Whether the SDFS bounds with the reach tube (``bound``; for ``"auto"`` the
-        tube above three modes: ``n_modes`` of the set searched, by default this
-        config's own)."""
-        if self.bound != "auto":
-            return self.bound == "tube"
-        return (self.mode_set().n_modes if n_modes is None else n_modes) > 3
+    def uses_tube(self) -> bool:
+        """Whether the SDFS may bound with the reach tube (every ``bound`` but
+        ``"speed"``; when it starts: :meth:`tube_after`)."""
+        return self.bound != "speed"
+
+    def tube_after(self) -> int:
+        """The work after which the SDFS adds the reach tubes
+        (``predict.SearchProblem.tube_after``): 0 for ``bound = "tube"`` (from the root),
+        :data:`TUBE_AFTER_WORK` for ``"hybrid"`` and ``"auto"``; unused with
+        ``"speed"``."""
+        return TUBE_AFTER_WORK if self.bound in ("auto", "hybrid") else 0
 
     def mode_set(self) -> ModeSet:
         """The :class:`~controller.modes.ModeSet` the ``modes`` field names or gives."""
@@ -419,10 +440,11 @@ class Dvmpc:
         self.name = name
         self.ts = check_ts("Dvmpc", ts)
         base = model if model is not None else PlantParams()
-        tube = self.config.uses_tube(mode_set.n_modes)
+        tube = self.config.uses_tube()
         check_work(self.config.n_moves, self.config.n_delta, len(mode_set.table()),
                    self.config.search, owner=f"Dvmpc({name})",
-                   budget_steps=self.config.budget_steps, tube=tube)
+                   budget_steps=self.config.budget_steps, tube=tube,
+                   root_tube=self.config.tube_after() == 0)
         self.model = base.with_values(mass=self.config.nominal_mass)
         self.prm = self.model.vector()
         v = self.model.valves
@@ -439,7 +461,7 @@ class Dvmpc:
             n_open=self.n_open, n_close=self.n_close, lambda1=c.lambda1, lambda2=c.lambda2,
             constrained=c.constrained, v_threshold_mm2=c.v_threshold_mm2, d_s2=c.d_s2,
             prm=self.prm, ts=self.ts, budget_steps=c.budget_steps, tube=tube,
-            deadline_us=c.deadline_us)
+            deadline_us=c.deadline_us, tube_after=c.tube_after())
         self.pi = np.zeros(kernels.N_DV_PI, dtype=np.int64)
         self.pi[kernels.DV_HOLD] = self.hold
         self.pi[kernels.DV_PREVIEW] = int(c.preview)

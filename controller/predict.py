@@ -153,6 +153,11 @@ class SearchProblem(NamedTuple):
     #: bound the rest of the horizon with the reach tube of :mod:`controller.reach`
     #: (only where :func:`controller.reach.tube_sound` holds for ``prm`` and ``ts``)
     tube: bool = False
+    #: with ``tube``: the work (as the budget counts it) after which the tubes start. 0:
+    #: from the root, the solve's own tube included; above 0 the solve starts on the speed
+    #: profiles and bounds children with their own tubes once its work has passed this
+    #: (the easy solves never pay for a tube, the hard ones get it)
+    tube_after: int = 0
     #: wall-clock deadline of one SDFS solve (ns of ``CLOCK_MONOTONIC`` from its start;
     #: 0: none): past it, before the next expansion or tube, the solve returns its best
     #: incumbent, counted like a budget cut
@@ -264,13 +269,15 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
                  n_open: int, n_close: int, lambda1: float, lambda2: float,
                  constrained: bool, v_threshold_mm2: float, d_s2: float, prm: np.ndarray,
                  ts: float, budget_steps: int | None = None,
-                 tube: bool = True, deadline_us: float | None = None) -> SearchProblem:
+                 tube: bool = True, deadline_us: float | None = None,
+                 tube_after: int = 0) -> SearchProblem:
     """A :class:`SearchProblem` with every field checked and in the compiled types.
 
     ``budget_steps``: work one SDFS solve may spend, in Euler steps, a box step of the
     reach tube counting as :data:`BOX_STEP_WORK` (None: no budget). ``tube``: bound the
     search with the reach tube of :mod:`controller.reach` where
-    :func:`controller.reach.tube_sound` holds (else the speed profiles alone).
+    :func:`controller.reach.tube_sound` holds (else the speed profiles alone), from the
+    root (``tube_after`` = 0) or once the solve's work passes ``tube_after``.
     ``deadline_us``: wall-clock time one SDFS solve may take (None: none), a guard for
     real time on top of the (machine-independent) budget. The exhaustive search ignores
     all three.
@@ -300,6 +307,7 @@ def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_del
         budget_steps=NO_BUDGET if budget_steps is None else _as_int("budget_steps",
                                                                      budget_steps, 1),
         tube=_as_bool("tube", tube) and tube_sound(prm, ts, V_CAP),
+        tube_after=_as_int("tube_after", tube_after, 0),
         deadline_ns=0 if deadline_us is None else _deadline_ns(deadline_us))
 
 
@@ -1051,9 +1059,10 @@ def _solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     # the current node at depth d (suffix sums of per-sample bounds); 0 past Np, and 0
     # throughout with the speed bound alone
     rest = w.rest
+    root = problem.tube and problem.tube_after == 0  # the solve's own tube, row 0
     for d in range(nm + 1):
         rest[d, np_ + 1] = 0.0
-        if not problem.tube:
+        if not root:
             for j in range(np_ + 1):
                 rest[d, j] = 0.0
     for q in range(nm):
@@ -1071,7 +1080,7 @@ def _solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     # depth d on the current path where one was computed (rrow[d] says which row holds
     # node d's bounds)
     root_box_steps = 0
-    if problem.tube:
+    if root:
         valve_flags(cmdbuf, h, 0, 0, modes[0], problem.n_open, problem.n_close, w.tflags)
         root_box_steps = root_tube(x0, np_, prm, ts, V_CAP, vb, w.tflags, ab[0], ylo[0],
                                    yhi[0], vlo[0], vhi[0])
@@ -1130,7 +1139,7 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
     thr = max(v0, problem.v_threshold_mm2)  # (38) holds iff V(t_k + Np Ts) < thr
     vb = reach.vb
     stroke = prm[layout.P_STROKE]
-    if problem.tube:
+    if problem.tube and problem.tube_after == 0:  # row 0 is the solve's tube
         tail_bound(x0[0], x0[1], 0, np_, yd, reach, 0, lam1, ts, stroke, math.inf, scratch)
         _suffix_sums(scratch, 0, np_, rest[0])
     # two incumbents in one traversal: the best sequence satisfying (38) and the best of
@@ -1200,6 +1209,9 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
             pending = cost_here
             open_depth = m
             break
+        # the tubes, from the root or once the work has passed tube_after (rest rows
+        # written before stay valid bounds: zero, or a tube's)
+        tube_on = problem.tube and steps + BOX_STEP_WORK * box_steps >= problem.tube_after
         # --- expand depth m: all children of the current node. Before a feasible
         # leaf is known a child's exact cost is needed unless its subtree is
         # certified infeasible; then only the fallback's bound matters.
@@ -1234,7 +1246,7 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
             order[m, c] = c
             keys[m, c] = costs[m, c]
             lbs[m, c] = -1.0  # not computed
-            if problem.tube and m < nm - 1 and costs[m, c] < bnd:
+            if tube_on and m < nm - 1 and costs[m, c] < bnd:
                 lbs[m, c] = tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd,
                                        reach, rrow[m], lam1, ts, stroke, math.inf,
                                        sterms[m, c])
@@ -1285,7 +1297,7 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
                     lb = tail_bound(sy, sv, p_end, np_, yd, reach, rrow[m], lam1, ts, stroke,
                                     limit, sterms[m, c])
                     have_sterms = lb < limit  # it stops once the bound reaches limit
-                if problem.tube and (need_reach or cost + lb < inc):
+                if tube_on and (need_reach or cost + lb < inc):
                     if inc < math.inf and (
                             steps + BOX_STEP_WORK * (box_steps + np_ - p_end) > budget
                             or (deadline > 0 and now_ns() - t_start >= deadline)):
@@ -1347,7 +1359,7 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
                 rrow[m + 1] = m + 1
             else:
                 rrow[m + 1] = rrow[m]
-            if problem.tube and not tube_rest:
+            if tube_on and not tube_rest:
                 # (with the speed bound alone rest stays 0: building it cost a three-mode
                 # solve more time than its cuts saved, measured)
                 p_end = (m + 1) * nd

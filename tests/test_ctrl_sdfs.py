@@ -67,13 +67,25 @@ def _same_as_exhaustive(p: predict.SearchProblem, st: predict.SearchStart) -> np
     return st_s
 
 
+BOUNDS = ["tube", "hybrid", "speed"]
+
+
+def _bound(rng: np.random.Generator, bound: str) -> dict[str, object]:
+    """The SearchProblem fields of ``DvmpcConfig.bound``: the reach tube from the root,
+    the speed profiles alone, or both, the tubes starting at a random point of the
+    search (from before the warm start's end to after most solves have finished)."""
+    if bound == "hybrid":
+        return {"tube": True, "tube_after": int(rng.choice([1, 40, 150, 300, 700, 2000]))}
+    return {"tube": bound == "tube", "tube_after": 0}
+
+
 def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int,
-                tube: bool = True) -> dict[str, float]:
+                bound: str = "tube") -> dict[str, float]:
     rng = np.random.default_rng(seed)
     nodes = steps = feasible = infeasible = 0
     for _ in range(n):
         p, st = _random_problem(rng, ms, nm, nd)
-        p = p._replace(tube=tube)  # the reach tube's bounds, or the speed profiles alone
+        p = p._replace(**_bound(rng, bound))
         infeasible += int(p.constrained and not _same_as_exhaustive(p, st)[
             predict.STAT_FEASIBLE])
         c_s, seq_s, st_s = _solve(predict.sdfs_solve, p, st)
@@ -92,10 +104,10 @@ def _check_many(ms: ModeSet, nm: int, nd: int, n: int, seed: int,
             "infeasible": infeasible}
 
 
-@pytest.mark.parametrize("tube", [True, False], ids=["tube", "speed"])
-def test_sdfs_equals_exhaustive_paper_modes(tube: bool) -> None:
+@pytest.mark.parametrize("bound", BOUNDS)
+def test_sdfs_equals_exhaustive_paper_modes(bound: str) -> None:
     nm, nd = 4, 32
-    r = _check_many(PAPER_THREE_MODES, nm, nd, 1000, seed=2024, tube=tube)
+    r = _check_many(PAPER_THREE_MODES, nm, nd, 1000, seed=2024, bound=bound)
     tree_nodes = sum(3 ** m for m in range(1, nm + 1))  # 120: exhaustive with shared prefixes
     print(f"\nSDFS over 1000 random states (Nm=4, N_delta=32): {r['nodes']:.1f} nodes of "
           f"{tree_nodes}, {r['steps']:.0f} Euler steps vs {tree_nodes * nd} (shared prefixes) "
@@ -105,16 +117,16 @@ def test_sdfs_equals_exhaustive_paper_modes(tube: bool) -> None:
     assert r["steps"] < tree_nodes * nd
 
 
-@pytest.mark.parametrize("tube", [True, False], ids=["tube", "speed"])
-def test_sdfs_equals_exhaustive_seven_modes(tube: bool) -> None:
-    r = _check_many(SEVEN_MODES, 3, 12, 1000, seed=11, tube=tube)
+@pytest.mark.parametrize("bound", BOUNDS)
+def test_sdfs_equals_exhaustive_seven_modes(bound: str) -> None:
+    r = _check_many(SEVEN_MODES, 3, 12, 1000, seed=11, bound=bound)
     assert r["nodes"] <= sum(7 ** m for m in range(1, 4))
     # feasible and infeasible (38) both exercised
     assert 0 < r["feasible"] < 1 and r["infeasible"] > 0
 
 
-@pytest.mark.parametrize("tube", [True, False], ids=["tube", "speed"])
-def test_sdfs_equals_exhaustive_with_other_delays_and_warm_starts(tube: bool) -> None:
+@pytest.mark.parametrize("bound", BOUNDS)
+def test_sdfs_equals_exhaustive_with_other_delays_and_warm_starts(bound: str) -> None:
     """Valve delays from none to longer than a block (the children's shared prefixes
     while the delays last), short blocks, and a random warm-start sequence: still the
     exhaustive optimum."""
@@ -127,7 +139,7 @@ def test_sdfs_equals_exhaustive_with_other_delays_and_warm_starts(tube: bool) ->
         n_close = int(rng.choice([0, 1, 3]))
         h = max(n_open, n_close, 1)
         past = ms.table()[rng.integers(0, ms.n_modes, h)]
-        p = p._replace(tube=tube, n_open=n_open, n_close=n_close)
+        p = p._replace(n_open=n_open, n_close=n_close, **_bound(rng, bound))
         st = st._replace(past=past)
         c_e, _seq_e, st_e = _solve(predict.exhaustive_solve, p, st)
         seq = rng.integers(0, ms.n_modes, 3).astype(np.int64)
@@ -160,7 +172,8 @@ def test_sdfs_equals_exhaustive_on_every_grid_solve(ms: ModeSet) -> None:
     assert counts[0] > 0 and counts[1] > 0, counts
 
 
-def test_budget_cut_returns_an_incumbent_with_a_proven_gap() -> None:
+@pytest.mark.parametrize("bound", BOUNDS)
+def test_budget_cut_returns_an_incumbent_with_a_proven_gap(bound: str) -> None:
     """A budgeted solve spends at most its budget; its answer is a real sequence whose
     cost is at least the exact optimum, and cost - gap is a lower bound on it."""
     rng = np.random.default_rng(5)
@@ -168,9 +181,10 @@ def test_budget_cut_returns_an_incumbent_with_a_proven_gap() -> None:
     stats = predict.new_stats()
     for _ in range(300):
         p, st = _random_problem(rng, SEVEN_MODES, 3, 12)
+        p = p._replace(**_bound(rng, bound))
         c_e, _, st_e = _solve(predict.exhaustive_solve, p, st)
         # the first dive, with its reach tubes (no warm start given here)
-        first = first_incumbent_work(3, 12, 7, tube=p.tube)
+        first = first_incumbent_work(3, 12, 7, tube=p.tube, root=p.tube_after == 0)
         budget = int(rng.integers(first, 3000))
         pb = p._replace(budget_steps=budget)
         seq = np.full(3, -1, dtype=np.int64)
@@ -238,16 +252,24 @@ def test_a_horizon_the_budget_cannot_hold_is_refused_with_the_figure() -> None:
     from controller.dvmpc import DvmpcConfig, make_dvmpc2
 
     # 7 modes, N_m = 4, N_delta = 32: 4 x 32 + 4 x 7 x 32 = 1024 Euler steps before any
-    # answer, and with the reach tube (bound "auto" over seven modes) 128 + 7 x (96 + 64 +
-    # 32) = 1472 box steps, each counted as BOX_STEP_WORK Euler steps
-    need = 1024 + predict.BOX_STEP_WORK * 1472
-    with pytest.raises(ValueError, match=f"budget_steps = {need - 1} .* need {need}"):
-        make_dvmpc2(DvmpcConfig(budget_steps=need - 1), SEVEN_MODES)
-    make_dvmpc2(DvmpcConfig(budget_steps=need), SEVEN_MODES)
+    # answer, and with the reach tube from the root (bound "tube") 128 + 7 x (96 + 64 +
+    # 32) = 1472 box steps, each counted as BOX_STEP_WORK Euler steps; "auto" (hybrid)
+    # has no tube of the solve's own: 7 x (96 + 64 + 32) = 1344
+    for bound, box in (("tube", 1472), ("auto", 1344), ("hybrid", 1344)):
+        need = 1024 + predict.BOX_STEP_WORK * box
+        with pytest.raises(ValueError, match=f"budget_steps = {need - 1} .* need {need}"):
+            make_dvmpc2(DvmpcConfig(budget_steps=need - 1, bound=bound), SEVEN_MODES)
+        make_dvmpc2(DvmpcConfig(budget_steps=need, bound=bound), SEVEN_MODES)
     with pytest.raises(ValueError, match="budget_steps = 1000 .* need 1024"):
         make_dvmpc2(DvmpcConfig(budget_steps=1000, bound="speed"), SEVEN_MODES)
     make_dvmpc2(DvmpcConfig(budget_steps=1024, bound="speed"), SEVEN_MODES)
-    make_dvmpc2(DvmpcConfig(budget_steps=1000))  # three modes (speed bound): 512
+    make_dvmpc2(DvmpcConfig(budget_steps=512, bound="speed"))  # three modes: 128 + 384
+    # three modes, bound "auto" (hybrid): no tube of the solve's own, but the dive's
+    # children may get theirs: 512 + 3 x (96 + 64 + 32) = 1088
+    hybrid = 512 + predict.BOX_STEP_WORK * 576
+    with pytest.raises(ValueError, match=f"budget_steps = {hybrid - 1} .* need {hybrid}"):
+        make_dvmpc2(DvmpcConfig(budget_steps=hybrid - 1))
+    make_dvmpc2(DvmpcConfig(budget_steps=hybrid))
 
 
 # --- the search's arrays, built once (SearchWork) -----------------------------------
@@ -255,14 +277,15 @@ def test_a_horizon_the_budget_cannot_hold_is_refused_with_the_figure() -> None:
 def test_a_search_work_reused_gives_each_solve_its_own_answer() -> None:
     """sdfs_solve_in solves in the arrays of one new_work, over and over: each answer,
     sequence and count equals a solve in fresh arrays, whatever the solves before left
-    there (problems of the same sizes alternate between the tube's bounds and the speed
-    profiles', whose rest-of-horizon rows must read zero)."""
+    there (problems of the same sizes cycle through the three bounds: the speed
+    profiles' rest-of-horizon rows must read zero, also after a hybrid solve wrote some
+    once its tubes started)."""
     rng = np.random.default_rng(3)
     p, st = _random_problem(rng, SEVEN_MODES, 3, 12)
     work = predict.new_work(p, st.past.shape[0])
     for k in range(80):
         q, s = _random_problem(rng, SEVEN_MODES, 3, 12)
-        q = q._replace(tube=bool(k % 2))
+        q = q._replace(**_bound(rng, BOUNDS[k % 3]))
         warm = rng.integers(-1, 7, 3).astype(np.int64)
         seq_in, seq_new = warm.copy(), warm.copy()
         st_in, st_new = predict.new_stats(), predict.new_stats()

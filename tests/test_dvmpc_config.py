@@ -40,7 +40,7 @@ def test_post_init_has_no_hand_written_field_checks() -> None:
     ("hold_samples", 0, ">= 1 (samples)"),
     ("hold_samples", 1.5, "an integer"),
     ("modes", "eight", "unknown mode set"),
-    ("bound", "fast", "expected one of ('auto', 'tube', 'speed')"),
+    ("bound", "fast", "expected one of ('auto', 'tube', 'speed', 'hybrid')"),
     ("bound", 1, "got an integer"),
     ("deadline_us", 0.0, "in [10, 1e+06] (us)"),
     ("deadline_us", 1e-300, "no solve gets past its first dive"),
@@ -77,7 +77,7 @@ def test_the_work_bound_counts_the_configs_own_modes() -> None:
 
 
 @pytest.mark.parametrize("kw", [{"deadline_us": 500.0}, {"deadline_us": 1.0e6},
-                                {"budget_steps": 1000}, {"budget_steps": 999_999}])
+                                {"budget_steps": 2000}, {"budget_steps": 999_999}])
 def test_the_exhaustive_search_takes_no_budget_or_deadline(kw: dict[str, object],
                                                            tmp_path) -> None:
     key = next(iter(kw))
