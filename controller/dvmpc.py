@@ -42,15 +42,16 @@ LYAPUNOV_REFERENCES = ("time", "terminal")
 BOUNDS = ("auto", "tube", "speed", "hybrid")
 #: ``bound = "hybrid"`` (and ``"auto"``): the work (Euler steps plus box steps, as the
 #: budget counts them) after which a solve adds the children's reach tubes to the speed
-#: profiles. The warm start takes 128 of it at the paper's horizon, so a solve settled
-#: by its first expansion or two never computes a tube. Measured on 15,000 recorded
-#: Section 4 grid solves per mode set (docs/controllers.md, "Tubes late"), work mean /
-#: p99 per solve: three modes 833 / 1572 at 1 (tubes from the start, none at the root),
-#: 701 / 1510 at 200, 690 / 1534 at 300 (481 of it Euler steps), 634 / 1484 at 600
-#: (575 Euler), against 957 / 1700 with the tube from the root and 657 / 1965 with the
-#: speed profiles alone; seven modes 1845 / 9523 at 300 against 2049 / 9505 from the
-#: root, the largest solve 14,351 Euler steps at both.
-TUBE_AFTER_WORK = 300
+#: profiles. The warm start takes 128 of it at the paper's horizon, so the easy solves
+#: (most of them) never compute a tube and the hard ones get it early. Measured on
+#: 15,000 recorded Section 4 grid solves per mode set (docs/controllers.md, "Tubes
+#: late"), work mean / p99 per solve: three modes 833 / 1572 at 1 (tubes from the start,
+#: none at the root), 690 / 1534 at 300, 634 / 1484 at 600, 654 / 1772 at 1000, against
+#: 957 / 1700 with the tube from the root and 657 / 1965 with the speed profiles alone;
+#: seven modes 1845 / 9523 at 300, 1780 / 9758 at 600, 1784 / 9970 at 1000, against
+#: 2049 / 9505 from the root. 600 is the least mean work for both sets (the largest
+#: seven-mode solve: 14,387 Euler steps, 14,351 from the root).
+TUBE_AFTER_WORK = 600
 
 #: Worst-case Euler steps of one solve (both searches); a configuration that could
 #: need more is refused before the run. An Euler step of the search costs 30-50 ns
