@@ -17,6 +17,7 @@ is touched); 3 the safety logic ended the run in the safe state; 4 rig error
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import math
 import signal
@@ -230,12 +231,9 @@ def check_fits_sample(name: str, conf: Any, rig_cfg: RigConfig) -> None:
                           f"{period_us:g} us)") from None
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from controller.experiment import run_closed_loop, warm_up
-
-    from .bridge import ArmingError, RigPlant, SafetyTrip
-    from .log import on_sample_grid, read_log
-
+def _checked_inputs(args: argparse.Namespace) -> tuple[Any, ...]:
+    """The rig config, the parameters, the plant, the reference and the controller of
+    ``run``, each checked (ConfigError and friends) before the rig is touched."""
     rig_cfg = load_rig_config(args.config)
     exp: ExperimentConfig = load_config(args.params)
     if args.noise is not None or args.plant is not None:
@@ -256,12 +254,39 @@ def _cmd_run(args: argparse.Namespace) -> int:
     ts = rig_cfg.device.ts
     ref = _reference(args, exp, rig_cfg, plant_params.cylinder.stroke, ts)
     controller = rig_controller(args.controller, exp, rig_cfg)
-    try:  # once the inputs are checked (a refused run creates nothing), before the rig is
-        # touched; held to the end
+    return rig_cfg, exp, plant_params, ref, controller
+
+
+def _remove_empty(path: Path) -> None:
+    """Remove the output folder a refused run made: its lock file, then the folder if
+    nothing else is in it."""
+    from plant_fmu.fileio import LOCK_NAME
+
+    with contextlib.suppress(OSError):
+        (path / LOCK_NAME).unlink()
+        path.rmdir()
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from controller.experiment import run_closed_loop, warm_up
+
+    from .bridge import ArmingError, RigPlant, SafetyTrip
+    from .log import on_sample_grid, read_log
+
+    made = not Path(args.out).exists()
+    try:  # before the rig is touched; held to the end
         claim = claim_dir(args.out, files=("timeseries.csv", "timeseries.partial.csv",
                                            "metrics.json"))
     except OutputError as exc:  # bad input: exit status 2
         raise ConfigError(message(exc)) from None
+    try:
+        rig_cfg, exp, plant_params, ref, controller = _checked_inputs(args)
+    except BaseException:  # refused: leave no folder this run made
+        claim.release()
+        if made:
+            _remove_empty(claim.path)
+        raise
+    ts = rig_cfg.device.ts
     # warm-up outside the loop: numba loads (or compiles) each kernel on first use
     from controller.progress import announce_compilation
 

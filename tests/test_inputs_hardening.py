@@ -84,7 +84,7 @@ def test_the_work_bound_is_the_solvers_own_count(search: str, nm: int, nd: int) 
     ("[dvmpc2]\nn_moves = 50\n", ["[dvmpc2]", "n_moves = 50", "3^50", "Euler steps", "1e+06"]),
     ("[dvmpc1]\nn_delta = 100000000\n", ["[dvmpc1]", "n_delta = 100000000", "3e+08 Euler"]),
     ("[dvmpc1]\nn_delta = 1e8\n", ["[dvmpc1]", "n_delta", "Euler steps", "1e+06"]),
-    ("[dvmpc2]\nn_moves = 1000000000000\n", ["[dvmpc2]", "n_moves", "[1, 64]", "3^64"]),
+    ("[dvmpc2]\nn_moves = 1000000000000\n", ["[dvmpc2]", "n_moves", "[1, 64]", "2^64"]),
     ("[dvmpc2]\nsearch = \"exhaustive\"\nn_moves = 12\n", ["3^12", "sequences", "1e+06"]),
 ], ids=["n_moves-50", "n_delta-1e8-int", "n_delta-1e8-float", "n_moves-1e12", "exhaustive-12"])
 def test_oversized_searches_are_refused_at_load(tmp_path: Path, table: str,

@@ -183,7 +183,7 @@ def test_unreachable_sps_bound_is_reported_and_evaluations_kept(tmp_path) -> Non
     (dict(max_evals=0), "max-evals"),
     (dict(bounds={"omega": (300.0, 100.0)}), "not below"),
     (dict(bounds={"gain": (1.0, 2.0)}), "unknown parameter.*gain"),
-    (dict(x0={"omega": 2000.0}), "outside its bounds"),
+    (dict(x0={"omega": 2000.0}), "outside the tuner.s search bounds"),
     (dict(plant={"colour": 1.0}), "unknown plant condition"),
     (dict(trajectory="zigzag"), "trajectory"),
 ])

@@ -56,7 +56,7 @@ def test_unknown_parameter_names_are_refused() -> None:
         get_space("smc3").with_bounds({"omegaa": (1.0, 2.0)})
     with pytest.raises(TuningInputError, match="unknown controller"):
         get_space("pid")
-    with pytest.raises(TuningInputError, match="outside its bounds"):
+    with pytest.raises(TuningInputError, match="outside the tuner's search bounds"):
         get_space("smc3").check({"omega": 2000.0, "xi": 1.0, "epsilon_mm": 0.5})
 
 

@@ -304,7 +304,7 @@ def _start_from_params(args: argparse.Namespace) -> dict[str, float]:
                                    f"{_setting(v)} is not tuned (the tuner {keep}); tuned: "
                                    f"{list(sp.names)}")
     start = {k: float(v) for k, v in table.items() if k in sp.names}
-    bounds = dict(parse_bound(b) for b in args.bound)
+    bounds = dict(parse_bound(b) for b in getattr(args, "bound", None) or ())
     for p in sp.with_bounds(bounds).params:
         if p.name in start and not p.contains(start[p.name]):
             raise TuningInputError(
