@@ -276,15 +276,15 @@ def _start_from_params(args: argparse.Namespace) -> dict[str, float]:
     from .paramfile import check_file, load_controller_params
 
     check_file(args.params)
+    from controller.config import ConfigError
     from controller.factory import controller_config
 
     sp = SPACES[args.controller]
     table = load_controller_params(args.params, args.controller)
     fixed = dict(sp.fixed)
+
     # what the tuner runs with, against what the file asks for: both normalised by the
     # config itself (a mode set written as rows equals its name, 4.0 equals 4)
-    from controller.config import ConfigError
-
     def setting(conf: Any, k: str) -> object:
         return conf.mode_set().valves if k == "modes" else getattr(conf, k)
 
@@ -320,11 +320,11 @@ def _setting(v: object) -> str:
     integral float without its '.0')."""
     from controller.modes import modes_value
 
-    from .space import _num
+    from .space import number_text
 
     if isinstance(v, tuple) and v and all(isinstance(r, tuple) for r in v):
         return repr(modes_value(v))
-    return _num(v)
+    return number_text(v)
 
 
 def _check_search_bounds(args: argparse.Namespace) -> None:

@@ -183,9 +183,9 @@ class SearchSpace:
             if not p.contains(v):  # type: ignore[arg-type]
                 unit = f" {p.unit}" if p.unit and p.unit != "-" else ""
                 raise TuningInputError(
-                    f"{self.controller}.{p.name} = {_num(values[p.name])}{unit} is outside "
-                    f"the tuner's search bounds [{_num(p.lower)}, {_num(p.upper)}]; widen "
-                    f"them with --bound {p.name}=LO:HI")
+                    f"{self.controller}.{p.name} = {number_text(values[p.name])}{unit} is "
+                    f"outside the tuner's search bounds [{number_text(p.lower)}, "
+                    f"{number_text(p.upper)}]; widen them with --bound {p.name}=LO:HI")
 
     def paper_point(self) -> dict[str, float]:
         """The paper's Section 4 optimum for the tuned parameters."""
@@ -253,7 +253,7 @@ if tuple(SPACES) != CONTROLLERS:  # a new controller needs its search space here
                       f"controller.config.CONTROLLERS {CONTROLLERS}")
 
 
-def _num(v: object) -> str:
+def number_text(v: object) -> str:
     """A number as a parameters file writes it (an integral float without '.0')."""
     if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
         return str(int(v))
