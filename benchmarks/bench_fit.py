@@ -52,7 +52,7 @@ def main() -> int:
     # one residual evaluation alone (the unit of work), same process and machine
     from plant_fmu.fit import Replayer, make_windows
 
-    rep = Replayer([make_windows(log, 0.5, 1.0 - np.exp(-2 * np.pi * 95 * log.ts), 0.6)])
+    rep = Replayer([make_windows(log, 0.5, 1.0 - np.exp(-2 * np.pi * 95 * log.ts), 0.6, 1.0e5)])
     prm = PlantParams().vector()
     rep.residuals(prm)
     one = []

@@ -212,15 +212,19 @@ def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
                     "y_ref" not in reader.fieldnames):
                 raise ReferenceError(f"{where}: expected a header with columns 't' (s) and "
                                      f"'y_ref' (m), got {reader.fieldnames!r}")
+            twice = fileio.duplicate_names(list(reader.fieldnames), ("t", "y_ref"))
+            if twice:  # DictReader would silently take the last of them
+                raise ReferenceError(f"{where}: column(s) {twice} appear more than once in "
+                                     "the header; expected 't' and 'y_ref' once each")
             for r in reader:
                 if len(tl) >= MAX_CSV_ROWS:
                     raise ReferenceError(f"{where}: more than {MAX_CSV_ROWS} rows; expected at "
                                          f"most that many (one per 0.1 ms over the longest "
                                          f"experiment, {MAX_SAMPLES} samples)")
                 try:
-                    tl.append(float(r["t"]))
-                    yl.append(float(r["y_ref"]))
-                except (TypeError, ValueError):
+                    tl.append(fileio.csv_number(r["t"]))
+                    yl.append(fileio.csv_number(r["y_ref"]))
+                except (TypeError, ValueError, AttributeError):
                     raise ReferenceError(
                         f"{where}, line {reader.line_num}: t = {r.get('t')!r}, y_ref = "
                         f"{r.get('y_ref')!r}: expected numbers (s, m)") from None

@@ -40,6 +40,7 @@ import numpy as np
 
 from controller.experiment import TIMESERIES_COLUMNS
 from controller.outputs import NA, writing
+from plant_fmu import fileio
 from plant_fmu.fitlog import LogError, read_rows
 
 from .rt import leave_loop_cpu, now_ns, set_thread_priority
@@ -256,7 +257,7 @@ def read_log(path: str | Path) -> dict[str, np.ndarray]:
         if name == "fault":
             out[name] = np.array(col, dtype=object)
         else:
-            out[name] = np.array([float(v) if v != NA else math.nan for v in col])
+            out[name] = np.array([fileio.csv_number(v) if v != NA else math.nan for v in col])
     return out
 
 

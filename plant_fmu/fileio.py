@@ -13,7 +13,8 @@ goes through here, so that
 * no output file holds ``NaN`` or ``Infinity``, which strict JSON parsers reject:
   :func:`strict_json` turns non-finite floats into ``null``;
 * a file that cannot be read (missing, a folder, unreadable, not UTF-8) gives the
-  same one-line error whatever reads it (:func:`reading`).
+  same one-line error whatever reads it (:func:`reading`), and a CSV cell is a number
+  by one rule (:func:`csv_number`).
 
 This module is pure standard library: the plant package stays cheap to import.
 """
@@ -88,6 +89,23 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def csv_number(cell: str) -> float:
+    """A number of a CSV cell as the toolkit reads it: Python's ``float`` of the cell
+    without its surrounding spaces, but never a Python literal with ``_`` digit
+    separators (``float("0.1_0")`` is 0.1: a mangled cell, not a number). ValueError
+    otherwise; non-finite values are the caller's to refuse."""
+    text = cell.strip()
+    if "_" in text:
+        raise ValueError(f"{cell!r} is not a number")
+    return float(text)
+
+
+def duplicate_names(header: list[str], names: tuple[str, ...] | list[str]) -> list[str]:
+    """The entries of ``names`` that ``header`` holds more than once (a CSV reader
+    would silently take one of them)."""
+    return [n for n in names if header.count(n) > 1]
 
 
 def stderr_line(line: str) -> None:

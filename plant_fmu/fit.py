@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from . import core, replay
+from . import core, fileio, replay
 from .fitlog import GridLog, LogError, check_period, read_log
 from .params import PARAMETER_INFO, ParameterError, PlantParams
 
@@ -134,12 +134,9 @@ def read_start(path: str | Path | None) -> PlantParams:
         import tomli as tomllib
     p = Path(path)
     try:
-        with p.open("rb") as fh:
+        with fileio.reading(p, "--params", FitError, "a TOML parameters file"), \
+                p.open("rb") as fh:
             data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise FitError(f"--params {str(p)!r}: no such file") from None
-    except OSError as exc:
-        raise FitError(f"--params {str(p)!r}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise FitError(f"--params {str(p)!r}: not valid TOML ({exc})") from None
     table = data.get("plant", {})
@@ -181,7 +178,23 @@ def _local_fit(vals: np.ndarray, k0: int) -> tuple[float, float] | None:
     return float(c[2]), float(c[1])
 
 
-def check_units(log: GridLog, stroke: float) -> None:
+#: a log whose position moves less than this (m) has no motion to fit: 50 counts of
+#: the testbed's 0.01 mm encoder
+MIN_Y_RANGE_M = 0.5e-3
+#: a log resting within this (m) of an end stop is at the stop, not stuck
+END_STOP_M = 1.0e-3
+#: the parameters that only motion informs
+MOTION = ("mass", "f_static_pos", "f_static_neg", "f_coulomb_pos", "f_coulomb_neg",
+          "c_viscous_pos", "c_viscous_neg", "v_stribeck_pos", "v_stribeck_neg")
+#: nor does one whose chamber pressure moves less than this (Pa) while its fill valve
+#: opens: a stuck sensor
+MIN_P_RANGE_PA = 5.0e3
+#: absolute chamber pressures sit near P_0 or above whenever an exhaust valve is open;
+#: a log with this share of its samples below half of P_0 holds gauge pressures
+GAUGE_SHARE = 0.01
+
+
+def check_units(log: GridLog, stroke: float, p_atm: float) -> None:
     """Refuse a log whose ``y`` or pressures are not in the SI units the fit expects
     (e.g. millimetres, bar or gauge pressures): FitError naming the column."""
     y = log.y[log.present]
@@ -195,6 +208,48 @@ def check_units(log: GridLog, stroke: float) -> None:
             raise FitError(f"log {log.path!r}, column {c!r}: values from {v.min():g} to "
                            f"{v.max():g}; expected absolute pressures in Pa (about 1e5 to "
                            "1e6)")
+        low = float(np.mean(v < 0.5 * p_atm))
+        if low > GAUGE_SHARE:
+            raise FitError(f"log {log.path!r}, column {c!r}: {100 * low:.3g} % of the samples "
+                           f"below {0.5 * p_atm:g} Pa, half of P_0 = {p_atm:g} Pa; expected "
+                           "absolute pressures (a gauge sensor reads 0 at the atmosphere: add "
+                           "P_0)")
+
+
+def check_excitation(logs: Sequence[GridLog], free: Sequence[str], stroke: float,
+                     p_supply: float) -> None:
+    """Refuse logs that cannot inform the plant (FitError naming the log and column):
+
+    * a log whose position stays put away from the end stops while a motion parameter
+      (mass, friction) is free: a stuck encoder, or a clamped piston, would be
+      "explained" by a friction large enough to hold it (a rest *at* an end stop is
+      fine: there the motion parameters have no effect and are reported so);
+    * a chamber pressure that barely moves over a log in which its fill valve opens,
+      below the supply pressure: a stuck sensor.
+    """
+    motion = [n for n in free if n in MOTION]
+    if motion:
+        for g in logs:
+            y = g.y[g.present]
+            if float(np.ptp(y)) < MIN_Y_RANGE_M and float(y.min()) > END_STOP_M and \
+                    float(y.max()) < stroke - END_STOP_M:
+                raise FitError(
+                    f"log {g.path!r}, column 'y': stays within {1e3 * np.ptp(y):.3g} mm of "
+                    f"{float(np.median(y)):g} m over the whole log, away from the end stops, "
+                    f"while {', '.join(motion)} are fitted; expected the piston to move (at "
+                    f"least {1e3 * MIN_Y_RANGE_M:g} mm): a stuck encoder or a clamped piston "
+                    "would be fitted as a friction that holds it (leave the motion "
+                    "parameters out of --free, or check the encoder)")
+    for g in logs:
+        for c, fill, valve in (("pa", 0, "v1"), ("pb", 2, "v3")):
+            p = getattr(g, c)[g.present]
+            # a fill valve that opens raises the chamber's pressure unless it is at P_s
+            if g.cmd[:, fill].any() and float(np.ptp(p)) < MIN_P_RANGE_PA and \
+                    float(p.max()) < p_supply - MIN_P_RANGE_PA:
+                raise FitError(f"log {g.path!r}, column {c!r}: stays within "
+                               f"{1e-3 * float(np.ptp(p)):.3g} kPa over the whole log although "
+                               f"{valve} fills the chamber; expected the pressure to rise by at "
+                               f"least {1e-3 * MIN_P_RANGE_PA:g} kPa: a stuck pressure sensor?")
 
 
 @dataclass
@@ -222,7 +277,8 @@ class Windows:
         return int(self.starts.size)
 
 
-def make_windows(log: GridLog, window_s: float, alpha: float, stroke: float) -> Windows:
+def make_windows(log: GridLog, window_s: float, alpha: float, stroke: float,
+                 p_atm: float) -> Windows:
     """Cut ``log`` into windows of ``window_s`` and estimate each initial state.
 
     A window starts where the command has not changed for 20 ms before and 8
@@ -239,7 +295,7 @@ def make_windows(log: GridLog, window_s: float, alpha: float, stroke: float) -> 
         raise FitError(f"log {log.path!r}: {log.n} samples, fewer than one window "
                        f"({w} samples of --window {window_s:g} s plus {lead} of lead-in); "
                        "use a longer log or a shorter --window")
-    check_units(log, stroke)
+    check_units(log, stroke, p_atm)
     pa_hat = pressure_estimate(log.pa, log.present, alpha)
     pb_hat = pressure_estimate(log.pb, log.present, alpha)
     change = np.zeros(log.n, dtype=bool)
@@ -379,8 +435,14 @@ class FitResult:
     samples: int = 0
     rms_start: dict[str, float] = field(default_factory=dict)
     rms_fit: dict[str, float] = field(default_factory=dict)
+    #: why the identified estimates were not applied (``params`` is then ``start``):
+    #: set where, with the parameters not identified back at their start values, they
+    #: fit the logs worse than the start values do ("" if applied)
+    not_applied: str = ""
 
     def fitted_values(self) -> dict[str, float]:
+        if self.not_applied:
+            return {}
         return {p.name: p.estimate for p in self.table if p.identified}
 
 
@@ -446,13 +508,14 @@ def fit(logs: Sequence[GridLog], start: PlantParams, free: Sequence[str],
     for n in free:
         a, b = bounds_of(n, start)
         if not a <= flat_start[n] <= b:
-            raise FitError(f"start value {n} = {flat_start[n]!r} is outside the fit's bounds "
-                           f"[{a:g}, {b:g}] {PARAMETER_INFO[n][1]}")
+            raise FitError(f"start value {n} = {float(flat_start[n])!r} is outside the fit's "
+                           f"bounds [{a:g}, {b:g}] {PARAMETER_INFO[n][1]}")
     ts = check_period(list(logs))
     alpha = 1.0 - math.exp(-2.0 * math.pi * sensor_filter_hz * ts) if sensor_filter_hz > 0 \
         else 1.0
     stroke = start.cylinder.stroke
-    wins = [make_windows(g, window_s, alpha, stroke) for g in logs]
+    wins = [make_windows(g, window_s, alpha, stroke, start.supply.p_atm) for g in logs]
+    check_excitation(logs, free, stroke, start.supply.p_supply)
     rep = Replayer(wins)
     base = start.vector()
     flat0 = start.flat()
@@ -473,7 +536,7 @@ def fit(logs: Sequence[GridLog], start: PlantParams, free: Sequence[str],
         for n, a, b, ref in zip(active, lo, hi, refs, strict=True):
             v = flat0[n]
             if not a * ref <= v <= b * ref:
-                raise FitError(f"start value {n} = {v!r} is outside the fit's bounds "
+                raise FitError(f"start value {n} = {float(v)!r} is outside the fit's bounds "
                                f"[{a * ref:g}, {b * ref:g}] {PARAMETER_INFO[n][1]}")
         theta0 = np.clip(np.array([current[n] for n in active]) / refs, lo, hi)
         idx = np.array([INDEX[n] for n in active])
@@ -556,11 +619,24 @@ def fit(logs: Sequence[GridLog], start: PlantParams, free: Sequence[str],
     values = {n: results[n].estimate for n in free if results[n].identified}
     fitted = start.with_values(**values) if values else start
     r1 = rep.residuals(fitted.vector())
+    # the identified estimates come from the joint fit; with a strongly correlated
+    # partner back at its start value they can fit worse than the start: then apply
+    # nothing rather than write a plant that is worse than the one the fit began from
+    not_applied = ""
+    cost0 = float(np.sum(r0 * r0))
+    cost1 = float(np.sum(r1 * r1))
+    if values and not cost1 <= cost0:
+        not_applied = (f"with the parameters not identified kept at their start values, the "
+                       f"identified estimates fit the logs worse than the start values (cost "
+                       f"{0.5 * cost1:.6g} against {0.5 * cost0:.6g}); the start values are "
+                       "kept: fit fewer parameters (--free) or use a richer log")
+        fitted = start
+        r1 = r0
     table = [results[n] for n in free]
     return FitResult(fitted, start, table, passes, rep.evaluations, rep.steps,
                      time.perf_counter() - t_wall, sum(w.n_windows for w in wins),
                      int(sum(g.present.sum() for g in logs)), rms_start,
-                     rms_by_channel(rep, r1))
+                     rms_by_channel(rep, r1), not_applied)
 
 
 # ============================================================================
@@ -584,7 +660,7 @@ def window_errors(log: GridLog, params: PlantParams, window_s: float = 0.5,
     logged state."""
     alpha = 1.0 - math.exp(-2.0 * math.pi * sensor_filter_hz * log.ts) \
         if sensor_filter_hz > 0 else 1.0
-    w = make_windows(log, window_s, alpha, params.cylinder.stroke)
+    w = make_windows(log, window_s, alpha, params.cylinder.stroke, params.supply.p_atm)
     rep = Replayer([w])
     rep.simulate(params.vector())
     buf = rep.buffers[0]

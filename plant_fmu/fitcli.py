@@ -9,6 +9,7 @@ interrupted fit leaves no partial ``fitted.toml``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import shlex
 import sys
@@ -18,6 +19,64 @@ from typing import Any
 from .fileio import OutputError, atomic_path, atomic_write_text, stderr_line, write_json
 
 EXIT_INPUT = 2
+#: the longest --window (s): a run log's longest (600,000 samples at 1 kHz)
+MAX_WINDOW_S = 600.0
+#: --sensor-filter-hz other than 0 (off): the fit inverts the filter, which multiplies
+#: the noise by about f_sample / (2 pi f_c); below 1 Hz that swamps any signal
+FILTER_HZ_RANGE = (1.0, 1.0e5)
+MAX_NFEV = 100_000
+
+
+def _check_options(args: argparse.Namespace, error: Any) -> None:
+    """``error(message)`` for an option outside its range, naming it and the range."""
+    if not (math.isfinite(args.window) and 0 < args.window <= MAX_WINDOW_S):
+        raise error(f"--window {args.window!r}: expected a duration in (0, {MAX_WINDOW_S:g}] s")
+    lo, hi = FILTER_HZ_RANGE
+    f = args.sensor_filter_hz
+    if not (f == 0 or (math.isfinite(f) and lo <= f <= hi)):
+        raise error(f"--sensor-filter-hz {f!r}: expected 0 (unfiltered pressures) or a "
+                    f"cut-off in [{lo:g}, {hi:g}] Hz")
+    if not (0 < args.tolerance < 1):
+        raise error(f"--tolerance {args.tolerance!r}: expected a fraction in (0, 1)")
+    if not 1 <= args.max_nfev <= MAX_NFEV:
+        raise error(f"--max-nfev {args.max_nfev!r}: expected an integer in [1, {MAX_NFEV}]")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and a.samefile(b)
+    except OSError:
+        return False
+
+
+def _check_files(args: argparse.Namespace, out: Path, error: Any) -> None:
+    """Each log once (by file, or by content), no log both fitted and validated, and no
+    output that would overwrite an input."""
+    import hashlib
+
+    seen: dict[str, Path] = {}
+    for option, paths in (("LOG", args.logs), ("--validate", args.validate)):
+        for p in paths:
+            try:
+                digest = hashlib.sha256(p.read_bytes()).hexdigest()
+            except OSError:
+                continue  # read_log names the problem
+            if digest in seen:
+                first = seen[digest]
+                what = "the same file as" if _same_file(p, first) else "identical to"
+                raise error(f"{option} {str(p)!r} is {what} {str(first)!r}; expected each log "
+                            "once (a log given twice counts its windows twice and makes the "
+                            "standard errors look smaller than they are; a validation log "
+                            "must not be one that is fitted)")
+            seen[digest] = p
+    inputs = [("--params", args.params)] if args.params is not None else []
+    inputs += [("LOG", p) for p in args.logs] + [("--validate", p) for p in args.validate]
+    folder = out.parent if str(out.parent) else Path(".")
+    for option, p in inputs:
+        for target in (out, folder / "fit.json", folder / "fit.png"):
+            if _same_file(p, target):
+                raise error(f"--out {str(out)!r} would overwrite {option} {str(p)!r} "
+                            f"({target.name}); choose another output")
 
 
 def add_fit_parser(sub: Any) -> None:
@@ -69,8 +128,11 @@ def fitted_toml(res: Any, command: str) -> str:
              "# that differs from Table 1: the identified estimates and the start values "
              "of the rest.",
              "#", f"# {'parameter':<16} {'start':>12} {'estimate':>12} {'SE':>10}  status"]
+    if res.not_applied:
+        lines.append(f"# NOT APPLIED: {res.not_applied}")
     for p in res.table:
-        st = "identified" if p.identified else f"NOT identified ({p.reason}); start kept"
+        st = ("identified" + ("; start kept (not applied)" if res.not_applied else "")
+              if p.identified else f"NOT identified ({p.reason}); start kept")
         lines.append(f"# {p.name:<16} {p.start:>12.5g} {p.estimate:>12.5g} {p.se:>10.3g}  "
                      f"{st}")
     base = PlantParams().flat()
@@ -92,6 +154,7 @@ def _report(res: Any, validation: list[dict[str, Any]], command: str) -> dict[st
         "simulated_steps": res.steps, "wall_s": res.wall_s, "windows": res.windows,
         "samples": res.samples,
         "rms_start": res.rms_start, "rms_fitted": res.rms_fit,
+        "applied": not res.not_applied, "not_applied_reason": res.not_applied,
         "validation": [{k: v for k, v in d.items() if not k.startswith("_")}
                        for d in validation],
     }
@@ -137,26 +200,24 @@ def cmd_fit(args: argparse.Namespace) -> int:
     command = "pneumatic-plant fit " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if sys.argv[1:2] == ["fit"] else "pneumatic-plant fit"
     try:
-        if not (math.isfinite(args.window) and args.window > 0):
-            raise fitmod.FitError(f"--window {args.window!r}: expected a duration > 0 s")
-        if not (math.isfinite(args.sensor_filter_hz) and args.sensor_filter_hz >= 0):
-            raise fitmod.FitError(f"--sensor-filter-hz {args.sensor_filter_hz!r}: expected >= 0")
-        if not (0 < args.tolerance < 1):
-            raise fitmod.FitError(f"--tolerance {args.tolerance!r}: expected a fraction in (0, 1)")
-        if args.max_nfev < 1:
-            raise fitmod.FitError(f"--max-nfev {args.max_nfev!r}: expected an integer >= 1")
+        _check_options(args, fitmod.FitError)
         out: Path = args.out
         if out.suffix != ".toml":
             raise fitmod.FitError(f"--out {str(out)!r}: expected a .toml file name")
         if out.is_dir():
             raise fitmod.FitError(f"--out {str(out)!r} is a folder; expected a .toml file name")
+        _check_files(args, out, fitmod.FitError)
         free = fitmod.parse_free(args.free)
         start = fitmod.read_start(args.params)
         logs = [fitmod.read_log(p) for p in args.logs]
         vlogs = [fitmod.read_log(p) for p in args.validate]
-        from .fileio import check_output_dir
+        from .fileio import LOCK_NAME, claim_output_dir
 
-        check_output_dir(out.parent if str(out.parent) else ".", "--out")
+        # held until the process ends: two fits into one folder would mix their files
+        folder = out.parent if str(out.parent) else Path(".")
+        lock = folder / LOCK_NAME
+        had_lock = lock.exists()
+        claim = claim_output_dir(folder, "--out")
         res = fitmod.fit(logs, start, free, window_s=args.window,
                     sensor_filter_hz=args.sensor_filter_hz, rel_tol=args.tolerance,
                     max_nfev=args.max_nfev,
@@ -170,6 +231,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
                                "start": {k: v for k, v in es.items() if not k.startswith("_")},
                                "_traces": ef})
     except (fitmod.FitError, fitmod.LogError, OutputError, ValueError) as exc:
+        if "claim" in locals():  # a refused fit leaves the folder as it found it
+            claim.release()
+            if not had_lock:
+                with contextlib.suppress(OSError):
+                    lock.unlink()
         print(f"pneumatic-plant fit: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     print(f"{len(logs)} log(s), {res.samples} samples, {res.windows} windows of "
@@ -180,6 +246,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         st = "identified" if p.identified else f"NOT identified: {p.reason}"
         print(f"{p.name:<16}{p.unit:<12}{p.start:>12.5g}{p.estimate:>12.5g}{p.se:>11.3g}  "
               f"{st}")
+    if res.not_applied:
+        print(f"pneumatic-plant fit: warning: not applied: {res.not_applied}", file=sys.stderr)
     print(f"fit logs, unfiltered errors: start y {res.rms_start['y_mm']:.3f} mm, p "
           f"{res.rms_start['p_kpa']:.3f} kPa; fitted y {res.rms_fit['y_mm']:.3f} mm, p "
           f"{res.rms_fit['p_kpa']:.3f} kPa")
@@ -206,6 +274,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"pneumatic-plant fit: error: cannot write the results: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    claim.release()
     print(f"wrote {out}, {out.parent / 'fit.json'}"
           + ("" if args.no_plots else f", {out.parent / 'fit.png'}"))
     return 0

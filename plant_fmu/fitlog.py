@@ -23,6 +23,9 @@ import numpy as np
 from . import fileio
 
 REQUIRED = ("t", "y", "pa", "pb", "v1", "v2", "v3", "v4")
+#: the longest sample period a log may have: the valves' delays are a few ms, so a
+#: coarser log cannot inform the plant (and a period of 1 is t in ms, not s)
+MAX_PERIOD_S = 0.02
 
 
 class LogError(ValueError):
@@ -63,13 +66,34 @@ def read_rows(path: str | Path, what: str = "log") -> list[list[str]]:
     last line without its newline (cut by a kill) is dropped. :class:`LogError`
     (naming ``what`` and the path) if the file cannot be read."""
     p = Path(path)
+    # utf-8-sig: a header written by a spreadsheet starts with a byte-order mark
     with fileio.reading(p, what, LogError, "a CSV log"), \
-            p.open(newline="", encoding="utf-8") as fh:
+            p.open(newline="", encoding="utf-8-sig") as fh:
         text = fh.read()
     lines = text.split("\n")
     if lines and lines[-1] != "":
         lines = lines[:-1]  # a last row cut by a kill
-    return list(csv.reader([ln for ln in lines if ln.strip()]))
+    numbers = [i + 1 for i, ln in enumerate(lines) if ln.strip()]
+    reader = csv.reader([lines[i - 1] for i in numbers])
+    rows: list[list[str]] = []
+    start = 1
+    try:
+        for row in reader:
+            if reader.line_num > start:  # one row took several lines: an open quote
+                raise csv.Error("a quoted cell runs over several lines")
+            rows.append(row)
+            start = reader.line_num + 1
+    except csv.Error as exc:  # a stray quote, a cell beyond the csv module's field limit
+        line = numbers[min(max(start, 1), len(numbers)) - 1]
+        raise LogError(f"{what} {str(p)!r}, line {line}: not a valid CSV row ({exc}); "
+                       "expected comma-separated values (a quote that is not closed runs "
+                       "one cell on over the lines after it)") from None
+    return rows
+
+
+def shown(cell: str, most: int = 40) -> str:
+    """A cell for a message: its repr, cut to ``most`` characters."""
+    return repr(cell if len(cell) <= most else cell[:most] + "...")
 
 
 def read_log(path: str | Path) -> GridLog:
@@ -80,6 +104,10 @@ def read_log(path: str | Path) -> GridLog:
         raise LogError(f"log {name!r}: empty file, expected a CSV header with columns "
                        f"{list(REQUIRED)}")
     header = [h.strip() for h in rows[0]]
+    twice = fileio.duplicate_names(header, REQUIRED)
+    if twice:
+        raise LogError(f"log {name!r}: column(s) {twice} appear more than once in the header; "
+                       "expected each of t, y, pa, pb, v1..v4 once")
     missing = [c for c in REQUIRED if c not in header]
     if missing:
         raise LogError(f"log {name!r}: missing column(s) {missing}; expected at least "
@@ -94,27 +122,27 @@ def read_log(path: str | Path) -> GridLog:
         vals = np.empty(len(body))
         for i, r in enumerate(body):
             try:
-                vals[i] = float(r[j])
+                vals[i] = fileio.csv_number(r[j])
             except (IndexError, ValueError):
                 cell = r[j] if j < len(r) else "<missing>"
-                raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {cell!r} is not a "
-                               "number") from None
+                raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {shown(cell)} is not "
+                               "a number") from None
         bad = ~np.isfinite(vals)
         if bad.any():
             i = int(np.nonzero(bad)[0][0])
             raise LogError(f"log {name!r}, column {c!r}: {int(bad.sum())} non-finite value(s), "
-                           f"first at row {i + 2} ({body[i][j]!r}); expected finite numbers")
+                           f"first at row {i + 2} ({shown(body[i][j])}); expected finite numbers")
         cols[c] = vals
     for c in ("v1", "v2", "v3", "v4"):
         bad = (cols[c] != 0.0) & (cols[c] != 1.0)
         if bad.any():
             i = int(np.nonzero(bad)[0][0])
-            raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {cols[c][i]!r}; "
+            raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {float(cols[c][i])!r}; "
                            "expected 0 or 1")
     for c in ("pa", "pb"):
         if (cols[c] <= 0.0).any():
             i = int(np.nonzero(cols[c] <= 0.0)[0][0])
-            raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {cols[c][i]!r} Pa; "
+            raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {float(cols[c][i])!r} Pa; "
                            "expected an absolute pressure > 0 Pa")
     return to_grid(name, cols)
 
@@ -128,13 +156,17 @@ def to_grid(name: str, cols: dict[str, np.ndarray]) -> GridLog:
     if (dt <= 0.0).any():
         i = int(np.nonzero(dt <= 0.0)[0][0])
         raise LogError(f"log {name!r}, column 't': not increasing at row {i + 3} "
-                       f"(t = {t[i + 1]!r} s after {t[i]!r} s); expected one run with "
-                       "monotonic time")
+                       f"(t = {float(t[i + 1])!r} s after {float(t[i])!r} s); expected one "
+                       "run with monotonic time")
     # the logs write t in decimal (6 places in run's): the period to 1 ns
     ts = round(float(np.median(dt)), 9)
     if ts <= 0.0:
-        raise LogError(f"log {name!r}, column 't': sample period {np.median(dt)!r} s; "
+        raise LogError(f"log {name!r}, column 't': sample period {float(np.median(dt))!r} s; "
                        "expected at least 1 ns")
+    if ts > MAX_PERIOD_S:
+        raise LogError(f"log {name!r}, column 't': sample period {ts:g} s; expected t in "
+                       f"seconds and a period of at most {MAX_PERIOD_S:g} s (the rig samples "
+                       "at 1 kHz: 0.001 s; t in ms or us?)")
     steps = dt / ts
     k_step = np.rint(steps)
     # the run log writes t with 6 decimals: allow that rounding, nothing more

@@ -112,6 +112,22 @@ def test_a_csv_reference_ending_late_is_refused_without_allocating(tmp_path: Pat
     assert str(p) in msg and "1e+10 samples" in msg and str(MAX_SAMPLES) in msg
 
 
+@pytest.mark.parametrize("text, needle", [
+    ("t,y_ref,y_ref\n0,0.3,0.1\n1,0.3,0.1\n", "['y_ref'] appear more than once"),
+    ("t,t,y_ref\n0,5,0.3\n1,6,0.3\n", "['t'] appear more than once"),
+    ("t,y_ref\n0,0.3\n1,0.3_5\n", "expected numbers"),
+    ("t,y_ref\n0,0.3\n1_0,0.3\n", "expected numbers"),
+])
+def test_a_csv_reference_with_a_doubled_column_or_a_mangled_number_is_refused(
+        tmp_path: Path, text: str, needle: str) -> None:
+    """csv.DictReader keeps the last of two columns of one name, and Python's float
+    reads "0.3_5" as 0.35: both were taken without a word."""
+    p = _write(tmp_path, "r.csv", text)
+    with pytest.raises(ReferenceError) as exc:
+        from_csv(p)
+    assert needle in str(exc.value) and str(p) in str(exc.value)
+
+
 @pytest.mark.parametrize("argv", [
     ["run", "--rig", "virtual", "--controller", "smc3", "--duration", "1e12"],
     ["run", "--rig", "virtual", "--controller", "smc3", "--duration", "700"],
