@@ -52,13 +52,38 @@ from controller.references import (
 from controller.sensors import SensorConfig, SensorLayer
 from plant_fmu.params import InitialState, ParameterError
 
-from .config import RigConfig, RigConfigError, load_rig_config
+from .config import MAX_LATENESS_S, RigConfig, RigConfigError, load_rig_config
 from .daq import Daq, RigError
 
 EXIT_TRIP = 3
 EXIT_RIG = 4
 
 
+def max_lateness(text: str) -> float:
+    """argparse type of ``--max-lateness`` (``run`` and ``identify``): what
+    ``safety.max_lateness_s`` accepts, a finite number of seconds in
+    ``(0, MAX_LATENESS_S]``."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and 0.0 < v <= MAX_LATENESS_S):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a finite number of seconds in (0, {MAX_LATENESS_S:g}] "
+            f"(as safety.max_lateness_s; {MAX_LATENESS_S:g} s is the longest run at 1 kHz)")
+    return v
+
+
+def out_dir(text: str) -> Path:
+    """argparse type of ``--out`` (``run`` and ``identify``): a folder name. An empty
+    one would silently be the current folder (``Path('')`` is ``.``)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a folder name ('.' for the current folder)")
+    if "\0" in text:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a folder name without a NUL character")
+    return Path(text)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -89,7 +114,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=positive_float, metavar="S",
                    help="run length (s); a trajectory shorter than this holds its last "
                         f"value; at most {MAX_SAMPLES} samples (600 s at 1 kHz)")
-    r.add_argument("--out", type=Path, default=Path("out/hil"), metavar="DIR",
+    r.add_argument("--out", type=out_dir, default=Path("out/hil"), metavar="DIR",
                    help="output directory (default out/hil)")
     r.add_argument("--mass", type=positive_float, metavar="KG",
                    help="virtual rig: total moving mass of the plant (kg)")
@@ -104,10 +129,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-realtime", action="store_true",
                    help="skip SCHED_FIFO, mlockall, pinning, idle polling and the GC "
                         "freeze")
-    r.add_argument("--max-lateness", type=positive_float, metavar="S",
+    r.add_argument("--max-lateness", type=max_lateness, metavar="S",
                    help="override safety.max_lateness_s (a sample later than this after its "
                         "deadline trips the run; e.g. 1.0 for long virtual runs on a shared "
-                        "VM whose host steals the CPU for milliseconds)")
+                        f"VM whose host steals the CPU for milliseconds; at most "
+                        f"{MAX_LATENESS_S:g} s)")
     from .identify import add_identify_parser
 
     add_identify_parser(sub)

@@ -46,6 +46,12 @@ class RigConfigError(ValueError):
     """A rig configuration file or value is invalid (names the table, key and value)."""
 
 
+#: s, the largest ``safety.max_lateness_s`` (and ``--max-lateness``): the longest run at
+#: 1 kHz (controller.references.MAX_SAMPLES samples). A sample that late could not trip
+#: any such run; a larger value is a typo (1e308 s overflowed the limit in ns).
+MAX_LATENESS_S = 600.0
+_LATENESS_WHY = "at most the longest run at 1 kHz"
+
 _b = schema.bounds  # a field's range and
 _one_of = schema.one_of  # its choices, both checked by schema.check_fields in __post_init__
 
@@ -294,7 +300,8 @@ class SafetyConfig:
     min_supply_pa : float
         Arming refuses a supply pressure below this (Pa absolute).
     max_lateness_s : float
-        A sample taken later than this after its deadline trips (s).
+        A sample taken later than this after its deadline trips (s); at most
+        :data:`MAX_LATENESS_S`.
     max_consecutive_overruns : int
         More consecutive missed deadlines than this trips.
     watchdog_timeout_s : float
@@ -313,7 +320,8 @@ class SafetyConfig:
     stroke_max_m: float = field(default=0.59, metadata=_b(unit="m"))
     max_speed_m_per_s: float = field(default=3.0, metadata=_b(0.0, unit="m/s", strict_lo=True))
     min_supply_pa: float = field(default=4.0e5, metadata=_b(0.0, unit="Pa"))
-    max_lateness_s: float = field(default=0.005, metadata=_b(0.0, unit="s", strict_lo=True))
+    max_lateness_s: float = field(default=0.005, metadata=_b(
+        0.0, MAX_LATENESS_S, unit="s", strict_lo=True, why=_LATENESS_WHY))
     max_consecutive_overruns: int = field(default=5, metadata=_b(0))
     watchdog_timeout_s: float = field(default=0.02, metadata=_b(0.0, unit="s", strict_lo=True))
     device_watchdog: bool = True

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +28,7 @@ import numpy as np
 from controller.base import BackwardDifference
 from controller.modes import PAPER_THREE_MODES, ValveCommand
 from controller.plant import Measurement
-from controller.references import PAD, Reference
+from controller.references import MAX_SAMPLES, PAD, Reference, ReferenceError, check_samples
 from controller.smc import Smc3
 
 if TYPE_CHECKING:
@@ -41,6 +43,10 @@ M1: Valves = (1, 0, 0, 1)  # fill A, exhaust B, eq. (1)
 M2: Valves = (0, 1, 1, 0)  # exhaust A, fill B
 VENT: Valves = (0, 1, 0, 1)  # both chambers to atmosphere
 CHARGE: Valves = (1, 0, 1, 0)  # both chambers to supply
+#: s, the longest recentering before a segment (SMC3 gives up settling after it)
+RECENTER_MAX_S = 1.5
+#: the largest --seed, as controller.cli.seed_int (numpy's generator, NOMAD's int32)
+SEED_MAX = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -159,7 +165,7 @@ class ExcitationController:
     def __init__(self, segments: list[Segment], ts: float, n_samples: int,
                  soft_min_m: float, soft_max_m: float, guard_m: float = 0.05,
                  guard_speed_m_per_s: float = 1.0, settle_tol_m: float = 0.005,
-                 settle_s: float = 0.15, recenter_max_s: float = 1.5) -> None:
+                 settle_s: float = 0.15, recenter_max_s: float = RECENTER_MAX_S) -> None:
         self.segments = segments
         self.ts = ts
         self.n = n_samples
@@ -258,6 +264,38 @@ class ExcitationController:
                 "segments_cut": float(sum(1 for r in self.records if r.cut_short))}
 
 
+def min_samples(ts: float, stroke: float = 0.6) -> int:
+    """The fewest samples (at ``ts``, s) of an experiment that plays a segment: the
+    longest recentering and the first segment of :func:`design`, counted as
+    :class:`ExcitationController` counts them (every step at least one sample)."""
+    first = design(0.0, 0, stroke)[0]
+    return int(round(RECENTER_MAX_S / ts)) + sum(max(int(round(d / ts)), 1)
+                                                  for d, _ in first.pattern)
+
+
+def check_inputs(duration: float, seed: int, ts: float, stroke: float = 0.6,
+                 duration_name: str = "duration", seed_name: str = "seed") -> int:
+    """The number of samples of the experiment; before anything runs or is written.
+
+    ReferenceError unless ``duration`` (s) is a finite number of at least
+    :func:`min_samples` and at most :data:`controller.references.MAX_SAMPLES` samples
+    at ``ts`` (s); ValueError unless ``seed`` is an integer in ``0..SEED_MAX``. The
+    messages name ``duration_name`` and ``seed_name`` (the options of the command).
+    """
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not (
+            0 <= seed <= SEED_MAX):
+        raise ValueError(f"{seed_name} = {seed!r}: expected an integer in 0..{SEED_MAX}")
+    n_min = min_samples(ts, stroke)
+    if (not isinstance(duration, bool) and isinstance(duration, numbers.Real)
+            and math.isfinite(duration) and duration > 0.0 and duration / ts < n_min - 0.5):
+        raise ReferenceError(
+            f"{duration_name} = {duration!r} s: expected at least {n_min * ts:g} s, "
+            f"{n_min} samples at Ts = {ts:g} s (the longest recentering, "
+            f"{RECENTER_MAX_S:g} s, and the first segment), and at most "
+            f"{MAX_SAMPLES * ts:g} s ({MAX_SAMPLES} samples)")
+    return check_samples(duration, ts, duration_name)  # finite, > 0, <= MAX_SAMPLES
+
+
 def segment_table(ctrl: ExcitationController) -> list[dict[str, object]]:
     """The segments as run (JSON-able)."""
     return [dataclasses.asdict(r) for r in ctrl.records]
@@ -269,6 +307,7 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
     """Run the experiment; write ``timeseries.csv`` and ``identify.json`` in ``out``.
 
     Returns the summary written to ``identify.json``. Raises what
+    :func:`check_inputs` raises before anything is written, and what
     :class:`hil.bridge.RigPlant` raises (``SafetyTrip``, ``ArmingError``, RigError)
     after the log is closed.
     """
@@ -281,8 +320,8 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
 
     cfg = rig_cfg
     ts = cfg.device.ts
-    n = int(round(duration / ts))
     stroke = plant_params.cylinder.stroke
+    n = check_inputs(duration, seed, ts, stroke)
     segs = design(duration, seed, stroke)
     s = cfg.safety
     ctrl = ExcitationController(segs, ts, n, s.stroke_min_m, s.stroke_max_m)
@@ -324,7 +363,10 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
 
 def add_identify_parser(sub: argparse._SubParsersAction) -> None:
     """The ``pneumatic-hil identify`` subcommand."""
-    from controller.cli import positive_float
+    from controller.cli import positive_float, seed_int
+
+    from .cli import max_lateness, out_dir
+    from .config import MAX_LATENESS_S
 
     r = sub.add_parser(
         "identify", help="the identification experiment on a rig",
@@ -340,26 +382,30 @@ def add_identify_parser(sub: argparse._SubParsersAction) -> None:
                    help="virtual rig: its plant from the [plant] table of a parameters "
                         "file (e.g. a perturbed truth)")
     r.add_argument("--duration", type=positive_float, default=60.0, metavar="S",
-                   help="experiment length (s, default %(default)s)")
-    r.add_argument("--seed", type=int, default=0, help="seed of the PRBS segments")
+                   help="experiment length (s, default %(default)s); at least one "
+                        f"recentering and the first segment ({min_samples(1e-3) * 1e-3:g} s "
+                        f"at 1 kHz), at most {MAX_SAMPLES} samples (600 s at 1 kHz)")
+    r.add_argument("--seed", type=seed_int, default=0,
+                   help=f"seed of the PRBS segments (an integer in 0..{SEED_MAX})")
     r.add_argument("--arm", action="store_true",
                    help="nidaq rig: arm the valves (without it: a dry run)")
-    r.add_argument("--out", type=Path, default=Path("out/identify"), metavar="DIR")
+    r.add_argument("--out", type=out_dir, default=Path("out/identify"), metavar="DIR")
     r.add_argument("--noise", choices=("on", "off"), help="virtual rig: sensor noise")
     r.add_argument("--free-run", action="store_true",
                    help="virtual rig: no pacing, as fast as the machine allows (same "
                         "samples; the timing figures are then meaningless)")
     r.add_argument("--no-realtime", action="store_true",
                    help="skip SCHED_FIFO, mlockall, pinning, idle polling, GC freeze")
-    r.add_argument("--max-lateness", type=positive_float, metavar="S",
-                   help="override safety.max_lateness_s")
+    r.add_argument("--max-lateness", type=max_lateness, metavar="S",
+                   help=f"override safety.max_lateness_s (at most {MAX_LATENESS_S:g} s)")
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
     """The ``pneumatic-hil identify`` command (exit codes as ``run``'s)."""
     import sys
 
-    from controller.config import load_config
+    from controller.config import ConfigError, load_config
+    from controller.outputs import OutputError, message
     from plant_fmu.fileio import check_output_dir
 
     from .bridge import ArmingError, SafetyTrip
@@ -382,7 +428,13 @@ def cmd_identify(args: argparse.Namespace) -> int:
         # no pacing: wall-clock watchdogs would only measure the host's scheduling
         rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
             rig_cfg.safety, watchdog_timeout_s=max(rig_cfg.safety.watchdog_timeout_s, 1.0)))
-    check_output_dir(a.out, "--out")
+    # every option checked before the output folder is made or the rig is touched
+    check_inputs(a.duration, a.seed, rig_cfg.device.ts, exp.plant.cylinder.stroke,
+                 "--duration", "--seed")
+    try:
+        check_output_dir(a.out, "--out")
+    except OutputError as exc:  # bad input: exit status 2, as run's
+        raise ConfigError(message(exc)) from None
     if a.rig == "nidaq" and not a.arm:
         print("nidaq rig NOT armed (no --arm): the valves stay in the safe state (dry run)")
     print(f"identify on the {a.rig} rig, {a.duration:g} s")

@@ -153,3 +153,46 @@ def test_a_refused_run_creates_no_output_directory(tmp_path: Path, table: str,
     assert rc == 2
     assert "dvmpc7" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("value", ["", " ", "\t"])
+def test_run_refuses_an_empty_out(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                  capsys: pytest.CaptureFixture[str], value: str) -> None:
+    """``--out ''`` would silently be the current folder (``Path('')`` is ``.``)."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--rig", "virtual", "--controller", "smc3", "--duration", "0.1",
+              "--out", value])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and repr(value) in err and "folder name" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("value", ["1e308", "1e400", "601", "nan", "inf", "-0", "0", "x"])
+def test_run_refuses_a_bad_max_lateness(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                        value: str) -> None:
+    """--max-lateness takes what safety.max_lateness_s takes, (0, 600] s (1e308 s
+    overflowed the limit in ns: a traceback after the output folder was made)."""
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--rig", "virtual", "--controller", "smc3", "--duration", "0.1",
+              "--max-lateness", value, "--out", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--max-lateness" in err and repr(value) in err and "(0, 600]" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("value", ["1e308", "601.0", "1e300"])
+def test_a_rig_config_max_lateness_beyond_600_s_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str) -> None:
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(f"[safety]\nmax_lateness_s = {value}\n")
+    out = tmp_path / "out"
+    rc = main(["run", "--rig", "virtual", "--controller", "smc3", "--config", str(cfg),
+               "--duration", "0.1", "--no-realtime", "--out", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "max_lateness_s" in err and "(0, 600]" in err and "Traceback" not in err
+    assert not out.exists()

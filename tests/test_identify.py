@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,25 @@ def _rows(n: int = 3000) -> list[list[object]]:
     ("y_in_mm", "column 'y': values from 300 to 300; expected metres"),
     ("p_in_bar", "column 'pa': values from 2 to 2; expected absolute pressures in Pa"),
     ("periods", "period 0.002 s differs"),
+    ("dup_col", "column(s) ['y'] appear more than once"),
+    ("underscore", "column 'y': '0.3_0' is not a number"),
+    ("stray_quote", "not a valid CSV row"),
+    ("huge_cell", "not a valid CSV row"),
+    ("t_in_ms", "sample period 1 s; expected t in seconds"),
+    ("t_in_us", "sample period 1000 s; expected t in seconds"),
+    ("twice", "is the same file as"),
+    ("copy", "is identical to"),
+    ("validate_fitted", "--validate"),
+    ("out_is_params", "would overwrite --params"),
+    ("window_huge", "--window 1e+308: expected a duration in (0, 600] s"),
+    ("window_nan", "--window nan: expected a duration"),
+    ("filter_tiny", "--sensor-filter-hz 1e-300: expected 0"),
+    ("filter_huge", "--sensor-filter-hz 1e+300: expected 0"),
+    ("nfev_huge", "--max-nfev 100000000000000000000: expected an integer in [1, 100000]"),
+    ("binary_params", "--params"),
+    ("stuck_y", "a stuck encoder"),
+    ("stuck_p", "a stuck pressure sensor"),
+    ("gauge", "expected absolute pressures (a gauge sensor"),
 ])
 def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, case: str,
                                                         needle: str) -> None:
@@ -148,23 +168,67 @@ def test_bad_input_is_refused_and_leaves_no_fitted_toml(tmp_path: Path, capsys, 
         _write(tmp_path / "b_log.csv", COLS, [[f"{2e-3 * k:.6f}", *r[1:]]
                                               for k, r in enumerate(rows)])
         more_logs = [str(tmp_path / "b_log.csv")]
+    elif case == "dup_col":
+        header = ("t", "y", "y", *COLS[2:])
+        rows = [[r[0], r[1], r[1], *r[2:]] for r in rows]
+    elif case == "underscore":
+        rows[20][1] = "0.3_0"
+    elif case == "stray_quote":
+        rows[20][1] = "STRAY"  # replaced below by a quote that is never closed
+    elif case == "huge_cell":
+        rows[20][1] = "3" * 200_000
+    elif case == "t_in_ms":
+        rows = [[f"{k:.6f}", *r[1:]] for k, r in enumerate(rows)]
+    elif case == "t_in_us":
+        rows = [[f"{1000 * k:.6f}", *r[1:]] for k, r in enumerate(rows)]
+    elif case == "twice":
+        more_logs = [str(tmp_path / "log.csv")]
+    elif case == "copy":
+        _write(tmp_path / "copy.csv", header, rows)
+        more_logs = [str(tmp_path / "copy.csv")]
+    elif case == "validate_fitted":
+        extra = ["--validate", str(tmp_path / "log.csv")]
+    elif case == "out_is_params":
+        extra = ["--params", str(tmp_path / "res" / "fitted.toml")]
+    elif case in ("window_huge", "window_nan"):
+        extra = ["--window", "1e308" if case == "window_huge" else "nan"]
+    elif case in ("filter_tiny", "filter_huge"):
+        extra = ["--sensor-filter-hz", "1e-300" if case == "filter_tiny" else "1e300"]
+    elif case == "nfev_huge":
+        extra = ["--max-nfev", str(10**20)]
+    elif case == "binary_params":
+        (tmp_path / "s.toml").write_bytes(b"\x00\xb4\xff[plant]\n")
+        extra = ["--params", str(tmp_path / "s.toml")]
+    elif case == "stuck_y":  # y never moves mid-stroke, mass and friction fitted
+        pass
+    elif case == "stuck_p":  # v1 opens, pa never moves; only a flow parameter fitted
+        extra = ["--free", "c_fill"]
+    elif case == "gauge":
+        rows = [[r[0], r[1], 2.0e4, *r[3:]] for r in rows]
     elif case == "bad_validate":
         _write(tmp_path / "v_log.csv", ("t", "y", "pa"), [[0.0, 0.3, 1e5]])
         extra = ["--validate", str(tmp_path / "v_log.csv")]
     log = _write(tmp_path / "log.csv", header, rows)
+    if case == "stray_quote":
+        log.write_text(log.read_text().replace("STRAY", '"0.3'))
     if case == "no_file":
         log.unlink()
     out = tmp_path / "res" / "fitted.toml"
     out.parent.mkdir()
     out.write_text("# an earlier result\n")  # must survive a refused fit unchanged
+    nfev = [] if case == "nfev_huge" else ["--max-nfev", "2"]
     code = plant_main(["fit", str(log), *more_logs, "--out", str(out), "--no-plots",
-                       "--max-nfev", "2", *extra])
+                       *nfev, *extra])
     err = capsys.readouterr().err
     assert code == 2
     assert needle in err, err
     assert err.count("\n") == 1 and "Traceback" not in err
-    if case not in ("unknown_free", "start_range", "start_bounds"):
+    if case not in ("unknown_free", "start_range", "start_bounds", "out_is_params",
+                    "window_huge", "window_nan", "filter_tiny", "filter_huge", "nfev_huge",
+                    "binary_params"):
         assert "log.csv" in err  # names the file
+    if case in ("out_is_params", "binary_params"):
+        assert "s.toml" in err or "fitted.toml" in err  # names the --params file
     assert out.read_text() == "# an earlier result\n"
     assert sorted(p.name for p in out.parent.iterdir()) == ["fitted.toml"]
 
@@ -371,3 +435,164 @@ def test_identify_design_covers_the_groups_and_stays_off_the_end_stops(tmp_path:
     rep = json.loads((tmp_path / "id" / "identify.json").read_text())
     assert rep["stopped_by"] is None
     assert sum(1 for r in rep["segments"] if r["t_end"] is not None) >= 15
+
+
+# ---------------------------------------------------------------------------
+# identify's options: refused before anything runs or is written
+# ---------------------------------------------------------------------------
+def _identify(args: list[str]) -> int:
+    """``pneumatic-hil identify --rig virtual`` with ``args``; an argparse refusal is
+    its exit status."""
+    from hil.cli import main as hil_main
+
+    try:
+        return hil_main(["identify", "--rig", "virtual", "--free-run", "--no-realtime",
+                         *args])
+    except SystemExit as exc:
+        return int(exc.code)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("args, needles", [
+    # too long: the run's bound, controller.references.MAX_SAMPLES
+    (["--duration", "1e308"], ["--duration", "1e+308", "at most 600000"]),
+    (["--duration", "1e20"], ["--duration", "1e+20", "at most 600000"]),
+    (["--duration", "2000"], ["--duration", "2000.0", "at most 600000"]),
+    (["--duration", "600.001"], ["--duration", "600.001", "at most 600000"]),
+    (["--duration", "99999999999999999999999"], ["--duration", "at most 600000"]),
+    # too short to play a segment
+    (["--duration", "1e-9"], ["--duration", "1e-09", "at least 2.147 s"]),
+    (["--duration", "0.002"], ["--duration", "0.002", "at least 2.147 s"]),
+    (["--duration", "2.1"], ["--duration", "2.1", "at least 2.147 s"]),
+    # not a positive finite number
+    (["--duration", "nan"], ["--duration", "'nan'", "finite number > 0"]),
+    (["--duration", "inf"], ["--duration", "'inf'", "finite number > 0"]),
+    (["--duration", "-0"], ["--duration", "'-0'", "finite number > 0"]),
+    (["--duration", "0"], ["--duration", "'0'", "finite number > 0"]),
+    (["--duration", "ten"], ["--duration", "'ten'", "not a number"]),
+    # --max-lateness: what safety.max_lateness_s accepts, (0, 600] s
+    (["--max-lateness", "1e308"], ["--max-lateness", "'1e308'", "(0, 600]"]),
+    (["--max-lateness", "1e400"], ["--max-lateness", "'1e400'", "(0, 600]"]),
+    (["--max-lateness", "601"], ["--max-lateness", "'601'", "(0, 600]"]),
+    (["--max-lateness", "nan"], ["--max-lateness", "'nan'", "(0, 600]"]),
+    (["--max-lateness", "inf"], ["--max-lateness", "'inf'", "(0, 600]"]),
+    (["--max-lateness", "-0"], ["--max-lateness", "'-0'", "(0, 600]"]),
+    (["--max-lateness", "0"], ["--max-lateness", "'0'", "(0, 600]"]),
+    (["--max-lateness", "soon"], ["--max-lateness", "'soon'", "(0, 600]"]),
+    # --seed: an integer in 0..2**31 - 1, as pneumatic-servo's
+    (["--seed", "-1"], ["--seed", "'-1'", "0..2147483647"]),
+    (["--seed", "2147483648"], ["--seed", "'2147483648'", "0..2147483647"]),
+    (["--seed", "99999999999999999999999"], ["--seed", "0..2147483647"]),
+    (["--seed", "1.5"], ["--seed", "'1.5'", "not an integer"]),
+    (["--seed", "one"], ["--seed", "'one'", "not an integer"]),
+])
+def test_identify_refuses_a_bad_option_before_it_runs(tmp_path: Path, capsys, args: list[str],
+                                                      needles: list[str]) -> None:
+    """Exit status 2, one message naming the option, the value and the range; no
+    traceback, no output folder."""
+    out = tmp_path / "id"
+    assert _identify(["--duration", "3", *args, "--out", str(out)]) == 2
+    cap = capsys.readouterr()
+    err = cap.err.strip().splitlines()[-1]
+    for needle in needles:
+        assert needle in err, err
+    assert "Traceback" not in cap.err and "identify on the" not in cap.out
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("value", ["", " ", "\t"])
+def test_identify_refuses_an_empty_out(tmp_path: Path, monkeypatch, capsys, value: str) -> None:
+    """``--out ''`` would be the current folder: refused, nothing written there."""
+    monkeypatch.chdir(tmp_path)
+    assert _identify(["--duration", "3", "--out", value]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and repr(value) in err and "folder name" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_identify_refuses_an_out_that_is_a_file_with_status_2(tmp_path: Path, capsys) -> None:
+    """A bad --out is bad input (2), as for run, not an I/O error (4)."""
+    f = tmp_path / "f"
+    f.write_text("")
+    assert _identify(["--duration", "3", "--out", str(f)]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("duration, seed, needle", [
+    (1e-9, 0, "duration = 1e-09 s: expected at least"),
+    (2000.0, 0, "at most 600000"),
+    (float("nan"), 0, "finite number > 0"),
+    (float("inf"), 0, "finite number > 0"),
+    (-0.0, 0, "finite number > 0"),
+    ("60", 0, "finite number > 0"),
+    (60.0, -1, "seed = -1: expected an integer in 0..2147483647"),
+    (60.0, 2**64, "seed = 18446744073709551616"),
+    (60.0, 1.5, "seed = 1.5"),
+    (60.0, True, "seed = True"),
+])
+def test_run_identify_checks_its_inputs_before_writing(tmp_path: Path, duration, seed,
+                                                       needle: str) -> None:
+    from hil.config import RigConfig
+    from hil.identify import run_identify
+
+    out = tmp_path / "id"
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        run_identify("virtual", RigConfig(), PlantParams(), duration, seed, out,
+                     pacing="free")
+    assert not out.exists()
+
+
+def test_the_shortest_identify_plays_its_first_segment(tmp_path: Path) -> None:
+    """:func:`hil.identify.min_samples` is enough for the longest recentering and the
+    first segment: that segment ends before the run does."""
+    from hil.config import RigConfig
+    from hil.identify import check_inputs, min_samples, run_identify
+
+    ts = 1e-3
+    n = min_samples(ts)
+    assert check_inputs(n * ts, 0, ts) == n
+    with pytest.raises(ValueError, match="at least"):
+        check_inputs((n - 1) * ts, 0, ts)
+    cfg = RigConfig()
+    cfg = cfg.replace(safety=dataclasses.replace(cfg.safety, max_lateness_s=1.0,
+                                                 watchdog_timeout_s=1.0),
+                      loop=dataclasses.replace(cfg.loop, realtime=False))
+    rep = run_identify("virtual", cfg, PlantParams(), n * ts, 0, tmp_path / "id",
+                       pacing="free", progress=lambda _: None)
+    first = rep["segments"][0]  # type: ignore[index]
+    assert first["t_end"] == first["t_end"] and first["t_end"] < n * ts
+
+
+def test_identified_estimates_that_fit_worse_than_the_start_are_not_applied(
+        tmp_path: Path) -> None:
+    """The joint estimate of an identified parameter belongs with its correlated
+    partner's estimate; with the partner not identified (kept at its start value) the
+    identified values can fit worse than the start. Then nothing is applied: the fit
+    never writes a plant that fits its own logs worse than the one it started from."""
+    from plant_fmu.fit import Replayer, make_windows
+
+    truth = PlantParams()
+    g = read_log(_sim_log(tmp_path / "a.csv", truth, _square_cmds(8000, 170)))
+    free = ("f_coulomb_pos", "c_viscous_pos", "f_coulomb_neg", "c_viscous_neg", "mass")
+    res = fit([g], truth, free, window_s=0.4, sensor_filter_hz=0.0, max_nfev=40)
+    by = {p.name: p for p in res.table}
+    assert by["f_coulomb_pos"].identified and not by["c_viscous_pos"].identified
+
+    def cost(p: PlantParams) -> float:
+        r = Replayer([make_windows(g, 0.4, 1.0, 0.6, 1e5)]).residuals(p.vector())
+        return float(np.sum(r * r))
+
+    composed = truth.with_values(**{p.name: p.estimate for p in res.table if p.identified})
+    assert cost(composed) > cost(truth)  # what was written before
+    assert "fit the logs worse than the start values" in res.not_applied
+    assert res.params == truth and res.fitted_values() == {}
+    assert cost(res.params) <= cost(res.start)
+
+
+def test_a_spreadsheet_header_and_plain_csv_read_alike(tmp_path: Path) -> None:
+    """A UTF-8 byte-order mark before the header (as spreadsheets write it) is read."""
+    rows = _rows(200)
+    plain = _write(tmp_path / "a.csv", COLS, rows)
+    bom = tmp_path / "b.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    a, b = read_log(plain), read_log(bom)
+    assert np.array_equal(a.y, b.y) and np.array_equal(a.cmd, b.cmd) and a.ts == b.ts
