@@ -73,7 +73,8 @@ def main() -> None:
     for k in range(1, args.steps):
         t0 = time.perf_counter()
         s.setBoolean(vin, vals[k])
-        s.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+        # after the reset the FMU's time is 0 again: step k starts at (k - 1) ms
+        s.doStep(currentCommunicationPoint=(k - 1) * 1e-3, communicationStepSize=1e-3)
         s.getReal(vout)
         steps.append(time.perf_counter() - t0)
     s.terminate()

@@ -92,11 +92,34 @@ _PHASES = ("instantiated", "initialization", "stepping", "terminated", "error")
 #: A serialized state is a few kB (at most 4 x 256 valve events); anything far
 #: larger is not one of ours and is refused before it is parsed.
 _MAX_STATE_BYTES = 1 << 20
+#: Tolerance of a communication point against the FMU's time (see communication_tolerance).
+TIME_RTOL = 1e-9
+STEP_RTOL = 1e-6
 #: Key of the placeholder that _fmu_state_from_bytes returns for bytes it refuses:
 #: pythonfmu calls it on the class (no instance to log through), so the reason
 #: travels in the state; the C shim spots the key, logs the reason and returns
 #: fmi2Error, and without the shim fmi2SetFMUstate refuses it.
 INVALID_STATE_KEY = "__invalid_state__"
+
+
+def communication_tolerance(t: float, h: float) -> float:
+    """How far (s) a communication point may lie from the FMU's time ``t`` for a step ``h``.
+
+    ``TIME_RTOL * max(1 s, |t|) + STEP_RTOL * h``. The FMU starts each step at the
+    importer's point, so rounding never accumulates between the two clocks: an
+    importer that adds t += h computes exactly the FMU's t + h, one that counts
+    (start + n h: fmpy, fmusim) differs by a few ulps (2.2e-16 |t| each); 1e-9 |t|
+    is 10^6 times that, and still admits an importer whose clock drifts by its own
+    rounding for up to ~10^7 steps. The 1e-6 h term admits a step size handed over
+    with less precision than the time (single precision is off by 6e-8 h per step).
+    What the check is for stays far outside: a repeated, skipped or backward step is
+    off by a whole step. What it lets through is negligible: at the 1 ms sample time
+    and t < 1 s, 2 ns, 500 times less than the core's smallest sub-step (1 us).
+    ``h`` that is not positive and finite counts as 0 (the core refuses that step).
+    """
+    if not 0.0 < h < math.inf:
+        h = 0.0
+    return TIME_RTOL * max(1.0, abs(t)) + STEP_RTOL * h
 
 
 def _never_raise(default: Any = None) -> Any:
@@ -182,6 +205,9 @@ class PneumaticCylinder(Fmi2Slave):
         super().__init__(**kwargs)
         self._phase = "instantiated"
         self._error = ""
+        #: setupExperiment's stopTime, or None. The start time is kept as the time of
+        #: the plant (a placeholder until initialization ends), so FMU states carry it.
+        self._stop_time: float | None = None
         self._values: dict[str, Any] = {}
         for var in _interface.VARIABLES:
             if var.start is not None:
@@ -337,6 +363,21 @@ class PneumaticCylinder(Fmi2Slave):
                          tolerance: float | None) -> None:
         if self._phase != "instantiated":
             self._fail(f"setupExperiment called while {self._phase}")
+            return
+        start = float(start_time) if _params.is_number(start_time) else math.nan
+        if not abs(start) <= _model.MAX_STATE_TIME:
+            self._fail(f"setupExperiment(startTime = {start_time!r}) refused: expected a "
+                       f"finite time within +-{_model.MAX_STATE_TIME:g} s")
+            return
+        stop = None
+        if stop_time is not None:
+            stop = float(stop_time) if _params.is_number(stop_time) else math.nan
+            if not stop >= start:  # NaN too
+                self._fail(f"setupExperiment(startTime = {start_time!r}, stopTime = "
+                           f"{stop_time!r}) refused: expected a stopTime >= startTime (s)")
+                return
+        self._plant.time = start
+        self._stop_time = stop
 
     @_never_raise()
     def enter_initialization_mode(self) -> None:
@@ -360,7 +401,9 @@ class PneumaticCylinder(Fmi2Slave):
         except _params.ParameterError as exc:
             self._fail(f"invalid parameter: {exc}")
             return
+        start = self._plant.time  # setupExperiment's startTime (0 by default)
         self._plant = _model.PlantModel(params, initial)
+        self._plant.reset(time=start)
         self._phase = "stepping"
 
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -376,6 +419,27 @@ class PneumaticCylinder(Fmi2Slave):
             self.log(f"doStep(t = {current_time!r}) refused: the FMU is {self._phase}"
                      f"{reason}", Fmi2Status.error)
             return False
+        # FMI 2.0 lets a co-simulation FMU refuse a step that does not start at its
+        # time; this one has no rollback except setFMUstate, which restores the time.
+        now = self._plant.time
+        tol = communication_tolerance(now, step_size)
+        if not abs(current_time - now) <= tol:  # NaN too
+            self._fail(f"doStep(t = {current_time!r}, h = {step_size!r}) refused: "
+                       f"currentCommunicationPoint = {current_time!r} s is not the FMU's "
+                       f"time {now!r} s (tolerance {tol:.3g} s); the state is unchanged "
+                       "(restore a state with setFMUstate, or reset)")
+            return False
+        stop = self._stop_time
+        if stop is not None:
+            # FMI 2.0, fmi2SetupExperiment: "if the environment tries to compute past
+            # stopTime the FMU has to return fmi2Error"
+            tol = communication_tolerance(stop, step_size)
+            if current_time + step_size > stop + tol:
+                self._fail(f"doStep(t = {current_time!r}, h = {step_size!r}) refused: it "
+                           f"would end at {current_time + step_size!r} s, past the stopTime "
+                           f"{stop!r} s of setupExperiment (tolerance {tol:.3g} s); the "
+                           "state is unchanged")
+                return False
         v = self._values
         try:
             self._plant.step(current_time, step_size, (v["v1"], v["v2"], v["v3"], v["v4"]),

@@ -341,3 +341,165 @@ def test_fmu_slave_messages_keep_the_root_cause(fmu_path):
         assert later and all("mass" in m and "-1.0" in m for m in later), f.messages
     finally:
         f.close()
+
+
+# -- 8. communication points, start and stop time -------------------------------------
+H = 1e-3
+OPEN_14 = (True, False, False, True)
+OUTPUTS = ("y", "ydot", "pa", "pb")
+
+
+def _started(f, start=None, stop=None):
+    if start is None:
+        f.s.setupExperiment(stopTime=stop)  # fmpy's default startTime is 0
+    else:
+        f.s.setupExperiment(startTime=start, stopTime=stop)
+    f.s.enterInitializationMode()
+    f.s.exitInitializationMode()
+
+
+def _step(f, t, h=H, valves=OPEN_14):
+    f.s.setBoolean([f.vr[f"v{i}"] for i in range(1, 5)], list(valves))
+    f.s.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+
+def _outputs(f):
+    return f.s.getReal([f.vr[n] for n in OUTPUTS])
+
+
+@pytest.mark.parametrize("case, point", [("repeated", 9 * H), ("backwards", 4 * H),
+                                         ("ahead", 12 * H), ("nan", float("nan"))])
+def test_a_step_not_at_the_fmu_time_is_refused_and_changes_nothing(fmu_path, case, point):
+    f = Logged(fmu_path, case)
+    try:
+        _started(f, 0.0)
+        t = 0.0
+        for _ in range(10):
+            _step(f, t)
+            t += H
+        before = _outputs(f)
+        saved = f.s.getFMUstate()
+        _error(_step, f, point)
+        (message,) = f.errors()
+        assert f"currentCommunicationPoint = {point!r} s" in message, message
+        assert f"FMU's time {t!r} s" in message and "tolerance" in message, message
+        assert _outputs(f) == before
+        # the state before the refused step restores, and stepping goes on from it
+        f.s.setFMUstate(saved)
+        f.s.freeFMUstate(saved)
+        _step(f, t)
+        assert _outputs(f)[2] > before[2]
+    finally:
+        f.close()
+
+
+def test_the_first_step_must_start_at_the_start_time(fmu_path):
+    f = Logged(fmu_path, "first")
+    try:
+        _started(f, 0.0)
+        _error(_step, f, H)  # jumps over [0, H)
+        assert "is not the FMU's time 0.0 s" in f.errors()[0], f.messages
+    finally:
+        f.close()
+
+
+def test_time_accumulated_in_floating_point_is_accepted(fmu_path):
+    # 10 000 steps of t += 1 ms drift from k * 1 ms by many ulps: still consistent
+    f, g = Logged(fmu_path, "accumulated"), Logged(fmu_path, "counted")
+    try:
+        _started(f)
+        _started(g)
+        t, drifted = 0.0, 0
+        for k in range(10_000):
+            valves = OPEN_14 if (k // 500) % 2 == 0 else (False, True, True, False)
+            _step(f, t, valves=valves)
+            _step(g, k * H, valves=valves)
+            drifted += t != k * H
+            t += H
+        assert drifted > 1000 and t != 10.0
+        assert _outputs(f) == pytest.approx(_outputs(g), rel=1e-9, abs=1e-12)
+        assert not f.errors() and not g.errors(), f.messages + g.messages
+    finally:
+        f.close()
+        g.close()
+
+
+def test_a_start_time_of_2_5_s_is_the_fmu_time(fmu_path):
+    f = Logged(fmu_path, "start")
+    try:
+        _started(f, 2.5)
+        t = 2.5
+        for _ in range(100):
+            _step(f, t)
+            t += H
+        assert _outputs(f)[2] > 2.0e5 and not f.errors(), f.messages
+    finally:
+        f.close()
+    f = Logged(fmu_path, "start0")
+    try:
+        _started(f, 2.5)
+        _error(_step, f, 0.0)  # a step from 0 is not the experiment's start
+        assert "is not the FMU's time 2.5 s" in f.errors()[0], f.messages
+    finally:
+        f.close()
+
+
+@pytest.mark.parametrize("start", [float("nan"), float("inf"), -float("inf"), 1e30])
+def test_a_start_time_that_is_not_a_time_is_refused(fmu_path, start):
+    f = Logged(fmu_path, "nanstart")
+    try:
+        _error(f.s.setupExperiment, startTime=start)
+        assert any(f"startTime = {start!r}" in m and "refused" in m for m in f.errors()), \
+            f.messages
+        _error(f.s.enterInitializationMode)  # the FMU stays in error until reset
+        f.still_works()
+    finally:
+        f.close()
+
+
+@pytest.mark.parametrize("start, stop", [(0.0, -1e-3), (2.0, 1.0), (0.0, float("nan"))])
+def test_a_stop_time_before_the_start_time_is_refused(fmu_path, start, stop):
+    f = Logged(fmu_path, "stopstart")
+    try:
+        _error(f.s.setupExperiment, startTime=start, stopTime=stop)
+        assert any(f"stopTime = {stop!r}" in m and "stopTime >= startTime" in m
+                   for m in f.errors()), f.messages
+        f.still_works()
+    finally:
+        f.close()
+
+
+def test_a_step_past_a_defined_stop_time_is_refused(fmu_path):
+    # FMI 2.0, fmi2SetupExperiment: past a defined stopTime the FMU returns fmi2Error
+    f = Logged(fmu_path, "stop")
+    try:
+        _started(f, 0.0, stop=0.01)
+        t = 0.0
+        for _ in range(10):  # accumulated t ends an ulp or so past 0.01: accepted
+            _step(f, t)
+            t += H
+        before = _outputs(f)
+        _error(_step, f, t)
+        assert any("past the stopTime 0.01 s" in m for m in f.errors()), f.messages
+        assert _outputs(f) == before
+    finally:
+        f.close()
+    f = Logged(fmu_path, "nostop")
+    try:
+        _started(f, 0.0)  # no stopTime: stepping on is fine
+        for k in range(12):
+            _step(f, k * H)
+        assert not f.errors(), f.messages
+    finally:
+        f.close()
+
+
+@pytest.mark.parametrize("start", [None, 0.0, 1.5])
+def test_fmpy_simulate_fmu_runs_from_any_start_time(fmu_path, start):
+    from fmpy import simulate_fmu
+
+    kw = {} if start is None else {"start_time": start}
+    res = simulate_fmu(str(fmu_path), stop_time=(start or 0.0) + 0.2, output_interval=H, **kw)
+    assert res["time"][0] == (start or 0.0)
+    assert res["time"][-1] == pytest.approx((start or 0.0) + 0.2, abs=1e-12)
+    assert len(res) == 201
