@@ -28,6 +28,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from plant_fmu.fileio import path_arg
 from plant_fmu.params import ParameterError
 
 from .compare import CONTROLLERS, FIGURES, MASSES, format_table, run_grid, run_one
@@ -110,14 +111,14 @@ def check_fmu_file(path: Path | None, option: str = "--fmu") -> None:
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", metavar="FILE", type=Path,
+    p.add_argument("--params", metavar="FILE", type=path_arg,
                    help="TOML parameters file (tables plant, model, initial, sensors, smc3, "
                         "dvmpc1, dvmpc2, dvmpc7, trajectory; see docs/controllers.md) or a "
                         "preset "
                         f"name ({', '.join(list_presets())})")
     p.add_argument("--backend", choices=BACKENDS, default="fmu",
                    help="plant backend (default: the FMU through fmpy)")
-    p.add_argument("--fmu", metavar="PATH", type=Path,
+    p.add_argument("--fmu", metavar="PATH", type=path_arg,
                    help="use this PneumaticCylinder.fmu instead of building one")
     p.add_argument("--preview", choices=("on", "off"),
                    help="DVMPC cost with the future reference y_d(t_j) (on, as written) or "
@@ -147,7 +148,7 @@ def _parser() -> argparse.ArgumentParser:
                         "reference must stay within the stroke [0, L] (L = 0.6 m)")
     r.add_argument("--y-start", type=finite_float, metavar="M",
                    help="start position of the multi-step trajectory (m, default 0.2)")
-    r.add_argument("--out", type=Path, default=Path("out/run"), metavar="DIR",
+    r.add_argument("--out", type=path_arg, default=Path("out/run"), metavar="DIR",
                    help="output directory (default out/run)")
     _add_common(r)
     c = sub.add_parser("compare", help="the paper's Table 2 grid",
@@ -155,7 +156,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "2.14, 3.36 and 0.95 kg (controller model at 2.14 kg) and "
                                    "print Table 2 next to the paper's experimental values "
                                    "(DVMPC7, the seven-mode extension, has none).")
-    c.add_argument("--out", type=Path, default=Path("out/compare"), metavar="DIR",
+    c.add_argument("--out", type=path_arg, default=Path("out/compare"), metavar="DIR",
                    help="output directory (default out/compare)")
     c.add_argument("--seeds", type=int_in(1, 1000, "each seed is 9 more runs"), default=5,
                    help="runs averaged per cell when the noise is on (default 5)")

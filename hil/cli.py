@@ -50,6 +50,7 @@ from controller.references import (
     check_samples,
 )
 from controller.sensors import SensorConfig, SensorLayer
+from plant_fmu.fileio import path_arg
 from plant_fmu.params import InitialState, ParameterError
 
 from .config import MAX_LATENESS_S, RigConfig, RigConfigError, load_rig_config
@@ -74,18 +75,6 @@ def max_lateness(text: str) -> float:
     return v
 
 
-def out_dir(text: str) -> Path:
-    """argparse type of ``--out`` (``run`` and ``identify``): a folder name. An empty
-    one would silently be the current folder (``Path('')`` is ``.``)."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected a folder name ('.' for the current folder)")
-    if "\0" in text:
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected a folder name without a NUL character")
-    return Path(text)
-
-
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="pneumatic-hil",
@@ -100,10 +89,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--rig", required=True, choices=("virtual", "nidaq"),
                    help="virtual: the plant behind simulated raw signals; nidaq: the NI card")
     r.add_argument("--controller", required=True, choices=CONTROLLERS)
-    r.add_argument("--config", type=Path, metavar="RIG.TOML",
+    r.add_argument("--config", type=path_arg, metavar="RIG.TOML",
                    help="rig configuration (channels, scaling, limits, loop; default: the "
                         "paper's testbed, hil/testbed.toml)")
-    r.add_argument("--params", type=Path, metavar="FILE",
+    r.add_argument("--params", type=path_arg, metavar="FILE",
                    help="pneumatic-servo parameters file or preset name "
                         f"({', '.join(list_presets())}): controller gains, model, "
                         "trajectory; [plant] applies to the virtual rig only")
@@ -114,7 +103,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=positive_float, metavar="S",
                    help="run length (s); a trajectory shorter than this holds its last "
                         f"value; at most {MAX_SAMPLES} samples (600 s at 1 kHz)")
-    r.add_argument("--out", type=out_dir, default=Path("out/hil"), metavar="DIR",
+    r.add_argument("--out", type=path_arg, default=Path("out/hil"), metavar="DIR",
                    help="output directory (default out/hil)")
     r.add_argument("--mass", type=positive_float, metavar="KG",
                    help="virtual rig: total moving mass of the plant (kg)")

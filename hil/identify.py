@@ -364,8 +364,9 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
 def add_identify_parser(sub: argparse._SubParsersAction) -> None:
     """The ``pneumatic-hil identify`` subcommand."""
     from controller.cli import positive_float, seed_int
+    from plant_fmu.fileio import path_arg
 
-    from .cli import max_lateness, out_dir
+    from .cli import max_lateness
     from .config import MAX_LATENESS_S
 
     r = sub.add_parser(
@@ -376,9 +377,9 @@ def add_identify_parser(sub: argparse._SubParsersAction) -> None:
                     "between segments, through the same bridge, safety and log as run. "
                     "Writes timeseries.csv (for pneumatic-plant fit) and identify.json.")
     r.add_argument("--rig", required=True, choices=("virtual", "nidaq"))
-    r.add_argument("--config", type=Path, metavar="RIG.TOML",
+    r.add_argument("--config", type=path_arg, metavar="RIG.TOML",
                    help="rig configuration (default: the paper's testbed)")
-    r.add_argument("--params", type=Path, metavar="FILE",
+    r.add_argument("--params", type=path_arg, metavar="FILE",
                    help="virtual rig: its plant from the [plant] table of a parameters "
                         "file (e.g. a perturbed truth)")
     r.add_argument("--duration", type=positive_float, default=60.0, metavar="S",
@@ -389,7 +390,7 @@ def add_identify_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"seed of the PRBS segments (an integer in 0..{SEED_MAX})")
     r.add_argument("--arm", action="store_true",
                    help="nidaq rig: arm the valves (without it: a dry run)")
-    r.add_argument("--out", type=out_dir, default=Path("out/identify"), metavar="DIR")
+    r.add_argument("--out", type=path_arg, default=Path("out/identify"), metavar="DIR")
     r.add_argument("--noise", choices=("on", "off"), help="virtual rig: sensor noise")
     r.add_argument("--free-run", action="store_true",
                    help="virtual rig: no pacing, as fast as the machine allows (same "

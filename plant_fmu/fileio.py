@@ -91,6 +91,20 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
         raise
 
 
+def path_arg(text: str) -> Path:
+    """argparse type of every path option (``--out``, ``--params``, ...): a path. An empty
+    or blank one is refused (``Path("")`` is ``.``: it would silently be the current
+    folder), and so is one with a NUL character (no system call accepts it)."""
+    import argparse
+
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a path ('.' for the current "
+                                         "folder)")
+    if "\0" in text:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a path without a NUL character")
+    return Path(text)
+
+
 def csv_number(cell: str) -> float:
     """A number of a CSV cell as the toolkit reads it: Python's ``float`` of the cell
     without its surrounding spaces, but never a Python literal with ``_`` digit

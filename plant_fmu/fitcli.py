@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .fileio import OutputError, atomic_path, atomic_write_text, stderr_line, write_json
+from .fileio import OutputError, atomic_path, atomic_write_text, path_arg, stderr_line, write_json
 
 EXIT_INPUT = 2
 #: the longest --window (s): a run log's longest (600,000 samples at 1 kHz)
@@ -87,17 +87,17 @@ def add_fit_parser(sub: Any) -> None:
                     "the parameters by least squares. Writes fitted.toml ([plant], for "
                     "run/compare/tune/sweep --params and build --params), fit.json and "
                     "fit.png beside it.")
-    f.add_argument("logs", nargs="+", type=Path, metavar="LOG.csv",
+    f.add_argument("logs", nargs="+", type=path_arg, metavar="LOG.csv",
                    help="logs with columns t (s), y (m), pa, pb (Pa abs), v1..v4 (0/1)")
-    f.add_argument("--params", type=Path, metavar="START.toml",
+    f.add_argument("--params", type=path_arg, metavar="START.toml",
                    help="start values: the [plant] table of a parameters file "
                         "(default Table 1)")
     f.add_argument("--free", metavar="NAME,...",
                    help="parameters to fit (default: every one a log can inform)")
-    f.add_argument("--validate", type=Path, action="append", default=[], metavar="LOG.csv",
+    f.add_argument("--validate", type=path_arg, action="append", default=[], metavar="LOG.csv",
                    help="a log not fitted: RMSE per 0.5 s window, fitted and start "
                         "parameters (repeatable)")
-    f.add_argument("--out", type=Path, default=Path("out/fit/fitted.toml"),
+    f.add_argument("--out", type=path_arg, default=Path("out/fit/fitted.toml"),
                    metavar="fitted.toml", help="result file (default %(default)s)")
     f.add_argument("--window", type=float, default=0.5, metavar="S",
                    help="multiple-shooting window (s, default %(default)s)")

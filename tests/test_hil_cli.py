@@ -165,7 +165,7 @@ def test_run_refuses_an_empty_out(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
               "--out", value])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert "--out" in err and repr(value) in err and "folder name" in err
+    assert "--out" in err and repr(value) in err and "expected a path" in err
     assert list(tmp_path.iterdir()) == []
 
 

@@ -505,7 +505,7 @@ def test_identify_refuses_an_empty_out(tmp_path: Path, monkeypatch, capsys, valu
     monkeypatch.chdir(tmp_path)
     assert _identify(["--duration", "3", "--out", value]) == 2
     err = capsys.readouterr().err
-    assert "--out" in err and repr(value) in err and "folder name" in err
+    assert "--out" in err and repr(value) in err and "expected a path" in err
     assert list(tmp_path.iterdir()) == []
 
 

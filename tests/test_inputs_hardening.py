@@ -492,3 +492,22 @@ def test_valid_configs_are_unchanged() -> None:
     assert load_config("paper") == load_config(None).__class__(
         **{f.name: getattr(load_config(None), f.name)
            for f in dataclasses.fields(load_config(None))})
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--out", ""], ["compare", "--out", " "], ["run", "--params", ""],
+    ["sweep", "--out", ""], ["tune", "--controller", "smc3", "--out", ""],
+    ["tune", "--controller", "smc3", "--history", "\t"], ["run", "--fmu", ""],
+])
+def test_an_empty_path_option_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                         capsys: pytest.CaptureFixture[str],
+                                         argv: list[str]) -> None:
+    """``Path("")`` is ``.``: an empty --out wrote into the current folder without a word.
+    Every path option of every command goes through ``plant_fmu.fileio.path_arg``."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        servo_main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "expected a path" in err and argv[-2] in err
+    assert list(tmp_path.iterdir()) == []

@@ -30,6 +30,7 @@ from typing import Any
 from controller.cli import int_in, positive_float, seed_int
 from controller.config import TRAJECTORY_GRAMMAR
 from controller.references import MAX_TOTAL_SAMPLES
+from plant_fmu.fileio import path_arg
 
 from ..outputs import message
 from .space import CONTROLLERS, SPACES, TuningInputError, parse_assignment, parse_bound
@@ -113,10 +114,10 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                                          "NOMAD's SEED is an int32 and each restart adds 1"),
                    default=0, help="NOMAD seed (an integer >= 0, default 0)")
     _add_plant(p)
-    p.add_argument("--out", type=Path, metavar="FILE",
+    p.add_argument("--out", type=path_arg, metavar="FILE",
                    help="result parameters file (TOML, for run/compare --params; default "
                         "out/tune/<controller>.toml) and a .json sidecar")
-    p.add_argument("--history", type=Path, metavar="FILE",
+    p.add_argument("--history", type=path_arg, metavar="FILE",
                    help="evaluation history, JSON lines (default: --out with .history.jsonl)")
     p.add_argument("--resume", action="store_true",
                    help="continue an existing history of the same problem")
@@ -174,7 +175,7 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="cross every point with sensor-noise seeds 0..N-1 (default 0: no "
                         "noise)")
     _add_plant(p)
-    p.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR",
+    p.add_argument("--out", type=path_arg, default=Path("out/sweep"), metavar="DIR",
                    help="output directory (default out/sweep)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     _add_backend(p)
