@@ -1,10 +1,33 @@
-"""``pneumatic-plant``: build the plant FMU and run an open-loop demo through fmpy."""
+"""``pneumatic-plant``: build the plant FMU and run an open-loop demo through fmpy.
+
+Exit status: 0 done; 1 an error (one line naming the option and the path; ``fit``: 2,
+its own); 130 on SIGINT (Ctrl-C) and 143 on SIGTERM, with one line
+``pneumatic-plant <command>: interrupted`` / ``terminated``. SIGTERM is raised as
+:class:`Terminated` in the main thread, so the temporary files of the atomic writes
+(:mod:`plant_fmu.fileio`) are removed on the way out, as on Ctrl-C; a second SIGTERM
+ends the process at once.
+"""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
+from typing import Any
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the main thread is, so that cleanups run (not an Exception:
+    nothing that catches errors catches it)."""
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    # a second SIGTERM ends the process at once: CPython drops an exception raised
+    # inside a weakref callback or __del__, so the first one can be lost
+    signal.signal(signum, signal.SIG_DFL)
+    raise Terminated(signal.Signals(signum).name)
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -23,7 +46,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    run_demo(Path(args.fmu), Path(args.out))
+    run_demo(args.fmu, args.out)  # strings: an empty one is refused, not taken as "."
     return 0
 
 
@@ -51,11 +74,22 @@ def main(argv: list[str] | None = None) -> int:
 
     add_fit_parser(sub)
     args = parser.parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
-        return args.func(args)
+        return int(args.func(args))
     except (OSError, ValueError, RuntimeError) as exc:
         print(f"pneumatic-plant: error: {_describe(exc)}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(f"pneumatic-plant {args.command}: interrupted", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except Terminated:
+        print(f"pneumatic-plant {args.command}: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old if old is not None else signal.SIG_DFL)
 
 
 def _describe(exc: BaseException) -> str:
