@@ -74,9 +74,9 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     dest.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name}.", suffix=".tmp"
                                     + suffix)
-    os.close(fd)
     tmp = Path(tmp_name)
-    try:
+    try:  # at once: a signal raised (SIGINT, a SIGTERM handler) must not leave tmp behind
+        os.close(fd)
         yield tmp
         os.chmod(tmp, 0o644)
         fd = os.open(tmp, os.O_RDONLY)  # durable before it is visible, whoever wrote it
