@@ -54,13 +54,21 @@ def _check_files(args: argparse.Namespace, out: Path, error: Any) -> None:
     output that would overwrite an input."""
     import hashlib
 
-    seen: dict[str, Path] = {}
-    for option, paths in (("LOG", args.logs), ("--validate", args.validate)):
-        for p in paths:
+    given = [("LOG", p) for p in args.logs] + [("--validate", p) for p in args.validate]
+    sizes: list[int | None] = []
+    for _, p in given:
+        try:
+            sizes.append(p.stat().st_size)
+        except OSError:
+            sizes.append(None)  # read_log names the problem
+    seen: dict[tuple[int, str], Path] = {}
+    for (option, p), size in zip(given, sizes, strict=True):
+        # only logs of equal size can be equal: the others are not read twice
+        if size is not None and sizes.count(size) > 1:
             try:
-                digest = hashlib.sha256(p.read_bytes()).hexdigest()
+                digest = (size, hashlib.sha256(p.read_bytes()).hexdigest())
             except OSError:
-                continue  # read_log names the problem
+                continue
             if digest in seen:
                 first = seen[digest]
                 what = "the same file as" if _same_file(p, first) else "identical to"
