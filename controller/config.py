@@ -46,7 +46,9 @@ else:  # Python 3.10: the same parser from PyPI
     import tomli as tomllib
 
 from plant_fmu import fileio
-from plant_fmu.params import PARAMETER_INFO, InitialState, ParameterError, PlantParams
+from plant_fmu.paramfile import TABLES as PARAMS_FILE_TABLES
+from plant_fmu.paramfile import check_initial, read_params_file
+from plant_fmu.params import InitialState, PlantParams
 
 from . import schema
 from .dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, DVMPC7_DEFAULT, DvmpcConfig
@@ -214,6 +216,9 @@ class ExperimentConfig:
 
 
 _TABLES = ("plant", "model", "initial", "sensors", *CONTROLLERS, "trajectory")
+if _TABLES != PARAMS_FILE_TABLES:  # import-time guard: one list of tables
+    raise ImportError(f"controller.config tables {_TABLES} differ from "
+                      f"plant_fmu.paramfile.TABLES {PARAMS_FILE_TABLES}")
 
 #: Ranges of fields whose classes declare none (the seed feeds numpy's generator).
 _SENSOR_RANGES = {"seed": schema.bounds(0, 2**32 - 1),
@@ -221,18 +226,6 @@ _SENSOR_RANGES = {"seed": schema.bounds(0, 2**32 - 1),
                   "cutoff_hz": schema.bounds(0.0, strict_lo=True, unit="Hz"),
                   "pressure_noise_pa": schema.bounds(0.0, unit="Pa")}
 _INITIAL_UNITS = {"y0": "m", "ydot0": "m/s", "pa0": "Pa abs", "pb0": "Pa abs"}
-
-
-def _plant_table(table: Any, where: str) -> dict[str, float]:
-    """A [plant] / [model] table: known flat names, each a finite number."""
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: expected a table")
-    unknown = sorted(set(table) - set(PARAMETER_INFO))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; expected plant parameter names "
-                          f"from {sorted(PARAMETER_INFO)}")
-    return {k: schema.check_value(where, k, v, float, error=ConfigError)  # type: ignore[misc]
-            for k, v in table.items()}
 
 
 def resolve_params(path: str | Path) -> Path:
@@ -271,44 +264,39 @@ def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, 
         raise error(f"{what} {str(p)!r}: not valid TOML ({exc})") from None
 
 
-def load_config(path: str | Path | None) -> ExperimentConfig:
+def load_config(path: str | Path | None,
+                plant_base: PlantParams | None = None) -> ExperimentConfig:
     """Read a TOML parameters file or preset name (None: the paper's defaults).
+
+    The file is read and its plant tables checked by the one reader of parameters
+    files (:func:`plant_fmu.paramfile.read_params_file`, which ``pneumatic-plant
+    build``/``fit`` use too); the controllers' tables are checked here. ``[plant]``
+    applies over ``plant_base`` (Table 1 by default; an FMU's own parameter defaults
+    when the run uses that FMU, :func:`controller.plant.fmu_defaults`).
 
     Raises
     ------
     ConfigError
         For a missing or malformed file, an unknown table or key, a value of the
-        wrong type or outside its range, a search or trajectory too large, or a
-        trajectory outside the plant's stroke.
+        wrong type or outside its range, an initial state outside the plant, a
+        search or trajectory too large, or a trajectory outside the plant's stroke.
     """
+    base_plant = plant_base if plant_base is not None else PlantParams()
     if path is None:
-        return ExperimentConfig()
+        cfg0 = ExperimentConfig(plant=base_plant)
+        if plant_base is not None:
+            check_initial(None, base_plant, "the FMU's parameter defaults", ConfigError)
+        return cfg0
     p = resolve_params(path)
-    data = read_toml(p, "parameters file", ConfigError)
-    unknown = sorted(set(data) - set(_TABLES))
-    if unknown:
-        raise ConfigError(f"parameters file {str(p)!r}: unknown table(s) {unknown}; "
-                          f"expected some of {list(_TABLES)}")
-    for name, table in data.items():
-        if not isinstance(table, dict):
-            raise ConfigError(f"parameters file {str(p)!r}: [{name}] must be a table")
+    hint = f" (nor a preset: {', '.join(list_presets())})"
+    pf = read_params_file(p, ConfigError, base_plant, "parameters file", hint)
+    data, where = pf.data, pf.where
     cfg = ExperimentConfig()
-    changes: dict[str, Any] = {}
-    where = f"parameters file {str(p)!r}"
-    for name in ("plant", "model"):
-        if name in data:
-            w = f"{where} [{name}]"
-            try:
-                changes[name] = PlantParams.from_flat(_plant_table(data[name], w))
-            except (ParameterError, TypeError) as exc:
-                raise ConfigError(f"{w}: {exc}") from None
-    if "initial" in data:
-        changes["initial"] = schema.build(InitialState, data["initial"], f"{where} [initial]",
-                                          ConfigError, units=_INITIAL_UNITS)
-        try:
-            changes["initial"].check(changes.get("plant", cfg.plant))
-        except ParameterError as exc:
-            raise ConfigError(f"{where} [initial]: {exc}") from None
+    changes: dict[str, Any] = {"plant": pf.plant}
+    if pf.model is not None:
+        changes["model"] = pf.model
+    if pf.initial is not None:
+        changes["initial"] = pf.initial
     if "sensors" in data:
         changes["sensors"] = schema.build(SensorConfig, data["sensors"], f"{where} [sensors]",
                                           ConfigError, base=cfg.sensors, ranges=_SENSOR_RANGES)
@@ -331,6 +319,12 @@ def load_config(path: str | Path | None) -> ExperimentConfig:
         except ReferenceError as exc:
             raise ConfigError(f"{where} [trajectory]: {exc}") from None
         changes["trajectory"] = spec
+    elif "plant" in data:  # the default reference must fit a changed stroke too
+        try:
+            cfg.trajectory.build(TS, pf.plant.cylinder.stroke)
+        except ReferenceError as exc:
+            raise ConfigError(f"{where} [plant]: the default trajectory does not fit the "
+                              f"plant ({exc}); give one in a [trajectory] table") from None
     return dataclasses.replace(cfg, **changes)
 
 

@@ -32,6 +32,34 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 import numpy as np
 
+#: The longest text of a value in a message; a longer one is cut with "...".
+SHOWN_MAX = 120
+#: Integers with more digits than this are shown in scientific notation.
+_INT_DIGITS = 16
+
+
+def shown_value(value: object) -> str:
+    """A value as every message shows it: its ``repr``, but an integer of more than 16
+    digits in scientific notation (``1.00000e+300``, never 300 digits), inside arrays
+    too, and any text cut to :data:`SHOWN_MAX` characters."""
+    text = _shown(value)
+    return text if len(text) <= SHOWN_MAX else text[:SHOWN_MAX - 3] + "..."
+
+
+def _shown(value: object) -> str:
+    if isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_)):
+        digits = str(abs(int(value)))
+        if len(digits) > _INT_DIGITS:
+            sign = "-" if int(value) < 0 else ""
+            return f"{sign}{digits[0]}.{digits[1:6]}e+{len(digits) - 1}"
+        return repr(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_shown(v) for v in value) + "]"
+    if isinstance(value, tuple):
+        inner = ", ".join(_shown(v) for v in value)
+        return f"({inner},)" if len(value) == 1 else f"({inner})"
+    return repr(value)
+
 
 def _fmt(v: float) -> str:
     """A bound as text: ``%g``, or every digit of an integral bound ``%g`` would round."""
@@ -217,15 +245,15 @@ def check_value(where: str, key: str, value: object, tp: Any, unit: str = "",
         got = kind_of(value)
         if is_number(value) and not math.isfinite(float(value)):  # type: ignore[arg-type]
             got = "not finite"
-        raise error(f"{where}{key} = {value!r}: expected {describe(tp)}{u}, got {got}"
-                    ) from None
+        raise error(f"{where}{key} = {shown_value(value)}: expected {describe(tp)}{u}, got "
+                    f"{got}") from None
     if choices and v not in choices:
-        raise error(f"{where}{key} = {value!r}: expected one of {choices}")
+        raise error(f"{where}{key} = {shown_value(value)}: expected one of {choices}")
     if rng is not None:
         for x in v if isinstance(v, tuple) else (v,):
             if is_number(x) and not rng.contains(float(x)):
                 w = f"; {rng.why}" if rng.why else ""
-                raise error(f"{where}{key} = {value!r}: expected {describe(tp)} "
+                raise error(f"{where}{key} = {shown_value(value)}: expected {describe(tp)} "
                             f"{rng.phrase()}{u}{w}")
     return v
 

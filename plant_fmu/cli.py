@@ -1,11 +1,16 @@
 """``pneumatic-plant``: build the plant FMU and run an open-loop demo through fmpy.
 
-Exit status: 0 done; 1 an error (one line naming the option and the path; ``fit``: 2,
-its own); 130 on SIGINT (Ctrl-C) and 143 on SIGTERM, with one line
-``pneumatic-plant <command>: interrupted`` / ``terminated``. SIGTERM is raised as
-:class:`Terminated` in the main thread, so the temporary files of the atomic writes
-(:mod:`plant_fmu.fileio`) are removed on the way out, as on Ctrl-C; a second SIGTERM
-ends the process at once.
+Exit status, as in every command of the toolkit: 0 done; 2 bad input or usage
+(argparse's own refusals, and any ValueError or OSError a command raises: a missing
+or unreadable file, an unknown key, a value out of range, an output that cannot be
+written; one line naming the option or the file, :func:`plant_fmu.fileio.error_text`);
+1 a failure that is not the input's (the FMU build tool failed); 130 on SIGINT
+(Ctrl-C) and 143 on SIGTERM, with one line ``pneumatic-plant <command>: interrupted``
+/ ``terminated``. SIGTERM is raised as :class:`Terminated` in the main thread, so the
+temporary files of the atomic writes (:mod:`plant_fmu.fileio`) are removed on the way
+out, as on Ctrl-C; a second SIGTERM ends the process at once. Every path option
+goes through :func:`plant_fmu.fileio.path_arg` (an empty path is refused) and every
+parameters file through :func:`plant_fmu.paramfile.read_params_file`.
 """
 
 from __future__ import annotations
@@ -16,6 +21,13 @@ import sys
 import threading
 from pathlib import Path
 from typing import Any
+
+from .fileio import error_text, path_arg
+
+#: Exit status of bad input or usage (argparse's, and pneumatic-servo's / -hil's).
+EXIT_INPUT = 2
+#: Exit status of a failure that is not the input's (the build tool failed).
+EXIT_FAILED = 1
 
 
 class Terminated(BaseException):
@@ -35,9 +47,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
     baked = None
     if args.params is not None:
-        from .fit import read_start
+        from .paramfile import read_params_file
 
-        baked = read_start(args.params)
+        baked = read_params_file(args.params, what="--params", default_initial=False).plant
     path = build_fmu(args.out, params=baked)
     print(f"built {path}")
     return 0
@@ -46,7 +58,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    run_demo(args.fmu, args.out)  # strings: an empty one is refused, not taken as "."
+    run_demo(args.fmu, args.out)
     return 0
 
 
@@ -57,18 +69,20 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="build the FMU",
                        description="Build PneumaticCylinder.fmu with pythonfmu.")
-    b.add_argument("--out", default="dist/PneumaticCylinder.fmu",
+    b.add_argument("--out", type=path_arg, default=Path("dist/PneumaticCylinder.fmu"),
                    help="FMU path or folder (default: %(default)s)")
-    b.add_argument("--params", type=Path, metavar="FILE.toml",
+    b.add_argument("--params", type=path_arg, metavar="FILE.toml",
                    help="bake the [plant] table of a parameters file (e.g. fit's "
-                        "fitted.toml) into the FMU's parameter defaults")
+                        "fitted.toml) into the FMU's parameter defaults; the file is read "
+                        "as every command reads one (unknown tables or keys are refused)")
     b.set_defaults(func=_cmd_build)
     d = sub.add_parser("demo", help="open-loop demo through fmpy",
                        description="Build the FMU if needed, drive it open loop through "
                        "fmpy with a fixed valve sequence, print figures and save a plot.")
-    d.add_argument("--fmu", default="dist/PneumaticCylinder.fmu", help="FMU to run "
-                   "(built if missing; default: %(default)s)")
-    d.add_argument("--out", default="out/demo", help="output folder (default: %(default)s)")
+    d.add_argument("--fmu", type=path_arg, default=Path("dist/PneumaticCylinder.fmu"),
+                   help="FMU to run (built if missing; default: %(default)s)")
+    d.add_argument("--out", type=path_arg, default=Path("out/demo"),
+                   help="output folder (default: %(default)s)")
     d.set_defaults(func=_cmd_demo)
     from .fitcli import add_fit_parser
 
@@ -78,9 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     old = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         return int(args.func(args))
-    except (OSError, ValueError, RuntimeError) as exc:
-        print(f"pneumatic-plant: error: {_describe(exc)}", file=sys.stderr)
-        return 1
+    except (OSError, ValueError) as exc:
+        print(f"pneumatic-plant: error: {error_text(exc)}", file=sys.stderr)
+        return EXIT_INPUT
+    except RuntimeError as exc:
+        print(f"pneumatic-plant: error: {error_text(exc)}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"pneumatic-plant {args.command}: interrupted", file=sys.stderr)
         return 128 + signal.SIGINT
@@ -90,14 +107,6 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, old if old is not None else signal.SIG_DFL)
-
-
-def _describe(exc: BaseException) -> str:
-    """One line for an error: an OSError's text and path without the errno prefix."""
-    if isinstance(exc, OSError) and exc.strerror:
-        where = f": {exc.filename!r}" if exc.filename else ""
-        return f"{exc.strerror}{where}"
-    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 if __name__ == "__main__":

@@ -85,10 +85,24 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
         finally:
             os.close(fd)
         os.replace(tmp, dest)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(exc, OSError) and exc.filename is None and not isinstance(exc, OutputError):
+            exc.filename = str(dest)  # a full disk's write() names no file: name it
         raise
+
+
+def error_text(exc: BaseException) -> str:
+    """One line for an error, as every command of the toolkit prints it: an OSError's
+    reason and path without the ``[Errno N]`` prefix (an :class:`OutputError`'s own
+    sentence as it is), anything else its first line."""
+    if isinstance(exc, OSError) and exc.strerror:
+        if isinstance(exc, OutputError) or exc.filename is None:
+            return str(exc.strerror)
+        return f"{exc.strerror}: {str(exc.filename)!r}"
+    text = str(exc)
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def path_arg(text: str) -> Path:

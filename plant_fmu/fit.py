@@ -37,7 +37,6 @@ biases the rest and understates their errors; ``max_passes > 1`` does it anyway)
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -46,9 +45,9 @@ from typing import Any
 
 import numpy as np
 
-from . import core, fileio, replay
+from . import core, replay
 from .fitlog import GridLog, LogError, check_period, read_log
-from .params import PARAMETER_INFO, ParameterError, PlantParams
+from .params import PARAMETER_INFO, PlantParams
 
 #: flat parameter name -> index in the core's parameter vector
 INDEX: dict[str, int] = {
@@ -124,31 +123,15 @@ def parse_free(spec: str | None) -> tuple[str, ...]:
 
 
 def read_start(path: str | Path | None) -> PlantParams:
-    """The start parameters: the ``[plant]`` table of a parameters file (other tables
-    are ignored), Table 1 for the rest; None: Table 1."""
+    """The start parameters: the ``[plant]`` table of a parameters file over Table 1,
+    the file read and checked as every command reads one
+    (:func:`plant_fmu.paramfile.read_params_file`: unknown tables or keys are refused);
+    None: Table 1."""
     if path is None:
         return PlantParams()
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # Python 3.10
-        import tomli as tomllib
-    p = Path(path)
-    try:
-        with fileio.reading(p, "--params", FitError, "a TOML parameters file"), \
-                p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise FitError(f"--params {str(p)!r}: not valid TOML ({exc})") from None
-    table = data.get("plant", {})
-    if not isinstance(table, dict):
-        raise FitError(f"--params {str(p)!r}: [plant] must be a table")
-    for k, v in table.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise FitError(f"--params {str(p)!r} [plant] {k} = {v!r}: expected a number")
-    try:
-        return PlantParams.from_flat(table)
-    except ParameterError as exc:
-        raise FitError(f"--params {str(p)!r} [plant]: {exc}") from None
+    from .paramfile import read_params_file
+
+    return read_params_file(path, FitError, what="--params", default_initial=False).plant
 
 
 # ============================================================================

@@ -16,7 +16,16 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .fileio import OutputError, atomic_path, atomic_write_text, path_arg, stderr_line, write_json
+from .checks import shown_value
+from .fileio import (
+    OutputError,
+    atomic_path,
+    atomic_write_text,
+    error_text,
+    path_arg,
+    stderr_line,
+    write_json,
+)
 
 EXIT_INPUT = 2
 #: the longest --window (s): a run log's longest (600,000 samples at 1 kHz)
@@ -30,16 +39,18 @@ MAX_NFEV = 100_000
 def _check_options(args: argparse.Namespace, error: Any) -> None:
     """``error(message)`` for an option outside its range, naming it and the range."""
     if not (math.isfinite(args.window) and 0 < args.window <= MAX_WINDOW_S):
-        raise error(f"--window {args.window!r}: expected a duration in (0, {MAX_WINDOW_S:g}] s")
+        raise error(f"--window {shown_value(args.window)}: expected a duration in "
+                    f"(0, {MAX_WINDOW_S:g}] s")
     lo, hi = FILTER_HZ_RANGE
     f = args.sensor_filter_hz
     if not (f == 0 or (math.isfinite(f) and lo <= f <= hi)):
-        raise error(f"--sensor-filter-hz {f!r}: expected 0 (unfiltered pressures) or a "
+        raise error(f"--sensor-filter-hz {shown_value(f)}: expected 0 (unfiltered pressures) or a "
                     f"cut-off in [{lo:g}, {hi:g}] Hz")
     if not (0 < args.tolerance < 1):
-        raise error(f"--tolerance {args.tolerance!r}: expected a fraction in (0, 1)")
+        raise error(f"--tolerance {shown_value(args.tolerance)}: expected a fraction in (0, 1)")
     if not 1 <= args.max_nfev <= MAX_NFEV:
-        raise error(f"--max-nfev {args.max_nfev!r}: expected an integer in [1, {MAX_NFEV}]")
+        raise error(f"--max-nfev {shown_value(args.max_nfev)}: expected an integer in "
+                    f"[1, {MAX_NFEV}]")
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -244,7 +255,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
             if not had_lock:
                 with contextlib.suppress(OSError):
                     lock.unlink()
-        print(f"pneumatic-plant fit: error: {exc}", file=sys.stderr)
+        print(f"pneumatic-plant fit: error: {error_text(exc)}", file=sys.stderr)
         return EXIT_INPUT
     print(f"{len(logs)} log(s), {res.samples} samples, {res.windows} windows of "
           f"{args.window:g} s; {res.evaluations} residual evaluations, {res.steps} "
@@ -280,7 +291,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         write_json(folder / "fit.json", _report(res, validation, command))
         atomic_write_text(out, fitted_toml(res, command))
     except OSError as exc:
-        print(f"pneumatic-plant fit: error: cannot write the results: {exc}", file=sys.stderr)
+        print(f"pneumatic-plant fit: error: cannot write the results: {error_text(exc)}",
+              file=sys.stderr)
         return EXIT_INPUT
     claim.release()
     print(f"wrote {out}, {out.parent / 'fit.json'}"

@@ -119,7 +119,7 @@ def _rows(n: int = 3000) -> list[list[object]]:
     ("window_nan", "--window nan: expected a duration"),
     ("filter_tiny", "--sensor-filter-hz 1e-300: expected 0"),
     ("filter_huge", "--sensor-filter-hz 1e+300: expected 0"),
-    ("nfev_huge", "--max-nfev 100000000000000000000: expected an integer in [1, 100000]"),
+    ("nfev_huge", "--max-nfev 1.00000e+20: expected an integer in [1, 100000]"),
     ("binary_params", "--params"),
     ("stuck_y", "a stuck encoder"),
     ("stuck_p", "a stuck pressure sensor"),

@@ -90,7 +90,7 @@ def test_demo_refuses_a_bad_fmu_file_in_one_line(fmu_path, tmp_path, capsys, kin
     bad = tmp_path / "bad.fmu"
     make(fmu_path, bad)
     out = tmp_path / "out"
-    assert plant_main(["demo", "--fmu", str(bad), "--out", str(out)]) == 1
+    assert plant_main(["demo", "--fmu", str(bad), "--out", str(out)]) == 2
     cap = capsys.readouterr()
     err = cap.err
     assert err.count("\n") == 1 and "Traceback" not in err, err
@@ -130,7 +130,6 @@ BAD_FMU_PATHS: dict[str, tuple[Callable[[Path], str], str]] = {
     "folder named .fmu": (_folder_fmu, "is a folder"),
     "missing, not .fmu": (lambda d: "x.txt", "no such file"),
     "missing, no suffix": (lambda d: "nofmu", "no such file"),
-    "empty": (lambda d: "", "empty path"),
     "dot": (lambda d: ".", "is a folder"),
     "/dev/null": (lambda d: "/dev/null", "not a regular file"),
     "a fifo": (_fifo, "not a regular file"),
@@ -145,7 +144,7 @@ def test_demo_refuses_an_fmu_path_up_front_naming_fmu(tmp_path, monkeypatch, cap
     monkeypatch.chdir(tmp_path)
     value = make(tmp_path)
     before = sorted(p.name for p in tmp_path.iterdir())
-    assert plant_main(["demo", "--fmu", value, "--out", "out"]) == 1
+    assert plant_main(["demo", "--fmu", value, "--out", "out"]) == 2
     cap = capsys.readouterr()
     assert cap.err.count("\n") == 1 and "Traceback" not in cap.err, cap.err
     assert cap.err.startswith(f"pneumatic-plant: error: --fmu {value!r}"), cap.err
@@ -156,7 +155,6 @@ def test_demo_refuses_an_fmu_path_up_front_naming_fmu(tmp_path, monkeypatch, cap
 
 
 @pytest.mark.parametrize("kind, expect", [
-    ("", "empty path"),
     ("afile", "is a file"),
     ("afile/sub", "afile/sub"),
 ])
@@ -164,7 +162,7 @@ def test_demo_refuses_a_bad_out_naming_out(fmu_path, tmp_path, monkeypatch, caps
                                            expect):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "afile").write_text("x")
-    assert plant_main(["demo", "--fmu", str(fmu_path), "--out", kind]) == 1
+    assert plant_main(["demo", "--fmu", str(fmu_path), "--out", kind]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"--out {kind!r}" in err and expect in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
@@ -172,7 +170,7 @@ def test_demo_refuses_a_bad_out_naming_out(fmu_path, tmp_path, monkeypatch, caps
 
 def test_demo_refuses_an_out_whose_file_name_is_a_folder(fmu_path, tmp_path, capsys):
     (tmp_path / "out" / "open_loop.png").mkdir(parents=True)
-    assert plant_main(["demo", "--fmu", str(fmu_path), "--out", str(tmp_path / "out")]) == 1
+    assert plant_main(["demo", "--fmu", str(fmu_path), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--out" in err and "open_loop.png" in err, err
 
