@@ -262,21 +262,20 @@ def test_a_torn_last_history_line_is_ignored(tmp_path) -> None:
     assert len(recs) == 7 and [r["n"] for r in recs] == list(range(7))
 
 
-def test_a_real_nomad_segfault_on_a_bad_start_is_survived(tmp_path, monkeypatch) -> None:
+def bad_first_start(conn: Any, spec_json: str) -> None:
+    """The NOMAD child, given a start outside the bounds on its first attempt."""
+    spec = json.loads(spec_json)
+    if spec["attempt"] == 0:
+        spec["x0"][0] = 2000.0  # omega above its 1000 rad/s bound
+    child_main(conn, json.dumps(spec))
+
+
+def test_a_real_nomad_segfault_on_a_bad_start_is_survived(tmp_path) -> None:
     """PyNomad 4.6.0 segfaults on a starting point outside the bounds; the tuner never
-    makes one, so force it and check that the restart (random point, no history yet)
+    sends one (its start is checked, test_tune_history_readback), so the NOMAD child
+    is given one behind the tuner's back: the restart (random point, no history yet)
     finishes the job."""
-    import controller.tuning.tuner as tuner
-
-    real = tuner._start_point
-
-    def bad_first(space, history, x0, attempt, seed):
-        if attempt == 0:
-            return [2000.0, *x0[1:]]  # omega above its 1000 rad/s bound
-        return real(space, history, x0, attempt, seed)
-
-    monkeypatch.setattr(tuner, "_start_point", bad_first)
-    res = _tune(tmp_path, max_evals=12)
+    res = _tune(tmp_path, max_evals=12, nomad_target=bad_first_start)
     assert "SIGSEGV" in res.attempts[0].exit and res.attempts[0].evaluations == 0
     assert res.attempts[1].exit == "finished" and res.evaluations == 12
     assert get_space("smc3").spec("omega").contains(res.attempts[1].start["omega"])

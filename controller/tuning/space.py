@@ -162,6 +162,42 @@ class SearchSpace:
                                    f"got {len(coords)}")
         return {p.name: p.decode(c) for p, c in zip(self.params, coords, strict=True)}
 
+    def check_coords(self, coords: object, what: str = "point") -> list[float]:
+        """``coords`` as NOMAD coordinates of this space, or TuningInputError naming
+        ``what`` and the coordinate: a list of :attr:`dimension` finite numbers, each
+        within its coordinate bounds (exactly: PyNomad 4.6.0 segfaults on a start point
+        1 ulp outside them) and integral for an integer variable (the same)."""
+        if not isinstance(coords, (list, tuple)):
+            raise TuningInputError(f"{what}: expected a list of {self.dimension} NOMAD "
+                                   f"coordinates, got {number_text(coords)}")
+        if len(coords) != self.dimension:
+            raise TuningInputError(f"{what}: {len(coords)} coordinates where "
+                                   f"{self.controller} has {self.dimension} "
+                                   f"({', '.join(self.names)})")
+        out = []
+        for p, c in zip(self.params, coords, strict=True):
+            if isinstance(c, bool) or not isinstance(c, (int, float)):
+                raise TuningInputError(f"{what}: coordinate of {p.name} = {number_text(c)}: "
+                                       "expected a number")
+            try:
+                x = float(c)
+            except OverflowError:
+                x = math.inf
+            if not math.isfinite(x):
+                raise TuningInputError(f"{what}: coordinate of {p.name} = {number_text(c)}: "
+                                       "expected a finite number")
+            lo, hi = p.coord_bounds
+            if not lo <= x <= hi:
+                of = f"log10 of {p.name}" if p.log else p.name
+                raise TuningInputError(
+                    f"{what}: coordinate of {p.name} = {number_text(x)} ({of}) is outside "
+                    f"the search bounds [{number_text(lo)}, {number_text(hi)}]")
+            if p.integer and x != round(x):
+                raise TuningInputError(f"{what}: coordinate of {p.name} = {number_text(x)}: "
+                                       "expected an integer (an integer parameter)")
+            out.append(x)
+        return out
+
     def config_values(self, tuned: Mapping[str, float]) -> dict[str, object]:
         """Fixed settings plus ``tuned``: the keyword arguments of the config dataclass."""
         out: dict[str, object] = dict(self.fixed)
@@ -254,10 +290,19 @@ if tuple(SPACES) != CONTROLLERS:  # a new controller needs its search space here
 
 
 def number_text(v: object) -> str:
-    """A number as a parameters file writes it (an integral float without '.0')."""
+    """A number as a parameters file writes it (an integral float without '.0'), in at
+    most a few dozen characters: an integer of more than 15 digits in ``%.6g`` form (a
+    300-digit one from a hand-edited file as ``1e+300``), any other value's ``repr``
+    cut at 40 characters."""
+    if isinstance(v, bool):
+        return repr(v)
     if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
         return str(int(v))
-    return repr(v)
+    if isinstance(v, int) and abs(v) >= 10**15:
+        digits = len(str(abs(v)))
+        return f"{'-' if v < 0 else ''}{str(abs(v))[0]}e+{digits - 1} (a {digits}-digit integer)"
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def get_space(controller: str) -> SearchSpace:

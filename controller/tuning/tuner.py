@@ -371,7 +371,7 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
             claims.append(claim_file(out, "--out"))
         claims.append(claim_file(history_path, "--history"))
         try:
-            history = History(history_path, header, resume=resume)
+            history = History(history_path, header, resume=resume, space=space)
         except OSError as exc:
             raise OutputError(exc.errno or errno.EIO, f"--history {str(history_path)!r}: cannot "
                               f"open it ({exc.strerror or exc})") from None
@@ -444,7 +444,10 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
                     f"{len(history)} evaluations are kept in {str(history.path)!r}: rerun "
                     "with --resume to continue from them")
             s = seed + a
-            x_start = _start_point(space, history, x0_coords, a, seed)
+            # what NOMAD is given is checked as NOMAD needs it: PyNomad segfaults on a
+            # start outside the bounds or a non-integer one for an integer variable
+            x_start = space.check_coords(_start_point(space, history, x0_coords, a, seed),
+                                         "NOMAD's start point")
             att = Attempt(start=dict(space.decode(x_start)), seed=s)
             attempts.append(att)
             spec = {"x0": x_start, "lb": space.bounds()[0], "ub": space.bounds()[1],
