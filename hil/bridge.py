@@ -10,8 +10,8 @@
   injectable time source (real, or :class:`hil.clock.ManualTime` in tests);
 * :mod:`hil.timing`: lateness, compute time and missed-deadline statistics;
 * :mod:`hil.log`: the streamed ``timeseries.csv`` (:class:`hil.log.LogRow`);
-* :mod:`hil.watchdog` and :mod:`hil.signals`: the software watchdog thread, SIGINT
-  and SIGTERM;
+* :mod:`hil.watchdog` and :mod:`hil.signals`: the software watchdog thread, SIGINT,
+  SIGTERM, SIGHUP and a closed standard output;
 * :mod:`hil.rt`: the Linux real-time tuning of the process,
 
 so :func:`controller.experiment.run_closed_loop` runs on the rig unchanged.
@@ -30,7 +30,8 @@ One sample, inside :meth:`RigPlant.step`:
 
 Safety (docs/hil.md): the safe state (``valves.safe_state``; default all valves
 de-energized = closed) is entered on any exception leaving a ``with RigPlant``
-block or reaching :meth:`RigPlant.close`, on SIGINT and SIGTERM, an overrun beyond the
+block or reaching :meth:`RigPlant.close`, on SIGINT, SIGTERM, SIGHUP and a closed
+standard output, an overrun beyond the
 limits, a sensor fault (encoder jump faster than ``max_speed_m_per_s``, a sensor
 reading outside its fault band: disconnected or beyond range), a soft stroke limit,
 and when the software watchdog sees no cycle for ``watchdog_timeout_s``. Valves
@@ -66,12 +67,15 @@ from .watchdog import SoftwareWatchdog
 
 
 class SafetyTrip(PlantError):  # noqa: N818 - a state, not a bug: 'trip' reads right
-    """The safety logic put the valves in the safe state (``reason`` says why)."""
+    """The safety logic put the valves in the safe state (``reason`` says why;
+    ``signum``: the stop signal received during the run, if any, see
+    :mod:`hil.signals`)."""
 
-    def __init__(self, reason: str, sample: int) -> None:
+    def __init__(self, reason: str, sample: int, signum: int | None = None) -> None:
         super().__init__(f"safe state at sample {sample}: {reason}")
         self.reason = reason
         self.sample = sample
+        self.signum = signum
 
 
 class ArmingError(PlantError):
@@ -95,7 +99,8 @@ class RigPlant:
     log_path : path, optional
         ``timeseries.csv`` to stream every sample to.
     install_signals : bool
-        Handle SIGINT and SIGTERM (safe state, then :class:`SafetyTrip`) while running.
+        Handle SIGINT, SIGTERM, SIGHUP and a closed standard output (safe state, then
+        :class:`SafetyTrip`) while running.
     realtime : bool, optional
         Override ``config.loop.realtime``.
     capacity : int
@@ -259,7 +264,7 @@ class RigPlant:
     def _on_signal(self, reason: str, again: bool) -> None:
         self.trip(reason)
         if again:
-            raise SafetyTrip(f"{reason} (again)", self.k)
+            raise SafetyTrip(f"{reason} (again)", self.k, self.signals.signum)
 
     # -- run lifecycle --------------------------------------------------------------
     def _start(self) -> None:
@@ -320,7 +325,7 @@ class RigPlant:
         if fault:
             self.trip(fault)
             self._log_row(None, 0)
-            raise SafetyTrip(fault, 0)
+            raise SafetyTrip(fault, 0, self.signals.signum)
         if self.arm_after_reset:
             self.arm()
         return meas
@@ -341,7 +346,8 @@ class RigPlant:
         cmd = check_command(command, "RigPlant")
         compute = t_enter - self._t_sample_ns
         if self.trip_reason is not None:
-            raise SafetyTrip(self.trip_reason, self.trip_sample or self.k)
+            raise SafetyTrip(self.trip_reason, self.trip_sample or self.k,
+                             self.signals.signum)
         self.watchdog.kick(t_enter)
         self._write(cmd)  # the safe state unless armed and untripped
         self.daq.kick()
@@ -374,7 +380,7 @@ class RigPlant:
         if reason is not None:
             self.trip(reason)
             self._log_row(None, 0)
-            raise SafetyTrip(self.trip_reason or reason, k)
+            raise SafetyTrip(self.trip_reason or reason, k, self.signals.signum)
         return meas
 
     def _log_row(self, cmd: tuple[bool, bool, bool, bool] | None, compute_ns: int) -> None:

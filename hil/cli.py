@@ -7,11 +7,14 @@ experiment through :func:`controller.experiment.run_closed_loop` on a
 ``pneumatic-servo run`` first), writes ``metrics.json`` and prints the metrics and
 the timing figures.
 
-Exit status: 0 done; 2 bad arguments or configuration, or an ``--out`` that cannot
-be used (a file, not writable, or held by another live run: checked before the rig
-is touched); 3 the safety logic ended the run in the safe state; 4 rig error
-(driver, card) or an output that could not be written (one line naming the file);
-128 + N on signal N.
+Exit status (both commands, :mod:`hil.session`): 0 done; 2 bad arguments or
+configuration (checked before the rig is touched, the rig config against the plant
+too), an ``--out`` that cannot be used (a file, not writable, or held by another live
+run), or a virtual plant whose parameters leave physics during the run; 3 the safety
+logic ended the run in the safe state; 4 rig error (driver, card) or an output that
+could not be written (one line naming the file); 128 + N when signal N ended the run
+(SIGINT 130, SIGTERM 143, SIGHUP 129) and 141 when standard output was closed (a broken
+pipe): the valves in the safe state, the log closed and the summary written first.
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ import argparse
 import contextlib
 import dataclasses
 import math
-import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -36,7 +38,6 @@ from controller.config import (
     ConfigError,
     ExperimentConfig,
     list_presets,
-    load_config,
     trajectory_from_spec,
 )
 from controller.metrics import compute_metrics
@@ -53,11 +54,13 @@ from controller.sensors import SensorConfig, SensorLayer
 from plant_fmu.fileio import path_arg
 from plant_fmu.params import InitialState, ParameterError
 
-from .config import MAX_LATENESS_S, RigConfig, RigConfigError, load_rig_config
-from .daq import Daq, RigError
+from .config import MAX_LATENESS_S, RigConfig, RigConfigError
+from .daq import RigError
+from .session import EXIT_RIG, EXIT_TRIP, end_status, make_daq, plant_where, rig_inputs
+from .signals import SIGPIPE, CommandSignals, Interrupted, guarded_stdout, signal_name
 
-EXIT_TRIP = 3
-EXIT_RIG = 4
+__all__ = ["EXIT_RIG", "EXIT_TRIP", "check_fits_sample", "main", "max_lateness",
+           "rig_controller", "with_duration"]
 
 
 def max_lateness(text: str) -> float:
@@ -249,23 +252,7 @@ def check_fits_sample(name: str, conf: Any, rig_cfg: RigConfig) -> None:
 def _checked_inputs(args: argparse.Namespace) -> tuple[Any, ...]:
     """The rig config, the parameters, the plant, the reference and the controller of
     ``run``, each checked (ConfigError and friends) before the rig is touched."""
-    rig_cfg = load_rig_config(args.config)
-    exp: ExperimentConfig = load_config(args.params)
-    if args.noise is not None or args.plant is not None:
-        v = rig_cfg.virtual
-        v = dataclasses.replace(v, noise=(args.noise == "on") if args.noise else v.noise,
-                                plant=args.plant or v.plant)
-        rig_cfg = rig_cfg.replace(virtual=v)
-    if args.max_lateness is not None:
-        rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
-            rig_cfg.safety, max_lateness_s=args.max_lateness))
-    if args.no_realtime:
-        rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
-    try:
-        plant_params = (exp.plant if args.mass is None
-                        else exp.plant.with_values(mass=args.mass))
-    except ParameterError as exc:
-        raise ConfigError(f"--mass {args.mass!r}: {exc}") from None
+    rig_cfg, exp, plant_params = rig_inputs(args)
     ts = rig_cfg.device.ts
     ref = _reference(args, exp, rig_cfg, plant_params.cylinder.stroke, ts)
     controller = rig_controller(args.controller, exp, rig_cfg)
@@ -282,25 +269,33 @@ def _remove_empty(path: Path) -> None:
         path.rmdir()
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from controller.experiment import run_closed_loop, warm_up
-
-    from .bridge import ArmingError, RigPlant, SafetyTrip
-    from .log import on_sample_grid, read_log
-
+def _cmd_run(args: argparse.Namespace, stops: CommandSignals) -> int:
     made = not Path(args.out).exists()
     try:  # before the rig is touched; held to the end
         claim = claim_dir(args.out, files=("timeseries.csv", "timeseries.partial.csv",
                                            "metrics.json"))
     except OutputError as exc:  # bad input: exit status 2
         raise ConfigError(message(exc)) from None
+    ran = False
     try:
-        rig_cfg, exp, plant_params, ref, controller = _checked_inputs(args)
-    except BaseException:  # refused: leave no folder this run made
+        ran, status = _run(args, stops, claim.path)
+        return status
+    finally:
         claim.release()
-        if made:
+        if made and not ran:  # refused or interrupted before the run: leave no folder
             _remove_empty(claim.path)
-        raise
+
+
+def _run(args: argparse.Namespace, stops: CommandSignals, out: Path) -> tuple[bool, int]:
+    """``run`` once its ``--out`` is held: ``(whether the rig ran, exit status)``."""
+    from controller.experiment import run_closed_loop, warm_up
+    from controller.plant import PlantError
+
+    from .bridge import ArmingError, RigPlant, SafetyTrip
+    from .log import on_sample_grid, read_log
+    from .session import plant_left_physics
+
+    rig_cfg, exp, plant_params, ref, controller = _checked_inputs(args)
     ts = rig_cfg.device.ts
     # warm-up outside the loop: numba loads (or compiles) each kernel on first use
     from controller.progress import announce_compilation
@@ -308,44 +303,36 @@ def _cmd_run(args: argparse.Namespace) -> int:
     announce_compilation()
     sensors = SensorLayer(SensorConfig(quantise=False), ts=ts)
     warm_up(controller, sensors, ref, plant_params.supply.p_atm, plant_params.supply.p_supply)
-
-    daq: Daq
-    if args.rig == "virtual":
-        from .virtual import VirtualDaq
-
-        daq = VirtualDaq(rig_cfg, params=plant_params)
-        arm = True
-    else:
-        from .nidaq import NidaqDaq
-
-        daq = NidaqDaq(rig_cfg)
-        arm = bool(args.arm)
-        if not arm:
-            print("nidaq rig NOT armed (no --arm): the valves stay in the safe state, "
-                  "sensors are logged (dry run)")
-    out: Path = claim.path
+    daq, arm = make_daq(args.rig, rig_cfg, plant_params, args.arm)
+    if args.rig == "nidaq" and not arm:
+        print("nidaq rig NOT armed (no --arm): the valves stay in the safe state, "
+              "sensors are logged (dry run)")
     initial = exp.initial if exp.initial is not None else InitialState(y0=ref.y_start)
     rig = RigPlant(daq, rig_cfg, reference=ref, mode_set=controller.mode_set,
                    log_path=out / "timeseries.csv", arm_after_reset=arm)
     print(f"{args.controller} on the {args.rig} rig, {ref.n} samples at "
           f"{rig_cfg.device.rate_hz:g} Hz ({ref.duration:g} s), trajectory {ref.name}",
           flush=True)
-    status = 0
     result = None
-    stopped: str | None = None
+    ended: BaseException | None = None
+    stops.defer()  # from here on a first signal stops the run; the outputs are written
     try:
         with rig:
             result = run_closed_loop(rig, controller, ref, sensors=sensors, initial=initial,
                                      mass=plant_params.mass)
-    except SafetyTrip as exc:
-        stopped = exc.reason
-        status = EXIT_TRIP
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            if exc.reason.startswith(sig.name):
-                status = 128 + int(sig)
-    except ArmingError as exc:
-        stopped = str(exc)
-        status = EXIT_TRIP
+    except (SafetyTrip, ArmingError) as exc:
+        ended = exc
+    except PlantError as exc:
+        if not plant_left_physics(exc):
+            raise
+        ended = exc
+    signum = rig.signals.signum if rig.signals.signum is not None else stops.signum
+    status = end_status(ended, signum)
+    stopped: str | None = None
+    if isinstance(ended, SafetyTrip):
+        stopped = ended.reason
+    elif ended is not None:
+        stopped = str(ended)
     timing = rig.timing()
     summary: dict[str, object] = {"controller": args.controller, "rig": args.rig,
                                   "samples": ref.n, "rate_hz": rig_cfg.device.rate_hz}
@@ -371,6 +358,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     summary["timing"] = timing
     summary["safe_state"] = rig_cfg.valves.safe_state
     summary["stopped_by"] = stopped
+    summary["stop_signal"] = None if signum is None else signal_name(signum)
+    summary["exit_status"] = status
     summary["warnings"] = list(rig.warnings)
     write_json(out / "metrics.json", _clean(summary))
     if m is not None:
@@ -382,20 +371,45 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if stopped:
         print(f"  STOPPED in the safe state ({rig_cfg.valves.safe_state}): {stopped}")
     print(f"  wrote {out / 'timeseries.csv'}, {out / 'metrics.json'}")
-    claim.release()
-    return status
+    if ended is not None and plant_left_physics(ended):
+        print(f"pneumatic-hil: error: {plant_where(args)}: the virtual rig's plant left "
+              f"physics, the run stopped in the safe state: {ended}", file=sys.stderr)
+    return True, status
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``pneumatic-hil`` console script."""
+    """Entry point of the ``pneumatic-hil`` console script.
+
+    Standard output and error never raise (a closed pipe or a hung-up terminal:
+    :class:`hil.signals.GuardedOutput`); SIGINT, SIGTERM and SIGHUP end the command
+    in one line before the rig runs, and stop the run in the safe state while it runs
+    (:mod:`hil.signals`)."""
     args = _parser().parse_args(argv)
+    out_guard = guarded_stdout()
+    err_guard = guarded_stdout(error=True)
+    try:
+        with CommandSignals() as stops:
+            status = _main(args, stops)
+    finally:
+        out_guard.restore()
+        err_guard.restore()
+    if status == 0 and out_guard.broken_pipe:
+        return 128 + SIGPIPE  # the run completed, but its report could not be read
+    return status
+
+
+def _main(args: argparse.Namespace, stops: CommandSignals) -> int:
     try:
         if args.command == "run":
-            return _cmd_run(args)
+            return _cmd_run(args, stops)
         if args.command == "identify":
             from .identify import cmd_identify
 
-            return cmd_identify(args)
+            return cmd_identify(args, stops)
+    except Interrupted as exc:
+        print(f"pneumatic-hil: {signal_name(exc.signum)} received before the rig ran: "
+              "stopped, nothing was run", file=sys.stderr)
+        return 128 + exc.signum
     except (ConfigError, RigConfigError, ReferenceError, ParameterError, ValueError) as exc:
         print(f"pneumatic-hil: error: {exc}", file=sys.stderr)
         return 2

@@ -27,15 +27,20 @@ pulse, the safe state, on-demand digital outputs) are in docs/hil.md.
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from functools import cached_property, partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from controller import schema
 from controller.config import read_toml
 from controller.dvmpc import MIN_DEADLINE_US
+from controller.references import MAX_SAMPLES
 from plant_fmu.params import SupplyParams
+
+if TYPE_CHECKING:
+    from plant_fmu.params import PlantParams
 
 PSI_PA = 6894.757293168361  # Pa per psi (1 lbf/in^2)
 #: Pa, the plant's atmospheric pressure P_0 (Table 1): a gauge sensor reads 0 there.
@@ -51,6 +56,7 @@ class RigConfigError(ValueError):
 #: any such run; a larger value is a typo (1e308 s overflowed the limit in ns).
 MAX_LATENESS_S = 600.0
 _LATENESS_WHY = "at most the longest run at 1 kHz"
+_STROKE_WHY = "a position on the stroke [0, L] (checked against the plant's stroke)"
 
 _b = schema.bounds  # a field's range and
 _one_of = schema.one_of  # its choices, both checked by schema.check_fields in __post_init__
@@ -80,7 +86,10 @@ class DeviceConfig:
     ai_terminal: str = field(default="RSE", metadata=_one_of("RSE", "NRSE", "DIFF", "DEFAULT"))
     ai_min_v: float = field(default=0.0, metadata=_b(-10.0, 10.0, unit="V"))
     ai_max_v: float = field(default=5.0, metadata=_b(-10.0, 10.0, unit="V"))
-    read_timeout_s: float = field(default=0.1, metadata=_b(0.0, unit="s", strict_lo=True))
+    read_timeout_s: float = field(default=0.1, metadata=_b(
+        0.0, 10.0, unit="s", strict_lo=True,
+        why="a blocking read waits this long for the card's clock (at least two sample "
+            "periods; checked against rate_hz)"))
 
     def __post_init__(self) -> None:
         schema.check_fields(self, "device", RigConfigError)
@@ -123,8 +132,11 @@ class EncoderConfig:
 
     counter: str = "Dev1/ctr0"
     decoding: str = field(default="X4", metadata=_one_of(*ENCODER_EDGES))
-    resolution_m: float = field(default=1.0e-5, metadata=_b(0.0, 1e-2, unit="m", strict_lo=True))
-    initial_position_m: float = field(default=0.0, metadata=_b(unit="m"))
+    resolution_m: float = field(default=1.0e-5, metadata=_b(
+        1e-9, 1e-2, unit="m", why="1 nm (the finest linear encoders) to 10 mm"))
+    initial_position_m: float = field(default=0.0, metadata=_b(
+        0.0, 10.0, unit="m", why="a position on the stroke [0, L] (checked against the "
+                                 "plant's stroke)"))
     direction: int = field(default=1, metadata=_one_of(1, -1))
 
     def __post_init__(self) -> None:
@@ -170,13 +182,17 @@ class PressureSensorConfig:
     """
 
     channel: str = "Dev1/ai0"
-    range_psi: float = field(default=100.0, metadata=_b(0.0, unit="psi", strict_lo=True))
+    range_psi: float = field(default=100.0, metadata=_b(
+        0.0, 10000.0, unit="psi", strict_lo=True,
+        why="a pressure transducer's full scale; pneumatic supplies stay below 150 psi"))
     reference: str = field(default="gauge", metadata=_one_of("gauge", "absolute"))
     v_at_zero: float = field(default=0.5, metadata=_b(-10.0, 10.0, unit="V"))
     v_at_full: float = field(default=4.5, metadata=_b(-10.0, 10.0, unit="V"))
     fault_low_v: float = field(default=0.25, metadata=_b(-10.0, 10.0, unit="V"))
     fault_high_v: float = field(default=4.75, metadata=_b(-10.0, 10.0, unit="V"))
-    noise_v: float = field(default=0.0058, metadata=_b(0.0, unit="V"))
+    noise_v: float = field(default=0.0058, metadata=_b(
+        0.0, 1.0, unit="V", why="the standard deviation of the virtual rig's noise; 1 V is "
+                                "a quarter of the P51's 4 V span"))
 
     def __post_init__(self) -> None:
         where = f"sensors[{self.channel}]"
@@ -316,17 +332,26 @@ class SafetyConfig:
         measured position is further than this from ``initial.y0`` (m).
     """
 
-    stroke_min_m: float = field(default=0.01, metadata=_b(unit="m"))
-    stroke_max_m: float = field(default=0.59, metadata=_b(unit="m"))
-    max_speed_m_per_s: float = field(default=3.0, metadata=_b(0.0, unit="m/s", strict_lo=True))
-    min_supply_pa: float = field(default=4.0e5, metadata=_b(0.0, unit="Pa"))
+    stroke_min_m: float = field(default=0.01, metadata=_b(0.0, 10.0, unit="m", why=_STROKE_WHY))
+    stroke_max_m: float = field(default=0.59, metadata=_b(0.0, 10.0, unit="m", why=_STROKE_WHY))
+    max_speed_m_per_s: float = field(default=3.0, metadata=_b(
+        0.0, 100.0, unit="m/s", strict_lo=True,
+        why="the plant model's fastest motion is about 1 m/s"))
+    min_supply_pa: float = field(default=4.0e5, metadata=_b(
+        0.0, 1.0e7, unit="Pa", why="absolute; pneumatic supplies stay below 1.6 MPa "
+                                   "(checked against the supply sensor's full scale)"))
     max_lateness_s: float = field(default=0.005, metadata=_b(
         0.0, MAX_LATENESS_S, unit="s", strict_lo=True, why=_LATENESS_WHY))
-    max_consecutive_overruns: int = field(default=5, metadata=_b(0))
-    watchdog_timeout_s: float = field(default=0.02, metadata=_b(0.0, unit="s", strict_lo=True))
+    max_consecutive_overruns: int = field(default=5, metadata=_b(
+        0, MAX_SAMPLES, why="at most the samples of the longest run"))
+    watchdog_timeout_s: float = field(default=0.02, metadata=_b(
+        0.0, 10.0, unit="s", strict_lo=True,
+        why="the valves stay as last commanded this long after the loop stops (at least "
+            "two sample periods; checked against rate_hz)"))
     device_watchdog: bool = True
     device_watchdog_required: bool = False
-    reset_tolerance_m: float = field(default=0.005, metadata=_b(0.0, unit="m"))
+    reset_tolerance_m: float = field(default=0.005, metadata=_b(
+        0.0, 10.0, unit="m", why="a distance on the stroke"))
 
     def __post_init__(self) -> None:
         schema.check_fields(self, "safety", RigConfigError)
@@ -370,7 +395,8 @@ class LoopConfig:
 
     realtime: bool = True
     priority: int = field(default=80, metadata=_b(1, 99, why="SCHED_FIFO priorities"))
-    cpu: int = field(default=-1, metadata=_b(-1, why="a CPU number, or -1"))
+    cpu: int = field(default=-1, metadata=_b(-1, 8191, why="a CPU number (Linux counts "
+                                                       "at most 8192), or -1"))
     mlock: bool = True
     disable_gc: bool = True
     spin_s: float = field(default=2.0e-4, metadata=_b(0.0, 0.01, unit="s"))
@@ -404,7 +430,8 @@ class VirtualConfig:
 
     plant: str = field(default="inprocess", metadata=_one_of("inprocess", "fmu"))
     noise: bool = True
-    filter_hz: float = field(default=95.0, metadata=_b(0.0, unit="Hz"))
+    filter_hz: float = field(default=95.0, metadata=_b(
+        0.0, 1.0e6, unit="Hz", why="an anti-alias filter's cut-off, 0 = none"))
     seed: int = field(default=0, metadata=_b(0, 2**32 - 1, why="numpy's seed"))
 
     def __post_init__(self) -> None:
@@ -442,9 +469,159 @@ class RigConfig:
     virtual: VirtualConfig = field(default_factory=VirtualConfig)
     log: LogConfig = field(default_factory=LogConfig)
 
+    def __post_init__(self) -> None:
+        check_across(self)
+
     def replace(self, **tables: Any) -> RigConfig:
-        """A copy with some tables replaced."""
+        """A copy with some tables replaced (checked across its tables again)."""
         return dataclasses.replace(self, **tables)
+
+
+def number(v: float, spec: str = "g") -> str:
+    """``v`` for a message: with ``spec`` (``".3f"``) while that stays short, else in
+    four significant digits (1e+300 V, not its 300 digits)."""
+    text = format(v, spec)
+    return text if len(text) <= 16 else format(v, ".4g")
+
+
+#: The physical channel each key names (after normalising, see :func:`channels`):
+#: an analog input, a counter, a digital line.
+_KINDS = {"ai": (re.compile(r"ai\d+"), "an analog input '<device>/ai<N>'"),
+          "ctr": (re.compile(r"ctr\d+"), "a counter '<device>/ctr<N>'"),
+          "line": (re.compile(r"port\d+/line\d+"),
+                   "a digital line '<device>/port<N>/line<M>' (PFI lines by their "
+                   "port name, e.g. port1/line0 for PFI0)")}
+_RANGE = re.compile(r"(.*?)(\d+):(\d+)")
+#: the most channels one range may name (an X Series card has 32 lines on port 0)
+_MAX_RANGE = 256
+
+
+def channels(spec: str) -> list[str]:
+    """The physical channels an NI channel string names, normalised: case and white
+    space do not count (``' Dev1/AI0 '`` is ``dev1/ai0``), a comma separates names and
+    a range names each of its channels (``Dev1/port0/line0:1`` is line0 and line1).
+
+    Raises ``ValueError`` for a range of more than 256 channels."""
+    out: list[str] = []
+    for item in "".join(spec.split()).lower().split(","):
+        m = _RANGE.fullmatch(item)
+        if m is None:
+            out.append(item)
+            continue
+        prefix, a, b = m.group(1), int(m.group(2)), int(m.group(3))
+        lo, hi = min(a, b), max(a, b)
+        if hi - lo >= _MAX_RANGE:
+            raise ValueError(f"a range of {hi - lo + 1} channels (at most {_MAX_RANGE})")
+        out += [f"{prefix}{i}" for i in range(lo, hi + 1)]
+    return out
+
+
+def _channel_keys(cfg: RigConfig) -> list[tuple[str, str, str]]:
+    """``(key as written in the file, value, kind)`` of every channel of ``cfg``."""
+    keys = [(f"[sensors.{n}] channel", s.channel, "ai")
+            for n, s in zip(("pa", "pb", "supply"), cfg.sensors.all(), strict=True)]
+    keys.append(("[encoder] counter", cfg.encoder.counter, "ctr"))
+    keys += [(f"[valves] lines[{i}] (V{i + 1})", line, "line")
+             for i, line in enumerate(cfg.valves.lines)]
+    return keys
+
+
+def check_across(cfg: RigConfig) -> None:
+    """The rules between the tables of a rig config (each table checks its own fields):
+
+    * every channel, counter and line names one physical channel of its kind on the
+      card ``[device] name``, and no physical channel is used twice (after
+      normalising case, spaces and ranges: :func:`channels`);
+    * the card's input range ``[device] ai_min_v..ai_max_v`` contains each sensor's
+      fault band with room on both sides: a disconnected input (or one at a rail),
+      clipped at the range's edge, must read outside the band to be detected;
+    * ``read_timeout_s``, ``watchdog_timeout_s`` at least two sample periods and
+      ``[loop] spin_s`` less than one;
+    * ``[safety] min_supply_pa`` below the supply sensor's full scale (arming could
+      never pass).
+
+    Raises :class:`RigConfigError` naming the tables, keys and values. The stroke is
+    the plant's: :func:`check_against_plant` checks the limits against it.
+    """
+    dev = cfg.device
+    device = "".join(dev.name.split()).lower()
+    seen: dict[str, tuple[str, str]] = {}
+    for key, value, kind in _channel_keys(cfg):
+        pattern, what = _KINDS[kind]
+        try:
+            names = channels(value)
+        except ValueError as exc:
+            raise RigConfigError(f"{key} = {value!r}: {exc}; expected {what}") from None
+        if len(names) != 1 or not names[0]:
+            got = "is empty" if not "".join(names) else f"names {len(names)} channels"
+            raise RigConfigError(f"{key} = {value!r}: {got}; expected one channel, {what}")
+        name = names[0]
+        card, _, rest = name.partition("/")
+        if not pattern.fullmatch(rest):
+            raise RigConfigError(f"{key} = {value!r}: expected {what}")
+        if card != device:
+            raise RigConfigError(f"{key} = {value!r}: on device {card!r}, expected the "
+                                 f"card [device] name = {dev.name!r}")
+        if name in seen:
+            k0, v0 = seen[name]
+            raise RigConfigError(f"{key} = {value!r} and {k0} = {v0!r} are the same "
+                                 f"physical channel ({name}): expected every channel, "
+                                 "counter and line used once")
+        seen[name] = (key, value)
+    for n, s in zip(("pa", "pb", "supply"), cfg.sensors.all(), strict=True):
+        if not dev.ai_min_v < s.fault_low_v or not s.fault_high_v < dev.ai_max_v:
+            raise RigConfigError(
+                f"[sensors.{n}] fault band fault_low_v..fault_high_v = "
+                f"[{s.fault_low_v!r}, {s.fault_high_v!r}] V: expected strictly inside the "
+                f"card's input range [device] ai_min_v..ai_max_v = [{dev.ai_min_v!r}, "
+                f"{dev.ai_max_v!r}] V (a disconnected input reads at the range's edge and "
+                "must fall outside the band)")
+    ts = dev.ts
+    for key, v in (("[device] read_timeout_s", dev.read_timeout_s),
+                   ("[safety] watchdog_timeout_s", cfg.safety.watchdog_timeout_s)):
+        if v < 2.0 * ts:
+            raise RigConfigError(f"{key} = {v!r} s: expected at least two sample periods, "
+                                 f"{number(2.0 * ts)} s at [device] rate_hz = "
+                                 f"{dev.rate_hz!r}")
+    if cfg.loop.spin_s >= ts:
+        raise RigConfigError(f"[loop] spin_s = {cfg.loop.spin_s!r} s: expected less than "
+                             f"the sample period, {number(ts)} s at [device] rate_hz = "
+                             f"{dev.rate_hz!r} (a pure busy-wait is throttled)")
+    sup = cfg.sensors.supply
+    full = sup.offset_pa + sup.range_psi * PSI_PA
+    if cfg.safety.min_supply_pa >= full:
+        raise RigConfigError(
+            f"[safety] min_supply_pa = {cfg.safety.min_supply_pa!r} Pa: expected below the "
+            f"supply sensor's full scale, {number(full, '.0f')} Pa absolute ([sensors.supply] "
+            f"range_psi = {sup.range_psi!r}, reference = {sup.reference!r}): arming would "
+            "never pass")
+
+
+def check_against_plant(cfg: RigConfig, plant: PlantParams, rig_where: str,
+                        plant_where: str) -> None:
+    """The rig config against the plant it runs (the model the controller uses, and
+    the virtual rig's plant): the soft stroke limits and the encoder's initial position
+    inside the cylinder ``[0, L]``, and every pressure sensor reading up to the supply
+    pressure. ``rig_where`` and ``plant_where`` name the two sources in the message.
+
+    Raises :class:`RigConfigError`."""
+    stroke = plant.cylinder.stroke
+    s = cfg.safety
+    lstr = f"the plant's stroke L = {stroke!r} m ({plant_where})"
+    for key, v in (("[safety] stroke_min_m", s.stroke_min_m),
+                   ("[safety] stroke_max_m", s.stroke_max_m),
+                   ("[encoder] initial_position_m", cfg.encoder.initial_position_m)):
+        if not 0.0 <= v <= stroke:
+            raise RigConfigError(f"{rig_where}: {key} = {v!r} m: expected a position in the "
+                                 f"cylinder [0, L], {lstr}")
+    p_supply = plant.supply.p_supply
+    for n, sc in zip(("pa", "pb", "supply"), cfg.sensors.all(), strict=True):
+        full = sc.offset_pa + sc.range_psi * PSI_PA
+        if full < p_supply:
+            raise RigConfigError(
+                f"{rig_where}: [sensors.{n}] range_psi = {sc.range_psi!r} psi (full scale "
+                f"{number(full, '.0f')} Pa absolute, reference = {sc.reference!r}): expected "
+                f"at least the supply pressure p_supply = {p_supply!r} Pa ({plant_where})")
 
 
 def _build(cls: type, table: dict[str, Any], where: str) -> Any:
@@ -484,7 +661,10 @@ def config_from_dict(data: dict[str, Any], where: str = "rig config") -> RigConf
                     sub.setdefault("channel", getattr(base, key).channel)
                 sens[key] = _build(PressureSensorConfig, sub, f"{where} [sensors.{key}]")
         changes["sensors"] = dataclasses.replace(base, **sens)
-    return RigConfig(**changes)
+    try:
+        return RigConfig(**changes)
+    except RigConfigError as exc:  # the rules between tables: name the file
+        raise RigConfigError(f"{where}: {exc}") from None
 
 
 def load_rig_config(path: str | Path | None) -> RigConfig:

@@ -18,6 +18,7 @@ import argparse
 import dataclasses
 import math
 import numbers
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +36,7 @@ if TYPE_CHECKING:
     from plant_fmu.params import PlantParams
 
     from .config import RigConfig
-    from .daq import Daq
+    from .signals import CommandSignals
 
 Valves = tuple[int, int, int, int]
 CLOSED: Valves = (0, 0, 0, 0)
@@ -316,7 +317,9 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
     from plant_fmu.fileio import write_json
     from plant_fmu.params import InitialState
 
-    from .bridge import RigPlant
+    from .bridge import RigPlant, SafetyTrip
+    from .session import make_daq
+    from .signals import signal_name
 
     cfg = rig_cfg
     ts = cfg.device.ts
@@ -328,16 +331,7 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
     y_mid = 0.5 * (s.stroke_min_m + s.stroke_max_m)
     ref = Reference("identify", ts, n, np.full(n + 1 + PAD, y_mid), np.zeros(n + 1 + PAD),
                     (0.0,), y_mid)
-    daq: Daq
-    if rig == "virtual":
-        from .virtual import VirtualDaq
-
-        daq = VirtualDaq(cfg, params=plant_params, pacing=pacing)
-        arm = True
-    else:
-        from .nidaq import NidaqDaq
-
-        daq = NidaqDaq(cfg)
+    daq, arm = make_daq(rig, cfg, plant_params, arm, pacing)
     out_p = Path(str(out))
     out_p.mkdir(parents=True, exist_ok=True)
     plant = RigPlant(daq, cfg, reference=ref, mode_set=ctrl.mode_set,
@@ -350,10 +344,14 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
                             initial=InitialState(y0=y_mid))
     except Exception as exc:  # noqa: BLE001 - re-raised once the summary is written
         stopped = exc
+    signum = plant.signals.signum
+    if stopped is None and signum is not None:  # a stop request in the last sample
+        stopped = SafetyTrip(plant.signals.pending or signal_name(signum), plant.k, signum)
     summary: dict[str, object] = {
         "rig": rig, "duration_s": duration, "seed": seed, "samples": n,
         "segments": segment_table(ctrl), "timing": plant.timing(),
         "stopped_by": None if stopped is None else str(stopped),
+        "stop_signal": None if signum is None else signal_name(signum),
         "warnings": list(plant.warnings)}
     write_json(out_p / "identify.json", summary)
     if stopped is not None:
@@ -401,36 +399,23 @@ def add_identify_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"override safety.max_lateness_s (at most {MAX_LATENESS_S:g} s)")
 
 
-def cmd_identify(args: argparse.Namespace) -> int:
-    """The ``pneumatic-hil identify`` command (exit codes as ``run``'s)."""
-    import sys
-
-    from controller.config import ConfigError, load_config
+def cmd_identify(args: argparse.Namespace, stops: CommandSignals | None = None) -> int:
+    """The ``pneumatic-hil identify`` command (exit codes as ``run``'s:
+    :func:`hil.session.end_status`). ``stops``: the command's signal handlers
+    (:func:`hil.cli.main`), told when the rig starts."""
+    from controller.config import ConfigError
     from controller.outputs import OutputError, message
+    from controller.plant import PlantError
     from plant_fmu.fileio import check_output_dir
 
     from .bridge import ArmingError, SafetyTrip
-    from .config import load_rig_config
+    from .session import end_status, plant_left_physics, plant_where, rig_inputs
 
     a = args
-    rig_cfg = load_rig_config(a.config)
-    exp = load_config(a.params)
-    if a.noise is not None:
-        rig_cfg = rig_cfg.replace(virtual=dataclasses.replace(
-            rig_cfg.virtual, noise=a.noise == "on"))
-    if a.max_lateness is not None:
-        rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
-            rig_cfg.safety, max_lateness_s=a.max_lateness))
-    if a.no_realtime:
-        rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
-    if a.free_run and a.rig != "virtual":
-        raise ValueError("--free-run: only for --rig virtual")
-    if a.free_run:
-        # no pacing: wall-clock watchdogs would only measure the host's scheduling
-        rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
-            rig_cfg.safety, watchdog_timeout_s=max(rig_cfg.safety.watchdog_timeout_s, 1.0)))
+    # the overrides, the rig config against the plant: what run checks, in one place
+    rig_cfg, _, plant = rig_inputs(a)
     # every option checked before the output folder is made or the rig is touched
-    check_inputs(a.duration, a.seed, rig_cfg.device.ts, exp.plant.cylinder.stroke,
+    check_inputs(a.duration, a.seed, rig_cfg.device.ts, plant.cylinder.stroke,
                  "--duration", "--seed")
     try:
         check_output_dir(a.out, "--out")
@@ -438,14 +423,28 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise ConfigError(message(exc)) from None
     if a.rig == "nidaq" and not a.arm:
         print("nidaq rig NOT armed (no --arm): the valves stay in the safe state (dry run)")
-    print(f"identify on the {a.rig} rig, {a.duration:g} s")
+    print(f"identify on the {a.rig} rig, {a.duration:g} s", flush=True)
+    if stops is not None:
+        stops.defer()  # from here on a first signal stops the run; the outputs are written
+    late = None if stops is None else stops.signum
     try:
-        s = run_identify(a.rig, rig_cfg, exp.plant, a.duration, a.seed,
+        s = run_identify(a.rig, rig_cfg, plant, a.duration, a.seed,
                          a.out, arm=bool(a.arm),
                          pacing="free" if a.free_run else "realtime")
     except (SafetyTrip, ArmingError) as exc:
-        print(f"  STOPPED in the safe state: {exc}", file=sys.stderr)
-        return 3
+        signum = getattr(exc, "signum", None)
+        status = end_status(exc, signum if signum is not None else late)
+        print(f"  STOPPED in the safe state ({rig_cfg.valves.safe_state}): {exc}")
+        print(f"  wrote {a.out}/timeseries.csv, {a.out}/identify.json")
+        return status
+    except PlantError as exc:
+        if not plant_left_physics(exc):
+            raise
+        print(f"  STOPPED in the safe state ({rig_cfg.valves.safe_state})")
+        print(f"  wrote {a.out}/timeseries.csv, {a.out}/identify.json")
+        print(f"pneumatic-hil: error: {plant_where(a)}: the virtual rig's plant left "
+              f"physics, the run stopped in the safe state: {exc}", file=sys.stderr)
+        return end_status(exc, stops.signum if stops is not None else None)
     segs = s["segments"]
     assert isinstance(segs, list)
     done = sum(1 for r in segs if r["t_end"] == r["t_end"])
@@ -453,4 +452,4 @@ def cmd_identify(args: argparse.Namespace) -> int:
     print(f"  {done} of {len(segs)} segments played ({cut} cut short by the guard)")
     print(f"  wrote {a.out}/timeseries.csv, {a.out}/identify.json "
           f"(next: pneumatic-plant fit {a.out}/timeseries.csv)")
-    return 0
+    return end_status(None, stops.signum if stops is not None else None)

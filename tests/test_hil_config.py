@@ -110,11 +110,11 @@ def test_the_gauge_offset_is_the_plant_atmospheric_pressure() -> None:
 
 def test_partial_sensor_table_keeps_its_channel(tmp_path) -> None:
     p = tmp_path / "rig.toml"
-    p.write_text('[sensors.pb]\nrange_psi = 150.0\n[device]\nname = "PXI1Slot2"\n')
+    p.write_text('[sensors.pb]\nrange_psi = 150.0\n[device]\nread_timeout_s = 0.2\n')
     c = load_rig_config(p)
     assert c.sensors.pb.channel == "Dev1/ai1" and c.sensors.pb.range_psi == 150.0
     assert c.sensors.pa == RigConfig().sensors.pa
-    assert c.device.name == "PXI1Slot2"
+    assert c.device.read_timeout_s == 0.2
 
 
 def test_file_errors(tmp_path) -> None:

@@ -1,0 +1,127 @@
+"""What ``pneumatic-hil run`` and ``pneumatic-hil identify`` share before and after
+their loop: the rig config and the plant read and checked together, the command-line
+overrides applied once, the DAQ built, and the run's end turned into one exit status.
+
+Exit status of both commands (docs/hil.md): 0 done; 2 bad input (a refused option,
+file or value, and a virtual plant whose parameters leave physics during the run);
+3 the safety logic ended the run in the safe state; 4 a rig error or an output that
+could not be written; 128 + N when signal N (SIGHUP, SIGINT, SIGTERM) ended the run,
+and 141 (128 + SIGPIPE) when standard output was closed (a broken pipe). A signal or a
+closed output wins over the trip it causes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from typing import TYPE_CHECKING
+
+from .config import RigConfig, RigConfigError, check_against_plant, load_rig_config
+
+if TYPE_CHECKING:
+    from controller.config import ExperimentConfig
+    from plant_fmu.params import PlantParams
+
+    from .daq import Daq
+
+EXIT_BAD_INPUT = 2
+EXIT_TRIP = 3
+EXIT_RIG = 4
+
+
+def rig_where(args: argparse.Namespace) -> str:
+    """Where the rig config came from, for a message."""
+    cfg = getattr(args, "config", None)
+    return f"rig config {str(cfg)!r}" if cfg is not None else "the testbed's rig defaults"
+
+
+def plant_where(args: argparse.Namespace) -> str:
+    """Where the plant came from, for a message."""
+    params = getattr(args, "params", None)
+    where = (f"parameters file {str(params)!r} [plant]" if params is not None
+             else "the plant's Table 1 defaults")
+    if getattr(args, "mass", None) is not None:
+        where += f", --mass {args.mass!r}"
+    return where
+
+
+def rig_inputs(args: argparse.Namespace) -> tuple[RigConfig, ExperimentConfig, PlantParams]:
+    """The rig config (``--config``, with the options that override it), the
+    parameters (``--params``) and the plant (``--mass``), each checked, and checked
+    against each other (:func:`hil.config.check_against_plant`), before anything is
+    made or touched. The options a command lacks count as not given.
+
+    Raises ``RigConfigError``, ``ConfigError`` (exit status 2)."""
+    from controller.config import ConfigError, load_config
+    from plant_fmu.params import ParameterError
+
+    a = vars(args)
+    rig_cfg = load_rig_config(a.get("config"))
+    exp = load_config(a.get("params"))
+    v = rig_cfg.virtual
+    if a.get("noise") is not None or a.get("plant") is not None:
+        rig_cfg = rig_cfg.replace(virtual=dataclasses.replace(
+            v, noise=(a["noise"] == "on") if a.get("noise") else v.noise,
+            plant=a.get("plant") or v.plant))
+    if a.get("max_lateness") is not None:
+        rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
+            rig_cfg.safety, max_lateness_s=a["max_lateness"]))
+    if a.get("no_realtime"):
+        rig_cfg = rig_cfg.replace(loop=dataclasses.replace(rig_cfg.loop, realtime=False))
+    if a.get("free_run"):
+        if a.get("rig") != "virtual":
+            raise ConfigError("--free-run: only for --rig virtual")
+        # no pacing: wall-clock watchdogs would only measure the host's scheduling
+        rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
+            rig_cfg.safety, watchdog_timeout_s=max(rig_cfg.safety.watchdog_timeout_s, 1.0)))
+    plant = exp.plant
+    if a.get("mass") is not None:
+        try:
+            plant = plant.with_values(mass=a["mass"])
+        except ParameterError as exc:
+            raise ConfigError(f"--mass {a['mass']!r}: {exc}") from None
+    check_against_plant(rig_cfg, plant, rig_where(args), plant_where(args))
+    return rig_cfg, exp, plant
+
+
+def make_daq(rig: str, rig_cfg: RigConfig, plant: PlantParams, arm: bool,
+             pacing: str = "realtime") -> tuple[Daq, bool]:
+    """The DAQ of ``--rig`` and whether to arm after the reset (the virtual rig arms
+    itself; the NI rig only with ``--arm``)."""
+    if rig == "virtual":
+        from .virtual import VirtualDaq
+
+        return VirtualDaq(rig_cfg, params=plant, pacing=pacing), True
+    from .nidaq import NidaqDaq
+
+    return NidaqDaq(rig_cfg), bool(arm)
+
+
+def plant_left_physics(exc: BaseException) -> bool:
+    """True for the virtual plant failing inside the loop (its state left physics):
+    the parameters' fault, reported as bad input, not a rig error or a traceback."""
+    from controller.plant import PlantError
+
+    from .bridge import ArmingError, SafetyTrip
+
+    return isinstance(exc, PlantError) and not isinstance(exc, (SafetyTrip, ArmingError))
+
+
+def end_status(stopped: BaseException | None, stop_signal: int | None) -> int:
+    """The exit status of a run that ended with ``stopped`` (None: it ran to its end)
+    after the stop request ``stop_signal`` (a signal number, or None)."""
+    from .bridge import ArmingError, SafetyTrip
+
+    if stop_signal is not None:
+        return 128 + stop_signal
+    if stopped is None:
+        return 0
+    if isinstance(stopped, (SafetyTrip, ArmingError)):
+        return EXIT_TRIP
+    if plant_left_physics(stopped):
+        return EXIT_BAD_INPUT
+    return EXIT_RIG
+
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_RIG", "EXIT_TRIP", "RigConfigError", "end_status",
+           "make_daq", "plant_left_physics", "plant_where", "rig_inputs", "rig_where"]
