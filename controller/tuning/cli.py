@@ -442,15 +442,6 @@ def run_tune(args: argparse.Namespace) -> int:
     return 0
 
 
-def _reference_at(spec: str, params: Any, where: str) -> None:
-    from .objective import make_reference
-
-    try:
-        make_reference(spec, params.cylinder.stroke)
-    except TuningInputError as exc:
-        raise TuningInputError(f"{where}: {exc}") from None
-
-
 def parse_controllers(text: str) -> list[str]:
     """``--controller`` of ``sweep``: comma-separated names of :data:`CONTROLLERS`, each
     once (spaces around a name are dropped); TuningInputError says what is wrong."""
@@ -497,7 +488,7 @@ def run_sweep(args: argparse.Namespace) -> int:
                     params[c] = load_controller_params(args.params, c)
             base_plant = plant_table(args.params, "--params")
             model = load_model(args.params)
-        from .objective import check_plant_values, make_reference
+        from .objective import check_conditions, check_plant_values, make_reference
 
         if args.random is not None:
             if args.grid:
@@ -505,20 +496,17 @@ def run_sweep(args: argparse.Namespace) -> int:
             if not args.range:
                 raise TuningInputError("--random needs at least one --range NAME=LO:HI")
             ranges = dict(parse_range(r) for r in args.range)
-            for k, (lo, hi) in ranges.items():  # the plant's ranges are intervals
-                for v in (lo, hi):
-                    pp = check_plant_values({k: v}, f"--range {k}={lo!r}:{hi!r}:")
-                    _reference_at(args.trajectory, pp, f"--range {k}={lo!r}:{hi!r}")
+            check_conditions(ranges)
             n_points = args.random
         else:
             if args.range:
                 raise TuningInputError("--range needs --random N")
             levels = dict(parse_levels(g) for g in args.grid) or {"mass": list(PAPER_MASSES)}
-            for k, vs in levels.items():
-                for v in vs:
-                    pp = check_plant_values({k: v}, f"--grid {k}:")
-                    _reference_at(args.trajectory, pp, f"--grid {k}={v!r}")
+            check_conditions(levels)
             n_points = math.prod(len(v) for v in levels.values())
+        # every point's values are checked as its runs will use them (a factor over
+        # the --params [plant], a scale on the value it scales there) by sweep() before
+        # any run: a value checked alone against Table 1 says nothing about its run
         stroke = check_plant_values({}).cylinder.stroke
         ref = make_reference(args.trajectory, stroke)
         runs = n_points * max(1, args.noise_seeds) * len(controllers)
@@ -537,7 +525,8 @@ def run_sweep(args: argparse.Namespace) -> int:
         rows = sweep(controllers, points, params=params, base_plant=base_plant, model=model,
                      trajectory=args.trajectory,
                      evaluator=ev, out_dir=args.out, plots=not args.no_plots,
-                     progress=lambda s: print(s, file=sys.stderr, flush=True))
+                     progress=lambda s: print(s, file=sys.stderr, flush=True),
+                     origin="--grid" if args.random is None else "--random/--range")
     except TuningInputError as exc:
         print(f"pneumatic-servo sweep: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
@@ -560,6 +549,10 @@ def run_sweep(args: argparse.Namespace) -> int:
     for r in failed[:5]:
         print(f"  failed: {r['controller']} at "
               f"{ {k: r[k] for k in points[0]} }: {r.get('error')}", file=sys.stderr)
+    if rows and len(failed) == len(rows):  # a result with nothing in it is no success
+        print(f"pneumatic-servo sweep: failed: every one of the {len(rows)} runs failed "
+              f"(the 'error' column of {args.out / 'results.csv'} says why)", file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 

@@ -20,15 +20,16 @@ and :func:`evaluate` returns a JSON-able dict with the metrics (paper units) or
 from __future__ import annotations
 
 import functools
+import json
 import math
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from plant_fmu.checks import Range, check_value
 
-from .space import TuningInputError, get_space
+from .space import TuningInputError, get_space, number_text
 
 #: Plant-condition keys that are not flat :class:`~plant_fmu.params.PlantParams` names.
 CONDITION_KEYS: dict[str, str] = {
@@ -116,13 +117,15 @@ _CONDITION_RULES: dict[str, tuple[type, Any]] = {
 }
 
 
-def check_plant_values(cond: Mapping[str, float], option: str = "--plant") -> Any:
+def check_plant_values(cond: Mapping[str, float], option: str = "--plant",
+                       show: bool = True) -> Any:
     """The plant of a plant-condition dict, every value checked before any run.
 
     Names, then each value by the project's one input rule (:mod:`plant_fmu.checks`):
     a finite number (``noise_seed`` an integer) within its range, then the plant's own
     ranges (:class:`~plant_fmu.params.PlantParams`): a bad value is a TuningInputError
-    naming ``option``, the key and the value, not a failed evaluation.
+    naming ``option``, the key and the value (``option`` followed by every condition
+    unless ``show`` is False: ``option`` names them), not a failed evaluation.
     """
     from plant_fmu.params import ParameterError
 
@@ -133,8 +136,17 @@ def check_plant_values(cond: Mapping[str, float], option: str = "--plant") -> An
     try:
         return make_plant_params(cond)
     except (ParameterError, TypeError, ValueError) as exc:
-        shown = ", ".join(f"{k}={v!r}" for k, v in cond.items())
-        raise TuningInputError(f"{option} {shown}: {exc}") from None
+        shown = ", ".join(f"{k}={number_text(v)}" for k, v in cond.items())
+        scaled = [f"{k} multiplies {what}" for k, what in _SCALES.items()
+                  if float(cond.get(k, 1.0)) != 1.0]
+        why = f" ({'; '.join(scaled)} in this run)" if scaled else ""
+        raise TuningInputError(f"{option} {shown if show else ''}".rstrip()
+                               + f": {exc}{why}") from None
+
+
+#: The condition keys that scale plant parameters, and what they scale.
+_SCALES = {"friction_scale": "every friction force and viscous coefficient",
+           "valve_delay_scale": "tau_open and tau_close"}
 
 
 def make_sensors(cond: Mapping[str, float], ts: float) -> Any:
@@ -172,18 +184,11 @@ def _cached_experiment(key: tuple) -> Any:
         ExperimentConfig()
 
 
-def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
-    """Run one closed-loop simulation; raise on any error (see :func:`evaluate`).
-
-    The plant and the experiment configuration of a condition are built once per
-    process (they are frozen), so a tuning worker does not re-check the same plant
-    for every point; the in-process backend runs the compiled loop
-    (:func:`controller.loop.run_compiled`).
-    """
-    from controller.experiment import run_closed_loop
+def _build(task: Mapping[str, Any]) -> tuple[Any, Any, Any]:
+    """``(plant parameters, reference, controller)`` of a task: what :func:`run_task`
+    runs, built in one place so that :func:`check_tasks` checks exactly it."""
     from controller.factory import make_controller
-    from controller.plant import make_plant
-    from plant_fmu.params import InitialState, PlantParams
+    from plant_fmu.params import PlantParams
 
     controller = str(task["controller"])
     cond = dict(task.get("plant", {}))
@@ -200,6 +205,50 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
 
         cfg = ExperimentConfig(model=PlantParams.from_flat(model))
     ctrl = make_controller(controller, cfg, ts=ref.ts, params=dict(task.get("params", {})))
+    return params, ref, ctrl
+
+
+def check_tasks(tasks: Sequence[Mapping[str, Any]],
+                where: Callable[[int], str]) -> None:
+    """Check every task before any runs: its plant by :func:`check_plant_values` (the
+    values the run will use: a point's factors over the base plant, a scale factor
+    applied to the value it scales in that run), then the task as :func:`run_task`
+    builds it (the reference on that plant's stroke, the controller with its
+    parameters and model). TuningInputError names ``where(i)`` of the first bad task
+    (which should say its plant conditions).
+    Each distinct plant and controller is checked once."""
+    seen: set[str] = set()
+    for i, t in enumerate(tasks):
+        plant = dict(t.get("plant", {}))
+        pkey = json.dumps(plant, sort_keys=True, default=str)
+        if pkey not in seen:
+            check_plant_values(plant, where(i), show=False)
+            seen.add(pkey)
+        ckey = json.dumps([t.get("controller"), t.get("params"), t.get("model"),
+                           t.get("trajectory"), pkey], sort_keys=True, default=str)
+        if ckey in seen:
+            continue
+        try:
+            _build(t)
+        except (ValueError, TypeError) as exc:  # TuningInputError included
+            raise TuningInputError(f"{where(i)}: {exc}") from None
+        seen.add(ckey)
+
+
+def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
+    """Run one closed-loop simulation; raise on any error (see :func:`evaluate`).
+
+    The plant and the experiment configuration of a condition are built once per
+    process (they are frozen), so a tuning worker does not re-check the same plant
+    for every point; the in-process backend runs the compiled loop
+    (:func:`controller.loop.run_compiled`).
+    """
+    from controller.experiment import run_closed_loop
+    from controller.plant import make_plant
+    from plant_fmu.params import InitialState
+
+    cond = dict(task.get("plant", {}))
+    params, ref, ctrl = _build(task)
     backend = str(task.get("backend", "inprocess"))
     initial = InitialState(y0=ref.y_start)
     plant = make_plant(backend, params=params, initial=initial, ts=ref.ts)

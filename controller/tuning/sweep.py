@@ -39,8 +39,8 @@ from typing import Any
 import numpy as np
 
 from ..outputs import atomic_open, claim_dir, csv_field, writing
-from .objective import check_conditions, make_plant_params, make_reference
-from .space import CONTROLLERS, TuningInputError, parse_bound
+from .objective import check_conditions, check_tasks
+from .space import CONTROLLERS, TuningInputError, number_text, parse_bound
 
 #: Metric columns of the results table (paper units) and their axis labels.
 METRICS: dict[str, str] = {"itae_s_mm": "ITAE (s mm)", "rmse_mm": "RMSE (mm)",
@@ -131,7 +131,8 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
           model: Mapping[str, float] | None = None, trajectory: str = "multistep",
           evaluator: Any = None,
           out_dir: str | Path = "out/sweep", plots: bool = True,
-          progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+          progress: Callable[[str], None] | None = None,
+          origin: str = "sweep point") -> list[dict[str, Any]]:
     """Run every controller at every plant condition; write the CSV and the plots.
 
     Parameters
@@ -159,6 +160,8 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
         Draw the figures.
     progress : callable, optional
         Receives progress lines.
+    origin : str
+        Where the points came from, for the message refusing one (``--grid``).
 
     Returns
     -------
@@ -175,19 +178,28 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
         raise TuningInputError("sweep: no points to run")
     base = dict(base_plant or {})
     check_conditions(base)
-    for p in points:  # the reference on the stroke of every plant it will run on
+    for p in points:
         check_conditions(p)
-        try:
-            stroke = make_plant_params({**base, **p}).cylinder.stroke
-        except ValueError:  # a plant the run refuses: that run fails and says why
-            continue
-        make_reference(trajectory, stroke)
     params = dict(params or {})
     factors = list(dict.fromkeys(k for p in points for k in p))
-    tasks = [{"controller": c, "params": dict(params.get(c, {})), "plant": {**base, **p},
-              "trajectory": trajectory, "backend": "inprocess",
-              **({"model": dict(model)} if model else {})}
-             for c in controllers for p in points]
+    # each run's task is built once, here, and checked as it will run (its factors over
+    # the base plant, a scale applied to the value it scales in that run, the reference
+    # on that plant's stroke, the controller with its parameters and model): a point
+    # the run would refuse is refused now, before any run, naming the point
+    tasks: list[dict[str, Any]] = [
+        {"controller": c, "params": dict(params.get(c, {})), "plant": {**base, **p},
+         "trajectory": trajectory, "backend": "inprocess",
+         **({"model": dict(model)} if model else {})}
+        for c in controllers for p in points]
+
+    def where(i: int) -> str:
+        shown = ", ".join(f"{k}={number_text(v)}" for k, v in points[i % len(points)].items())
+        over = ", ".join(f"{k}={number_text(v)}" for k, v in base.items() if
+                         k not in points[i % len(points)])
+        return (f"{origin} {shown}" + (f" over the base plant {over}" if over else "")
+                + f" ({tasks[i]['controller']})")
+
+    check_tasks(tasks, where)
     # before any run: refused while another sweep writes it
     claim = claim_dir(out_dir, files=("results.csv", "results.partial.csv",
                                       *(f"{m}.png" for m in METRICS)))
@@ -225,8 +237,8 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
             if own:
                 ev.close()
         final = [r for r in rows if r is not None]
-        with atomic_open(out / "results.csv", "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        with atomic_open(out / "results.csv", "w", newline="") as whole:
+            w = csv.DictWriter(whole, fieldnames=columns, extrasaction="ignore")
             w.writeheader()
             w.writerows(_csv_row(r) for r in final)
         partial.unlink()
