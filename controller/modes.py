@@ -7,6 +7,24 @@ DVMPC controllers search over every row, so any set of rows works without new
 controller code.
 
 Valve roles (Figure 1): V1 fills chamber A, V2 exhausts A, V3 fills B, V4 exhausts B.
+
+The rule of a valid mode set (:func:`check_rows`, applied by :class:`ModeSet` and by
+the ``modes`` key of every DVMPC table, so by every entry point):
+
+* no mode opens both valves of one chamber (``[1, 1, 0, 0]`` would fill chamber A
+  from the supply while exhausting it: air blown straight through, the chamber
+  pressure set by the two valves' flow ratio, a state neither the paper's modes (1)
+  nor the seven modes of [8] have);
+* so each chamber is filled, exhausted or closed, and each mode has a *drive*
+  (:func:`drive_of`): +y if it fills A or exhausts B and does neither of the others
+  (``[1, 0, 0, 1]``, ``[1, 0, 0, 0]``, ``[0, 0, 0, 1]``), -y the mirror image, and
+  neutral otherwise (all closed, both chambers exhausted, both filled);
+* the set has at least one mode of each drive: one that drives +y, one that drives
+  -y and one that holds or vents. Without a +y (or -y) mode the piston cannot reach a
+  reference on that side; without a neutral mode it can never rest (every mode
+  pushes, so the controller chatters and the air never stops flowing). The paper's
+  three modes and the seven modes pass; SMC3's roles (``push_pos``, ``push_neg``,
+  ``hold``) must be modes of those drives.
 """
 
 from __future__ import annotations
@@ -29,6 +47,54 @@ class ValveCommand(NamedTuple):
 
 class ModeError(ValueError):
     """A mode set or mode index is invalid."""
+
+
+#: The drives of a mode (:func:`drive_of`).
+DRIVE_POS, DRIVE_NEG, NEUTRAL = 1, -1, 0
+_DRIVE_TEXT = {DRIVE_POS: "drives the piston in +y (fills A and/or exhausts B, e.g. "
+               "[1, 0, 0, 1])",
+               DRIVE_NEG: "drives it in -y (exhausts A and/or fills B, e.g. [0, 1, 1, 0])",
+               NEUTRAL: "holds or vents (all closed [0, 0, 0, 0], or both chambers "
+               "exhausted or filled alike)"}
+
+
+def drive_of(row: Sequence[int]) -> int:
+    """The drive of a valid row (:data:`DRIVE_POS`, :data:`DRIVE_NEG`, :data:`NEUTRAL`):
+    +y if it fills A or exhausts B and neither exhausts A nor fills B, -y the mirror,
+    neutral otherwise. A row opening both valves of a chamber has none (ModeError)."""
+    v1, v2, v3, v4 = (int(bool(v)) for v in row)
+    if (v1 and v2) or (v3 and v4):
+        raise ModeError(f"{list(row)!r} opens both valves of one chamber")
+    pos, neg = v1 or v4, v2 or v3
+    if pos and not neg:
+        return DRIVE_POS
+    if neg and not pos:
+        return DRIVE_NEG
+    return NEUTRAL
+
+
+def check_rows(rows: Sequence[Sequence[int]], what: str = "row") -> tuple[int, ...]:
+    """The physical rule of a mode set (module docstring); returns each row's drive.
+
+    ``rows`` are already 4 valve states of 0/1 each. ModeError names the row (``what``
+    and its 1-based number) or the drive that no row has, and what is expected.
+    """
+    drives = []
+    for i, row in enumerate(rows):
+        for chamber, fill, exhaust in (("A", 1, 2), ("B", 3, 4)):
+            if row[fill - 1] and row[exhaust - 1]:
+                raise ModeError(
+                    f"{what} {i + 1} = {list(row)!r} opens both valves of chamber {chamber} "
+                    f"(V{fill} fills it while V{exhaust} exhausts it: supply air blown "
+                    "straight to exhaust); expected at most one valve open per chamber")
+        drives.append(drive_of(row))
+    for drive in (DRIVE_POS, DRIVE_NEG, NEUTRAL):
+        if drive not in drives:
+            raise ModeError(
+                f"no mode that {_DRIVE_TEXT[drive]}; expected a mode set with at least one "
+                f"mode that {_DRIVE_TEXT[DRIVE_POS]}, one that {_DRIVE_TEXT[DRIVE_NEG]} and "
+                f"one that {_DRIVE_TEXT[NEUTRAL]}")
+    return tuple(drives)
 
 
 @dataclass(frozen=True)
@@ -80,12 +146,21 @@ class ModeSet:
             raise ModeError(f"ModeSet {self.name!r}: two modes have the same valve states "
                             f"(mode {first[rows_t[dup - 1]]} and mode {dup} = "
                             f"{list(rows_t[dup - 1])})")
-        for role in ("push_pos", "push_neg", "hold"):
+        try:
+            drives = check_rows(rows_t, "mode")
+        except ModeError as exc:
+            raise ModeError(f"ModeSet {self.name!r}: {exc}") from None
+        for role, drive in (("push_pos", DRIVE_POS), ("push_neg", DRIVE_NEG),
+                            ("hold", NEUTRAL)):
             m = getattr(self, role)
             if not 1 <= m <= len(rows_t):
                 raise ModeError(
                     f"ModeSet {self.name!r}: {role} = {m!r}, expected a mode number in "
                     f"1..{len(rows_t)}")
+            if drives[m - 1] != drive:
+                raise ModeError(
+                    f"ModeSet {self.name!r}: {role} = {m} is mode {list(rows_t[m - 1])!r}; "
+                    f"expected a mode that {_DRIVE_TEXT[drive]}")
         if self.labels and len(self.labels) != len(rows_t):
             raise ModeError(f"ModeSet {self.name!r}: {len(self.labels)} labels for "
                             f"{len(rows_t)} modes")
@@ -158,8 +233,10 @@ MODE_SETS: dict[str, ModeSet] = {"paper-3": PAPER_THREE_MODES, "seven": SEVEN_MO
 
 #: What a ``modes`` key accepts, for messages and docs.
 MODES_EXPECTED = (f"a mode-set name ({', '.join(repr(n) for n in MODE_SETS)}) or an array "
-                  "of at least 2 distinct rows of 4 valve states [v1, v2, v3, v4], each the "
-                  "integer 0 or 1, e.g. [[1, 0, 0, 1], [0, 1, 1, 0], [0, 0, 0, 0]]")
+                  "of distinct rows of 4 valve states [v1, v2, v3, v4], each the integer 0 "
+                  "or 1, no row opening both valves of a chamber, with a row driving +y, one "
+                  "driving -y and one holding or venting, e.g. [[1, 0, 0, 1], [0, 1, 1, 0], "
+                  "[0, 0, 0, 0]]")
 
 
 def _kind(value: object) -> str:
@@ -193,8 +270,9 @@ def parse_modes(value: object) -> str | tuple[tuple[int, int, int, int], ...]:
     if not isinstance(value, (list, tuple)):
         raise ModeError(f"got {_kind(value)}; expected {MODES_EXPECTED}")
     if len(value) < 2:
-        raise ModeError(f"got {_kind(value)}, a DVMPC needs at least 2 modes to choose from; "
-                        f"expected {MODES_EXPECTED}")
+        raise ModeError(f"got {_kind(value)}, a DVMPC needs at least 2 modes to choose from "
+                        "(and a valid set 3: one driving +y, one -y, one holding or "
+                        f"venting); expected {MODES_EXPECTED}")
     rows: list[tuple[int, int, int, int]] = []
     for i, row in enumerate(value):
         if not isinstance(row, (list, tuple)):
@@ -214,6 +292,7 @@ def parse_modes(value: object) -> str | tuple[tuple[int, int, int, int], ...]:
             raise ModeError(f"rows {rows.index(t) + 1} and {i + 1} are both {list(t)}; "
                             "expected distinct rows (each mode once)")
         rows.append(t)
+    check_rows(rows)
     return tuple(rows)
 
 
@@ -234,8 +313,8 @@ def mode_set_of(spec: str | Sequence[Sequence[int]]) -> ModeSet:
     """The :class:`ModeSet` of a ``modes`` value (:func:`parse_modes`).
 
     Rows get their names from :func:`row_label` and SMC3's roles from their valve
-    states where the paper's rows are present (push +y = V1+V4, push -y = V2+V3,
-    hold = all closed), else the first row, the last row and the first row.
+    states: the paper's rows where present (push +y = V1+V4, push -y = V2+V3, hold =
+    all closed), else the first row of that drive (:func:`drive_of`).
     """
     parsed = parse_modes(spec)
     if isinstance(parsed, str):
@@ -244,12 +323,15 @@ def mode_set_of(spec: str | Sequence[Sequence[int]]) -> ModeSet:
         if ms.valves == parsed:
             return MODE_SETS[name]
 
-    def find(row: tuple[int, int, int, int], default: int) -> int:
-        return parsed.index(row) + 1 if row in parsed else default
+    drives = check_rows(parsed)
 
-    n = len(parsed)
-    return ModeSet("custom", parsed, push_pos=find((1, 0, 0, 1), 1),
-                   push_neg=find((0, 1, 1, 0), n), hold=find((0, 0, 0, 0), 1),
+    def role(preferred: tuple[int, int, int, int], drive: int) -> int:
+        if preferred in parsed:
+            return parsed.index(preferred) + 1
+        return drives.index(drive) + 1  # check_rows: there is one
+
+    return ModeSet("custom", parsed, push_pos=role((1, 0, 0, 1), DRIVE_POS),
+                   push_neg=role((0, 1, 1, 0), DRIVE_NEG), hold=role((0, 0, 0, 0), NEUTRAL),
                    labels=tuple(row_label(r) for r in parsed))
 
 

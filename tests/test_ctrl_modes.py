@@ -57,12 +57,17 @@ def test_dvmpc2_with_seven_modes() -> None:
     assert abs(r.y[-1] - 0.31) < 3e-3  # it reaches the 60 mm step
 
 
-def test_dvmpc2_with_a_two_mode_set_cannot_hold() -> None:
-    # without an all-closed mode the controller must keep pushing one way or the other
-    two = ModeSet("two", ((1, 0, 0, 1), (0, 1, 1, 0)), push_pos=1, push_neg=2, hold=1)
-    r = _run(make_dvmpc2(mode_set=two))
-    assert set(np.unique(r.mode)) <= {1, 2}
-    assert np.all(r.valves.sum(axis=1) == 2)
+def test_a_mode_set_that_cannot_hold_or_cannot_reach_one_side_is_refused() -> None:
+    # without a neutral mode the piston can never rest (it was accepted and chattered
+    # between the two pushes); without a -y mode it cannot come back
+    with pytest.raises(ModeError, match="no mode that holds or vents"):
+        ModeSet("two", ((1, 0, 0, 1), (0, 1, 1, 0)), push_pos=1, push_neg=2, hold=1)
+    with pytest.raises(ModeError, match=r"no mode that drives it in -y"):
+        ModeSet("up", ((1, 0, 0, 1), (1, 0, 0, 0), (0, 0, 0, 0)), push_pos=1, push_neg=2,
+                hold=3)
+    with pytest.raises(ModeError, match=r"push_neg = 2 is mode \[0, 0, 0, 0\]"):
+        ModeSet("roles", ((1, 0, 0, 1), (0, 0, 0, 0), (0, 1, 1, 0)), push_pos=1, push_neg=2,
+                hold=3)
 
 
 def test_smc3_with_seven_modes_uses_its_roles() -> None:
@@ -137,15 +142,17 @@ def test_modes_rows_build_a_mode_set_with_names_and_roles() -> None:
 
     assert mode_set_of("seven") is SEVEN_MODES
     assert mode_set_of([list(r) for r in PAPER_THREE_MODES.valves]) is PAPER_THREE_MODES
-    ms = mode_set_of([[0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 1, 0], [1, 0, 0, 1], [1, 1, 0, 0]])
+    ms = mode_set_of([[0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 1, 0], [1, 0, 0, 1], [0, 1, 0, 1]])
     assert ms.name == "custom" and ms.n_modes == 5
     assert (ms.hold, ms.push_neg, ms.push_pos) == (1, 3, 4)
     assert ms.labels == ("all closed", "fill A", "exhaust A, fill B", "fill A, exhaust B",
-                         "fill and exhaust A")
+                         "exhaust A, exhaust B")
     assert ms.switch_matrix()[1, 2] == 3  # (1,0,0,0) -> (0,1,1,0): three valves change
-    two = mode_set_of([[0, 1, 0, 0], [0, 0, 0, 1]])  # no paper rows: first/last/first
-    assert (two.push_pos, two.push_neg, two.hold) == (1, 2, 1)
-    assert parse_modes(((1, 0, 0, 1), (0, 0, 0, 0))) == ((1, 0, 0, 1), (0, 0, 0, 0))
+    # no paper rows: the first row of each drive
+    odd = mode_set_of([[0, 1, 0, 0], [0, 1, 0, 1], [0, 0, 0, 1], [1, 0, 0, 0], [0, 0, 1, 0]])
+    assert (odd.push_pos, odd.push_neg, odd.hold) == (3, 1, 2)
+    rows = ((1, 0, 0, 1), (0, 0, 0, 0), (0, 0, 1, 0))
+    assert parse_modes(rows) == rows
 
 
 def test_a_rows_mode_set_drives_the_dvmpc_search(tmp_path) -> None:

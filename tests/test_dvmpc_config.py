@@ -60,12 +60,12 @@ def test_every_bad_field_names_the_field_the_value_and_the_rule(field: str, valu
 
 
 def test_values_are_converted_as_a_file_would_be() -> None:
-    c = DvmpcConfig(n_moves=3.0, lambda1=1, modes=[[1, 0, 0, 1], [0, 0, 0, 0]])
+    c = DvmpcConfig(n_moves=3.0, lambda1=1, modes=[[1, 0, 0, 1], [0, 0, 0, 0], [0, 1, 1, 0]])
     assert c.n_moves == 3 and isinstance(c.n_moves, int)
     assert c.lambda1 == 1.0 and isinstance(c.lambda1, float)
-    assert c.modes == ((1, 0, 0, 1), (0, 0, 0, 0))  # hashable, frozen like the rest
+    assert c.modes == ((1, 0, 0, 1), (0, 0, 0, 0), (0, 1, 1, 0))  # hashable, frozen
     assert hash(c) == hash(DvmpcConfig(n_moves=3, lambda1=1.0,
-                                       modes=((1, 0, 0, 1), (0, 0, 0, 0))))
+                                       modes=((1, 0, 0, 1), (0, 0, 0, 0), (0, 1, 1, 0))))
     assert DvmpcConfig(hold_samples=None).hold_samples is None
 
 
@@ -91,3 +91,42 @@ def test_the_exhaustive_search_takes_no_budget_or_deadline(kw: dict[str, object]
     f.write_text(f'[dvmpc1]\n{key} = {kw[key]!r}\n')  # DVMPC1 is exhaustive by default
     with pytest.raises(ConfigError, match=rf"\[dvmpc1\]: {key} = "):
         load_config(f)
+
+
+@pytest.mark.parametrize(("modes", "words"), [
+    ([[1, 1, 0, 0], [0, 1, 1, 0], [0, 0, 0, 0], [1, 0, 0, 1]],
+     ["row 1 = [1, 1, 0, 0]", "both valves of chamber A"]),
+    ([[1, 0, 0, 1], [0, 1, 1, 1], [0, 0, 0, 0]], ["row 2 = [0, 1, 1, 1]", "chamber B"]),
+    ([[1, 1, 1, 1], [0, 0, 0, 0], [1, 0, 0, 1], [0, 1, 1, 0]], ["row 1", "chamber A"]),
+    ([[0, 1, 1, 0], [0, 0, 0, 0], [0, 1, 0, 0]], ["no mode that drives the piston in +y"]),
+    ([[1, 0, 0, 1], [0, 0, 0, 0], [1, 0, 0, 0], [0, 0, 0, 1]], ["no mode that drives it in -y"]),
+    ([[1, 0, 0, 1], [0, 1, 1, 0]], ["no mode that holds or vents"]),
+    ([[1, 0, 0, 0], [0, 1, 0, 0]], ["no mode that holds or vents"]),
+])
+def test_a_mode_set_must_make_physical_sense(modes, words, tmp_path) -> None:
+    """Issue 22, family 3: one rule for a mode set, in code and from every file."""
+    from controller.config import ConfigError, load_config
+
+    with pytest.raises(ValueError) as exc:
+        DvmpcConfig(modes=modes)
+    for w in ["DvmpcConfig.modes", *words]:
+        assert w in str(exc.value), str(exc.value)
+    for table in ("dvmpc1", "dvmpc2", "dvmpc7"):
+        p = tmp_path / f"{table}.toml"
+        p.write_text(f"[{table}]\nmodes = {modes}\n")
+        with pytest.raises(ConfigError) as cexc:
+            load_config(p)
+        for w in [f"[{table}]", "modes", *words]:
+            assert w in str(cexc.value), str(cexc.value)
+
+
+def test_the_shipped_mode_sets_and_the_documented_custom_set_pass() -> None:
+    from controller.modes import MODE_SETS, mode_set_of
+
+    for name in MODE_SETS:
+        DvmpcConfig(modes=name)
+    ms = mode_set_of([[1, 0, 0, 1], [0, 1, 1, 0], [1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 0]])
+    assert (ms.push_pos, ms.push_neg, ms.hold) == (1, 2, 5)
+    # venting both chambers, or filling both, is a neutral mode too
+    assert mode_set_of([[1, 0, 0, 1], [0, 1, 1, 0], [0, 1, 0, 1]]).hold == 3
+    assert mode_set_of([[1, 0, 0, 1], [0, 1, 1, 0], [1, 0, 1, 0]]).hold == 3
