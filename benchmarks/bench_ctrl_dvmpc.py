@@ -6,19 +6,19 @@ The problems are every solve of DVMPC2's cells of the Section 4 grid (what
 the testbed's sensors (noise on) with ``--seeds`` noise seeds per mass, in-process
 plant. They are recorded once per mode set (three modes: the paper's; seven: the
 seven-mode set) and replayed ``--repeats`` times each through
-:func:`controller.predict.sdfs_solve_in` in the arrays of one
-:func:`~controller.predict.new_work`, as the controller calls it: from compiled code,
+:func:`controller.search.sdfs_solve_in` in the arrays of one
+:func:`~controller.search.new_work`, as the controller calls it: from compiled code,
 each solve timed alone with ``CLOCK_MONOTONIC`` around the call (how the controller
 times its solves; no Python call in the timing), with the step budget of the
 configuration (``budget_steps``) and without it, without it with each of the three
-bounds (``DvmpcConfig.bound``: the reach tube of :mod:`controller.reach` from the root,
+bounds (``DvmpcConfig.bound``: the reach tube of :mod:`controller.search.bounds` from the root,
 the speed profiles first and the tubes after ``TUBE_AFTER_WORK``, the speed profiles
 alone); the exhaustive search is timed on the same problems (every
 ``--exhaustive-every``-th one for seven modes, 30 ms each). Printed: median / p99 / max
 solve time, mean / max Euler steps and box steps (of the tube) per solve, the work the
 budget counts (Euler steps + BOX_STEP_WORK x box steps), the budget-cut count and
 largest gap, and a least-squares fit of the solve time on the two counts (what
-``predict.BOX_STEP_WORK`` rests on).
+``search.BOX_STEP_WORK`` rests on).
 
 Run: ``python benchmarks/bench_ctrl_dvmpc.py [--repeats 3] [--seeds 5] [--warm on|off]``
 """
@@ -31,7 +31,7 @@ import gc
 
 import numpy as np
 
-from controller import predict
+from controller import search
 from controller.clock import now_ns
 from controller.config import ExperimentConfig
 from controller.dvmpc import DVMPC2_DEFAULT, DVMPC7_DEFAULT, TUBE_AFTER_WORK, Dvmpc
@@ -42,7 +42,7 @@ from controller.sensors import SensorConfig, SensorLayer
 from plant_fmu.jit import jit, stamp_with_physics
 
 # the replay's compiled cache follows the search's sources (plant_fmu.jit)
-stamp_with_physics(__file__, predict.__file__)
+stamp_with_physics(__file__, *search.FILES)
 
 MASSES = (2.14, 3.36, 0.95)
 
@@ -50,17 +50,17 @@ MASSES = (2.14, 3.36, 0.95)
 class _Recording(Dvmpc):
     """DVMPC2 that keeps a copy of every problem it solves."""
 
-    problems: list[predict.SearchStart] = []  # noqa: RUF012 (replaced per run)
+    problems: list[search.SearchStart] = []  # noqa: RUF012 (replaced per run)
 
     def solve(self, x0, yd, vd, prev_mode):
-        self.problems.append(predict.SearchStart(x0=x0.copy(), past=self._past.copy(),
+        self.problems.append(search.SearchStart(x0=x0.copy(), past=self._past.copy(),
                                                  prev_mode=prev_mode - 1, yd=yd.copy(),
                                                  vd=vd.copy()))
         return super().solve(x0, yd, vd, prev_mode)
 
 
 def grid_problems(mode_set: ModeSet, seeds: int = 1, masses: tuple[float, ...] = MASSES,
-                  warm_start: bool | None = False) -> tuple[Dvmpc, list[predict.SearchStart]]:
+                  warm_start: bool | None = False) -> tuple[Dvmpc, list[search.SearchStart]]:
     """Every solve of DVMPC2 (over ``mode_set``) in the Section 4 grid's cells: each mass
     with the testbed's sensors, noise seeds ``0 .. seeds-1``; the controller too.
     ``warm_start`` None: the default of the controller of that mode set (DVMPC7's for
@@ -70,7 +70,7 @@ def grid_problems(mode_set: ModeSet, seeds: int = 1, masses: tuple[float, ...] =
     warm = base.warm_start if warm_start is None else warm_start
     dv = dataclasses.replace(DVMPC2_DEFAULT, warm_start=warm)
     ctl = _Recording(dv, mode_set, cfg.model, 1.0e-3, name="dvmpc2")
-    problems: list[predict.SearchStart] = []
+    problems: list[search.SearchStart] = []
     for mass in masses:
         for seed in range(seeds):
             ctl.problems = []
@@ -84,7 +84,7 @@ def grid_problems(mode_set: ModeSet, seeds: int = 1, masses: tuple[float, ...] =
 
 
 @jit
-def _replay(problem: predict.SearchProblem, work: predict.SearchWork, x0: np.ndarray,
+def _replay(problem: search.SearchProblem, work: search.SearchWork, x0: np.ndarray,
             past: np.ndarray, prev: np.ndarray, yd: np.ndarray, vd: np.ndarray, warm: bool,
             sdfs: bool, times: np.ndarray, stats: np.ndarray) -> None:
     """Solve every recorded problem in order, each timed alone (ns) as
@@ -93,16 +93,16 @@ def _replay(problem: predict.SearchProblem, work: predict.SearchWork, x0: np.nda
     for i in range(x0.shape[0]):
         if not warm:
             seq[:] = -1
-        start = predict.SearchStart(x0[i], past[i], prev[i], yd[i], vd[i])
+        start = search.SearchStart(x0[i], past[i], prev[i], yd[i], vd[i])
         t0 = now_ns()
         if sdfs:
-            predict.sdfs_solve_in(problem, start, seq, stats[i], work)
+            search.sdfs_solve_in(problem, start, seq, stats[i], work)
         else:
-            predict.exhaustive_solve(problem, start, seq, stats[i])
+            search.exhaustive_solve(problem, start, seq, stats[i])
         times[i] = now_ns() - t0
 
 
-def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart],
+def time_solves(problem: search.SearchProblem, starts: list[search.SearchStart],
                 repeats: int, sdfs: bool = True, warm: bool = False) -> dict[str, float]:
     """Time the SDFS (or the exhaustive search) on every start ``repeats`` times; work
     figures from the first pass.
@@ -114,10 +114,10 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
     prev = np.array([s.prev_mode for s in starts], dtype=np.int64)
     yd = np.array([s.yd for s in starts])
     vd = np.array([s.vd for s in starts])
-    work = predict.new_work(problem, past.shape[1])
+    work = search.new_work(problem, past.shape[1])
     n = len(starts)
     times = np.empty((repeats, n), dtype=np.int64)
-    stats = np.zeros((n, predict.N_STATS))
+    stats = np.zeros((n, search.N_STATS))
     gc.disable()
     try:
         for rep in range(repeats):
@@ -127,10 +127,10 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
     finally:
         gc.enable()
     t = times.ravel().astype(float) / 1e3
-    e = first[:, predict.STAT_STEPS]
-    b = first[:, predict.STAT_BOX_STEPS]
-    work = e + predict.BOX_STEP_WORK * b
-    cut = first[:, predict.STAT_BUDGET_CUT] != 0
+    e = first[:, search.STAT_STEPS]
+    b = first[:, search.STAT_BOX_STEPS]
+    work = e + search.BOX_STEP_WORK * b
+    cut = first[:, search.STAT_BUDGET_CUT] != 0
     # time ~ a Euler + b box (+ c), on each solve's fastest repeat
     best = times.min(axis=0).astype(float) / 1e3
     x = np.c_[e, b, np.ones_like(e)]
@@ -139,13 +139,13 @@ def time_solves(problem: predict.SearchProblem, starts: list[predict.SearchStart
             "max_us": float(t.max()), "steps_mean": float(np.mean(e)),
             "steps_max": float(np.max(e)), "box_mean": float(np.mean(b)),
             "box_max": float(np.max(b)), "work_max": float(np.max(work)),
-            "infeasible": int(np.sum(first[:, predict.STAT_FEASIBLE] == 0)),
+            "infeasible": int(np.sum(first[:, search.STAT_FEASIBLE] == 0)),
             "cuts": float(np.sum(cut)),
-            "gap_max": float(first[cut, predict.STAT_GAP].max()) if cut.any() else 0.0,
+            "gap_max": float(first[cut, search.STAT_GAP].max()) if cut.any() else 0.0,
             "ns_euler": float(fit[0]), "ns_box": float(fit[1])}
 
 
-def _bound_name(problem: predict.SearchProblem) -> str:
+def _bound_name(problem: search.SearchProblem) -> str:
     """``DvmpcConfig.bound`` as the problem carries it: tube, hybrid or speed."""
     if not problem.tube:
         return "speed"
@@ -167,7 +167,7 @@ def main() -> None:
                                     else args.warm == "on")
         warm = bool(ctl.config.warm_start)
         budget = ctl._problem.budget_steps
-        exact = ctl._problem._replace(budget_steps=predict.NO_BUDGET)
+        exact = ctl._problem._replace(budget_steps=search.NO_BUDGET)
         own = _bound_name(ctl._problem)
         variants = (("tube", exact._replace(tube=True, tube_after=0)),
                     ("hybrid", exact._replace(tube=True, tube_after=TUBE_AFTER_WORK)),

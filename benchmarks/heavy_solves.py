@@ -27,31 +27,31 @@ import argparse
 import numpy as np
 from bench_ctrl_dvmpc import grid_problems
 
-from controller import predict
+from controller import search
 from controller.dvmpc import TUBE_AFTER_WORK, first_incumbent_work
 from controller.modes import PAPER_THREE_MODES, SEVEN_MODES
 
 STEP_M = 1.0e-3  # a jump of the reference above this counts as a step (metrics)
 
 
-def _replay(problem: predict.SearchProblem, starts: list[predict.SearchStart],
+def _replay(problem: search.SearchProblem, starts: list[search.SearchStart],
             warms: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
     """Solve every start in order, warm-started as the controller is (each from the
     previous optimum), or from ``warms[i]``; rows ``(cost, work, feasible, cut)`` and
     the warm start each solve was given."""
-    work = predict.new_work(problem, starts[0].past.shape[0])
+    work = search.new_work(problem, starts[0].past.shape[0])
     seq = np.full(problem.n_moves, -1, dtype=np.int64)
-    stats = predict.new_stats()
+    stats = search.new_stats()
     rows = np.zeros((len(starts), 4))
     given = []
     for i, start in enumerate(starts):
         if warms is not None:
             seq[:] = warms[i]
         given.append(seq.copy())
-        cost = predict.sdfs_solve_in(problem, start, seq, stats, work)
-        rows[i] = (cost, stats[predict.STAT_STEPS]
-                   + predict.BOX_STEP_WORK * stats[predict.STAT_BOX_STEPS],
-                   stats[predict.STAT_FEASIBLE], stats[predict.STAT_BUDGET_CUT])
+        cost = search.sdfs_solve_in(problem, start, seq, stats, work)
+        rows[i] = (cost, stats[search.STAT_STEPS]
+                   + search.BOX_STEP_WORK * stats[search.STAT_BOX_STEPS],
+                   stats[search.STAT_FEASIBLE], stats[search.STAT_BUDGET_CUT])
     return rows, given
 
 
@@ -77,7 +77,7 @@ def main() -> None:
         ap.error(f"--seeds {args.seeds} and --budgets {args.budgets!r}: expected integers >= 1")
     for label, ms in (("three modes", PAPER_THREE_MODES), ("seven modes", SEVEN_MODES)):
         ctl, starts = grid_problems(ms, args.seeds, warm_start=None)
-        exact = ctl._problem._replace(budget_steps=predict.NO_BUDGET)
+        exact = ctl._problem._replace(budget_steps=search.NO_BUDGET)
         variants = (("tube from the root", exact._replace(tube=True, tube_after=0)),
                     (f"hybrid (tubes after {TUBE_AFTER_WORK})",
                      exact._replace(tube=True, tube_after=TUBE_AFTER_WORK)),

@@ -19,7 +19,6 @@ import time
 
 import numpy as np
 
-from controller import predict
 from controller.dvmpc import DVMPC2_DEFAULT, MAX_EULER_STEPS_PER_SOLVE, make_dvmpc2, worst_case_work
 
 
@@ -28,10 +27,10 @@ def _time(search: str, nm: int, nd: int, solves: int,
     cfg = dataclasses.replace(DVMPC2_DEFAULT, n_moves=nm, n_delta=nd, search=search)
     ctl = make_dvmpc2(cfg)
     c = ctl.config
-    fn = predict.exhaustive_solve if search == "exhaustive" else predict.sdfs_solve
+    fn = search.exhaustive_solve if search == "exhaustive" else search.sdfs_solve
     seq = np.full(nm, -1, dtype=np.int64)
-    stats = predict.new_stats()
-    problem = ctl._problem._replace(budget_steps=predict.NO_BUDGET)  # the exact solve
+    stats = search.new_stats()
+    problem = ctl._problem._replace(budget_steps=search.NO_BUDGET)  # the exact solve
     np_ = c.horizon
     per_step = []
     most = 0
@@ -43,7 +42,7 @@ def _time(search: str, nm: int, nd: int, solves: int,
         vd = np.zeros(np_ + 1)
         seq[:] = -1
         t0 = time.perf_counter_ns()
-        start = predict.SearchStart(x0=x0, past=ctl._past, prev_mode=0, yd=yd, vd=vd)
+        start = search.SearchStart(x0=x0, past=ctl._past, prev_mode=0, yd=yd, vd=vd)
         fn(problem, start, seq, stats)
         dt = time.perf_counter_ns() - t0
         bound = worst_case_work(nm, nd, 3, search)[1]

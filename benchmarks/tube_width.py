@@ -4,8 +4,8 @@ From states of the Section 4 grid's seven-mode solves (those ``bench_ctrl_dvmpc.
 replays), every one of the 7^4 mode sequences of the paper's horizon (N_m = 4,
 N_delta = 32) is predicted, and the spread of their end positions (the true reach of
 the predictor) is set against the position interval of the solve's tube
-(:func:`controller.reach.root_tube`) and of the speed profiles alone
-(:func:`controller.predict.reach_interval` without the tube). Prints the median and
+(:func:`controller.search.bounds.root_tube`) and of the speed profiles alone
+(:func:`controller.search.reach_interval` without the tube). Prints the median and
 max of both ratios, and checks that both intervals hold every end position.
 
 Run: ``python benchmarks/tube_width.py [--states 40]``
@@ -18,13 +18,14 @@ import argparse
 import numpy as np
 from bench_ctrl_dvmpc import grid_problems
 
-from controller import predict, reach
+from controller import search
 from controller.modes import SEVEN_MODES
+from controller.search import bounds
 from plant_fmu.jit import jit
 
 
 @jit
-def _end_positions(problem: predict.SearchProblem, x0: np.ndarray, past: np.ndarray,
+def _end_positions(problem: search.SearchProblem, x0: np.ndarray, past: np.ndarray,
                    out: np.ndarray) -> None:
     """End position of every mode sequence (index in base M, first move most significant)."""
     modes = problem.modes
@@ -53,7 +54,7 @@ def _end_positions(problem: predict.SearchProblem, x0: np.ndarray, past: np.ndar
             f1 = 1.0 if cmd[qo, 1] != 0.0 and cmd[qc, 1] != 0.0 else 0.0
             f2 = 1.0 if cmd[qo, 2] != 0.0 and cmd[qc, 2] != 0.0 else 0.0
             f3 = 1.0 if cmd[qo, 3] != 0.0 and cmd[qc, 3] != 0.0 else 0.0
-            y, v, pa, pb = predict.euler_step(y, v, pa, pb, f0, f1, f2, f3, problem.prm,
+            y, v, pa, pb = search.euler_step(y, v, pa, pb, f0, f1, f2, f3, problem.prm,
                                               problem.ts)
         out[idx] = y
 
@@ -76,19 +77,19 @@ def main() -> None:
     vlo = np.empty(np_ + 1)
     vhi = np.empty(np_ + 1)
     flags = np.empty((max(prob.n_open, prob.n_close), 4))
-    vb = predict.V_CAP
+    vb = search.V_CAP
     for i in picks:
         st = starts[i]
         _end_positions(prob, st.x0, st.past, ends)
         true_w = ends.max() - ends.min()
-        reach.valve_flags(np.ascontiguousarray(st.past), st.past.shape[0], 0, 0,
+        bounds.valve_flags(np.ascontiguousarray(st.past), st.past.shape[0], 0, 0,
                           prob.modes[0], prob.n_open, prob.n_close, flags)
-        reach.root_tube(st.x0, np_, prob.prm, prob.ts, predict.V_CAP, vb, flags, ab, ylo, yhi,
+        bounds.root_tube(st.x0, np_, prob.prm, prob.ts, search.V_CAP, vb, flags, ab, ylo, yhi,
                         vlo, vhi)
-        plain = predict._Reach(vb, np.tile(predict.accel_bounds(prob.prm, vb), (1, np_, 1)),
+        plain = bounds.Reach(vb, np.tile(bounds.accel_bounds(prob.prm, vb), (1, np_, 1)),
                                np.zeros((1, np_ + 1)), np.full((1, np_ + 1), prob.prm[2]),
                                np.full((1, np_ + 1), -vb), np.full((1, np_ + 1), vb))
-        lo, hi = predict.reach_interval(st.x0[0], st.x0[1], 0, np_, plain, 0, prob.ts,
+        lo, hi = bounds.reach_interval(st.x0[0], st.x0[1], 0, np_, plain, 0, prob.ts,
                                         prob.prm[2])
         assert ylo[np_] <= ends.min() and yhi[np_] >= ends.max(), "the tube lost a sequence"
         assert lo <= ends.min() and hi >= ends.max(), "the speed profiles lost a sequence"

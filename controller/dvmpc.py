@@ -4,14 +4,14 @@ One class, :class:`Dvmpc`, covers both: DVMPC1 is one move (``n_moves = 1``) ove
 ``Np = 61`` samples with cost (23) and exhaustive search; DVMPC2 is ``N_m = 4``
 moves of ``N_delta = 32`` samples with cost (30)-(32), constraint (38) and the
 sorted depth-first search. The prediction is Algorithm 1
-(:func:`controller.predict.euler_step`) on the plant core's physics with the
+(:func:`controller.search.euler_step`) on the plant core's physics with the
 nominal mass (2.14 kg), started from the sensed position and pressures and the
 backward-difference velocity ``(y[k] - y[k-1]) / Ts``.
 
 Zero-order hold: a new mode is chosen every ``hold_samples`` samples
 (``round(max(tau_open, tau_close) / Ts) = 4`` by default) and held in between.
 The valve delays enter the prediction through the commands already sent
-(:mod:`controller.predict`).
+(:mod:`controller.search`).
 
 Preview: with ``preview=True`` the cost uses the known future reference
 ``y_d(t_j)`` as (23) and (30) are written; with ``preview=False`` it uses
@@ -29,12 +29,24 @@ import numpy as np
 
 from plant_fmu.params import PlantParams
 
-from . import kernels, predict
+from . import kernels
 from .base import check_ts
 from .modes import ModeSet, ValveCommand, mode_set_of, parse_modes
 from .plant import Measurement
 from .references import Reference
 from .schema import bounds, check_fields, one_of, rule
+from .search import (
+    BOX_STEP_WORK,
+    STAT_BOX_STEPS,
+    STAT_BUDGET_CUT,
+    STAT_FEASIBLE,
+    STAT_GAP,
+    STAT_NODES,
+    STAT_STEPS,
+    SearchProblem,
+    make_problem,
+    new_stats,
+)
 
 SEARCHES = ("sdfs", "exhaustive")
 LYAPUNOV_REFERENCES = ("time", "terminal")
@@ -67,7 +79,7 @@ MAX_MOVES = 64
 
 
 #: Default step budget of one SDFS solve (``DvmpcConfig.budget_steps``; Euler steps, a
-#: box step of the reach tube counting ``predict.BOX_STEP_WORK``), sized for the 1 ms
+#: box step of the reach tube counting ``search.BOX_STEP_WORK``), sized for the 1 ms
 #: sample: a unit of work costs about 30 ns in the grid's replayed solves
 #: (``python benchmarks/bench_ctrl_dvmpc.py``) and 35-60 ns in the closed loops, whose
 #: solves run with caches the plant or the bridge used in between; seven-mode solves
@@ -90,7 +102,7 @@ EXHAUSTIVE_NS_PER_STEP = 150.0
 
 def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int, tube: bool = False,
                          root: bool = True) -> int:
-    """Work (Euler steps; a box step counts ``predict.BOX_STEP_WORK``) an SDFS solve
+    """Work (Euler steps; a box step counts ``search.BOX_STEP_WORK``) an SDFS solve
     spends before it holds an incumbent, in the worst case: the warm-start sequence
     (``Nm N_delta``) and the first dive (``Nm M N_delta``); with the reach tube also
     the solve's tube (``Np`` box steps; ``root``: ``bound = "tube"``, not
@@ -101,7 +113,7 @@ def first_incumbent_work(n_moves: int, n_delta: int, n_modes: int, tube: bool = 
     if tube:
         box = (n_moves * n_delta if root else 0) + sum(n_modes * (n_moves - 1 - m) * n_delta
                                                        for m in range(n_moves - 1))
-        work += predict.BOX_STEP_WORK * box
+        work += BOX_STEP_WORK * box
     return work
 
 
@@ -191,8 +203,8 @@ def check_work(n_moves: int, n_delta: int, n_modes: int, search: str,
     if search == "sdfs" and budget_steps is not None:
         first = first_incumbent_work(n_moves, n_delta, m, tube, root_tube)
         if first > budget_steps:
-            box = (first - first_incumbent_work(n_moves, n_delta, m)) // predict.BOX_STEP_WORK
-            tubes = (f" + {predict.BOX_STEP_WORK} x {box} box steps of the reach tubes"
+            box = (first - first_incumbent_work(n_moves, n_delta, m)) // BOX_STEP_WORK
+            tubes = (f" + {BOX_STEP_WORK} x {box} box steps of the reach tubes"
                      if tube else "")
             raise ValueError(
                 f"{owner}: budget_steps = {budget_steps} Euler steps, but n_moves = "
@@ -233,7 +245,7 @@ class DvmpcConfig:
         Mass of the prediction model (kg), 2.14 in the paper.
     budget_steps : int
         Work one SDFS solve may spend, in Euler steps of the predictor (a box step of the
-        reach tube counts as ``predict.BOX_STEP_WORK`` of them);
+        reach tube counts as ``search.BOX_STEP_WORK`` of them);
         when the next expansion would pass it the solve returns its best incumbent and
         is counted in ``stats()["budget_cut_solves"]`` with its proven optimality gap.
         The default, :data:`DEFAULT_BUDGET_STEPS`, is meant for the 1 ms sample (see there). The
@@ -261,7 +273,7 @@ class DvmpcConfig:
     bound : {"auto", "tube", "speed", "hybrid"}
         The SDFS's lower bounds on the rest of the horizon and its proof that no leaf
         below a node satisfies (38): ``"tube"``, the reach tube of
-        :mod:`controller.reach` (boxes on position, speed and both pressures) from the
+        :mod:`controller.search.bounds` (boxes on position, speed and both pressures) from the
         root; ``"speed"``, the speed profiles alone; ``"hybrid"``, the speed profiles
         first and the children's tubes once the solve's work passes
         :data:`TUBE_AFTER_WORK`; ``"auto"`` (default): hybrid, for any mode set (the
@@ -317,7 +329,7 @@ class DvmpcConfig:
 
     def tube_after(self) -> int:
         """The work after which the SDFS adds the reach tubes
-        (``predict.SearchProblem.tube_after``): 0 for ``bound = "tube"`` (from the root),
+        (``search.SearchProblem.tube_after``): 0 for ``bound = "tube"`` (from the root),
         :data:`TUBE_AFTER_WORK` for ``"hybrid"`` and ``"auto"``; unused with
         ``"speed"``."""
         return TUBE_AFTER_WORK if self.bound in ("auto", "hybrid") else 0
@@ -346,8 +358,8 @@ DVMPC7_DEFAULT = DvmpcConfig(modes="seven")
 class SolveRecord:
     """Per-run solve statistics: one entry per solve.
 
-    Each solve's whole stats vector (:func:`controller.predict.new_stats`, read by
-    ``predict.STAT_*``) is kept, so a counter the search adds is recorded too; ``blocks``
+    Each solve's whole stats vector (:func:`controller.search.new_stats`, read by
+    ``search.STAT_*``) is kept, so a counter the search adds is recorded too; ``blocks``
     holds them as ``(k, N_STATS)`` arrays (one row per solve from :meth:`append`, a
     whole run's from :meth:`extend`).
     """
@@ -367,25 +379,25 @@ class SolveRecord:
         """Record solves at times ``t`` (s) with durations ``times_ns`` and stats rows."""
         self.times_ns.extend(np.asarray(times_ns).tolist())
         self.blocks.append(np.array(stats, copy=True))
-        infeasible = stats[:, predict.STAT_FEASIBLE] == 0
+        infeasible = stats[:, STAT_FEASIBLE] == 0
         self.infeasible_times.extend(np.asarray(t, dtype=float)[infeasible].tolist())
 
     def stats_array(self) -> np.ndarray:
         """``(n_solves, N_STATS)``: the stats vector of every solve."""
         if not self.blocks:
-            empty = predict.new_stats()
+            empty = new_stats()
             return np.zeros((0, empty.size), dtype=empty.dtype)
         return np.concatenate(self.blocks)
 
     @property
     def nodes(self) -> list[int]:
         """Nodes expanded per solve."""
-        return self.stats_array()[:, predict.STAT_NODES].tolist()
+        return self.stats_array()[:, STAT_NODES].tolist()
 
     @property
     def steps(self) -> list[int]:
         """Euler steps per solve."""
-        return self.stats_array()[:, predict.STAT_STEPS].tolist()
+        return self.stats_array()[:, STAT_STEPS].tolist()
 
     @property
     def infeasible(self) -> int:
@@ -401,12 +413,12 @@ def solve_stats(times_ns: np.ndarray, rows: np.ndarray, infeasible: int) -> dict
     if t.size:
         out.update(solve_p50_us=float(np.median(t)), solve_p99_us=float(np.percentile(t, 99)),
                    solve_max_us=float(t.max()),
-                   nodes_mean=float(np.mean(rows[:, predict.STAT_NODES])),
-                   euler_steps_mean=float(np.mean(rows[:, predict.STAT_STEPS])),
-                   box_steps_mean=float(np.mean(rows[:, predict.STAT_BOX_STEPS])))
+                   nodes_mean=float(np.mean(rows[:, STAT_NODES])),
+                   euler_steps_mean=float(np.mean(rows[:, STAT_STEPS])),
+                   box_steps_mean=float(np.mean(rows[:, STAT_BOX_STEPS])))
     # solves the step budget cut short, with their proven optimality gaps
-    cut = rows[:, predict.STAT_BUDGET_CUT] != 0 if t.size else np.zeros(0, dtype=bool)
-    gaps = rows[cut, predict.STAT_GAP] if t.size else np.zeros(0)
+    cut = rows[:, STAT_BUDGET_CUT] != 0 if t.size else np.zeros(0, dtype=bool)
+    gaps = rows[cut, STAT_GAP] if t.size else np.zeros(0)
     out.update(budget_cut_solves=float(cut.sum()),
                budget_gap_max=float(gaps.max()) if gaps.size else 0.0,
                budget_gap_mean=float(gaps.mean()) if gaps.size else 0.0)
@@ -457,7 +469,7 @@ class Dvmpc:
         self.switches = mode_set.switch_matrix()
         self._h = max(self.n_open, self.n_close, 1)
         c = self.config
-        self._problem = predict.make_problem(
+        self._problem = make_problem(
             modes=self.modes, switches=self.switches, n_moves=c.n_moves, n_delta=c.n_delta,
             n_open=self.n_open, n_close=self.n_close, lambda1=c.lambda1, lambda2=c.lambda2,
             constrained=c.constrained, v_threshold_mm2=c.v_threshold_mm2, d_s2=c.d_s2,
@@ -481,7 +493,7 @@ class Dvmpc:
         self.reset()
 
     @property
-    def problem(self) -> predict.SearchProblem:
+    def problem(self) -> SearchProblem:
         """The search problem (fixed between solves)."""
         return self._problem
 

@@ -34,11 +34,11 @@ from plant_fmu import layout
 from plant_fmu.jit import jit_inline as _jit_inline
 from plant_fmu.jit import stamp_with_physics
 
-from . import predict
+from . import search
 from .clock import now_ns
 
 # before any function is compiled: the cache follows the physics and the search
-stamp_with_physics(__file__, predict.__file__)
+stamp_with_physics(__file__, *search.FILES)
 
 __all__ = ["now_ns"]  # re-exported: the compiled loop and the tests read it from here
 
@@ -307,15 +307,15 @@ class DvmpcState(NamedTuple):
     i: np.ndarray  #: (N_DV_I,) integers
     past: np.ndarray  #: (H, 4) commands already sent, oldest first
     seq: np.ndarray  #: (N_m,) last optimum (0-based modes), -1 = none
-    stats: np.ndarray  #: the last solve's stats (predict.new_stats())
+    stats: np.ndarray  #: the last solve's stats (search.new_stats())
     x0: np.ndarray  #: (4,) start state of the last solve
     yd: np.ndarray  #: (Np + 1,) reference over the horizon (m)
     vd: np.ndarray  #: (Np + 1,) its derivative (m/s)
-    work: predict.SearchWork  #: the search's scratch arrays (predict.new_work)
+    work: search.SearchWork  #: the search's scratch arrays (search.new_work)
 
 
 def new_dvmpc_state(h: int, n_moves: int, horizon: int, first_mode: int,
-                    problem: predict.SearchProblem) -> DvmpcState:
+                    problem: search.SearchProblem) -> DvmpcState:
     """The state after ``reset()``: nothing sent, no optimum, mode ``first_mode``; the
     search's arrays for ``problem`` (allocated here, once, not in every solve)."""
     i = np.zeros(N_DV_I, dtype=np.int64)
@@ -324,13 +324,13 @@ def new_dvmpc_state(h: int, n_moves: int, horizon: int, first_mode: int,
     i[DV_MODE] = first_mode
     i[DV_FEASIBLE] = 1
     return DvmpcState(np.zeros(N_DV_F), i, np.zeros((h, 4)),
-                      np.full(n_moves, -1, dtype=np.int64), predict.new_stats(), np.empty(4),
+                      np.full(n_moves, -1, dtype=np.int64), search.new_stats(), np.empty(4),
                       np.empty(horizon + 1), np.empty(horizon + 1),
-                      predict.new_work(problem, h))
+                      search.new_work(problem, h))
 
 
 @_jit_inline
-def dvmpc_prepare(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState, y: float,
+def dvmpc_prepare(problem: search.SearchProblem, pi: np.ndarray, st: DvmpcState, y: float,
                   pa: float, pb: float, t: float, ref_pos: np.ndarray, ref_vel: np.ndarray,
                   k_ref: int) -> bool:
     """Everything of a DVMPC sample before the search; True if this sample solves.
@@ -371,8 +371,8 @@ def dvmpc_prepare(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState
     x0 = st.x0
     x0[0] = y
     x0[1] = v_est
-    x0[2] = min(max(pa, predict.P_FLOOR), p_s)
-    x0[3] = min(max(pb, predict.P_FLOOR), p_s)
+    x0[2] = min(max(pa, search.P_FLOOR), p_s)
+    x0[3] = min(max(pb, search.P_FLOOR), p_s)
     seq = st.seq
     if pi[DV_WARM] != 0 and seq[0] >= 0:
         # previous optimum shifted by one hold: a candidate incumbent
@@ -385,12 +385,12 @@ def dvmpc_prepare(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState
 
 
 @_jit_inline
-def dvmpc_solve(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState,
+def dvmpc_solve(problem: search.SearchProblem, pi: np.ndarray, st: DvmpcState,
                 prev_mode: int) -> int:
     """One optimisation from ``st.x0``, ``st.yd``, ``st.vd`` and ``st.past`` with
     ``prev_mode`` (1-based, 0 = none) in force; the search of
-    :func:`controller.predict.sdfs_solve` (in the arrays ``st.work``:
-    :func:`~controller.predict.sdfs_solve_in`) or :func:`~controller.predict.exhaustive_solve`.
+    :func:`controller.search.sdfs_solve` (in the arrays ``st.work``:
+    :func:`~controller.search.sdfs_solve_in`) or :func:`~controller.search.exhaustive_solve`.
 
     Returns the 1-based mode; the cost goes to ``st.f[DV_COST]``, (38)'s
     satisfiability to ``st.i[DV_FEASIBLE]``, the solve's duration (ns) to
@@ -401,27 +401,27 @@ def dvmpc_solve(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState,
     if not (pi[DV_WARM] != 0 and sdfs):
         for q in range(seq.shape[0]):
             seq[q] = -1
-    start = predict.SearchStart(st.x0, st.past, prev_mode - 1, st.yd, st.vd)
+    start = search.SearchStart(st.x0, st.past, prev_mode - 1, st.yd, st.vd)
     t0 = now_ns()
     if sdfs:
-        cost = predict.sdfs_solve_in(problem, start, seq, st.stats, st.work)
+        cost = search.sdfs_solve_in(problem, start, seq, st.stats, st.work)
     else:
-        cost = predict.exhaustive_solve(problem, start, seq, st.stats)
+        cost = search.exhaustive_solve(problem, start, seq, st.stats)
     st.i[DV_SOLVE_NS] = now_ns() - t0
     st.f[DV_COST] = cost
-    st.i[DV_FEASIBLE] = 1 if st.stats[predict.STAT_FEASIBLE] != 0 else 0
+    st.i[DV_FEASIBLE] = 1 if st.stats[search.STAT_FEASIBLE] != 0 else 0
     return seq[0] + 1
 
 
 @_jit_inline
-def dvmpc_finish(problem: predict.SearchProblem, st: DvmpcState, mode: int) -> None:
+def dvmpc_finish(problem: search.SearchProblem, st: DvmpcState, mode: int) -> None:
     """Put ``mode`` in force and append its command to the commands sent."""
     st.i[DV_MODE] = mode
     push_past(st.past, problem.modes[mode - 1])
 
 
 @_jit_inline
-def dvmpc_step(problem: predict.SearchProblem, pi: np.ndarray, st: DvmpcState, y: float,
+def dvmpc_step(problem: search.SearchProblem, pi: np.ndarray, st: DvmpcState, y: float,
                pa: float, pb: float, t: float, ref_pos: np.ndarray, ref_vel: np.ndarray,
                k_ref: int) -> int:
     """One DVMPC sample (:func:`dvmpc_prepare`, :func:`dvmpc_solve` every hold,

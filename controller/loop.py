@@ -32,7 +32,7 @@ from plant_fmu.model import PlantModel
 from plant_fmu.model import _failure_text as failure_text
 from plant_fmu.params import InitialState
 
-from . import kernels, predict
+from . import kernels, search
 from .dvmpc import Dvmpc
 from .experiment import RunResult, check_same_ts, make_result
 from .plant import InProcessPlant, PlantError
@@ -40,7 +40,7 @@ from .references import Reference
 from .sensors import SensorLayer
 from .smc import Smc3
 
-stamp_with_physics(__file__, kernels.__file__, predict.__file__)
+stamp_with_physics(__file__, kernels.__file__, *search.FILES)
 
 
 class PlantArrays(NamedTuple):
@@ -139,7 +139,7 @@ def smc3_loop(n: int, ts: float, ref_ts: float, pl: PlantArrays, se: Sensing, pf
 
 @_jit
 def dvmpc_loop(n: int, ts: float, ref_ts: float, pl: PlantArrays, se: Sensing,
-               problem: predict.SearchProblem, pi: np.ndarray, st: kernels.DvmpcState,
+               problem: search.SearchProblem, pi: np.ndarray, st: kernels.DvmpcState,
                ref_pos: np.ndarray, ref_vel: np.ndarray, tr: Trace) -> tuple:
     """``n`` samples of plant, sensors and DVMPC; ``(status, samples done, solves)``."""
     x, hist_t, hist_v, hist_n, prm, aux, work, iwork, cmd, x_before = pl
@@ -209,11 +209,11 @@ def run_compiled(plant: InProcessPlant, controller: Smc3 | Dvmpc, reference: Ref
                  np.empty(4))
     dv = isinstance(controller, Dvmpc)
     n_rec = n if dv else 0
-    stats_dtype = predict.new_stats().dtype
+    stats_dtype = search.new_stats().dtype
     tr = Trace(np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
                np.empty(n, dtype=np.int64), np.empty((n, 4), dtype=np.int64),
                np.empty(n_rec), np.empty(n_rec, dtype=np.int64),
-               np.empty((n_rec, predict.new_stats().size), dtype=stats_dtype))
+               np.empty((n_rec, search.new_stats().size), dtype=stats_dtype))
     ref_pos = np.ascontiguousarray(reference.pos, dtype=np.float64)
     ref_vel = np.ascontiguousarray(reference.vel, dtype=np.float64)
     if isinstance(controller, Dvmpc):

@@ -1,6 +1,6 @@
 """Console progress: one line when numba compiles, so a first run is never silent.
 
-The kernels (:mod:`plant_fmu.core`, :mod:`controller.predict`) are compiled by numba on
+The kernels (:mod:`plant_fmu.core`, :mod:`controller.search`) are compiled by numba on
 their first use and cached on disk (``cache=True``); a cold cache costs 12-20 s of
 compilation during which nothing else happens. :func:`announce_compilation` listens
 to numba's ``numba:compile`` event, which fires only on a real compilation (a cache

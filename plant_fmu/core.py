@@ -13,7 +13,7 @@ units; equation numbers from Section 2 of the paper):
   communication step, the in-process fast path :func:`simulate`.
 
 The FMU slave (through :mod:`plant_fmu.model`), the in-process backends and the
-controllers' predictor (:mod:`controller.predict`) all use these functions: the
+controllers' predictor (:mod:`controller.search`) all use these functions: the
 integrator and the predictor evaluate the same :func:`chamber_inflows`,
 :func:`pressure_rates` and :func:`acceleration_in_regime`. The build copies the whole
 runtime package into the FMU (``plant_fmu.build.RUNTIME_MODULES``).

@@ -2,7 +2,7 @@
 
 The right-hand side of the plant, shared by the plant's integrator
 (:mod:`plant_fmu.integrator`, regimes frozen over a sub-step) and by the controllers'
-Euler predictor (:mod:`controller.predict`, regimes taken from the state):
+Euler predictor (:mod:`controller.search`, regimes taken from the state):
 
 * :func:`pressure_rates` (8)-(9) with the net inflows of
   :func:`plant_fmu.flow.chamber_inflows` (10)-(17);
@@ -91,7 +91,7 @@ def applied_force(pa: float, pb: float, f_ext: float, prm: np.ndarray) -> float:
     return pneumatic_force(pa, pb, prm) + f_ext
 
 
-# Not inlined: the predictor steps three Euler chains side by side (controller.predict),
+# Not inlined: the predictor steps three Euler chains side by side (controller.search.predictor),
 # and this friction law inlined into each made a DVMPC2 solve twice as slow.
 @jit
 def acceleration_in_regime(ydot: float, f_applied: float, direction: int,

@@ -72,7 +72,7 @@ def source_stamp(py_file: str) -> str:
 
 def stamp_with_physics(py_file: str, *depends_on: str) -> None:
     """Stamp the compiled functions of ``py_file`` (a module that inlines the physics,
-    e.g. ``controller/predict.py``) with the physics' digest and the digests of the
+    e.g. ``controller/search/predictor.py``) with the physics' digest and the digests of the
     stamped modules ``depends_on`` whose compiled functions it calls; call before
     decorating."""
     _EXTRA[os.path.abspath(py_file)] = frozenset(os.path.abspath(d) for d in depends_on)
@@ -118,7 +118,7 @@ _install_locators()
 #: bit); numpy's error model drops Python's zero-division checks from the hot path.
 jit = njit(cache=True, error_model="numpy")
 #: The same, inlined by numba into each caller (the arithmetic is unchanged). For the
-#: physics the controllers' Euler predictor calls every step (controller.predict): as
+#: physics the controllers' Euler predictor calls every step (controller.search.predictor): as
 #: separate calls, the atomic reference counting of ``prm`` around each took about
 #: 40 % of a DVMPC2 solve.
 jit_inline = njit(cache=True, error_model="numpy", inline="always")
@@ -139,7 +139,7 @@ def _without_refcounts() -> object:
 
 #: The same, without numba's reference counting (its ``_nrt=False`` option): for a
 #: function that allocates nothing and only reads and writes arrays its caller owns
-#: (``controller.predict._search``). Numba otherwise increments and decrements, with
+#: (``controller.search.sdfs._search``). Numba otherwise increments and decrements, with
 #: atomic instructions, the count of every array argument and every view it takes; in
 #: the DVMPC search that was about a sixth of a solve. If a numba release drops the
 #: option, this is :data:`jit`.

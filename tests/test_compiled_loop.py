@@ -170,19 +170,19 @@ def test_cache_stamp_depends_on_files_not_on_imports(tmp_path):
     """A compiled function's cache stamp covers the physics, its file and what it calls,
     and nothing a process happened to import too (else two processes importing
     different modules recompile each other's caches, ~20 s per tuning worker)."""
-    from controller import predict
+    from controller.search import sdfs
     from plant_fmu import jit
 
     a, b = tmp_path / "a.py", tmp_path / "b.py"
     a.write_text("x = 1\n")
     b.write_text("y = 2\n")
     loop_stamp = jit.source_stamp(kernels.__file__)
-    predict_stamp = jit.source_stamp(predict.__file__)
+    search_stamp = jit.source_stamp(sdfs.__file__)
     try:
         jit.stamp_with_physics(str(a))
         jit.stamp_with_physics(str(b), str(a))
         assert jit.source_stamp(kernels.__file__) == loop_stamp
-        assert jit.source_stamp(predict.__file__) == predict_stamp
+        assert jit.source_stamp(sdfs.__file__) == search_stamp
         before = jit.source_stamp(str(b))
         a.write_text("x = 10\n")  # a dependency changed: b's code is stale
         assert jit.source_stamp(str(b)) != before

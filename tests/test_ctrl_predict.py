@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller import predict
+from controller import search
 from controller.modes import PAPER_THREE_MODES
+from controller.search import predictor
 from plant_fmu import core
 from plant_fmu.params import PlantParams
 
@@ -18,22 +19,22 @@ def test_euler_step_is_algorithm_1_on_the_core() -> None:
     m1, m2, m3, m4 = core.valve_mass_flows(pa, pb, *o, PRM)
     dpa, dpb = core.pressure_rates(y, v, pa, pb, m1 - m2, m3 - m4, PRM)
     a = core.acceleration(y, v, pa, pb, 0.0, PRM)
-    out = predict.euler_step(y, v, pa, pb, *o, PRM, 1e-3)
+    out = search.euler_step(y, v, pa, pb, *o, PRM, 1e-3)
     assert out == (y + 1e-3 * v, v + 1e-3 * a, pa + 1e-3 * dpa, pb + 1e-3 * dpb)
 
 
 def test_stiction_stops_the_prediction() -> None:
     # sliding slowly with balanced pressures: friction stops the piston, exactly
-    y, v, pa, pb = predict.euler_step(0.3, 1e-3, 2e5, 2e5, 0.0, 0.0, 0.0, 0.0, PRM, 1e-3)
+    y, v, pa, pb = search.euler_step(0.3, 1e-3, 2e5, 2e5, 0.0, 0.0, 0.0, 0.0, PRM, 1e-3)
     assert v == 0.0
-    y2, v2, _, _ = predict.euler_step(y, v, pa, pb, 0.0, 0.0, 0.0, 0.0, PRM, 1e-3)
+    y2, v2, _, _ = search.euler_step(y, v, pa, pb, 0.0, 0.0, 0.0, 0.0, PRM, 1e-3)
     assert (y2, v2) == (y, 0.0)
 
 
 def test_mass_changes_the_prediction() -> None:
     heavy = PlantParams(mass=3.36).vector()
-    a = predict.euler_step(0.3, 0.2, 4e5, 1e5, 0.0, 0.0, 0.0, 0.0, PRM, 1e-3)
-    b = predict.euler_step(0.3, 0.2, 4e5, 1e5, 0.0, 0.0, 0.0, 0.0, heavy, 1e-3)
+    a = search.euler_step(0.3, 0.2, 4e5, 1e5, 0.0, 0.0, 0.0, 0.0, PRM, 1e-3)
+    b = search.euler_step(0.3, 0.2, 4e5, 1e5, 0.0, 0.0, 0.0, 0.0, heavy, 1e-3)
     assert b[1] < a[1]
 
 
@@ -42,11 +43,11 @@ def test_lag_flows_follow_the_sent_commands() -> None:
     lag = np.zeros((3, 4, 4))
     # nothing sent yet: mode 1 opens only after tau_open = 4 steps
     buf = np.zeros((4 + 128, 4))
-    predict._lag_flows(buf, 4, 0, 4, 4, 1, modes, lag)
+    predictor.lag_flows(buf, 4, 0, 4, 4, 1, modes, lag)
     assert lag.sum() == 0.0
     # mode 1 sent for the last 4 samples; the candidate all-off closes after tau_close
     buf[:4] = modes[0]
-    predict._lag_flows(buf, 4, 0, 4, 4, 1, modes, lag)
+    predictor.lag_flows(buf, 4, 0, 4, 4, 1, modes, lag)
     assert lag[2, 0].tolist() == [1.0, 0.0, 0.0, 1.0]
     assert lag[2, 1:].sum() == 0.0
     assert lag[0].tolist() == [[1.0, 0.0, 0.0, 1.0]] * 4  # keeping mode 1: still flowing
@@ -65,7 +66,7 @@ def test_prediction_error_against_the_plant() -> None:
         y, v, pa, pb = 0.2, 0.0, 1e5, 1e5
         for k in range(n):
             o = 1.0 if k >= 4 else 0.0  # tau_open = 4 ms
-            y, v, pa, pb = predict.euler_step(y, v, pa, pb, o, 0.0, 0.0, o, PRM, 1e-3)
+            y, v, pa, pb = search.euler_step(y, v, pa, pb, o, 0.0, 0.0, o, PRM, 1e-3)
         return y
 
     for n, tol_mm in ((30, 0.5), (61, 3.0)):
@@ -109,7 +110,7 @@ def test_predictor_and_plant_evaluate_one_right_hand_side() -> None:
             continue  # the stiction guard may act
         if not (1.0 < want[2] < prm[core.P_SUPPLY] and 1.0 < want[3] < prm[core.P_SUPPLY]):
             continue  # the pressure guard acts
-        assert predict.euler_step(y, v, pa, pb, *o, prm, ts) == want, (x, o)
+        assert search.euler_step(y, v, pa, pb, *o, prm, ts) == want, (x, o)
         f = core.applied_force(pa, pb, 0.0, prm)
         if v != 0.0:
             kinds["sliding"] += 1

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller import predict
+from controller import search as dvmpc_search
 from controller.cli import main as servo_main
 from controller.config import PRESET_DIR, ConfigError, load_config, resolve_params
 from controller.dvmpc import (
@@ -66,14 +66,14 @@ def test_the_work_bound_is_the_solvers_own_count(search: str, nm: int, nd: int) 
     cfg = DvmpcConfig(n_moves=nm, n_delta=nd, search=search, constrained=False)
     ctl = make_dvmpc2(cfg)
     seq = np.full(nm, -1, dtype=np.int64)
-    stats = predict.new_stats()
-    fn = predict.exhaustive_solve if search == "exhaustive" else predict.sdfs_solve
+    stats = dvmpc_search.new_stats()
+    fn = dvmpc_search.exhaustive_solve if search == "exhaustive" else dvmpc_search.sdfs_solve
     yd = np.full(cfg.horizon + 1, 0.4)
-    start = predict.SearchStart(x0=np.array([0.2, 0.0, 2e5, 2e5]), past=ctl._past,
-                                prev_mode=0, yd=yd, vd=np.zeros_like(yd))
+    start = dvmpc_search.SearchStart(x0=np.array([0.2, 0.0, 2e5, 2e5]), past=ctl._past,
+                                      prev_mode=0, yd=yd, vd=np.zeros_like(yd))
     fn(ctl._problem, start, seq, stats)
     nodes, steps = worst_case_work(nm, nd, 3, search)
-    got = (stats[predict.STAT_NODES], stats[predict.STAT_STEPS])
+    got = (stats[dvmpc_search.STAT_NODES], stats[dvmpc_search.STAT_STEPS])
     if search == "exhaustive":
         assert got == (nodes, steps)
     else:

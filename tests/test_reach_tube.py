@@ -1,4 +1,4 @@
-"""The reach tube holds every prediction of every valve sequence (controller.reach)."""
+"""The reach tube holds every prediction of every valve sequence (controller.search.bounds)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ import itertools
 import numpy as np
 import pytest
 
-from controller import predict, reach
+from controller import search
 from controller.modes import SEVEN_MODES
+from controller.search import bounds
 from plant_fmu import layout
 from plant_fmu.params import PlantParams
 
@@ -30,7 +31,7 @@ def _predict_all(x0: np.ndarray, past: np.ndarray, modes: np.ndarray, nm: int,
         for p in range(np_):
             f = [1.0 if cmd[h + p - N_OPEN, i] and cmd[h + p - N_CLOSE, i] else 0.0
                  for i in range(4)]
-            y, v, pa, pb = predict.euler_step(y, v, pa, pb, *f, PRM, TS)
+            y, v, pa, pb = search.euler_step(y, v, pa, pb, *f, PRM, TS)
             traj[p] = (y, v, pa, pb)
         out.append(traj)
     return np.array(out)
@@ -56,13 +57,13 @@ def test_tube_encloses_every_prediction(seed: int) -> None:
     modes = SEVEN_MODES.table()
     nm, nd = 2, 20
     np_ = nm * nd
-    assert reach.tube_sound(PRM, TS, predict.V_CAP)
+    assert bounds.tube_sound(PRM, TS, search.V_CAP)
     for _ in range(25):
         x0 = _random_state(rng)
         past = modes[rng.integers(0, modes.shape[0], N_OPEN)]
         traj = _predict_all(x0, past, modes, nm, nd)
         flags = np.empty((N_OPEN, 4))
-        reach.valve_flags(np.ascontiguousarray(past), past.shape[0], 0, 0, modes[0], N_OPEN,
+        bounds.valve_flags(np.ascontiguousarray(past), past.shape[0], 0, 0, modes[0], N_OPEN,
                           N_CLOSE, flags)
         box = [x0[0], x0[0], x0[1], x0[1], x0[2], x0[2], x0[3], x0[3]]
         ab = np.empty((np_, 4))
@@ -70,10 +71,10 @@ def test_tube_encloses_every_prediction(seed: int) -> None:
         yhi = np.empty(np_ + 1)
         vlo = np.empty(np_ + 1)
         vhi = np.empty(np_ + 1)
-        reach.root_tube(x0, np_, PRM, TS, predict.V_CAP, 2.0, flags, ab, ylo, yhi, vlo, vhi)
+        bounds.root_tube(x0, np_, PRM, TS, search.V_CAP, 2.0, flags, ab, ylo, yhi, vlo, vhi)
         for p in range(np_):
             o = flags[p] if p < N_OPEN else np.ones(4)
-            box = list(reach.tube_step(*box, *o, PRM, TS, predict.V_CAP))
+            box = list(bounds.tube_step(*box, *o, PRM, TS, search.V_CAP))
             lo = traj[:, p].min(axis=0)
             hi = traj[:, p].max(axis=0)
             tol = np.array([1e-12, 1e-12, 1e-6, 1e-6])
@@ -104,7 +105,7 @@ def test_tube_bound_is_a_lower_bound_on_the_tracking_cost() -> None:
         e = (yd[1:][None, :] - traj[:, :, 0]) * 1000.0
         costs = (e * e + lam1 * t[None, :] * np.abs(e)).sum(axis=1)
         flags = np.empty((N_OPEN, 4))
-        reach.valve_flags(np.ascontiguousarray(past), past.shape[0], 0, 0, modes[0], N_OPEN,
+        bounds.valve_flags(np.ascontiguousarray(past), past.shape[0], 0, 0, modes[0], N_OPEN,
                           N_CLOSE, flags)
         terms = np.full(np_ + 2, np.nan)
         ab = np.full((1, np_, 4), np.nan)
@@ -114,8 +115,8 @@ def test_tube_bound_is_a_lower_bound_on_the_tracking_cost() -> None:
         vhi = np.full((1, np_ + 1), np.nan)
         ylo[0, 0] = yhi[0, 0] = x0[0]
         vlo[0, 0] = vhi[0, 0] = x0[1]
-        vb = max(predict.V_CAP, abs(x0[1]))
-        lb, lo, hi, n = reach.tube_bound(*x0, 0, np_, yd, lam1, PRM, TS, predict.V_CAP, flags,
+        vb = max(search.V_CAP, abs(x0[1]))
+        lb, lo, hi, n = bounds.tube_bound(*x0, 0, np_, yd, lam1, PRM, TS, search.V_CAP, flags,
                                          np.inf, terms, vb, ab[0], ylo[0], yhi[0], vlo[0],
                                          vhi[0])
         assert n == np_
@@ -128,19 +129,19 @@ def test_tube_bound_is_a_lower_bound_on_the_tracking_cost() -> None:
         assert np.all(yhi[0, 1:] >= traj[:, :, 0].max(axis=0))
         assert np.all(vlo[0, 1:] <= traj[:, :, 1].min(axis=0))
         assert np.all(vhi[0, 1:] >= traj[:, :, 1].max(axis=0))
-        node = predict._Reach(vb, ab, ylo, yhi, vlo, vhi)
+        node = bounds.Reach(vb, ab, ylo, yhi, vlo, vhi)
         scratch = np.zeros(np_ + 2)
-        slb = predict.tail_bound(x0[0], x0[1], 0, np_, yd, node, 0, lam1, TS,
+        slb = bounds.tail_bound(x0[0], x0[1], 0, np_, yd, node, 0, lam1, TS,
                                  PRM[layout.P_STROKE], np.inf, scratch)
         assert slb <= costs.min() + 1e-9
-        slo, shi = predict.reach_interval(x0[0], x0[1], 0, np_, node, 0, TS,
+        slo, shi = bounds.reach_interval(x0[0], x0[1], 0, np_, node, 0, TS,
                                           PRM[layout.P_STROKE])
         assert slo <= traj[:, -1, 0].min() and shi >= traj[:, -1, 0].max()
 
 
-@pytest.mark.parametrize("bounds", ["plain", "root tube"])
-def test_speed_profiles_hold_every_prediction(bounds: str) -> None:
-    """The extreme speed profiles (:func:`predict.tail_bound`, :func:`predict.reach_interval`)
+@pytest.mark.parametrize("kind", ["plain", "root tube"])
+def test_speed_profiles_hold_every_prediction(kind: str) -> None:
+    """The extreme speed profiles (:func:`bounds.tail_bound`, :func:`bounds.reach_interval`)
     on the whole-range acceleration bounds or on the root tube's: from random states
     (at and next to the stops, moving into them) the cost bound is at most every
     sequence's tracking cost against a wandering reference and the end interval holds
@@ -160,25 +161,25 @@ def test_speed_profiles_hold_every_prediction(bounds: str) -> None:
         yd = np.clip(x0[0] + np.cumsum(rng.uniform(-0.01, 0.01, np_ + 1)), 0.0, stroke)
         e = (yd[1:][None, :] - traj[:, :, 0]) * 1000.0
         costs = (e * e + lam1 * t[None, :] * np.abs(e)).sum(axis=1)
-        vb = max(predict.V_CAP, abs(x0[1]))
+        vb = max(search.V_CAP, abs(x0[1]))
         ab = np.empty((1, np_, 4))
         ylo = np.zeros((1, np_ + 1))
         yhi = np.full((1, np_ + 1), stroke)
         vlo = np.full((1, np_ + 1), -vb)
         vhi = np.full((1, np_ + 1), vb)
-        if bounds == "plain":
-            ab[0] = predict.accel_bounds(PRM, vb)
+        if kind == "plain":
+            ab[0] = bounds.accel_bounds(PRM, vb)
         else:
             flags = np.empty((N_OPEN, 4))
-            reach.valve_flags(np.ascontiguousarray(past), past.shape[0], 0, 0, modes[0],
+            bounds.valve_flags(np.ascontiguousarray(past), past.shape[0], 0, 0, modes[0],
                               N_OPEN, N_CLOSE, flags)
-            reach.root_tube(x0, np_, PRM, TS, predict.V_CAP, vb, flags, ab[0], ylo[0], yhi[0],
+            bounds.root_tube(x0, np_, PRM, TS, search.V_CAP, vb, flags, ab[0], ylo[0], yhi[0],
                             vlo[0], vhi[0])
-        rows = predict._Reach(vb, ab, ylo, yhi, vlo, vhi)
-        lb = predict.tail_bound(x0[0], x0[1], 0, np_, yd, rows, 0, lam1, TS, stroke, np.inf,
+        rows = bounds.Reach(vb, ab, ylo, yhi, vlo, vhi)
+        lb = bounds.tail_bound(x0[0], x0[1], 0, np_, yd, rows, 0, lam1, TS, stroke, np.inf,
                                 np.zeros(np_ + 2))
         assert lb <= costs.min() + 1e-9, (x0, lb, costs.min())
-        lo, hi = predict.reach_interval(x0[0], x0[1], 0, np_, rows, 0, TS, stroke)
+        lo, hi = bounds.reach_interval(x0[0], x0[1], 0, np_, rows, 0, TS, stroke)
         assert lo <= traj[:, -1, 0].min() and hi >= traj[:, -1, 0].max(), (x0, lo, hi)
 
 
@@ -187,15 +188,15 @@ def test_tube_sound_refuses_what_breaks_its_monotonicity() -> None:
     friction law) is refused, and make_problem then falls back to the speed bound."""
     p = PRM.copy()
     p[layout.P_MASS] = 1.0e-3
-    assert not reach.tube_sound(p, TS, predict.V_CAP)
+    assert not bounds.tube_sound(p, TS, search.V_CAP)
     ms = SEVEN_MODES
-    prob = predict.make_problem(modes=ms.table(), switches=ms.switch_matrix(), n_moves=2,
+    prob = search.make_problem(modes=ms.table(), switches=ms.switch_matrix(), n_moves=2,
                                 n_delta=8, n_open=N_OPEN, n_close=N_CLOSE, lambda1=0.0,
                                 lambda2=0.0, constrained=True, v_threshold_mm2=1.0, d_s2=1e-5,
                                 prm=p, ts=TS)
     assert prob.tube is False
     with pytest.raises(ValueError, match="tube"):
-        predict.make_problem(modes=ms.table(), switches=ms.switch_matrix(), n_moves=2,
+        search.make_problem(modes=ms.table(), switches=ms.switch_matrix(), n_moves=2,
                              n_delta=8, n_open=N_OPEN, n_close=N_CLOSE, lambda1=0.0,
                              lambda2=0.0, constrained=True, v_threshold_mm2=1.0, d_s2=1e-5,
                              prm=PRM, ts=TS, tube="yes")

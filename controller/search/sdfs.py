@@ -1,60 +1,26 @@
-"""Compiled prediction (Algorithm 1) and mode-sequence search for DVMPC1/DVMPC2.
+"""The DVMPC mode-sequence search: sorted depth-first search and the exhaustive reference.
 
-The predictor is Algorithm 1 of the paper: explicit Euler at ``Ts`` from the sensed
-position and pressures and a backward-difference velocity, on the plant's own
-right-hand side (:func:`euler_step`): :func:`plant_fmu.flow.chamber_inflows` for
-(10)-(17), :func:`plant_fmu.dynamics.pressure_rates` for (8)-(9) and
-:func:`plant_fmu.dynamics.acceleration_in_regime` for (18)-(19), the functions the
-plant's integrator (:mod:`plant_fmu.integrator`) calls with its frozen regimes. The
-predictor passes the regimes the state is in (:func:`plant_fmu.flow.plain_regimes`,
-:func:`plant_fmu.friction.friction_regime`). ``prm`` is the plant core's parameter
-vector with the controller's *nominal* mass (2.14 kg).
-
-Two additions to Algorithm 1, both needed because Euler steps a discontinuous
-friction law (docs/controllers.md):
-
-* stiction: when an Euler step would carry the velocity through zero while the
-  pneumatic force lies inside the static band ``(-F_s,n, F_s,p)`` of (19), the
-  velocity is set to exactly 0 (then (19)'s static branches hold the piston);
-  otherwise Euler chatters around v = 0 with +-M^-1 F_c Ts;
-* end stops: the predicted position is clipped to ``[0, L]``.
-
-Valve delays, (12)-(15) discretised at Ts: with ``n_open = tau_open / Ts`` and
-``n_close = tau_close / Ts`` (rounded), valve i flows during prediction step p
-(from ``t_k + p Ts`` to ``t_k + (p+1) Ts``) iff it was commanded on both at step
-``p - n_open`` and at step ``p - n_close``. Negative steps are the commands
-already sent (``past``), so during the first ``n_open`` steps the valves follow
-what was sent before ``t_k``; this is the same rule the plant core applies.
-
-Search over mode sequences with move blocking, (29)-(38): ``Nm`` blocks of
-``Nd`` samples, one mode per block, cost (30)-(32) with errors in mm and time in
-s, terminal constraint (38). :func:`sdfs_solve` is the sorted depth-first search
-(children ordered by partial cost, with the reach tube plus a bound on the rest;
-branches cut when partial cost plus that bound reaches the best feasible cost found);
+Search over mode sequences with move blocking, (29)-(38): ``Nm`` blocks of ``Nd``
+samples, one mode per block, cost (30)-(32) with errors in mm and time in s, terminal
+constraint (38). :func:`sdfs_solve` is the sorted depth-first search (children
+ordered by partial cost, with the bounds of :mod:`controller.search.bounds`; branches
+cut when partial cost plus that bound reaches the best feasible cost found);
 :func:`exhaustive_solve` enumerates every sequence from scratch and is the reference
-the tests compare against. Both take a
-:class:`SearchProblem` (what stays fixed between solves, built by :func:`make_problem`)
-and a :class:`SearchStart` (what changes every solve); the mode set is a table of any
+the tests compare against. Both take a :class:`~controller.search.problem.SearchProblem`
+and a :class:`~controller.search.problem.SearchStart`; the mode set is a table of any
 number of rows.
 
 Infeasibility of (38): if no sequence satisfies (38), both searches return the
-unconstrained optimum and report ``feasible = False`` (the controller counts
-these solves). The SDFS keeps both incumbents in one traversal: before a leaf that
-satisfies (38) is known, a subtree is skipped only once it is proved to hold no such
-leaf and it cannot beat the best leaf of all, so its answer is exact either way.
+unconstrained optimum and report ``feasible = False`` (the controller counts these
+solves). The SDFS keeps both incumbents in one traversal: before a leaf that satisfies
+(38) is known, a subtree is skipped only once it is proved to hold no such leaf and it
+cannot beat the best leaf of all, so its answer is exact either way.
 
-Bounds: a child is cut when its partial cost plus a lower bound on the tracking terms
-of the rest of the horizon reaches the incumbent, and proved to hold no leaf that
-satisfies (38) when its reachable end positions lie at least ``sqrt(V_thr)`` from
-``y_d(t_k + Np Ts)``. Both come from where the predictor can be: the extreme speed
-profiles of :func:`tail_bound` (per-sample acceleration bounds, clipped to a tube's
-positions) and, with ``SearchProblem.tube``, the child's own reach tube
-(:func:`controller.reach.tube_bound`: interval boxes over position, speed and both
-pressures, which the speed profiles alone cannot see). A node on the search path keeps
-its tube (acceleration bounds and positions per sample, intersected with its
-parent's), so the speed profiles of its children start from that instead of the
-solve's; and its per-sample bounds, summed from the end, cut a child inside its block
-as soon as the partial cost plus the bound on the samples left reaches the incumbent.
+A node on the search path keeps its tube (acceleration bounds and positions per
+sample, intersected with its parent's), so the speed profiles of its children start
+from that instead of the solve's; and its per-sample bounds, summed from the end, cut
+a child inside its block as soon as the partial cost plus the bound on the samples
+left reaches the incumbent.
 
 Work saved without changing the answer: while the valve delays last, a child's valves
 follow commands already given, so children whose flows agree are predicted once
@@ -67,346 +33,58 @@ reused while the search's path follows it.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
 
 import numpy as np
-from numba.core import types
-from numba.core.errors import TypingError
-from numba.extending import overload
 
-from controller import clock as _clock
-from controller import reach as _tube
 from controller.clock import now_ns
-from controller.reach import root_tube, tube_bound, tube_sound, valve_flags
-from plant_fmu import dynamics, flow, friction, layout
+from controller.search._stamp import search_files as _search_files
+from controller.search.bounds import (
+    Reach,
+    accel_bound_values,
+    reach_interval,
+    root_tube,
+    suffix_sums,
+    tail_bound,
+    tube_bound,
+    valve_flags,
+)
+from controller.search.predictor import (
+    V_CAP,
+    euler_step,
+    fill_block,
+    flowing,
+    lag_flows,
+    lyapunov,
+    predict_block,
+)
+from controller.search.problem import (
+    BOX_STEP_WORK,
+    STAT_BOX_STEPS,
+    STAT_BUDGET_CUT,
+    STAT_FEASIBLE,
+    STAT_GAP,
+    STAT_LEAVES,
+    STAT_NODES,
+    STAT_STEPS,
+    SearchProblem,
+    SearchStart,
+)
+from controller.search.work import SearchWork, Work, carve, check_work_types, new_work, work_sizes
+from plant_fmu import layout
 from plant_fmu.jit import jit as _jit
 from plant_fmu.jit import jit_borrowed as _jit_borrowed
 from plant_fmu.jit import jit_inline as _jit_inline
 from plant_fmu.jit import stamp_with_physics
 
-# before any function is compiled: its cache then follows the plant's physics modules
-stamp_with_physics(__file__, _tube.__file__, _clock.__file__)
+# before any function is compiled: the search's compiled code inlines and calls across
+# its modules, so each is stamped with all of them (and the physics)
+stamp_with_physics(__file__, *_search_files(__file__))
 
-P_FLOOR = 1.0  # Pa; keeps an Euler-predicted pressure positive
-_P_FLOOR = P_FLOOR
-#: m/s; predicted speeds are clamped to this. It does not bind for the Table 1 plant
-#: (the Section 4 runs peak at 1.05 m/s; mode 1 over the whole stroke reaches 1.23 m/s
-#: at 2.14 kg and 1.55 m/s at 0.95 kg) but makes |y_j - y_P| <= V_CAP (j - P) Ts hold
-#: by construction, which the SDFS uses as an exact lower bound on the rest of the
-#: horizon.
-V_CAP = 2.0
-
-#: ``stats`` entries of a solve (float64; read them by these indices only): nodes
-#: expanded (one block prediction of one child), Euler steps, 1 if (38) was satisfiable
-#: else 0, leaves reached; 1 if the step budget cut this solve short, and then its proven
-#: optimality gap (the returned cost minus the best proven lower bound on the optimum of
-#: the problem it answered; 0 when not cut); box steps of the reach tubes
-#: (:mod:`controller.reach`).
-STAT_NODES = 0
-STAT_STEPS = 1
-STAT_FEASIBLE = 2
-STAT_LEAVES = 3
-STAT_BUDGET_CUT = 4
-STAT_GAP = 5
-STAT_BOX_STEPS = 6
-N_STATS = 7
-
-#: Default step budget of :func:`make_problem`: none (the search runs to its proof).
-NO_BUDGET = 2**62
-#: Euler steps one box step of the reach tube counts as in the budget: since the box step
-#: reads its constants once per tube (:class:`controller.reach.BoxConstants`) it costs
-#: about as much as an Euler step of the search (least-squares fit of solve time on both
-#: counts over the Section 4 grid's solves, printed by ``benchmarks/bench_ctrl_dvmpc.py``;
-#: 2.2-2.4 before).
-BOX_STEP_WORK = 1
-
-
-def new_stats() -> np.ndarray:
-    """A ``stats`` array (:data:`N_STATS` float64 entries, read by ``STAT_*``), zeroed."""
-    return np.zeros(N_STATS, dtype=np.float64)
-
-
-class SearchProblem(NamedTuple):
-    """What a DVMPC search keeps between solves: modes, horizon, delays, cost, model.
-
-    Build it with :func:`make_problem` (keywords only, types checked); the searches
-    read its fields by name, so two fields cannot be swapped unnoticed.
-    """
-
-    modes: np.ndarray  #: (M, 4) valve states of each mode (0/1), any number M of modes
-    switches: np.ndarray  #: (M, M) valve switches between modes, eq. (32)
-    n_moves: int  #: N_m, number of moves
-    n_delta: int  #: N_delta, samples per move; Np = n_moves * n_delta (29)
-    n_open: int  #: tau_open / Ts (samples)
-    n_close: int  #: tau_close / Ts (samples)
-    lambda1: float  #: PITAE weight of (30)
-    lambda2: float  #: PSPS weight of (30)
-    constrained: bool  #: impose (38)
-    v_threshold_mm2: float  #: V_threshold of (38) (mm^2)
-    d_s2: float  #: weight d of V in (38) (s^2)
-    prm: np.ndarray  #: plant-core parameter vector of the prediction model (layout P_*)
-    ts: float  #: sampling period (s)
-    #: work one SDFS solve may spend (Euler steps; a box step of the reach tube counts
-    #: :data:`BOX_STEP_WORK`); when the next block expansion or tube would pass it, the
-    #: solve returns its best incumbent (:data:`NO_BUDGET`: never)
-    budget_steps: int = NO_BUDGET
-    #: bound the rest of the horizon with the reach tube of :mod:`controller.reach`
-    #: (only where :func:`controller.reach.tube_sound` holds for ``prm`` and ``ts``)
-    tube: bool = False
-    #: with ``tube``: the work (as the budget counts it) after which the tubes start. 0:
-    #: from the root, the solve's own tube included; above 0 the solve starts on the speed
-    #: profiles and bounds children with their own tubes once its work has passed this
-    #: (the easy solves never pay for a tube, the hard ones get it)
-    tube_after: int = 0
-    #: wall-clock deadline of one SDFS solve (ns of ``CLOCK_MONOTONIC`` from its start;
-    #: 0: none): past it, before the next expansion or tube, the solve returns its best
-    #: incumbent, counted like a budget cut
-    deadline_ns: int = 0
-
-
-class SearchStart(NamedTuple):
-    """What changes every solve: the state, the commands sent, the reference."""
-
-    x0: np.ndarray  #: (4,) [y, ydot, pa, pb] at t_k (m, m/s, Pa, Pa)
-    past: np.ndarray  #: (H, 4) commands already sent, oldest first; H >= max(n_open, n_close)
-    prev_mode: int  #: 0-based mode applied at t_{k-1}; -1 if none of the set
-    yd: np.ndarray  #: (Np + 1,) y_d(t_j) (m), j = 0..Np
-    vd: np.ndarray  #: (Np + 1,) dy_d/dt (m/s), j = 0..Np
-
-
-class _Reach(NamedTuple):
-    """Per solve: the speed bound, per-sample acceleration bounds and the tube's
-    positions, one row per depth: row 0 the solve's (:func:`controller.reach.root_tube`,
-    or :func:`accel_bounds` and the stroke without the tube), row ``d`` the tube of the
-    node at depth ``d`` on the search path, where one was computed."""
-
-    vb: float
-    ab: np.ndarray  #: (rows, Np, 4) acceleration bounds of the step from sample j
-    ylo: np.ndarray  #: (rows, Np + 1) lowest position at sample j (m)
-    yhi: np.ndarray  #: (rows, Np + 1) highest position at sample j (m)
-    vlo: np.ndarray  #: (rows, Np + 1) lowest speed at sample j (m/s)
-    vhi: np.ndarray  #: (rows, Np + 1) highest speed at sample j (m/s)
-
-
-class _Work(NamedTuple):
-    """The search's scratch arrays (views of a :class:`SearchWork`'s buffers, shapes in
-    :func:`_carve`; used by :func:`_search`)."""
-
-    cmdbuf: np.ndarray
-    states: np.ndarray
-    costs: np.ndarray
-    rest: np.ndarray
-    sterms: np.ndarray
-    keys: np.ndarray
-    lbs: np.ndarray
-    tterms: np.ndarray
-    scratch: np.ndarray
-    base: np.ndarray
-    live: np.ndarray
-    order: np.ndarray
-    pos: np.ndarray
-    path: np.ndarray
-    node: np.ndarray
-    lagbuf: np.ndarray
-    lagstate: np.ndarray
-    rrow: np.ndarray
-    tflags: np.ndarray
-    best_seq: np.ndarray
-    unc_seq: np.ndarray
-    warm: np.ndarray
-    warm_cost: np.ndarray
-    warm_state: np.ndarray
-    on_warm: np.ndarray
-    sub_inf: np.ndarray
-
-
-class SearchWork(NamedTuple):
-    """The scratch arrays of the SDFS solves of one problem, built once by
-    :func:`new_work` and reused by every solve (:func:`sdfs_solve_in`), so that a solve
-    allocates nothing (``malloc``, and the page faults of a heap that ``free`` had
-    trimmed, were a large and erratic part of a short solve): three flat buffers, which
-    :func:`_carve` cuts into the search's :class:`_Work` and reach rows (:class:`_Reach`)
-    (three arrays also cross from Python to compiled code faster than thirty). A
-    SearchWork serves one solve at a time.
-    """
-
-    f: np.ndarray  #: (n_f,) float64
-    i: np.ndarray  #: (n_i,) int64
-    b: np.ndarray  #: (n_b,) bool
-    #: (6,) int64, what it was built for: commands sent (``SearchStart.past`` rows),
-    #: N_m, modes, N_delta, n_open, n_close
-    dims: np.ndarray
-
-
-def _as_int(name: str, value: object, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise ValueError(f"SearchProblem.{name} = {value!r}: expected an integer >= {lo}")
-    return int(value)
-
-
-def _deadline_ns(value: object) -> int:
-    us = _as_float("deadline_us", value)
-    if us <= 0.0 or us > 1.0e6:
-        raise ValueError(f"SearchProblem.deadline_us = {value!r}: expected a time in "
-                         "(0, 1e6] us")
-    return max(1, int(round(us * 1000.0)))
-
-
-def _as_bool(name: str, value: object) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"SearchProblem.{name} = {value!r}: expected true or false")
-    return bool(value)
-
-
-def _as_float(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-            or not math.isfinite(value) or value < 0:
-        raise ValueError(f"SearchProblem.{name} = {value!r}: expected a finite number >= 0")
-    return float(value)
-
-
-def make_problem(*, modes: np.ndarray, switches: np.ndarray, n_moves: int, n_delta: int,
-                 n_open: int, n_close: int, lambda1: float, lambda2: float,
-                 constrained: bool, v_threshold_mm2: float, d_s2: float, prm: np.ndarray,
-                 ts: float, budget_steps: int | None = None,
-                 tube: bool = True, deadline_us: float | None = None,
-                 tube_after: int = 0) -> SearchProblem:
-    """A :class:`SearchProblem` with every field checked and in the compiled types.
-
-    ``budget_steps``: work one SDFS solve may spend, in Euler steps, a box step of the
-    reach tube counting as :data:`BOX_STEP_WORK` (None: no budget). ``tube``: bound the
-    search with the reach tube of :mod:`controller.reach` where
-    :func:`controller.reach.tube_sound` holds (else the speed profiles alone), from the
-    root (``tube_after`` = 0) or once the solve's work passes ``tube_after``.
-    ``deadline_us``: wall-clock time one SDFS solve may take (None: none), a guard for
-    real time on top of the (machine-independent) budget. The exhaustive search ignores
-    all three.
-    """
-    modes = np.ascontiguousarray(modes, dtype=np.float64)
-    switches = np.ascontiguousarray(switches, dtype=np.float64)
-    prm = np.ascontiguousarray(prm, dtype=np.float64)
-    if modes.ndim != 2 or modes.shape[1] != 4 or modes.shape[0] < 1:
-        raise ValueError(f"SearchProblem.modes: shape {modes.shape}, expected (M, 4), M >= 1")
-    m = modes.shape[0]
-    if switches.shape != (m, m):
-        raise ValueError(f"SearchProblem.switches: shape {switches.shape}, expected ({m}, {m})")
-    if prm.shape != (layout.N_PARAMS,):
-        raise ValueError(f"SearchProblem.prm: shape {prm.shape}, expected ({layout.N_PARAMS},)")
-    if not isinstance(constrained, (bool, np.bool_)):
-        raise ValueError(f"SearchProblem.constrained = {constrained!r}: expected true or false")
-    ts = _as_float("ts", ts)
-    if ts <= 0:
-        raise ValueError(f"SearchProblem.ts = {ts!r}: expected a sampling period > 0 s")
-    return SearchProblem(
-        modes=modes, switches=switches, n_moves=_as_int("n_moves", n_moves, 1),
-        n_delta=_as_int("n_delta", n_delta, 1), n_open=_as_int("n_open", n_open, 0),
-        n_close=_as_int("n_close", n_close, 0), lambda1=_as_float("lambda1", lambda1),
-        lambda2=_as_float("lambda2", lambda2), constrained=bool(constrained),
-        v_threshold_mm2=_as_float("v_threshold_mm2", v_threshold_mm2),
-        d_s2=_as_float("d_s2", d_s2), prm=prm, ts=ts,
-        budget_steps=NO_BUDGET if budget_steps is None else _as_int("budget_steps",
-                                                                     budget_steps, 1),
-        tube=_as_bool("tube", tube) and tube_sound(prm, ts, V_CAP),
-        tube_after=_as_int("tube_after", tube_after, 0),
-        deadline_ns=0 if deadline_us is None else _deadline_ns(deadline_us))
-
-
-@_jit_inline
-def euler_step(y: float, v: float, pa: float, pb: float, o1: float, o2: float, o3: float,
-               o4: float, prm: np.ndarray, ts: float) -> tuple:
-    """One step of Algorithm 1 (steps 3-8): Euler at ``ts`` with valves ``o1..o4``.
-
-    Returns the predicted ``(y, ydot, pa, pb)`` one sample later (m, m/s, Pa, Pa).
-    """
-    # the plant's own right-hand side, on the regimes the state is in; inline="always"
-    # (plant_fmu.jit.jit_inline) but for Newton's law (see plant_fmu.dynamics): as
-    # separate calls the reference counting of prm cost about 40 % of a solve
-    mdot_a, mdot_b = flow.plain_chamber_inflows(pa, pb, o1, o2, o3, o4, prm)  # (10)-(17)
-    dpa, dpb = dynamics.pressure_rates(y, v, pa, pb, mdot_a, mdot_b, prm)  # (8)-(9)
-    a = dynamics.acceleration(y, v, pa, pb, 0.0, prm)  # (18)-(19)
-    y1 = y + ts * v
-    v1 = v + ts * a
-    if v != 0.0 and (v1 == 0.0 or (v1 > 0.0) != (v > 0.0)):
-        f_p = dynamics.pneumatic_force(pa, pb, prm)
-        lo, hi = friction.static_band(y, prm)
-        if lo < f_p < hi:
-            v1 = 0.0
-    if v1 > V_CAP:
-        v1 = V_CAP
-    elif v1 < -V_CAP:
-        v1 = -V_CAP
-    stroke = prm[layout.P_STROKE]
-    if y1 <= 0.0:
-        y1 = 0.0
-        if v1 < 0.0:
-            v1 = 0.0
-    elif y1 >= stroke:
-        y1 = stroke
-        if v1 > 0.0:
-            v1 = 0.0
-    pa1 = pa + ts * dpa
-    pb1 = pb + ts * dpb
-    ps = prm[layout.P_SUPPLY]
-    if pa1 < _P_FLOOR:
-        pa1 = _P_FLOOR
-    elif pa1 > ps:  # an Euler overshoot; (16) would push it back below P_s
-        pa1 = ps
-    if pb1 < _P_FLOOR:
-        pb1 = _P_FLOOR
-    elif pb1 > ps:
-        pb1 = ps
-    return y1, v1, pa1, pb1
-
-
-@_jit
-def _flowing(cmdbuf: np.ndarray, h: int, p: int, i: int, n_open: int, n_close: int) -> float:
-    if cmdbuf[h + p - n_open, i] != 0.0 and cmdbuf[h + p - n_close, i] != 0.0:
-        return 1.0
-    return 0.0
-
-
-@_jit
-def lyapunov(y: float, v: float, yd: float, vd: float, d: float) -> float:
-    """V = (y_d - y)^2 + d (dy_d - dy)^2 of (38), in mm^2 (d in s^2)."""
-    e = (yd - y) * 1000.0
-    ed = (vd - v) * 1000.0
-    return e * e + d * ed * ed
-
-
-@_jit_inline
-def _fill(cmdbuf: np.ndarray, h: int, p0: int, nd: int, modes: np.ndarray, c: int) -> None:
-    for s in range(nd):
-        for i in range(4):
-            cmdbuf[h + p0 + s, i] = modes[c, i]
-
-
-@_jit_inline
-def _lag_flows(cmdbuf: np.ndarray, h: int, p0: int, lag: int, n_open: int, n_close: int,
-               modes: np.ndarray, lagbuf: np.ndarray) -> None:
-    """Valve flowing states of every child for the first ``lag`` steps of a block.
-
-    While ``p - n_open`` or ``p - n_close`` reaches back before the block, the valves
-    follow the parent chain or the commands already sent; afterwards a child's valves
-    follow its own mode.
-    """
-    m_count = modes.shape[0]
-    for s in range(lag):
-        qo = p0 + s - n_open
-        qc = p0 + s - n_close
-        for i in range(4):
-            po = cmdbuf[h + qo, i] if qo < p0 else -1.0
-            pc = cmdbuf[h + qc, i] if qc < p0 else -1.0
-            for c in range(m_count):
-                a = po if po >= 0.0 else modes[c, i]
-                b = pc if pc >= 0.0 else modes[c, i]
-                lagbuf[c, s, i] = 1.0 if (a != 0.0 and b != 0.0) else 0.0
-
-
-# _expand_group, _lag_phase, _lag_flows and _fill are inlined into _expand: as calls,
+# _expand_group, _lag_phase, lag_flows and fill_block are inlined into _expand: as calls,
 # the reference counting of their many array arguments (the NamedTuples' arrays
 # included) made a three-mode solve about 20 % slower (measured side by side)
 @_jit_inline
-def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int,
+def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: Reach, row: int,
                   p0: int, lag: int, lagstate: np.ndarray, live: np.ndarray, g: int,
                   nc: int, base: np.ndarray,
                   bound: float, rest: np.ndarray, costs: np.ndarray, states: np.ndarray,
@@ -520,7 +198,7 @@ def _expand_group(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: in
 
 # without reference counting, like _search (plant_fmu.jit.jit_borrowed)
 @_jit_borrowed
-def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, node: np.ndarray,
+def _expand(problem: SearchProblem, yd: np.ndarray, reach: Reach, row: int, node: np.ndarray,
             cmdbuf: np.ndarray, h: int, p0: int, base: np.ndarray, bound: float,
             rest: np.ndarray, costs: np.ndarray, states: np.ndarray, lagbuf: np.ndarray,
             lagstate: np.ndarray, scratch: np.ndarray, leaf_mode: int, vd_end: float,
@@ -541,7 +219,7 @@ def _expand(problem: SearchProblem, yd: np.ndarray, reach: _Reach, row: int, nod
     lag = max(problem.n_open, problem.n_close)
     if lag > problem.n_delta:
         lag = problem.n_delta
-    _lag_flows(cmdbuf, h, p0, lag, problem.n_open, problem.n_close, modes, lagbuf)
+    lag_flows(cmdbuf, h, p0, lag, problem.n_open, problem.n_close, modes, lagbuf)
     steps = _lag_phase(problem, yd, node, p0, lag, lagbuf, base, bound, rest, lagstate, known)
     # the children still to predict, in groups of three; the others are cut (or known)
     n_live = 0
@@ -580,30 +258,6 @@ def _lag_cost(lagstate: np.ndarray, c: int, lag: int, base: float) -> float:
         j += lagstate[c, s, 4]
     return j
 
-
-@_jit
-def _predict_block(problem: SearchProblem, yd: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int,
-                   node: np.ndarray, cost: float) -> float:
-    """One child's block alone: advance ``node`` (in place) over samples ``p0+1 ..
-    p0+nd`` with the commands in ``cmdbuf`` (the child's block filled in) and return
-    ``cost`` plus its tracking terms, as :func:`_expand_group` sums them."""
-    prm = problem.prm
-    ts = problem.ts
-    lam1 = problem.lambda1
-    y, v, a, b = node[0], node[1], node[2], node[3]
-    for s in range(problem.n_delta):
-        p = p0 + s
-        y, v, a, b = euler_step(y, v, a, b,
-                                _flowing(cmdbuf, h, p, 0, problem.n_open, problem.n_close),
-                                _flowing(cmdbuf, h, p, 1, problem.n_open, problem.n_close),
-                                _flowing(cmdbuf, h, p, 2, problem.n_open, problem.n_close),
-                                _flowing(cmdbuf, h, p, 3, problem.n_open, problem.n_close),
-                                prm, ts)
-        j = p + 1
-        e = (yd[j] - y) * 1000.0  # mm
-        cost += e * e + lam1 * (j * ts) * abs(e)  # (30)
-    node[0], node[1], node[2], node[3] = y, v, a, b
-    return cost
 
 
 @_jit_inline
@@ -681,271 +335,6 @@ def _lag_phase(problem: SearchProblem, yd: np.ndarray, node: np.ndarray, p0: int
     return steps
 
 
-@_jit_inline
-def accel_bound_values(prm: np.ndarray, vb: float) -> tuple:
-    """:func:`accel_bounds` as a tuple (allocates nothing)."""
-    m = prm[layout.P_MASS]
-    ps = prm[layout.P_SUPPLY]
-    return (max(0.0, ps * prm[layout.P_AREA_A]
-                - min(prm[layout.P_FS_POS], prm[layout.P_FC_POS])) / m,
-            (ps * prm[layout.P_AREA_A] + max(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])
-             + prm[layout.P_CV_NEG] * vb) / m,
-            max(0.0, ps * prm[layout.P_AREA_B]
-                - min(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])) / m,
-            (ps * prm[layout.P_AREA_B] + max(prm[layout.P_FS_POS], prm[layout.P_FC_POS])
-             + prm[layout.P_CV_POS] * vb) / m)
-
-
-@_jit
-def accel_bounds(prm: np.ndarray, vb: float) -> np.ndarray:
-    """Bounds on the predictor's acceleration (m/s^2) from (18)-(19), by direction.
-
-    Predicted pressures stay in ``[_P_FLOOR, P_s]`` (so ``-P_s A_b < F_p < P_s A_a``)
-    and speeds within ``vb``. While the piston moves (or breaks away) in +y the
-    friction opposes it with at least ``min(F_s,p, F_c,p)``; while it moves in -y
-    the friction pushes +y with at most ``max(F_s,n, F_c,n) + C_v,n vb``. Returns
-    ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]`` (all >= 0): the
-    largest increase and decrease of the speed per second in each case. Without the
-    reach tube these bound every step of :func:`tail_bound`; with it,
-    :func:`controller.reach.accel_bounds_box` gives the same four per sample.
-    """
-    out = np.empty(4)
-    out[0], out[1], out[2], out[3] = accel_bound_values(prm, vb)
-    return out
-
-
-@_jit_inline
-def _profile_step(v_hi: float, v_lo: float, up_pos: float, up_neg: float, dn_neg: float,
-                  dn_pos: float, vb: float, ts: float) -> tuple:
-    """Advance the extreme speed profiles by one Euler step with the acceleration
-    bounds ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]`` of that step
-    (see :func:`accel_bounds`)."""
-    if v_hi < 0.0:
-        v_hi = v_hi + ts * up_neg
-    else:  # a speed just below 0 may gain up_neg Ts
-        v_hi = max(v_hi + ts * up_pos, ts * up_neg)
-    if v_lo > 0.0:
-        v_lo = v_lo - ts * dn_pos
-    else:
-        v_lo = min(v_lo - ts * dn_neg, -ts * dn_pos)
-    return min(vb, v_hi), max(-vb, v_lo)
-
-
-@_jit_inline
-def _profile_clip(y_hi: float, y_lo: float, v_hi: float, v_lo: float, ylo: float, yhi: float,
-                  vlo: float, vhi: float, stroke: float) -> tuple:
-    """Intersect the profiles' positions and speeds at a sample with a tube there
-    (``[ylo, yhi]``, ``[vlo, vhi]``) and apply the end stops: a predicted position is clipped to
-    ``[0, L]`` and its speed reset there, so once a profile reaches a stop the other
-    profile's speed bound must allow the reset speed 0."""
-    if y_hi > yhi:
-        y_hi = yhi
-    if y_lo < ylo:
-        y_lo = ylo
-    if v_hi > vhi:
-        v_hi = vhi
-    if v_lo < vlo:
-        v_lo = vlo
-    if y_hi >= stroke:
-        y_hi = stroke
-        if v_lo > 0.0:
-            v_lo = 0.0
-    if y_lo <= 0.0:
-        y_lo = 0.0
-        if v_hi < 0.0:
-            v_hi = 0.0
-    # the predictor's positions never leave [0, L]: a profile past a stop is clipped too
-    if y_hi < 0.0:
-        y_hi = 0.0
-    if y_lo > stroke:
-        y_lo = stroke
-    return y_hi, y_lo, v_hi, v_lo
-
-
-@_jit_inline
-def _suffix_sums(terms: np.ndarray, p_end: int, np_: int, out: np.ndarray) -> None:
-    """``out[j] = terms[j] + ... + terms[np_]`` for ``j = p_end+1 .. np_``: a bound on the
-    samples from ``j`` on, from per-sample bounds."""
-    acc = 0.0
-    for j in range(np_, p_end, -1):
-        acc += terms[j]
-        out[j] = acc
-
-
-@_jit_inline
-def _profile_advance(y_hi: float, y_lo: float, v_hi: float, v_lo: float, reach: _Reach,
-                     row: int, j: int, ts: float, stroke: float) -> tuple:
-    """The extreme speed profiles from sample ``j - 1`` to ``j``: positions by the
-    speeds, speeds by the acceleration bounds of row ``row`` of ``reach``
-    (:func:`_profile_step`), then clipped to that row's tube (:func:`_profile_clip`)."""
-    y_hi += ts * v_hi
-    y_lo += ts * v_lo
-    ab = reach.ab
-    v_hi, v_lo = _profile_step(v_hi, v_lo, ab[row, j - 1, 0], ab[row, j - 1, 1],
-                               ab[row, j - 1, 2], ab[row, j - 1, 3], reach.vb, ts)
-    return _profile_clip(y_hi, y_lo, v_hi, v_lo, reach.ylo[row, j], reach.yhi[row, j],
-                         reach.vlo[row, j], reach.vhi[row, j], stroke)
-
-
-@_jit
-def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, reach: _Reach,
-               row: int, lam1: float, ts: float, stroke: float, limit: float,
-               terms: np.ndarray) -> float:
-    """Lower bound on the tracking terms of (30) after sample ``p_end``.
-
-    From ``(y, v)`` at ``p_end`` each Euler step changes the speed by at most the
-    bounds ``reach.ab`` times Ts (and speeds stay within ``reach.vb``), so the
-    predicted position lies between the two extreme speed profiles, and within the
-    solve's tube (:func:`_profile_clip`); ``|e_j|`` is at least the distance from
-    ``y_d(t_j)`` to that interval. Stops once the bound reaches ``limit``.
-    ``row``: which row of ``reach`` bounds the subtree; ``terms[j]`` receives each
-    sample's term (up to where it stopped).
-    """
-    lb = 0.0
-    y_hi = y
-    y_lo = y
-    v_hi = v
-    v_lo = v
-    for j in range(p_end + 1, np_ + 1):
-        y_hi, y_lo, v_hi, v_lo = _profile_advance(y_hi, y_lo, v_hi, v_lo, reach, row, j, ts,
-                                                  stroke)
-        r = yd[j]
-        e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
-        e *= 1000.0
-        term = 0.0
-        if e > 0.0:
-            term = e * e + lam1 * (j * ts) * e
-            lb += term
-        terms[j] = term
-        if lb >= limit:
-            return lb
-    return lb
-
-
-@_jit
-def reach_interval(y: float, v: float, p_end: int, np_: int, reach: _Reach, row: int,
-                   ts: float, stroke: float) -> tuple:
-    """Positions the predictor can reach at sample ``np_`` from ``(y, v)`` at sample
-    ``p_end``: ``(lo, hi)`` (m), the extreme speed profiles of :func:`tail_bound` with the
-    bounds of row ``row`` of ``reach``."""
-    y_hi = y
-    y_lo = y
-    v_hi = v
-    v_lo = v
-    for j in range(p_end + 1, np_ + 1):
-        y_hi, y_lo, v_hi, v_lo = _profile_advance(y_hi, y_lo, v_hi, v_lo, reach, row, j, ts,
-                                                  stroke)
-    return y_lo, y_hi
-
-
-@_jit_inline
-def _take1(buf: np.ndarray, o: int, a: int) -> tuple:
-    return buf[o:o + a], o + a
-
-
-@_jit_inline
-def _take2(buf: np.ndarray, o: int, a: int, b: int) -> tuple:
-    return buf[o:o + a * b].reshape((a, b)), o + a * b
-
-
-@_jit_inline
-def _take3(buf: np.ndarray, o: int, a: int, b: int, c: int) -> tuple:
-    return buf[o:o + a * b * c].reshape((a, b, c)), o + a * b * c
-
-
-@_jit_inline
-def _carve(problem: SearchProblem, h: int, f: np.ndarray, iv: np.ndarray,
-           bv: np.ndarray) -> tuple:
-    """The search's arrays, cut from the buffers ``f``, ``iv``, ``bv`` of a
-    :class:`SearchWork` (views; shapes as below, M modes, nm = N_m, Np = N_m N_delta,
-    h commands sent, L = max(n_open, n_close, 1)). Returns ``(work, ab, ylo, yhi, vlo,
-    vhi, n_f, n_i, n_b)``: the :class:`_Work`, the reach rows and how much of each buffer
-    was used."""
-    nm = problem.n_moves
-    m = problem.modes.shape[0]
-    np_ = nm * problem.n_delta
-    lag = max(problem.n_open, problem.n_close, 1)
-    o = 0
-    cmdbuf, o = _take2(f, o, h + np_, 4)  # the commands sent, then the path's
-    states, o = _take3(f, o, nm, m, 4)  # each child's state at the end of its block
-    costs, o = _take2(f, o, nm, m)  # each child's partial cost (inf: cut)
-    rest, o = _take2(f, o, nm + 1, np_ + 2)  # bound on samples j.. below depth d
-    sterms, o = _take3(f, o, nm, m, np_ + 2)  # per-sample speed-profile bounds
-    keys, o = _take2(f, o, nm, m)  # sort keys
-    lbs, o = _take2(f, o, nm, m)  # speed-profile bounds computed for the sort (-1: none)
-    tterms, o = _take1(f, o, np_ + 2)  # per-sample tube bounds of a child
-    scratch, o = _take1(f, o, np_ + 2)
-    base, o = _take1(f, o, m)  # each child's cost before its block
-    node, o = _take1(f, o, 4)  # state at the start of the block being expanded
-    lagbuf, o = _take3(f, o, m, lag, 4)  # valve flows during the delays
-    lagstate, o = _take3(f, o, m, lag + 2, 5)  # states and terms during the delays
-    tflags, o = _take2(f, o, max(problem.n_open, problem.n_close), 4)  # a tube's valves
-    warm_cost, o = _take1(f, o, nm)
-    warm_state, o = _take2(f, o, nm, 4)
-    ab, o = _take3(f, o, nm + 1, np_, 4)  # reach rows (_Reach)
-    ylo, o = _take2(f, o, nm + 1, np_ + 1)
-    yhi, o = _take2(f, o, nm + 1, np_ + 1)
-    vlo, o = _take2(f, o, nm + 1, np_ + 1)
-    vhi, o = _take2(f, o, nm + 1, np_ + 1)
-    k = 0
-    live, k = _take1(iv, k, m)  # children still predicted
-    order, k = _take2(iv, k, nm, m)  # children by key
-    pos, k = _take1(iv, k, nm)  # next child to visit at each depth
-    path, k = _take1(iv, k, nm)  # the modes of the current path
-    rrow, k = _take1(iv, k, nm + 1)  # which reach row bounds the node at each depth
-    best_seq, k = _take1(iv, k, nm)
-    unc_seq, k = _take1(iv, k, nm)
-    warm, k = _take1(iv, k, nm)
-    q = 0
-    on_warm, q = _take1(bv, q, nm + 1)
-    sub_inf, q = _take1(bv, q, nm + 1)
-    work = _Work(cmdbuf, states, costs, rest, sterms, keys, lbs, tterms, scratch, base, live,
-                 order, pos, path, node, lagbuf, lagstate, rrow, tflags, best_seq, unc_seq,
-                 warm, warm_cost, warm_state, on_warm, sub_inf)
-    return work, ab, ylo, yhi, vlo, vhi, o, k, q
-
-
-@_jit
-def _work_sizes(problem: SearchProblem, h: int) -> tuple:
-    """How much of each buffer :func:`_carve` uses: ``(n_f, n_i, n_b)``."""
-    nm = problem.n_moves
-    m = problem.modes.shape[0]
-    np_ = nm * problem.n_delta
-    lag = max(problem.n_open, problem.n_close, 1)
-    n_f = ((h + np_) * 4 + nm * m * 4 + nm * m + (nm + 1) * (np_ + 2)
-           + nm * m * (np_ + 2) + 2 * nm * m + 2 * (np_ + 2) + m + 4 + m * lag * 4
-           + m * (lag + 2) * 5 + max(problem.n_open, problem.n_close) * 4 + nm + nm * 4
-           + (nm + 1) * np_ * 4 + 4 * (nm + 1) * (np_ + 1))
-    n_i = m + nm * m + 2 * nm + (nm + 1) + 3 * nm
-    n_b = 2 * (nm + 1)
-    return n_f, n_i, n_b
-
-
-@_jit
-def _work_dims(problem: SearchProblem, h: int) -> np.ndarray:
-    """:attr:`SearchWork.dims` of ``problem`` with ``h`` commands sent."""
-    dims = np.empty(6, dtype=np.int64)
-    dims[0] = h
-    dims[1] = problem.n_moves
-    dims[2] = problem.modes.shape[0]
-    dims[3] = problem.n_delta
-    dims[4] = problem.n_open
-    dims[5] = problem.n_close
-    return dims
-
-
-@_jit
-def new_work(problem: SearchProblem, h: int) -> SearchWork:
-    """The :class:`SearchWork` of ``problem``'s SDFS solves with ``h`` commands sent
-    (``SearchStart.past`` rows)."""
-    n_f, n_i, n_b = _work_sizes(problem, h)
-    work = SearchWork(np.zeros(n_f), np.zeros(n_i, dtype=np.int64), np.zeros(n_b, dtype=np.bool_),
-                      _work_dims(problem, h))
-    used = _carve(problem, h, work.f, work.i, work.b)
-    if used[6] != n_f or used[7] != n_i or used[8] != n_b:
-        raise ValueError("new_work: the carved arrays do not match _work_sizes")
-    return work
-
 
 @_jit
 def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
@@ -988,41 +377,15 @@ def sdfs_solve(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     return sdfs_solve_in(problem, start, seq_out, stats, new_work(problem, start.past.shape[0]))
 
 
-def _check_work_types(work: SearchWork) -> None:
-    """Compiled away; refuses, while numba compiles its caller, a :class:`SearchWork`
-    whose buffers are not float64, int64 and bool, or whose ``dims`` are not int64
-    (built other than by :func:`new_work`): a float32 buffer would otherwise run the
-    search in single precision and return a different optimum without a word."""
-
-
-_CACHED: Any = {"cache": True}  # (numba's type stubs do not list it)
-
-
-@overload(_check_work_types, jit_options=_CACHED)
-def _check_work_types_typed(work: Any) -> Any:
-    want = (("f", types.float64), ("i", types.int64), ("b", types.boolean),
-            ("dims", types.int64))
-    fields = getattr(work, "types", ())
-    for k, (name, dtype) in enumerate(want):
-        got = fields[k] if k < len(fields) else None
-        if not (isinstance(got, types.Array) and got.dtype == dtype and got.ndim == 1):
-            raise TypingError(f"SearchWork.{name} is {got}: expected a 1-d {dtype} array "
-                              "(build it with controller.predict.new_work)")
-
-    def no_check(work: Any) -> None:  # the types are right: nothing left to do
-        return None
-
-    return no_check
-
 
 @_jit
 def sdfs_solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
                   stats: np.ndarray, work: SearchWork) -> float:
     """:func:`sdfs_solve` in the arrays ``work`` (:func:`new_work` of this problem and
     history length), allocating nothing."""
-    _check_work_types(work)
+    check_work_types(work)
     h = start.past.shape[0]
-    n_f, n_i, n_b = _work_sizes(problem, h)
+    n_f, n_i, n_b = work_sizes(problem, h)
     d = work.dims
     if d.shape[0] != 6 or d[0] != h or d[1] != problem.n_moves or \
             d[2] != problem.modes.shape[0] or d[3] != problem.n_delta or \
@@ -1050,7 +413,7 @@ def _solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
     t_start = now_ns() if problem.deadline_ns > 0 else 0
     h = past.shape[0]
     np_ = nm * problem.n_delta
-    w, ab, ylo, yhi, vlo, vhi, _, _, _ = _carve(problem, h, work.f, work.i, work.b)
+    w, ab, ylo, yhi, vlo, vhi, _, _, _ = carve(problem, h, work.f, work.i, work.b)
     cmdbuf = w.cmdbuf
     for r in range(h):
         for i in range(4):
@@ -1097,7 +460,7 @@ def _solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
             yhi[0, j] = stroke
             vlo[0, j] = -vb
             vhi[0, j] = vb
-    reach = _Reach(vb, ab, ylo, yhi, vlo, vhi)
+    reach = Reach(vb, ab, ylo, yhi, vlo, vhi)
     return _search(problem, start, seq_out, stats, reach, w, t_start, root_box_steps)
 
 
@@ -1106,7 +469,7 @@ def _solve_in(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray,
 # updates around every array argument and view took about a sixth of a seven-mode solve.
 @_jit_borrowed
 def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, stats: np.ndarray,
-            reach: _Reach, work: _Work, t_start: int, box_steps: int) -> float:
+            reach: Reach, work: Work, t_start: int, box_steps: int) -> float:
     """The search of :func:`sdfs_solve` over its allocated ``work`` arrays, from the solve's
     bounds ``reach`` (row 0 filled in); ``t_start``: the solve's start (ns), for its
     deadline; ``box_steps``: those the root tube took."""
@@ -1141,7 +504,7 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
     stroke = prm[layout.P_STROKE]
     if problem.tube and problem.tube_after == 0:  # row 0 is the solve's tube
         tail_bound(x0[0], x0[1], 0, np_, yd, reach, 0, lam1, ts, stroke, math.inf, scratch)
-        _suffix_sums(scratch, 0, np_, rest[0])
+        suffix_sums(scratch, 0, np_, rest[0])
     # two incumbents in one traversal: the best sequence satisfying (38) and the best of
     # all (the fallback when none satisfies it)
     best = math.inf
@@ -1163,9 +526,9 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
         cost_here = 0.0
         for q in range(nm):
             c = seq_out[q]
-            _fill(cmdbuf, h, q * nd, nd, modes, c)
+            fill_block(cmdbuf, h, q * nd, nd, modes, c)
             cost_here += psps * (switches[parent, c] if parent >= 0 else 0.0)
-            cost_here = _predict_block(problem, yd, cmdbuf, h, q * nd, node, cost_here)
+            cost_here = predict_block(problem, yd, cmdbuf, h, q * nd, node, cost_here)
             steps += nd
             for i in range(4):
                 warm_state[q, i] = node[i]
@@ -1316,7 +679,7 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
                     if n_box == np_ - p_end:  # ran to the end: per-sample max of both
                         for j in range(p_end + 1, np_ + 1):
                             tterms[j] = max(tterms[j], sterms[m, c, j])
-                        _suffix_sums(tterms, p_end, np_, rest[m + 1])
+                        suffix_sums(tterms, p_end, np_, rest[m + 1])
                         lb = max(lb, lb2, rest[m + 1, p_end + 1])
                         tube_rest = True
                     else:
@@ -1366,8 +729,8 @@ def _search(problem: SearchProblem, start: SearchStart, seq_out: np.ndarray, sta
                 if not have_sterms:
                     tail_bound(states[m, c, 0], states[m, c, 1], p_end, np_, yd, reach,
                                rrow[m], lam1, ts, stroke, math.inf, sterms[m, c])
-                _suffix_sums(sterms[m, c], p_end, np_, rest[m + 1])
-            _fill(cmdbuf, h, m * nd, nd, modes, c)
+                suffix_sums(sterms[m, c], p_end, np_, rest[m + 1])
+            fill_block(cmdbuf, h, m * nd, nd, modes, c)
             for i in range(4):
                 node[i] = states[m, c, i]
             cost_here = cost
@@ -1426,14 +789,14 @@ def sequence_cost(problem: SearchProblem, start: SearchStart, seq: np.ndarray) -
     nsw = 0.0
     prev = start.prev_mode
     for q in range(nm):
-        _fill(cmdbuf, h, q * nd, nd, problem.modes, seq[q])
+        fill_block(cmdbuf, h, q * nd, nd, problem.modes, seq[q])
         if prev >= 0:
             nsw += problem.switches[prev, seq[q]]
         prev = seq[q]
     flows = np.empty((np_, 4))
     for p in range(np_):
         for i in range(4):
-            flows[p, i] = _flowing(cmdbuf, h, p, i, problem.n_open, problem.n_close)
+            flows[p, i] = flowing(cmdbuf, h, p, i, problem.n_open, problem.n_close)
     x0 = start.x0
     yd = start.yd
     y = x0[0]

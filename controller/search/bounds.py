@@ -1,33 +1,40 @@
-"""Reach tube of the DVMPC predictor: what any valve sequence can do from a state.
+"""Lower bounds for the DVMPC search: where the predictor can be from a node.
 
-The sorted depth-first search (:mod:`controller.predict`) cuts a subtree when a lower
-bound on the rest of its horizon proves that no leaf below can beat the best one
-found, and it stops looking for leaves that satisfy (38) below a node once it can
-prove that none does. Both proofs need the set of positions the predictor
-(Algorithm 1 with the two additions of :func:`controller.predict.euler_step`) can
-reach from a node's end state under *any* valve commands. This module bounds that
-set by interval arithmetic on the predictor's own Euler step: a box
-``[y] x [ydot] x [P_a] x [P_b]`` is advanced one sample at a time to a box that holds
-every successor of every point of it, for every valve state.
+The sorted depth-first search (:mod:`controller.search.sdfs`) cuts a child when its
+partial cost plus a lower bound on the tracking terms of the rest of the horizon
+reaches the incumbent, and proves a subtree holds no leaf that satisfies (38) when its
+reachable end positions lie at least ``sqrt(V_thr)`` from ``y_d(t_k + Np Ts)``. Both
+come from where the predictor (:func:`controller.search.predictor.euler_step`) can be
+under *any* valve commands. Two bounds, in this module:
+
+* the extreme speed profiles (:func:`tail_bound`, :func:`reach_interval`): per-sample
+  acceleration bounds from (18)-(19) (:func:`accel_bounds`), clipped to a tube's
+  positions and the end stops;
+* the reach tube (:func:`root_tube`, :func:`tube_bound`): interval arithmetic on the
+  predictor's own Euler step. A box ``[y] x [ydot] x [P_a] x [P_b]`` is advanced one
+  sample at a time to a box that holds every successor of every point of it, for every
+  valve state.
 
 Why a box on the pressures and not only on the speed: with Table 1's valve
-coefficients a chamber fills fast only while the flow is choked (below
-``0.53 P_s``, eq. (16)); above that the subsonic fill ``c_fill sqrt(P_s - P)`` is
-about 17 times slower, and the exhaust's time constant is 50-200 ms. Over a
-128 ms horizon the chamber pressures, and so the force, stay far from the extremes
-``P_s A`` that a speed-only bound has to assume. Measured on the Section 4 grid's
-states, the box's end-of-horizon position interval is 2.7 times as wide as the true
-reach of all 7^4 sequences (median; 3.0 at most), the speed-only bound's 5.5 times
-(``python benchmarks/tube_width.py``; ``benchmarks/bench_ctrl_dvmpc.py`` prints the
-search work either way).
+coefficients a chamber fills fast only while the flow is choked (below ``0.53 P_s``,
+eq. (16)); above that the subsonic fill ``c_fill sqrt(P_s - P)`` is about 17 times
+slower, and the exhaust's time constant is 50-200 ms. Over a 128 ms horizon the
+chamber pressures, and so the force, stay far from the extremes ``P_s A`` that a
+speed-only bound has to assume. Measured on the Section 4 grid's states, the box's
+end-of-horizon position interval is 2.7 times as wide as the true reach of all 7^4
+sequences (median; 3.0 at most), the speed-only bound's 5.5 times
+(``python benchmarks/tube_width.py``).
 
-Each bound follows the mixed-monotone rule: a successor coordinate is increasing in
+Each box bound follows the mixed-monotone rule: a successor coordinate is increasing in
 its own coordinate (between the known jumps of the flow laws, where the box is also
 evaluated), so its supremum over the box is taken at the box's upper end of that
 coordinate (or at a jump's left limit) with the other coordinates at their worst.
-:func:`tube_sound` checks the conditions that make this hold for a parameter set
-(the Table 1 plant meets them with a wide margin); where they fail the search falls
-back to the speed-only bound.
+:func:`tube_sound` checks the conditions that make this hold for a parameter set (the
+Table 1 plant meets them with a wide margin); where they fail the search falls back to
+the speed profiles alone.
+
+The speed profiles compile with IEEE semantics (:mod:`plant_fmu.jit`); the box
+arithmetic with the relaxed flags of :data:`_FASTMATH` (``_box_jit``).
 
 SI units: m, m/s, Pa absolute.
 """
@@ -40,18 +47,197 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from controller.search._stamp import search_files as _search_files
 from plant_fmu import layout
+from plant_fmu.jit import jit as _jit
+from plant_fmu.jit import jit_inline as _jit_inline
 from plant_fmu.jit import stamp_with_physics
 
 #: The box arithmetic is a bound, not a prediction: it may reassociate and contract
 #: (no ``nnan``/``ninf``: the limits passed in may be infinite); ROUNDING_MARGIN
-#: covers the difference from the predictor's rounding. (The decorators of
-#: plant_fmu.jit compile with IEEE semantics; their cache stamping applies here too.)
+#: covers the difference from the predictor's rounding.
 _FASTMATH = frozenset({"contract", "arcp", "nsz", "reassoc"})
-_jit = njit(cache=True, error_model="numpy", fastmath=set(_FASTMATH))
-_jit_inline = njit(cache=True, error_model="numpy", fastmath=set(_FASTMATH), inline="always")
+_box_jit = njit(cache=True, error_model="numpy", fastmath=set(_FASTMATH))
+_box_jit_inline = njit(cache=True, error_model="numpy", fastmath=set(_FASTMATH),
+                       inline="always")
 
-stamp_with_physics(__file__)
+# before any function is compiled: the search's compiled code inlines and calls across
+# its modules, so each is stamped with all of them (and the physics)
+stamp_with_physics(__file__, *_search_files(__file__))
+
+class Reach(NamedTuple):
+    """Per solve: the speed bound, per-sample acceleration bounds and the tube's
+    positions, one row per depth: row 0 the solve's (:func:`root_tube`,
+    or :func:`accel_bounds` and the stroke without the tube), row ``d`` the tube of the
+    node at depth ``d`` on the search path, where one was computed."""
+
+    vb: float
+    ab: np.ndarray  #: (rows, Np, 4) acceleration bounds of the step from sample j
+    ylo: np.ndarray  #: (rows, Np + 1) lowest position at sample j (m)
+    yhi: np.ndarray  #: (rows, Np + 1) highest position at sample j (m)
+    vlo: np.ndarray  #: (rows, Np + 1) lowest speed at sample j (m/s)
+    vhi: np.ndarray  #: (rows, Np + 1) highest speed at sample j (m/s)
+
+
+
+@_jit_inline
+def accel_bound_values(prm: np.ndarray, vb: float) -> tuple:
+    """:func:`accel_bounds` as a tuple (allocates nothing)."""
+    m = prm[layout.P_MASS]
+    ps = prm[layout.P_SUPPLY]
+    return (max(0.0, ps * prm[layout.P_AREA_A]
+                - min(prm[layout.P_FS_POS], prm[layout.P_FC_POS])) / m,
+            (ps * prm[layout.P_AREA_A] + max(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])
+             + prm[layout.P_CV_NEG] * vb) / m,
+            max(0.0, ps * prm[layout.P_AREA_B]
+                - min(prm[layout.P_FS_NEG], prm[layout.P_FC_NEG])) / m,
+            (ps * prm[layout.P_AREA_B] + max(prm[layout.P_FS_POS], prm[layout.P_FC_POS])
+             + prm[layout.P_CV_POS] * vb) / m)
+
+
+@_jit
+def accel_bounds(prm: np.ndarray, vb: float) -> np.ndarray:
+    """Bounds on the predictor's acceleration (m/s^2) from (18)-(19), by direction.
+
+    Predicted pressures stay in ``[_P_FLOOR, P_s]`` (so ``-P_s A_b < F_p < P_s A_a``)
+    and speeds within ``vb``. While the piston moves (or breaks away) in +y the
+    friction opposes it with at least ``min(F_s,p, F_c,p)``; while it moves in -y
+    the friction pushes +y with at most ``max(F_s,n, F_c,n) + C_v,n vb``. Returns
+    ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]`` (all >= 0): the
+    largest increase and decrease of the speed per second in each case. Without the
+    reach tube these bound every step of :func:`tail_bound`; with it,
+    :func:`accel_bounds_box` gives the same four per sample.
+    """
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = accel_bound_values(prm, vb)
+    return out
+
+
+@_jit_inline
+def _profile_step(v_hi: float, v_lo: float, up_pos: float, up_neg: float, dn_neg: float,
+                  dn_pos: float, vb: float, ts: float) -> tuple:
+    """Advance the extreme speed profiles by one Euler step with the acceleration
+    bounds ``[up | v >= 0, up | v < 0, down | v <= 0, down | v > 0]`` of that step
+    (see :func:`accel_bounds`)."""
+    if v_hi < 0.0:
+        v_hi = v_hi + ts * up_neg
+    else:  # a speed just below 0 may gain up_neg Ts
+        v_hi = max(v_hi + ts * up_pos, ts * up_neg)
+    if v_lo > 0.0:
+        v_lo = v_lo - ts * dn_pos
+    else:
+        v_lo = min(v_lo - ts * dn_neg, -ts * dn_pos)
+    return min(vb, v_hi), max(-vb, v_lo)
+
+
+@_jit_inline
+def _profile_clip(y_hi: float, y_lo: float, v_hi: float, v_lo: float, ylo: float, yhi: float,
+                  vlo: float, vhi: float, stroke: float) -> tuple:
+    """Intersect the profiles' positions and speeds at a sample with a tube there
+    (``[ylo, yhi]``, ``[vlo, vhi]``) and apply the end stops: a predicted position is clipped to
+    ``[0, L]`` and its speed reset there, so once a profile reaches a stop the other
+    profile's speed bound must allow the reset speed 0."""
+    if y_hi > yhi:
+        y_hi = yhi
+    if y_lo < ylo:
+        y_lo = ylo
+    if v_hi > vhi:
+        v_hi = vhi
+    if v_lo < vlo:
+        v_lo = vlo
+    if y_hi >= stroke:
+        y_hi = stroke
+        if v_lo > 0.0:
+            v_lo = 0.0
+    if y_lo <= 0.0:
+        y_lo = 0.0
+        if v_hi < 0.0:
+            v_hi = 0.0
+    # the predictor's positions never leave [0, L]: a profile past a stop is clipped too
+    if y_hi < 0.0:
+        y_hi = 0.0
+    if y_lo > stroke:
+        y_lo = stroke
+    return y_hi, y_lo, v_hi, v_lo
+
+
+@_jit_inline
+def suffix_sums(terms: np.ndarray, p_end: int, np_: int, out: np.ndarray) -> None:
+    """``out[j] = terms[j] + ... + terms[np_]`` for ``j = p_end+1 .. np_``: a bound on the
+    samples from ``j`` on, from per-sample bounds."""
+    acc = 0.0
+    for j in range(np_, p_end, -1):
+        acc += terms[j]
+        out[j] = acc
+
+
+@_jit_inline
+def profile_advance(y_hi: float, y_lo: float, v_hi: float, v_lo: float, reach: Reach,
+                     row: int, j: int, ts: float, stroke: float) -> tuple:
+    """The extreme speed profiles from sample ``j - 1`` to ``j``: positions by the
+    speeds, speeds by the acceleration bounds of row ``row`` of ``reach``
+    (:func:`_profile_step`), then clipped to that row's tube (:func:`_profile_clip`)."""
+    y_hi += ts * v_hi
+    y_lo += ts * v_lo
+    ab = reach.ab
+    v_hi, v_lo = _profile_step(v_hi, v_lo, ab[row, j - 1, 0], ab[row, j - 1, 1],
+                               ab[row, j - 1, 2], ab[row, j - 1, 3], reach.vb, ts)
+    return _profile_clip(y_hi, y_lo, v_hi, v_lo, reach.ylo[row, j], reach.yhi[row, j],
+                         reach.vlo[row, j], reach.vhi[row, j], stroke)
+
+
+@_jit
+def tail_bound(y: float, v: float, p_end: int, np_: int, yd: np.ndarray, reach: Reach,
+               row: int, lam1: float, ts: float, stroke: float, limit: float,
+               terms: np.ndarray) -> float:
+    """Lower bound on the tracking terms of (30) after sample ``p_end``.
+
+    From ``(y, v)`` at ``p_end`` each Euler step changes the speed by at most the
+    bounds ``reach.ab`` times Ts (and speeds stay within ``reach.vb``), so the
+    predicted position lies between the two extreme speed profiles, and within the
+    solve's tube (:func:`_profile_clip`); ``|e_j|`` is at least the distance from
+    ``y_d(t_j)`` to that interval. Stops once the bound reaches ``limit``.
+    ``row``: which row of ``reach`` bounds the subtree; ``terms[j]`` receives each
+    sample's term (up to where it stopped).
+    """
+    lb = 0.0
+    y_hi = y
+    y_lo = y
+    v_hi = v
+    v_lo = v
+    for j in range(p_end + 1, np_ + 1):
+        y_hi, y_lo, v_hi, v_lo = profile_advance(y_hi, y_lo, v_hi, v_lo, reach, row, j, ts,
+                                                  stroke)
+        r = yd[j]
+        e = (r - y_hi) if r > y_hi else ((y_lo - r) if r < y_lo else 0.0)
+        e *= 1000.0
+        term = 0.0
+        if e > 0.0:
+            term = e * e + lam1 * (j * ts) * e
+            lb += term
+        terms[j] = term
+        if lb >= limit:
+            return lb
+    return lb
+
+
+@_jit
+def reach_interval(y: float, v: float, p_end: int, np_: int, reach: Reach, row: int,
+                   ts: float, stroke: float) -> tuple:
+    """Positions the predictor can reach at sample ``np_`` from ``(y, v)`` at sample
+    ``p_end``: ``(lo, hi)`` (m), the extreme speed profiles of :func:`tail_bound` with the
+    bounds of row ``row`` of ``reach``."""
+    y_hi = y
+    y_lo = y
+    v_hi = v
+    v_lo = v
+    for j in range(p_end + 1, np_ + 1):
+        y_hi, y_lo, v_hi, v_lo = profile_advance(y_hi, y_lo, v_hi, v_lo, reach, row, j, ts,
+                                                  stroke)
+    return y_lo, y_hi
+
+
+
 
 #: Within this distance (Pa) of the supply pressure the subsonic fill law's Euler
 #: step is not monotone in the pressure for small volumes; an upper pressure bound
@@ -134,7 +320,7 @@ class BoxConstants(NamedTuple):
     q4n: float
 
 
-@_jit_inline
+@_box_jit_inline
 def box_constants(prm: np.ndarray, ts: float) -> BoxConstants:
     """The :class:`BoxConstants` of the parameter vector ``prm`` at sample time ``ts``."""
     m = prm[layout.P_MASS]
@@ -159,7 +345,7 @@ def box_constants(prm: np.ndarray, ts: float) -> BoxConstants:
         cvn=prm[layout.P_CV_NEG], q4n=0.25 / (vsn * vsn))
 
 
-@_jit_inline
+@_box_jit_inline
 def _step_to(p: float, inflow: float, vel: float, inv_small: float, inv_large: float,
              sign: float, area: float, k: BoxConstants) -> float:
     """``P + Ts dP/dt`` of (8)-(9) at net inflow ``inflow`` (kg/s) and speed ``vel``,
@@ -170,7 +356,7 @@ def _step_to(p: float, inflow: float, vel: float, inv_small: float, inv_large: f
     return p + k.ts * num * (inv_small if num >= 0.0 else inv_large)
 
 
-@_jit_inline
+@_box_jit_inline
 def _pressure_hi(lo: float, hi: float, vel: float, inv_small: float, inv_large: float,
                  sign: float, area: float, fill_on: float, exh_on: float,
                  k: BoxConstants) -> float:
@@ -215,7 +401,7 @@ def _pressure_hi(lo: float, hi: float, vel: float, inv_small: float, inv_large: 
     return max(min(best, ps), 1.0)  # the predictor's clamps (see _pressure_lo)
 
 
-@_jit_inline
+@_box_jit_inline
 def _pressure_lo(lo: float, hi: float, vel: float, inv_small: float, inv_large: float,
                  sign: float, area: float, exh_on: float, k: BoxConstants) -> float:
     """Lower end of a chamber pressure box after one step (see :func:`_pressure_hi`):
@@ -238,7 +424,7 @@ def _pressure_lo(lo: float, hi: float, vel: float, inv_small: float, inv_large: 
     return min(max(worst, 1.0), k.ps)
 
 
-@_jit_inline
+@_box_jit_inline
 def _stribeck(v: float, direction: int, k: BoxConstants) -> tuple:
     """The sliding branch ``direction`` of (19) as ``(F_c, F_s, v_s^2, C_v |v|,
     1 / (4 v_s^2))``."""
@@ -247,7 +433,7 @@ def _stribeck(v: float, direction: int, k: BoxConstants) -> tuple:
     return k.fcn, k.fsn, k.vs2n, k.cvn * abs(v), k.q4n
 
 
-@_jit_inline
+@_box_jit_inline
 def _resistance_lo(v: float, direction: int, k: BoxConstants) -> float:
     """A lower bound on how hard the sliding friction of (19) resists motion at speed
     ``v`` on branch ``direction``: on ``F_f`` for +1, on ``-F_f`` for -1. The friction's
@@ -259,7 +445,7 @@ def _resistance_lo(v: float, direction: int, k: BoxConstants) -> float:
     return fc + cv
 
 
-@_jit_inline
+@_box_jit_inline
 def _resistance_hi(v: float, direction: int, k: BoxConstants) -> float:
     """An upper bound on the same (see :func:`_resistance_lo`):
     ``exp(-x) >= max(0, 1 - x/4)^4`` and ``exp(-x) <= 1`` for ``x >= 0``."""
@@ -271,7 +457,7 @@ def _resistance_hi(v: float, direction: int, k: BoxConstants) -> float:
     return fs + cv
 
 
-@_jit_inline
+@_box_jit_inline
 def _motion_step(yl: float, yh: float, vl: float, vh: float, fl: float, fh: float,
                  k: BoxConstants, v_cap: float) -> tuple:
     """Position and speed boxes one Euler step on, while the pneumatic force (18) lies
@@ -320,7 +506,7 @@ def _motion_step(yl: float, yh: float, vl: float, vh: float, fl: float, fh: floa
     return yl1, yh1, vl1, vh1
 
 
-@_jit_inline
+@_box_jit_inline
 def box_step(yl: float, yh: float, vl: float, vh: float, al: float, ah: float, bl: float,
              bh: float, o1: float, o2: float, o3: float, o4: float, k: BoxConstants,
              v_cap: float) -> tuple:
@@ -342,18 +528,18 @@ def box_step(yl: float, yh: float, vl: float, vh: float, al: float, ah: float, b
     return yl1, yh1, vl1, vh1, al1, ah1, bl1, bh1
 
 
-@_jit_inline
+@_box_jit_inline
 def tube_step(yl: float, yh: float, vl: float, vh: float, al: float, ah: float, bl: float,
               bh: float, o1: float, o2: float, o3: float, o4: float, prm: np.ndarray,
               ts: float, v_cap: float) -> tuple:
     """Advance the box ``[yl, yh] x [vl, vh] x [al, ah] x [bl, bh]`` one Euler step of
-    :func:`controller.predict.euler_step` under any valve state in which valve ``i``
+    :func:`controller.search.predictor.euler_step` under any valve state in which valve ``i``
     flows only if ``o_i`` is not 0.0; returns the new box in the same order."""
     return box_step(yl, yh, vl, vh, al, ah, bl, bh, o1, o2, o3, o4, box_constants(prm, ts),
                     v_cap)
 
 
-@_jit_inline
+@_box_jit_inline
 def _may_flow(flags: np.ndarray, s: int) -> tuple:
     """Valves that may flow during step ``s`` of a tube: ``flags[s]`` while the valve
     delays still reach back to known commands (:func:`valve_flags`), else all four."""
@@ -362,7 +548,7 @@ def _may_flow(flags: np.ndarray, s: int) -> tuple:
     return 1.0, 1.0, 1.0, 1.0
 
 
-@_jit
+@_box_jit
 def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
                yd: np.ndarray, lam1: float, prm: np.ndarray, ts: float, v_cap: float,
                flags: np.ndarray, limit: float, terms: np.ndarray, vb: float,
@@ -423,14 +609,14 @@ def tube_bound(y: float, v: float, pa: float, pb: float, p_end: int, np_: int,
     return lb, yl - w, yh + w, n
 
 
-@_jit_inline
+@_box_jit_inline
 def accel_bounds_box(al: float, ah: float, bl: float, bh: float, k: BoxConstants,
                      vb: float) -> tuple:
     """Bounds on the predictor's acceleration (m/s^2) from (18)-(19) while the chamber
     pressures lie in ``[al, ah] x [bl, bh]`` and speeds within ``vb``:
     ``(up | v >= 0, up | v < 0, down | v <= 0, down | v > 0)``, the largest increase
     and decrease of the speed per second in each case (see
-    :func:`controller.predict.accel_bounds`, the same bounds for the whole range
+    :func:`accel_bounds`, the same bounds for the whole range
     ``[P_FLOOR, P_s]``)."""
     f_up = ah * k.area_a - bl * k.area_b  # largest F_p
     f_dn = bh * k.area_b - al * k.area_a  # largest -F_p
@@ -440,7 +626,7 @@ def accel_bounds_box(al: float, ah: float, bl: float, bh: float, k: BoxConstants
             (f_dn + max(k.fsp, k.fcp) + k.cvp * vb) * k.inv_m)
 
 
-@_jit
+@_box_jit
 def root_tube(x0: np.ndarray, np_: int, prm: np.ndarray, ts: float, v_cap: float, vb: float,
               flags: np.ndarray, ab: np.ndarray, ylo: np.ndarray, yhi: np.ndarray,
               vlo: np.ndarray, vhi: np.ndarray) -> int:
@@ -478,12 +664,12 @@ def root_tube(x0: np.ndarray, np_: int, prm: np.ndarray, ts: float, v_cap: float
     return np_
 
 
-@_jit
+@_box_jit
 def valve_flags(cmdbuf: np.ndarray, h: int, p_end: int, block_start: int, mode: np.ndarray,
                 n_open: int, n_close: int, flags: np.ndarray) -> None:
     """Which valves may flow in the first ``flags.shape[0]`` steps after sample ``p_end``.
 
-    By the delay rule of :mod:`controller.predict` valve ``i`` flows during step ``p``
+    By the delay rule of :mod:`controller.search` valve ``i`` flows during step ``p``
     iff it was commanded on at ``p - n_open`` and at ``p - n_close``; the commands
     before ``p_end`` are known: rows ``h + q`` of ``cmdbuf`` for ``q < block_start``,
     ``mode`` (the node's block) for ``block_start <= q < p_end``. ``flags[s, i]`` is 0.0
@@ -498,4 +684,3 @@ def valve_flags(cmdbuf: np.ndarray, h: int, p_end: int, block_start: int, mode: 
                     if c == 0.0:
                         ok = 0.0
             flags[s, i] = ok
-
