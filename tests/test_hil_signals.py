@@ -1,0 +1,143 @@
+"""Stop requests on the rig (issue 22, family 4): SIGHUP, SIGTERM, SIGINT and a closed
+standard output each end a ``pneumatic-hil run`` or ``identify`` with the valves in the
+safe state, the log closed, the summary written and exit status 128 + N (141 for a
+closed output), the same for both commands (hil/signals.py, hil/session.py).
+
+Each test sends a real signal to a child process. The child's virtual rig runs on the
+plant's own clock (``pacing = "free"``: each sample as soon as the last is done, as
+``identify --free-run``), so no test depends on this machine's timing.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hil.log import partial_path, read_log
+
+ROOT = Path(__file__).resolve().parents[1]
+# the child: pneumatic-hil with every virtual rig on the free (fake) clock
+CHILD = r"""
+import sys
+import hil.virtual as virtual
+init = virtual.VirtualDaq.__init__
+def free(self, *args, **kwargs):
+    kwargs["pacing"] = "free"
+    init(self, *args, **kwargs)
+virtual.VirtualDaq.__init__ = free
+from hil.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+# a host stall must not trip the run before the test stops it
+LOOSE = ("[safety]\nmax_lateness_s = 2.0\nmax_consecutive_overruns = 1000\n"
+         "watchdog_timeout_s = 2.0\n")
+
+
+def _start(tmp: Path, command: str) -> tuple[subprocess.Popen, Path, Path]:
+    rig = tmp / "rig.toml"
+    rig.write_text(LOOSE)
+    out = tmp / "out"
+    if command == "run":
+        args = ["run", "--rig", "virtual", "--controller", "smc3", "--trajectory", "sine",
+                "--duration", "600"]
+        summary = out / "metrics.json"
+    else:
+        args = ["identify", "--rig", "virtual", "--free-run", "--duration", "600"]
+        summary = out / "identify.json"
+    args += ["--no-realtime", "--config", str(rig), "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return proc, out / "timeseries.csv", summary
+
+
+def _wait_rows(proc: subprocess.Popen, log: Path, rows: int = 300) -> None:
+    """Until the streamed log holds ``rows`` rows (the loop runs, the valves armed)."""
+    part = partial_path(log)
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        try:
+            n = part.read_bytes().count(b"\n")
+        except FileNotFoundError:
+            n = 0
+        if n > rows:
+            return
+        time.sleep(0.02)
+    pytest.fail(f"no {rows} rows in {part} within 120 s")
+
+
+def _check_stopped(proc: subprocess.Popen, log: Path, summary: Path, status: int,
+                   reason: str, err: str) -> None:
+    assert proc.returncode == status, err
+    assert "Traceback" not in err, err
+    assert not partial_path(log).exists()  # the log closed (renamed at close)
+    rows = read_log(log)
+    last = rows["k"].size - 1
+    assert last > 300
+    # the last row: the valves in the safe state (closed), the reason logged
+    assert [int(rows[f"v{i}"][last]) for i in (1, 2, 3, 4)] == [0, 0, 0, 0]
+    assert rows["armed"][last] == 0
+    assert reason in rows["fault"][last]
+    assert summary.is_file()
+    data = json.loads(summary.read_text())
+    assert reason in data["stopped_by"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["run", "identify"])
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_run_in_the_safe_state(tmp_path: Path, command: str,
+                                                  sig: signal.Signals) -> None:
+    """SIGHUP killed ``run`` (129 by the signal: no safe-state write, log not closed);
+    ``identify`` exited 3 on SIGTERM where ``run`` exited 143."""
+    proc, log, summary = _start(tmp_path, command)
+    try:
+        _wait_rows(proc, log)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    _check_stopped(proc, log, summary, 128 + int(sig), f"{sig.name} received", err)
+    assert "STOPPED in the safe state" in out and sig.name in out
+    assert json.loads(summary.read_text())["stop_signal"] == sig.name
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["run", "identify"])
+def test_a_closed_stdout_stops_the_run_in_the_safe_state(tmp_path: Path,
+                                                          command: str) -> None:
+    """``pneumatic-hil run ... | head -1``: the reader of the progress output goes away
+    mid-run. It used to run on to its end and exit 4 ("I/O error: Broken pipe")."""
+    proc, log, summary = _start(tmp_path, command)
+    try:
+        _wait_rows(proc, log)
+        assert proc.stdout is not None and proc.stdout.readline()  # what head -1 reads
+        proc.stdout.close()
+        assert proc.stderr is not None
+        proc.wait(timeout=60)
+        err = proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    _check_stopped(proc, log, summary, 128 + int(signal.SIGPIPE),
+                   "standard output closed", err)
+
+
+def test_the_exit_status_rule_is_shared() -> None:
+    """One rule for both commands: a stop request wins over the trip it causes."""
+    from hil.bridge import ArmingError, SafetyTrip
+    from hil.session import end_status
+
+    trip = SafetyTrip("SIGTERM received", 12, int(signal.SIGTERM))
+    assert end_status(trip, trip.signum) == 143
+    assert end_status(SafetyTrip("soft stroke limit", 3), None) == 3
+    assert end_status(ArmingError("refused"), None) == 3
+    assert end_status(None, int(signal.SIGHUP)) == 129
+    assert end_status(None, None) == 0
