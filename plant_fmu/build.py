@@ -14,6 +14,7 @@ import fcntl
 import hashlib
 import importlib.metadata
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -23,6 +24,7 @@ import threading
 import warnings
 import zipfile
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numba
 import numpy
@@ -37,6 +39,8 @@ DEFAULT_FMU = Path("dist") / "PneumaticCylinder.fmu"
 #: Environment variable naming an FMU to use instead of the cached build.
 FMU_ENV = "PNEUMATIC_SERVO_FMU"
 _CACHE_LOCK = threading.Lock()
+#: What a guid compiled into the shim may look like (pythonfmu writes a UUID).
+GUID_PATTERN = re.compile(r"\{?[0-9A-Fa-f-]{1,64}\}?")
 
 
 class BuildError(RuntimeError):
@@ -47,10 +51,16 @@ class ShimWarning(UserWarning):
     """The status shim could not be compiled; the FMU uses pythonfmu's binary as is."""
 
 
-def compile_shim(out: Path) -> bool:
-    """Compile the FMI status shim to ``out``; False (with a warning) if impossible."""
+def compile_shim(out: Path, guid: str) -> bool:
+    """Compile the FMI status shim to ``out``; False (with a warning) if impossible.
+
+    ``guid`` (the guid of the FMU's modelDescription.xml) is compiled in: the shim's
+    fmi2Instantiate refuses any other.
+    """
     import fmpy
 
+    if not GUID_PATTERN.fullmatch(guid):
+        raise BuildError(f"modelDescription.xml has guid {guid!r}: expected a UUID")
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if sys.platform != "linux" or cc is None:
         warnings.warn("no C compiler (or not Linux): the FMU keeps pythonfmu's binary, "
@@ -59,9 +69,10 @@ def compile_shim(out: Path) -> bool:
         return False
     headers = Path(fmpy.__file__).parent / "c-code"
     libpython = sysconfig.get_config_var("INSTSONAME") or "libpython3.so"
-    cmd = [cc, "-shared", "-fPIC", "-O2", "-Wall", f"-I{headers}",
-           f'-DLIBPYTHON="{libpython}"', "-o", str(out),
-           str(HERE / "native" / "fmi2_status_shim.c"), "-ldl"]
+    # -Os -s: the forwarding code gains nothing from -O2 and the binary stays small
+    cmd = [cc, "-shared", "-fPIC", "-Os", "-s", "-Wall", f"-I{headers}",
+           f'-DLIBPYTHON="{libpython}"', f'-DFMU_GUID="{guid}"', "-o", str(out),
+           str(HERE / "native" / "fmi2_status_shim.c"), "-ldl", "-pthread"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         warnings.warn(f"could not compile the FMI status shim ({r.stderr.strip()[:300]}); "
@@ -104,8 +115,12 @@ def _install_shim(fmu: Path, model_identifier: str, workdir: Path) -> None:
         if moved_name in names or len(names) != len(set(names)):
             raise BuildError(f"{fmu} already holds {moved_name} or duplicate entries: "
                              "not a fresh pythonfmu build")
+        try:
+            guid = ElementTree.fromstring(z.read("modelDescription.xml")).get("guid") or ""
+        except (KeyError, ElementTree.ParseError) as exc:
+            raise BuildError(f"{fmu}: no readable modelDescription.xml ({exc})") from None
     shim = workdir / "shim.so"
-    if not compile_shim(shim):
+    if not compile_shim(shim, guid):
         return
     rebuilt = workdir / "rebuilt.fmu"
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(rebuilt, "w",

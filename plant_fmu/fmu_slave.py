@@ -17,6 +17,7 @@ import os
 import shutil
 import sys
 import tempfile
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,67 @@ from pythonfmu.enums import Fmi2Status
 
 RUNTIME_PACKAGE = "plant_fmu"  # replaced by the build
 
+#: True while pythonfmu 0.7.0 runs this script again. Its fmi2Instantiate (findClass)
+#: executes the module's source once more, with the module's globals and fresh
+#: locals, and keeps every class of that run alive (it leaks a list of each one's
+#: MRO): a new slave class with all its methods per instance, about 60 kB a cycle.
+#: That run ends by leaving only the class defined at import in its locals (see the
+#: end of this file), so nothing it creates outlives it.
+_RERUN = globals() is not locals() and isinstance(globals().get("PneumaticCylinder"), type)
+
+
+#: Set when the cached runtime copy differed from the FMU's own and was replaced (or
+#: could not be): the first instance logs it as a warning.
+_CACHE_NOTE: list[str] = []
+
+
+def _package_files(folder: Path) -> dict[str, bytes] | None:
+    """The files of a runtime package folder (name -> bytes), ``__pycache__`` aside;
+    None if it holds anything but regular files there."""
+    files: dict[str, bytes] = {}
+    for entry in os.scandir(folder):
+        if entry.name == "__pycache__" and entry.is_dir(follow_symlinks=False):
+            continue
+        if not entry.is_file(follow_symlinks=False):
+            return None
+        with open(entry.path, "rb") as f:
+            files[entry.name] = f.read()
+    return files
+
+
+def _cache_differs(src: Path, dst: Path) -> str:
+    """Why the cached copy ``dst`` is not the FMU's runtime package ``src`` ("" if it is)."""
+    want = _package_files(src)
+    have = _package_files(dst)
+    if want is None:
+        return "the FMU's own copy is unreadable"
+    if have is None:
+        return "it holds something other than the package's files"
+    for name in sorted(set(want) | set(have)):
+        if want.get(name) != have.get(name):
+            what = ("is missing" if name not in have else "is not the FMU's"
+                    if name in want else "is not in the FMU")
+            return f"{name} {what}"
+    return ""
+
+
+def _unpack(src: Path, root: Path, dst: Path) -> None:
+    """Copy ``src`` to ``dst`` (in ``root``) through a temporary folder and a rename; a
+    differing ``dst`` is moved aside first and removed."""
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=root, prefix=".tmp-"))
+    try:
+        shutil.copytree(src, tmp / RUNTIME_PACKAGE,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        if dst.exists():
+            os.replace(dst, tmp / "stale")
+        try:
+            os.replace(tmp / RUNTIME_PACKAGE, dst)
+        except OSError:
+            pass  # another process won the race: its copy is checked below
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
 
 def _use_stable_runtime_copy() -> None:
     """Import the runtime package from a per-user cache instead of the FMU's temp dir.
@@ -36,7 +98,12 @@ def _use_stable_runtime_copy() -> None:
     compile the core anew (seconds) in every process. The runtime package's name
     carries a digest of its sources, so a copy under ~/.cache (or
     $PNEUMATIC_FMU_CACHE) is content-addressed and its numba cache stays valid.
-    Any failure just leaves the FMU's own copy in use.
+
+    The cached copy is used only if its files are byte for byte the FMU's own (an
+    edited file there would change the physics of every FMU with that digest): a copy
+    that differs is replaced by the FMU's; if that fails too, the FMU's own copy is
+    used (numba then compiles in this process). Either is noted in ``_CACHE_NOTE``.
+    Reading both copies costs about a millisecond, once per process and FMU.
     """
     if RUNTIME_PACKAGE == "plant_fmu" or RUNTIME_PACKAGE in sys.modules:
         return
@@ -49,19 +116,21 @@ def _use_stable_runtime_copy() -> None:
                 / "pneumatic-cylinder-fmu")
     dst = root / RUNTIME_PACKAGE
     try:
-        if not (dst / "core.py").is_file():
-            root.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(dir=root, prefix=".tmp-"))
-            shutil.copytree(src, tmp / RUNTIME_PACKAGE,
-                            ignore=shutil.ignore_patterns("__pycache__"))
-            try:
-                os.replace(tmp / RUNTIME_PACKAGE, dst)
-            except OSError:
-                pass  # another process won the race: its copy is identical
-            shutil.rmtree(tmp, ignore_errors=True)
-        if (dst / "core.py").is_file():
-            sys.path.insert(0, str(root))
-    except OSError:
+        why = _cache_differs(src, dst) if dst.is_dir() else "absent"
+        if why:
+            _unpack(src, root, dst)
+            if why != "absent":
+                _CACHE_NOTE.append(f"the cached runtime copy {dst} differed from the FMU's "
+                                   f"({why}): replaced by the FMU's")
+            why = _cache_differs(src, dst)
+        if why:
+            _CACHE_NOTE[:] = [f"the cached runtime copy {dst} differs from the FMU's ({why}) "
+                              "and could not be replaced: the FMU's own copy is used"]
+            return
+        sys.path.insert(0, str(root))
+    except OSError as exc:
+        _CACHE_NOTE[:] = [f"the cached runtime copy {dst} could not be checked or written "
+                          f"({exc.strerror or exc}): the FMU's own copy is used"]
         return
 
 
@@ -100,6 +169,32 @@ STEP_RTOL = 1e-6
 #: travels in the state; the C shim spots the key, logs the reason and returns
 #: fmi2Error, and without the shim fmi2SetFMUstate refuses it.
 INVALID_STATE_KEY = "__invalid_state__"
+
+
+#: The C shim's framing of a serialized state (fmi2SerializeFMUstate): the magic, the
+#: payload's length (8 bytes) and CRC-32 (4 bytes), 4 zero bytes, all little-endian,
+#: then the slave's JSON (see plant_fmu/native/fmi2_status_shim.c).
+STATE_MAGIC = b"PCYLST\x00\x01"
+STATE_HEADER = 24
+
+
+def frame_state(payload: bytes) -> bytes:
+    """``payload`` (the slave's state bytes) framed as the shim serializes it."""
+    return (STATE_MAGIC + len(payload).to_bytes(8, "little")
+            + zlib.crc32(payload).to_bytes(4, "little") + bytes(4) + payload)
+
+
+def unframe_state(blob: bytes) -> bytes:
+    """The slave's bytes inside a state serialized by the shim; ValueError if ``blob``
+    is not one (wrong magic, length or checksum)."""
+    if len(blob) < STATE_HEADER or blob[:8] != STATE_MAGIC:
+        raise ValueError("not a serialized state of this FMU (no header)")
+    payload = blob[STATE_HEADER:]
+    if int.from_bytes(blob[8:16], "little") != len(payload):
+        raise ValueError("the length in the header is not the payload's")
+    if int.from_bytes(blob[16:20], "little") != zlib.crc32(payload):
+        raise ValueError("the checksum in the header is not the payload's")
+    return payload
 
 
 def communication_tolerance(t: float, h: float) -> float:
@@ -183,6 +278,19 @@ def check_fmu_state(state: Any) -> tuple[Any, Any, dict[str, Any], str, str]:
     return plant, params, values, phase, error
 
 
+def _forget_repeated_path(resources: Any) -> None:
+    """Drop the copies of ``resources`` from ``sys.path`` after its first entry.
+
+    pythonfmu 0.7.0 inserts the resource folder at the front of ``sys.path`` at every
+    fmi2Instantiate and never removes it: one more entry per instance.
+    """
+    try:
+        if sys.path and sys.path[0] == resources:
+            sys.path[1:] = [p for p in sys.path[1:] if p != resources]
+    except Exception:  # noqa: BLE001 - never into pythonfmu
+        pass
+
+
 class _NoSuchType:
     """The FMU has no Integer or String variables: every reference of those is refused."""
 
@@ -203,6 +311,9 @@ class PneumaticCylinder(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        _forget_repeated_path(self.resources)
+        while _CACHE_NOTE:
+            self.log(_CACHE_NOTE.pop(), Fmi2Status.warning)
         self._phase = "instantiated"
         self._error = ""
         #: setupExperiment's stopTime, or None. The start time is kept as the time of
@@ -535,3 +646,26 @@ class PneumaticCylinder(Fmi2Slave):
         for index in outputs:
             SubElement(initial, "Unknown", {"index": str(index)})
         return root
+
+
+def _end_of_rerun(module_globals: dict[str, Any], rerun_locals: dict[str, Any]) -> None:
+    """Leave in pythonfmu's locals only the slave class defined at import.
+
+    The same findClass also releases one reference to the module's globals per run
+    that it never took (``Py_DECREF`` of ``PyModule_GetDict``'s borrowed result). The
+    classes it used to leak held references to those globals and hid that; with
+    nothing leaked, the globals would be freed after some hundred instances, so the
+    reference is given back here.
+    """
+    try:
+        import ctypes
+
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(module_globals))
+    except Exception:  # noqa: BLE001 - never into pythonfmu; the class then stays
+        return
+    rerun_locals.clear()
+    rerun_locals["PneumaticCylinder"] = module_globals["PneumaticCylinder"]
+
+
+if _RERUN:
+    _end_of_rerun(globals(), locals())

@@ -17,6 +17,7 @@ from fmpy import extract, read_model_description
 from controller.plant import FmuPlant, PlantError
 from plant_fmu import model as model_mod
 from plant_fmu.cli import main as plant_main
+from plant_fmu.fmu_slave import frame_state, unframe_state
 from plant_fmu.model import PlantModel, PlantStepError, simulate
 from plant_fmu.params import RANGES, InitialState, ParameterError, PlantParams, range_table
 
@@ -92,9 +93,9 @@ def _state_blob(f):
 
 
 def _edit(blob, fn):
-    state = json.loads(blob)
+    state = json.loads(unframe_state(blob))
     fn(state)
-    return json.dumps(state).encode()
+    return frame_state(json.dumps(state).encode())
 
 
 def _set_x(i, value):

@@ -39,6 +39,8 @@
 #define _GNU_SOURCE
 #include <ctype.h>
 #include <dlfcn.h>
+#include <pthread.h>
+#include <stdint.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -50,6 +52,9 @@
 #define LIBPYTHON "libpython3.so"
 #endif
 #define INVALID_STATE_KEY "__invalid_state__"
+#ifndef FMU_GUID
+#error "FMU_GUID (the guid of modelDescription.xml) must be defined by the build"
+#endif
 
 /* the few Python C-API functions the shim uses, found at run time */
 typedef int (*gil_ensure_t)(void);
@@ -59,14 +64,29 @@ typedef const char *(*as_utf8_t)(void *);
 typedef void (*err_clear_t)(void);
 typedef int (*is_init_t)(void);
 
-typedef struct {
+struct State;
+
+typedef struct Shim {
+    unsigned long magic;
     fmi2Component inner;
     fmi2CallbackFunctions host;
     fmi2CallbackFunctions mine;
     int host_logging;
     int error_logged;
+    struct State *states;  /* the live states this instance handed out */
     char name[256];
 } Shim;
+
+typedef struct State {
+    unsigned long magic;
+    Shim *owner;
+    fmi2FMUstate inner;    /* pythonfmu's state (a Python object) */
+    struct State *prev, *next;
+} State;
+
+#define SHIM_MAGIC 0x50435949u  /* "PCYI" */
+#define STATE_MAGIC 0x50435953u /* "PCYS" */
+#define DEAD_MAGIC 0xdeadu
 
 static void *inner_lib = NULL;
 static void (*p_finalize_python)(void) = NULL;
@@ -218,9 +238,178 @@ static fmi2Status finish(Shim *s, fmi2Status status) {
     return status;
 }
 
-#define S(c) ((Shim *)(c))
-#define FORWARD(call) do { Shim *s_ = S(c); if (!s_) return fmi2Error; \
-    s_->error_logged = 0; return finish(s_, call); } while (0)
+/* ---- registry of live instances and states -------------------------------------
+   Every fmi2Component and fmi2FMUstate this library hands out is a block of its own,
+   kept in a list of live ones; a pointer is compared against those lists before it
+   is touched, so a NULL, foreign, freed or other instance's pointer is refused, never
+   dereferenced. Freed blocks are kept (not given back to malloc) for the last
+   DEAD_KEPT frees, so that a stale pointer cannot meet a new block at its address
+   and is named as freed; older ones are released and a stale pointer to them is
+   only "not live". */
+#define DEAD_KEPT 1024
+
+static pthread_mutex_t registry = PTHREAD_MUTEX_INITIALIZER;
+static Shim *live_instances[4096];
+static size_t n_live = 0;
+static void *dead[DEAD_KEPT];
+static size_t dead_next = 0;
+
+static void bury(void *block) {  /* with the registry locked */
+    free(dead[dead_next]);
+    dead[dead_next] = block;
+    dead_next = (dead_next + 1) % DEAD_KEPT;
+}
+
+static int is_dead(const void *p) {  /* with the registry locked */
+    size_t i;
+    for (i = 0; i < DEAD_KEPT; ++i)
+        if (dead[i] == p) return 1;
+    return 0;
+}
+
+static Shim *find_live(const void *c) {  /* with the registry locked */
+    size_t i;
+    for (i = 0; i < n_live; ++i)
+        if (live_instances[i] == c) return live_instances[i];
+    return NULL;
+}
+
+static void fmt_message(char *buf, size_t n, const char *fn, const char *fmt, va_list ap) {
+    int k = snprintf(buf, n, "%s refused: ", fn);
+    if (k < 0) k = 0;
+    if ((size_t)k < n) vsnprintf(buf + k, n - (size_t)k, fmt, ap);
+}
+
+/* a refusal of a live instance: fmi2Error with a message through its host's logger */
+static fmi2Status refuse(Shim *s, const char *fn, const char *fmt, ...) {
+    char buf[2048];
+    va_list ap;
+    va_start(ap, fmt);
+    fmt_message(buf, sizeof(buf), fn, fmt, ap);
+    va_end(ap);
+    shim_logger(s, s->name, fmi2Error, "logStatusError", buf);
+    s->error_logged = 0;
+    return fmi2Error;
+}
+
+/* a refusal without a live instance to log through: the most recently instantiated
+   live instance's logger (the same host, as a rule), else stderr */
+static void refuse_unowned(const char *fn, const char *fmt, ...) {
+    char buf[2048];
+    Shim *via = NULL;
+    fmi2CallbackFunctions host;
+    char name[256];
+    va_list ap;
+    va_start(ap, fmt);
+    fmt_message(buf, sizeof(buf), fn, fmt, ap);
+    va_end(ap);
+    pthread_mutex_lock(&registry);
+    if (n_live) {
+        via = live_instances[n_live - 1];
+        host = via->host;
+        snprintf(name, sizeof(name), "%s", via->name);
+    }
+    pthread_mutex_unlock(&registry);
+    if (via && host.logger) {
+        /* the message goes out as the format string: no '%' left in it */
+        char *q;
+        for (q = buf; *q; ++q)
+            if (*q == '%') *q = '#';
+        host.logger(host.componentEnvironment, name, fmi2Error, "logStatusError", buf);
+    } else {
+        fprintf(stderr, "PneumaticCylinder FMU: %s\n", buf);
+        fflush(stderr);
+    }
+}
+
+/* the live instance c, or NULL after logging why it is refused */
+static Shim *instance(fmi2Component c, const char *fn) {
+    Shim *s;
+    int was_dead;
+    if (!c) {
+        refuse_unowned(fn, "the instance (fmi2Component) is NULL");
+        return NULL;
+    }
+    pthread_mutex_lock(&registry);
+    s = find_live(c);
+    was_dead = s ? 0 : is_dead(c);
+    pthread_mutex_unlock(&registry);
+    if (!s) {
+        if (was_dead)
+            refuse_unowned(fn, "the instance %p was freed (fmi2FreeInstance)", c);
+        else
+            refuse_unowned(fn, "%p is not an instance of this FMU (not returned by its "
+                           "fmi2Instantiate)", c);
+        return NULL;
+    }
+    s->error_logged = 0;
+    return s;
+}
+
+/* the live state st of instance s, or NULL after logging why it is refused */
+static State *state_of(Shim *s, fmi2FMUstate st, const char *fn) {
+    State *x;
+    State *found = NULL;
+    int other = 0, was_dead = 0;
+    size_t i;
+    if (!st) {
+        refuse(s, fn, "the FMU state is NULL");
+        return NULL;
+    }
+    pthread_mutex_lock(&registry);
+    for (x = s->states; x; x = x->next)
+        if ((void *)x == st) { found = x; break; }
+    if (!found) {
+        for (i = 0; i < n_live && !other; ++i)
+            for (x = live_instances[i]->states; x; x = x->next)
+                if ((void *)x == st) { other = 1; break; }
+        was_dead = is_dead(st);
+    }
+    pthread_mutex_unlock(&registry);
+    if (found) return found;
+    if (other)
+        refuse(s, fn, "the FMU state %p belongs to another instance (move a state between "
+               "instances with fmi2SerializeFMUstate and fmi2DeSerializeFMUstate)", st);
+    else if (was_dead)
+        refuse(s, fn, "the FMU state %p was freed (fmi2FreeFMUstate)", st);
+    else
+        refuse(s, fn, "%p is not an FMU state of this instance (not returned by its "
+               "fmi2GetFMUstate or fmi2DeSerializeFMUstate)", st);
+    return NULL;
+}
+
+static State *new_state(Shim *s, fmi2FMUstate inner) {
+    State *x = (State *)calloc(1, sizeof(State));
+    if (!x) return NULL;
+    x->magic = STATE_MAGIC;
+    x->owner = s;
+    x->inner = inner;
+    pthread_mutex_lock(&registry);
+    x->next = s->states;
+    if (s->states) s->states->prev = x;
+    s->states = x;
+    pthread_mutex_unlock(&registry);
+    return x;
+}
+
+static void drop_state(Shim *s, State *x) {
+    fmi2FMUstate inner = x->inner;
+    pthread_mutex_lock(&registry);
+    if (x->prev) x->prev->next = x->next;
+    else s->states = x->next;
+    if (x->next) x->next->prev = x->prev;
+    x->magic = DEAD_MAGIC;
+    x->inner = NULL;
+    bury(x);
+    pthread_mutex_unlock(&registry);
+    if (inner) p_fmi2FreeFMUstate(s->inner, &inner);
+}
+
+#define LIVE(fn) Shim *s = instance(c, #fn); if (!s) return fmi2Error
+#define FORWARD(fn, call) do { LIVE(fn); return finish(s, call); } while (0)
+#define NEED(ptr, what) if (!(ptr)) return refuse(s, fn_, "%s is NULL", what)
+#define NEED_N(ptr, what) if (n > 0 && !(ptr)) \
+    return refuse(s, fn_, "%s is NULL with %zu values", what, n)
 
 /* pythonfmu 0.7.0 crashes in its constructor (a NULL Python object called) when the
    resource folder lacks slavemodule.txt: check the folder first. */
@@ -261,77 +450,137 @@ static int resources_usable(const char *uri, char *why, size_t n) {
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
+/* what fmi2Instantiate refuses before anything is loaded, or NULL */
+static const char *instantiate_refusal(fmi2String name, fmi2Type type, fmi2String guid,
+                                       fmi2String resources, char *why, size_t n) {
+    if (!name) return "the instance name is NULL";
+    if (type != fmi2CoSimulation) {
+        snprintf(why, n, "fmuType = %d: this FMU is for co-simulation only (fmi2CoSimulation "
+                 "= %d); it has no model exchange interface", (int)type, (int)fmi2CoSimulation);
+        return why;
+    }
+    if (!guid) return "the GUID is NULL; expected the guid of modelDescription.xml (" FMU_GUID ")";
+    if (strcmp(guid, FMU_GUID) != 0) {
+        snprintf(why, n, "GUID '%.200s' is not this FMU's: expected '%s' (the guid of its "
+                 "modelDescription.xml)", guid, FMU_GUID);
+        return why;
+    }
+    if (!resources_usable(resources, why, n)) return why;
+    return NULL;
+}
+
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String guid,
                               fmi2String resources, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     Shim *s;
     char why[1200];
-    if (!resources_usable(resources, why, sizeof(why))) {
-        if (functions && functions->logger)
-            functions->logger(functions->componentEnvironment,
-                              instanceName ? instanceName : "", fmi2Error, "logStatusError",
-                              "fmi2Instantiate failed: %s", why);
+    const char *refused;
+    const char *who = instanceName ? instanceName : "";
+    if (!functions || !functions->logger) {
+        fprintf(stderr, "PneumaticCylinder FMU: fmi2Instantiate failed: %s; FMI 2.0 requires "
+                "the callback functions with a logger\n",
+                functions ? "the callback functions have no logger" :
+                "the callback functions are NULL");
+        fflush(stderr);
         return NULL;
     }
-    if (!load_inner()) {
-        if (functions && functions->logger)
-            functions->logger(functions->componentEnvironment,
-                              instanceName ? instanceName : "", fmi2Error, "logStatusError",
-                              "fmi2Instantiate failed: %s", load_error);
+    refused = instantiate_refusal(instanceName, fmuType, guid, resources, why, sizeof(why));
+    if (!refused && !load_inner()) refused = load_error;
+    if (refused) {
+        functions->logger(functions->componentEnvironment, who, fmi2Error, "logStatusError",
+                          "fmi2Instantiate failed: %s", refused);
         return NULL;
     }
-    s = (Shim *)calloc(1, sizeof(Shim));
-    if (!s) return NULL;
-    if (functions) s->host = *functions;
+    pthread_mutex_lock(&registry);
+    s = n_live < sizeof(live_instances) / sizeof(live_instances[0])
+        ? (Shim *)calloc(1, sizeof(Shim)) : NULL;
+    pthread_mutex_unlock(&registry);
+    if (!s) {
+        functions->logger(functions->componentEnvironment, who, fmi2Error, "logStatusError",
+                          "fmi2Instantiate failed: out of memory or more than 4096 live "
+                          "instances");
+        return NULL;
+    }
+    s->magic = SHIM_MAGIC;
+    s->host = *functions;
     s->mine = s->host;
     s->mine.logger = shim_logger;
     s->mine.componentEnvironment = s;
     s->host_logging = loggingOn ? 1 : 0;
-    snprintf(s->name, sizeof(s->name), "%s", instanceName ? instanceName : "");
+    snprintf(s->name, sizeof(s->name), "%s", instanceName);
     s->inner = p_fmi2Instantiate(instanceName, fmuType, guid, resources, &s->mine, visible,
                                  fmi2True);
     if (!s->inner) {
-        if (s->host.logger)
-            s->host.logger(s->host.componentEnvironment, s->name, fmi2Error, "logStatusError",
-                           "fmi2Instantiate failed: pythonfmu could not create the slave "
-                           "(see the message before; a non-Python host needs PYTHONHOME and "
-                           "PYTHONPATH pointing at a Python with numpy and numba)");
+        s->host.logger(s->host.componentEnvironment, s->name, fmi2Error, "logStatusError",
+                       "fmi2Instantiate failed: pythonfmu could not create the slave "
+                       "(see the message before; a non-Python host needs PYTHONHOME and "
+                       "PYTHONPATH pointing at a Python with numpy and numba)");
         free(s);
         return NULL;
     }
+    pthread_mutex_lock(&registry);
+    live_instances[n_live++] = s;
+    pthread_mutex_unlock(&registry);
     return s;
 }
 
 void fmi2FreeInstance(fmi2Component c) {
-    if (!c) return;
-    p_fmi2FreeInstance(S(c)->inner);
-    free(c);
+    Shim *s;
+    size_t i;
+    if (!c) return;  /* FMI 2.0: a NULL instance is ignored */
+    s = instance(c, "fmi2FreeInstance");
+    if (!s) return;
+    while (s->states) drop_state(s, s->states);
+    pthread_mutex_lock(&registry);
+    for (i = 0; i < n_live; ++i)
+        if (live_instances[i] == s) {
+            memmove(live_instances + i, live_instances + i + 1,
+                    (n_live - i - 1) * sizeof(live_instances[0]));
+            --n_live;
+            break;
+        }
+    pthread_mutex_unlock(&registry);
+    p_fmi2FreeInstance(s->inner);
+    pthread_mutex_lock(&registry);
+    s->magic = DEAD_MAGIC;
+    s->inner = NULL;
+    bury(s);
+    pthread_mutex_unlock(&registry);
 }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
                                const fmi2String categories[]) {
-    (void)n; (void)categories;
-    if (!c) return fmi2Error;
-    S(c)->host_logging = on ? 1 : 0;  /* the inner instance keeps logging */
+    static const char *fn_ = "fmi2SetDebugLogging";
+    size_t i;
+    LIVE(fmi2SetDebugLogging);
+    NEED_N(categories, "the category array");
+    for (i = 0; i < n; ++i)
+        if (!categories[i]) return refuse(s, fn_, "category %zu of %zu is NULL", i, n);
+    s->host_logging = on ? 1 : 0;  /* the inner instance keeps logging */
     return fmi2OK;
 }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol,
                                fmi2Real start, fmi2Boolean stopDef, fmi2Real stop) {
-    FORWARD(p_fmi2SetupExperiment(s_->inner, tolDef, tol, start, stopDef, stop));
+    FORWARD(fmi2SetupExperiment,
+            p_fmi2SetupExperiment(s->inner, tolDef, tol, start, stopDef, stop));
 }
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
-    FORWARD(p_fmi2EnterInitializationMode(s_->inner));
+    FORWARD(fmi2EnterInitializationMode, p_fmi2EnterInitializationMode(s->inner));
 }
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    FORWARD(p_fmi2ExitInitializationMode(s_->inner));
+    FORWARD(fmi2ExitInitializationMode, p_fmi2ExitInitializationMode(s->inner));
 }
-fmi2Status fmi2Terminate(fmi2Component c) { FORWARD(p_fmi2Terminate(s_->inner)); }
-fmi2Status fmi2Reset(fmi2Component c) { FORWARD(p_fmi2Reset(s_->inner)); }
+fmi2Status fmi2Terminate(fmi2Component c) { FORWARD(fmi2Terminate, p_fmi2Terminate(s->inner)); }
+fmi2Status fmi2Reset(fmi2Component c) { FORWARD(fmi2Reset, p_fmi2Reset(s->inner)); }
 
 #define GETSET(T, NAME, Q) \
 fmi2Status NAME(fmi2Component c, const fmi2ValueReference vr[], size_t n, Q T value[]) { \
-    FORWARD(p_##NAME(s_->inner, vr, n, value)); }
+    static const char *fn_ = #NAME; \
+    LIVE(NAME); \
+    NEED_N(vr, "the value reference array"); \
+    NEED_N(value, "the value array"); \
+    return finish(s, p_##NAME(s->inner, vr, n, value)); }
 GETSET(fmi2Real, fmi2GetReal, )
 GETSET(fmi2Integer, fmi2GetInteger, )
 GETSET(fmi2Boolean, fmi2GetBoolean, )
@@ -339,74 +588,251 @@ GETSET(fmi2String, fmi2GetString, )
 GETSET(fmi2Real, fmi2SetReal, const)
 GETSET(fmi2Integer, fmi2SetInteger, const)
 GETSET(fmi2Boolean, fmi2SetBoolean, const)
-GETSET(fmi2String, fmi2SetString, const)
 
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                         const fmi2String value[]) {
+    static const char *fn_ = "fmi2SetString";
+    size_t i;
+    LIVE(fmi2SetString);
+    NEED_N(vr, "the value reference array");
+    NEED_N(value, "the value array");
+    for (i = 0; i < n; ++i)
+        if (!value[i]) return refuse(s, fn_, "string %zu of %zu is NULL", i, n);
+    return finish(s, p_fmi2SetString(s->inner, vr, n, value));
+}
+
+/* ---- FMU states ------------------------------------------------------------------
+   A state is a State block around pythonfmu's (a Python object). */
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *st) {
-    FORWARD(p_fmi2GetFMUstate(s_->inner, st));
+    static const char *fn_ = "fmi2GetFMUstate";
+    State *x = NULL;
+    fmi2FMUstate inner = NULL;
+    fmi2Status status;
+    LIVE(fmi2GetFMUstate);
+    NEED(st, "the pointer to the FMU state");
+    /* FMI 2.0: a non-NULL *st is a state this instance handed out, to be overwritten */
+    if (*st && !(x = state_of(s, *st, fn_))) return fmi2Error;
+    status = finish(s, p_fmi2GetFMUstate(s->inner, &inner));
+    if (status > fmi2Warning || !inner) {
+        if (inner) p_fmi2FreeFMUstate(s->inner, &inner);
+        return status > fmi2Warning ? status
+                                    : refuse(s, fn_, "pythonfmu returned no state");
+    }
+    if (x) {
+        fmi2FMUstate old = x->inner;
+        x->inner = inner;
+        if (old) p_fmi2FreeFMUstate(s->inner, &old);
+        return status;
+    }
+    x = new_state(s, inner);
+    if (!x) {
+        p_fmi2FreeFMUstate(s->inner, &inner);
+        return refuse(s, fn_, "out of memory");
+    }
+    *st = x;
+    return status;
 }
+
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) {
-    FORWARD(p_fmi2SetFMUstate(s_->inner, st));
+    static const char *fn_ = "fmi2SetFMUstate";
+    State *x;
+    LIVE(fmi2SetFMUstate);
+    x = state_of(s, st, fn_);
+    if (!x) return fmi2Error;
+    return finish(s, p_fmi2SetFMUstate(s->inner, x->inner));
 }
+
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *st) {
-    FORWARD(p_fmi2FreeFMUstate(s_->inner, st));
+    static const char *fn_ = "fmi2FreeFMUstate";
+    State *x;
+    LIVE(fmi2FreeFMUstate);
+    if (!st || !*st) return fmi2OK;  /* FMI 2.0: a NULL state is ignored */
+    x = state_of(s, *st, fn_);
+    if (!x) return fmi2Error;
+    drop_state(s, x);
+    *st = NULL;
+    return finish(s, fmi2OK);
 }
+
+/* Serialized form: STATE_HEADER bytes, then the slave's bytes (JSON):
+   0..7 the magic "PCYLST\0\1", 8..15 the payload's length, 16..19 its CRC-32 (IEEE,
+   zlib's), 20..23 zero; integers little-endian. fmi2DeSerializeFMUstate reads the
+   header first and then exactly the length it names: bytes this FMU did not write,
+   cut or edited are refused without reading past what the header claims. */
+#define STATE_HEADER 24
+static const unsigned char STATE_MAGIC_BYTES[8] = {'P', 'C', 'Y', 'L', 'S', 'T', 0, 1};
+
+static uint32_t crc32_of(const unsigned char *p, size_t n) {
+    static uint32_t table[256];
+    static int ready = 0;
+    uint32_t crc = 0xffffffffu;
+    size_t i;
+    if (!ready) {
+        uint32_t k, j, v;
+        for (k = 0; k < 256; ++k) {
+            for (v = k, j = 0; j < 8; ++j) v = (v & 1) ? 0xedb88320u ^ (v >> 1) : v >> 1;
+            table[k] = v;
+        }
+        ready = 1;
+    }
+    for (i = 0; i < n; ++i) crc = table[(crc ^ p[i]) & 0xff] ^ (crc >> 8);
+    return crc ^ 0xffffffffu;
+}
+
+static void put_le(unsigned char *p, uint64_t v, int n) {
+    int i;
+    for (i = 0; i < n; ++i) p[i] = (unsigned char)(v >> (8 * i));
+}
+
+static uint64_t get_le(const unsigned char *p, int n) {
+    uint64_t v = 0;
+    int i;
+    for (i = n - 1; i >= 0; --i) v = (v << 8) | p[i];
+    return v;
+}
+
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t *size) {
-    FORWARD(p_fmi2SerializedFMUstateSize(s_->inner, st, size));
+    static const char *fn_ = "fmi2SerializedFMUstateSize";
+    State *x;
+    size_t n = 0;
+    fmi2Status status;
+    LIVE(fmi2SerializedFMUstateSize);
+    NEED(size, "the size pointer");
+    x = state_of(s, st, fn_);
+    if (!x) return fmi2Error;
+    status = finish(s, p_fmi2SerializedFMUstateSize(s->inner, x->inner, &n));
+    if (status <= fmi2Warning) *size = STATE_HEADER + n;
+    return status;
 }
+
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte bytes[],
                                  size_t size) {
-    FORWARD(p_fmi2SerializeFMUstate(s_->inner, st, bytes, size));
+    static const char *fn_ = "fmi2SerializeFMUstate";
+    State *x;
+    size_t n = 0;
+    fmi2Status status;
+    unsigned char *out = (unsigned char *)bytes;
+    LIVE(fmi2SerializeFMUstate);
+    NEED(bytes, "the byte buffer");
+    x = state_of(s, st, fn_);
+    if (!x) return fmi2Error;
+    status = finish(s, p_fmi2SerializedFMUstateSize(s->inner, x->inner, &n));
+    if (status > fmi2Warning) return status;
+    if (size != STATE_HEADER + n)
+        return refuse(s, fn_, "size = %zu bytes, but the state serializes to %zu "
+                      "(fmi2SerializedFMUstateSize)", size, STATE_HEADER + n);
+    status = finish(s, p_fmi2SerializeFMUstate(s->inner, x->inner, bytes + STATE_HEADER, n));
+    if (status > fmi2Warning) return status;
+    memcpy(out, STATE_MAGIC_BYTES, 8);
+    put_le(out + 8, n, 8);
+    put_le(out + 16, crc32_of(out + STATE_HEADER, n), 4);
+    put_le(out + 20, 0, 4);
+    return status;
 }
+
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
                                    fmi2FMUstate *st) {
-    Shim *s = S(c);
+    static const char *fn_ = "fmi2DeSerializeFMUstate";
+    const unsigned char *in = (const unsigned char *)bytes;
+    fmi2FMUstate inner = NULL;
+    State *reuse = NULL;
+    State *x;
+    uint64_t n;
     fmi2Status status;
     char why[1024];
-    static const fmi2Byte none[1] = {0};
-    if (!s || !st) return fmi2Error;
-    s->error_logged = 0;
-    /* a NULL buffer is passed on as an empty one: the slave refuses it */
-    status = p_fmi2DeSerializeFMUstate(s->inner, bytes ? bytes : none, bytes ? size : 0, st);
-    if (status <= fmi2Warning && *st && invalid_state_reason(*st, why, sizeof(why))) {
-        p_fmi2FreeFMUstate(s->inner, st);
-        *st = NULL;
+    LIVE(fmi2DeSerializeFMUstate);
+    NEED(st, "the pointer to the FMU state");
+    NEED(bytes, "the byte buffer");
+    if (size < STATE_HEADER || memcmp(in, STATE_MAGIC_BYTES, 8) != 0)
+        return refuse(s, fn_, "the bytes are not a serialized state of this FMU (%zu bytes "
+                      "without its %d-byte header; serialize with fmi2SerializeFMUstate)",
+                      size, STATE_HEADER);
+    n = get_le(in + 8, 8);
+    if (n != size - STATE_HEADER)
+        return refuse(s, fn_, "size = %zu bytes, but the serialized state is %llu bytes "
+                      "(its header); pass exactly the bytes fmi2SerializeFMUstate wrote",
+                      size, (unsigned long long)(n + STATE_HEADER));
+    if (get_le(in + 16, 4) != crc32_of(in + STATE_HEADER, (size_t)n) || get_le(in + 20, 4))
+        return refuse(s, fn_, "the serialized state's checksum does not match: the bytes "
+                      "were changed after fmi2SerializeFMUstate wrote them");
+    /* a non-NULL *st is overwritten: reused if it is a live state of this instance */
+    if (*st) {
+        pthread_mutex_lock(&registry);
+        for (x = s->states; x; x = x->next)
+            if ((void *)x == *st) { reuse = x; break; }
+        pthread_mutex_unlock(&registry);
+    }
+    status = p_fmi2DeSerializeFMUstate(s->inner, bytes + STATE_HEADER, (size_t)n, &inner);
+    if (status <= fmi2Warning && inner && invalid_state_reason(inner, why, sizeof(why))) {
+        p_fmi2FreeFMUstate(s->inner, &inner);
         s->error_logged = 0;
         shim_logger(s, s->name, fmi2Error, "logStatusError", why);
-        status = fmi2Error;
+        return fmi2Error;
     }
-    return finish(s, status);
+    status = finish(s, status);
+    if (status > fmi2Warning || !inner) {
+        if (inner) p_fmi2FreeFMUstate(s->inner, &inner);
+        return status > fmi2Warning ? status
+                                    : refuse(s, fn_, "pythonfmu returned no state");
+    }
+    if (reuse) {
+        fmi2FMUstate old = reuse->inner;
+        reuse->inner = inner;
+        if (old) p_fmi2FreeFMUstate(s->inner, &old);
+        return status;
+    }
+    x = new_state(s, inner);
+    if (!x) {
+        p_fmi2FreeFMUstate(s->inner, &inner);
+        return refuse(s, fn_, "out of memory");
+    }
+    *st = x;
+    return status;
 }
+
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[],
                                         size_t nu, const fmi2ValueReference z[], size_t nz,
                                         const fmi2Real dv[], fmi2Real dz[]) {
-    FORWARD(p_fmi2GetDirectionalDerivative(s_->inner, u, nu, z, nz, dv, dz));
+    static const char *fn_ = "fmi2GetDirectionalDerivative";
+    LIVE(fmi2GetDirectionalDerivative);
+    if ((nu && (!u || !dv)) || (nz && (!z || !dz)))
+        return refuse(s, fn_, "a reference or value array is NULL with %zu unknowns and %zu "
+                      "knowns", nz, nu);
+    return finish(s, p_fmi2GetDirectionalDerivative(s->inner, u, nu, z, nz, dv, dz));
 }
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
                                        size_t n, const fmi2Integer order[],
                                        const fmi2Real value[]) {
-    FORWARD(p_fmi2SetRealInputDerivatives(s_->inner, vr, n, order, value));
+    static const char *fn_ = "fmi2SetRealInputDerivatives";
+    LIVE(fmi2SetRealInputDerivatives);
+    NEED_N(vr, "the value reference array");
+    NEED_N(order, "the order array");
+    NEED_N(value, "the value array");
+    return finish(s, p_fmi2SetRealInputDerivatives(s->inner, vr, n, order, value));
 }
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
                                         size_t n, const fmi2Integer order[],
                                         fmi2Real value[]) {
-    FORWARD(p_fmi2GetRealOutputDerivatives(s_->inner, vr, n, order, value));
+    static const char *fn_ = "fmi2GetRealOutputDerivatives";
+    LIVE(fmi2GetRealOutputDerivatives);
+    NEED_N(vr, "the value reference array");
+    NEED_N(order, "the order array");
+    NEED_N(value, "the value array");
+    return finish(s, p_fmi2GetRealOutputDerivatives(s->inner, vr, n, order, value));
 }
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
-    FORWARD(p_fmi2DoStep(s_->inner, t, h, noSetPrior));
+    FORWARD(fmi2DoStep, p_fmi2DoStep(s->inner, t, h, noSetPrior));
 }
-fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD(p_fmi2CancelStep(s_->inner)); }
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status *v) {
-    FORWARD(p_fmi2GetStatus(s_->inner, k, v));
-}
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v) {
-    FORWARD(p_fmi2GetRealStatus(s_->inner, k, v));
-}
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer *v) {
-    FORWARD(p_fmi2GetIntegerStatus(s_->inner, k, v));
-}
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v) {
-    FORWARD(p_fmi2GetBooleanStatus(s_->inner, k, v));
-}
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String *v) {
-    FORWARD(p_fmi2GetStringStatus(s_->inner, k, v));
-}
+fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD(fmi2CancelStep, p_fmi2CancelStep(s->inner)); }
+
+#define STATUS(T, NAME) \
+fmi2Status NAME(fmi2Component c, const fmi2StatusKind k, T *v) { \
+    static const char *fn_ = #NAME; \
+    LIVE(NAME); \
+    NEED(v, "the value pointer"); \
+    return finish(s, p_##NAME(s->inner, k, v)); }
+STATUS(fmi2Status, fmi2GetStatus)
+STATUS(fmi2Real, fmi2GetRealStatus)
+STATUS(fmi2Integer, fmi2GetIntegerStatus)
+STATUS(fmi2Boolean, fmi2GetBooleanStatus)
+STATUS(fmi2String, fmi2GetStringStatus)
