@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from plant_fmu.fileio import path_arg
-from plant_fmu.params import ParameterError
+from plant_fmu.params import ParameterError, PlantParams
 
 from .compare import CONTROLLERS, FIGURES, MASSES, format_table, run_grid, run_one
 from .config import (
@@ -43,7 +43,7 @@ from .config import (
     trajectory_from_spec,
 )
 from .outputs import claim_dir, message, write_json
-from .plant import BACKENDS, PlantError
+from .plant import BACKENDS, PlantError, differences, fmu_defaults
 from .progress import announce_compilation
 from .references import MAX_TOTAL_SAMPLES, ReferenceError
 from .sensors import SensorConfig
@@ -108,6 +108,37 @@ def check_fmu_file(path: Path | None, option: str = "--fmu") -> None:
     if not ok:
         raise ConfigError(f"{option} {str(path)!r}: not an FMU (expected a zip archive with "
                           "modelDescription.xml, as pneumatic-plant build writes)")
+
+
+def plant_base(args: argparse.Namespace) -> PlantParams | None:
+    """The parameters ``[plant]`` applies over: the FMU's own defaults when the run
+    uses an FMU given by ``--fmu`` (or ``$PNEUMATIC_SERVO_FMU``), so that an FMU built
+    with ``pneumatic-plant build --params`` simulates its baked plant unless the
+    parameters file or ``--mass`` overrides a value; None (Table 1) otherwise (the
+    cached build of the current sources has Table 1's defaults). ``--fmu`` with
+    another backend is refused: it would be ignored."""
+    import os
+
+    from plant_fmu.build import FMU_ENV
+
+    if args.backend != "fmu":
+        if args.fmu is not None:
+            raise ConfigError(f"--fmu {str(args.fmu)!r}: applies to --backend fmu only, "
+                              f"not --backend {args.backend}")
+        return None
+    path = args.fmu if args.fmu is not None else os.environ.get(FMU_ENV) or None
+    if path is None:
+        return None
+    return fmu_defaults(path)
+
+
+def _plant_line(args: argparse.Namespace, cfg: ExperimentConfig) -> str:
+    """Where the simulated plant's parameters come from, for the run's report."""
+    changed = differences(cfg.plant)
+    source = (f"the defaults of {str(args.fmu)!r}" if args.fmu is not None
+              else "Table 1") + (" and the parameters file" if args.params else "")
+    shown = ", ".join(f"{k} = {v:g}" for k, v in changed.items()) or "Table 1"
+    return f"  plant: {source} ({shown})"
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -220,7 +251,8 @@ def _check_trajectory(args: argparse.Namespace, cfg: ExperimentConfig) -> Experi
 
 def _cmd_run(args: argparse.Namespace) -> int:
     check_fmu_file(args.fmu)
-    cfg = _check_trajectory(args, _apply_common(args, load_config(args.params)))
+    cfg = _check_trajectory(args, _apply_common(args, load_config(args.params,
+                                                                  plant_base(args))))
     claim = claim_dir(args.out, files=RUN_FILES)  # refused before any simulation; held
     announce_compilation()
     result = run_one(args.controller, cfg, args.mass, args.backend, preview=_preview(args),
@@ -235,6 +267,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     m = result.metrics
     print(f"{args.controller} on the {args.backend} plant, M = {result.mass:g} kg, "
           f"{result.t.size} samples")
+    print(_plant_line(args, cfg if args.mass is None else
+                      dataclasses.replace(cfg, plant=cfg.plant.with_values(mass=args.mass))))
     print(f"  ITAE {m.itae_s_mm:.3f} s mm (from t = 0: {m.itae_t0_s_mm:.3f})  "
           f"RMSE {m.rmse_mm:.2f} mm  OS {m.os_mm:.3f} mm  SSE {m.sse_mm:.3f} mm  "
           f"SPS {m.sps_per_s:.2f} 1/s")
@@ -252,7 +286,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     check_fmu_file(args.fmu)
     if args.noise is None:  # the experiments' sensors: noise on, five seeds averaged
         args.noise = "on"
-    cfg = _apply_common(args, load_config(args.params))
+    cfg = _apply_common(args, load_config(args.params, plant_base(args)))
     n = cfg.trajectory.build(TS, cfg.plant.cylinder.stroke).n
     runs = len(CONTROLLERS) * len(MASSES) * args.seeds
     if runs * n > MAX_TOTAL_SAMPLES:

@@ -31,7 +31,7 @@ from typing import Protocol, TypeVar, runtime_checkable
 
 from plant_fmu.checks import Range, check_value
 from plant_fmu.model import PlantModel, PlantStepError
-from plant_fmu.params import InitialState, ParameterError, PlantParams
+from plant_fmu.params import PARAMETER_INFO, InitialState, ParameterError, PlantParams
 
 TS_DEFAULT = 1.0e-3  # s, sampling period T_s (Table 1)
 
@@ -226,6 +226,49 @@ def default_fmu_path() -> Path:
         raise PlantError(str(exc)) from exc
 
 
+def _md_defaults(md: object, where: str) -> PlantParams:
+    """The plant parameters of a model description's start values (:func:`fmu_defaults`)."""
+    values: dict[str, float] = {}
+    for v in md.modelVariables:  # type: ignore[attr-defined]
+        if v.name in PARAMETER_INFO and v.causality == "parameter" and v.start is not None:
+            try:
+                values[v.name] = float(v.start)
+            except (TypeError, ValueError):
+                raise PlantError(f"{where}: parameter {v.name} has start value {v.start!r}, "
+                                 "expected a number") from None
+    try:
+        return PlantParams.from_flat(values)
+    except ParameterError as exc:
+        raise PlantError(f"{where}: its parameter defaults are not a valid plant ({exc})"
+                         ) from None
+
+
+def fmu_defaults(fmu_path: str | Path) -> PlantParams:
+    """The plant an FMU simulates unless told otherwise: the start values of its
+    parameters in its ``modelDescription.xml`` (Table 1 for a plain build; the baked
+    values for one of ``pneumatic-plant build --params``). A name the FMU lacks takes
+    Table 1's value. :class:`PlantError` names the file if it cannot be read or its
+    defaults are not a valid plant."""
+    from fmpy import read_model_description
+
+    path = Path(fmu_path)
+    where = f"FMU {str(path)!r}"
+    if not path.is_file():
+        raise PlantError(f"{where}: no such file")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception; zip, XML errors
+        raise PlantError(f"{where} cannot be read as an FMU ({type(exc).__name__}: {exc})"
+                         ) from None
+    return _md_defaults(md, where)
+
+
+def differences(params: PlantParams, base: PlantParams | None = None) -> dict[str, float]:
+    """The flat parameters of ``params`` that differ from ``base`` (Table 1)."""
+    ref = (base if base is not None else PlantParams()).flat()
+    return {k: v for k, v in params.flat().items() if v != ref[k]}
+
+
 class FmuPlant(_Base):
     """The plant FMU (FMI 2.0 co-simulation) through fmpy's ``FMU2Slave``.
 
@@ -235,6 +278,10 @@ class FmuPlant(_Base):
         The ``PneumaticCylinder.fmu``; built by :func:`default_fmu_path` if omitted.
     params : PlantParams, optional
         Set on the FMU's parameters (every flat name of :meth:`PlantParams.flat`).
+        Omitted: the FMU's own defaults (:func:`fmu_defaults`: an FMU built with
+        ``pneumatic-plant build --params`` simulates its baked plant, not Table 1);
+        :attr:`params` is then what the FMU simulates, :attr:`fmu_defaults` always
+        its defaults.
     initial : InitialState, optional
         Set on ``y0, ydot0, pa0, pb0``.
     ts : float
@@ -246,9 +293,9 @@ class FmuPlant(_Base):
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
 
-        self.params = params if params is not None else PlantParams()
         self.initial = initial if initial is not None else InitialState()
-        self.initial.check(self.params)
+        if params is not None:
+            self.initial.check(params)
         self.ts = _check_ts(ts)
         self._instantiated = False
         self._closed = True  # until instantiated: close() has nothing to free
@@ -273,6 +320,9 @@ class FmuPlant(_Base):
         if md.coSimulation is None:
             raise PlantError(f"FmuPlant: fmu_path = {str(path)!r} has no co-simulation "
                              f"interface; {expected}")
+        self.fmu_defaults = _md_defaults(md, f"FmuPlant: fmu_path = {str(path)!r}")
+        self.params = params if params is not None else self.fmu_defaults
+        self.initial.check(self.params)
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
         missing = [n for n in ("v1", "v2", "v3", "v4", "y", "pa", "pb", "ydot")
                    if n not in self._vr]
