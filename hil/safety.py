@@ -15,7 +15,7 @@ import math
 
 from controller.plant import Measurement
 
-from .config import RigConfig
+from .config import RigConfig, number
 from .daq import RawSample
 from .scaling import SENSOR_NAMES
 
@@ -59,19 +59,19 @@ class SafetyMonitor:
             if math.isnan(v) or not sc.in_range(v):
                 why = ("disconnected input or short" if v < sc.fault_low_v
                        else "pressure beyond the sensor's range or input at the rail")
-                return (f"sensor fault: {SENSOR_NAMES[i]} ({sc.channel}) reads {v:.3f} V, "
+                return (f"sensor fault: {SENSOR_NAMES[i]} ({sc.channel}) reads {number(v, '.3f')} V, "
                         f"outside [{sc.fault_low_v}, {sc.fault_high_v}] V ({why})")
         if prev is not None:
             jump = abs(raw.counts - prev.counts)
             if jump > self.max_jump_counts * max(gap, 1):
                 return (f"sensor fault: encoder ({self.counter}) jumped "
-                        f"{jump} counts = {jump * self.resolution_m * 1e3:.2f} mm in {gap} "
+                        f"{jump} counts = {number(jump * self.resolution_m * 1e3, '.2f')} mm in {gap} "
                         f"sample(s), faster than max_speed_m_per_s = "
                         f"{self.limits.max_speed_m_per_s} m/s")
         if armed:
             s = self.limits
             if meas.y < s.stroke_min_m or meas.y > s.stroke_max_m:
-                return (f"soft stroke limit: y = {meas.y:.5f} m outside [{s.stroke_min_m}, "
+                return (f"soft stroke limit: y = {number(meas.y, '.5f')} m outside [{s.stroke_min_m}, "
                         f"{s.stroke_max_m}] m")
         return None
 
@@ -83,10 +83,10 @@ class SafetyMonitor:
             problems.append(fault)
         s = self.limits
         if not s.stroke_min_m <= meas.y <= s.stroke_max_m:
-            problems.append(f"y = {meas.y:.5f} m outside the soft stroke limits "
+            problems.append(f"y = {number(meas.y, '.5f')} m outside the soft stroke limits "
                             f"[{s.stroke_min_m}, {s.stroke_max_m}] m")
         if meas.p_supply < s.min_supply_pa:
-            problems.append(f"supply pressure {meas.p_supply:.0f} Pa < min_supply_pa = "
+            problems.append(f"supply pressure {number(meas.p_supply, '.0f')} Pa < min_supply_pa = "
                             f"{s.min_supply_pa:.0f} Pa")
         return problems
 
@@ -124,6 +124,6 @@ class OverrunPolicy:
         # lateness unknown (NaN, a self-paced clock): skipped clocks bound it from below
         late = lateness_ns if lateness_ns == lateness_ns else float(skipped * self.period_ns)
         if late > self.max_late_ns:
-            return (f"overrun: sample {k} taken {late / 1e6:.3f} ms after its "
+            return (f"overrun: sample {k} taken {number(late / 1e6, '.3f')} ms after its "
                     f"deadline > max_lateness_s = {lim.max_lateness_s} s")
         return None

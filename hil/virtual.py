@@ -90,12 +90,16 @@ class VirtualDaq(DaqBase):
         self._fresh = True
         self.ts = self.config.device.ts
         if plant is None:
+            # at rest mid-stroke until the run's reset: the default InitialState's
+            # 0.3 m lies outside a plant shorter than 0.3 m
+            p = params if params is not None else PlantParams()
+            rest = InitialState(y0=0.5 * p.cylinder.stroke)
             if self.config.virtual.plant == "fmu":
                 from controller.plant import FmuPlant
 
-                plant = FmuPlant(params=params, ts=self.ts)
+                plant = FmuPlant(params=p, initial=rest, ts=self.ts)
             else:
-                plant = InProcessPlant(params=params, ts=self.ts)
+                plant = InProcessPlant(params=p, initial=rest, ts=self.ts)
         if abs(plant.ts - self.ts) > 1e-15:
             raise RigError(f"virtual rig: plant.ts = {plant.ts!r} s differs from the sample "
                            f"period {self.ts!r} s")
