@@ -59,19 +59,22 @@ class SafetyMonitor:
             if math.isnan(v) or not sc.in_range(v):
                 why = ("disconnected input or short" if v < sc.fault_low_v
                        else "pressure beyond the sensor's range or input at the rail")
-                return (f"sensor fault: {SENSOR_NAMES[i]} ({sc.channel}) reads {number(v, '.3f')} V, "
+                return (f"sensor fault: {SENSOR_NAMES[i]} ({sc.channel}) reads "
+                        f"{number(v, '.3f')} V, "
                         f"outside [{sc.fault_low_v}, {sc.fault_high_v}] V ({why})")
         if prev is not None:
             jump = abs(raw.counts - prev.counts)
             if jump > self.max_jump_counts * max(gap, 1):
                 return (f"sensor fault: encoder ({self.counter}) jumped "
-                        f"{jump} counts = {number(jump * self.resolution_m * 1e3, '.2f')} mm in {gap} "
+                        f"{jump} counts = {number(jump * self.resolution_m * 1e3, '.2f')} mm "
+                        f"in {gap} "
                         f"sample(s), faster than max_speed_m_per_s = "
                         f"{self.limits.max_speed_m_per_s} m/s")
         if armed:
             s = self.limits
             if meas.y < s.stroke_min_m or meas.y > s.stroke_max_m:
-                return (f"soft stroke limit: y = {number(meas.y, '.5f')} m outside [{s.stroke_min_m}, "
+                return (f"soft stroke limit: y = {number(meas.y, '.5f')} m outside "
+                        f"[{s.stroke_min_m}, "
                         f"{s.stroke_max_m}] m")
         return None
 
