@@ -538,7 +538,9 @@ def check_across(cfg: RigConfig) -> None:
     * ``read_timeout_s``, ``watchdog_timeout_s`` at least two sample periods and
       ``[loop] spin_s`` less than one;
     * ``[safety] min_supply_pa`` below the supply sensor's full scale (arming could
-      never pass).
+      never pass);
+    * ``device_watchdog_required`` only with ``device_watchdog``, and ``do_timing =
+      "hw_timed"`` only on port 0's lines (the X Series port with hardware timing).
 
     Raises :class:`RigConfigError` naming the tables, keys and values. The stroke is
     the plant's: :func:`check_against_plant` checks the limits against it.
@@ -587,6 +589,18 @@ def check_across(cfg: RigConfig) -> None:
         raise RigConfigError(f"[loop] spin_s = {cfg.loop.spin_s!r} s: expected less than "
                              f"the sample period, {number(ts)} s at [device] rate_hz = "
                              f"{dev.rate_hz!r} (a pure busy-wait is throttled)")
+    sa = cfg.safety
+    if sa.device_watchdog_required and not sa.device_watchdog:
+        raise RigConfigError("[safety] device_watchdog_required = true with device_watchdog "
+                             "= false: the card's watchdog cannot be both required and "
+                             "off; expected device_watchdog = true")
+    if cfg.valves.do_timing == "hw_timed":
+        for i, line in enumerate(cfg.valves.lines):
+            if not channels(line)[0].split("/", 1)[1].startswith("port0/"):
+                raise RigConfigError(
+                    f"[valves] lines[{i}] (V{i + 1}) = {line!r} with do_timing = 'hw_timed': "
+                    "expected a line of port0 (the only X Series port with hardware-timed "
+                    "output), or do_timing = 'on_demand'")
     sup = cfg.sensors.supply
     full = sup.offset_pa + sup.range_psi * PSI_PA
     if cfg.safety.min_supply_pa >= full:
@@ -601,8 +615,9 @@ def check_against_plant(cfg: RigConfig, plant: PlantParams, rig_where: str,
                         plant_where: str) -> None:
     """The rig config against the plant it runs (the model the controller uses, and
     the virtual rig's plant): the soft stroke limits and the encoder's initial position
-    inside the cylinder ``[0, L]``, and every pressure sensor reading up to the supply
-    pressure. ``rig_where`` and ``plant_where`` name the two sources in the message.
+    inside the cylinder ``[0, L]``, every pressure sensor reading up to the supply
+    pressure, and ``[safety] min_supply_pa`` at most that pressure. ``rig_where`` and
+    ``plant_where`` name the two sources in the message.
 
     Raises :class:`RigConfigError`."""
     stroke = plant.cylinder.stroke
@@ -615,6 +630,11 @@ def check_against_plant(cfg: RigConfig, plant: PlantParams, rig_where: str,
             raise RigConfigError(f"{rig_where}: {key} = {v!r} m: expected a position in the "
                                  f"cylinder [0, L], {lstr}")
     p_supply = plant.supply.p_supply
+    if s.min_supply_pa > p_supply:
+        raise RigConfigError(
+            f"{rig_where}: [safety] min_supply_pa = {s.min_supply_pa!r} Pa: expected at most "
+            f"the supply pressure p_supply = {p_supply!r} Pa ({plant_where}): arming would "
+            "never pass")
     for n, sc in zip(("pa", "pb", "supply"), cfg.sensors.all(), strict=True):
         full = sc.offset_pa + sc.range_psi * PSI_PA
         if full < p_supply:

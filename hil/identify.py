@@ -308,9 +308,11 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
     """Run the experiment; write ``timeseries.csv`` and ``identify.json`` in ``out``.
 
     Returns the summary written to ``identify.json``. Raises what
-    :func:`check_inputs` raises before anything is written, and what
-    :class:`hil.bridge.RigPlant` raises (``SafetyTrip``, ``ArmingError``, RigError)
-    after the log is closed.
+    :func:`check_inputs` and :func:`hil.config.check_against_plant` raise before
+    anything is written, and what :class:`hil.bridge.RigPlant` raises
+    (``SafetyTrip``, ``ArmingError``, RigError, the virtual plant's PlantError) after
+    the log is closed; a stop request (:mod:`hil.signals`) that came in the last sample
+    is a ``SafetyTrip`` too.
     """
     from controller.experiment import run_closed_loop
     from controller.sensors import SensorConfig, SensorLayer
@@ -318,6 +320,7 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
     from plant_fmu.params import InitialState
 
     from .bridge import RigPlant, SafetyTrip
+    from .config import check_against_plant
     from .session import make_daq
     from .signals import signal_name
 
@@ -325,6 +328,7 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
     ts = cfg.device.ts
     stroke = plant_params.cylinder.stroke
     n = check_inputs(duration, seed, ts, stroke)
+    check_against_plant(cfg, plant_params, "rig config", "plant")
     segs = design(duration, seed, stroke)
     s = cfg.safety
     ctrl = ExcitationController(segs, ts, n, s.stroke_min_m, s.stroke_max_m)

@@ -63,6 +63,12 @@ LINES = [f"Dev1/port0/line{i}" for i in range(4)]
     # arming could never pass
     ({"safety": {"min_supply_pa": 9.0e5}},
      ["[safety] min_supply_pa = 900000.0", "full scale", "[sensors.supply] range_psi"]),
+    # settings that contradict each other
+    ({"safety": {"device_watchdog": False, "device_watchdog_required": True}},
+     ["device_watchdog_required = true", "device_watchdog = false"]),
+    ({"valves": {"do_timing": "hw_timed",
+                 "lines": [f"Dev1/port1/line{i}" for i in range(4)]}},
+     ["[valves] lines[0] (V1) = 'Dev1/port1/line0'", "hw_timed", "port0"]),
     # declared ranges (a huge number printed compactly)
     ({"sensors": {"pa": {"range_psi": 1e300}}}, ["range_psi = 1e+300", "(0, 10000]"]),
     ({"sensors": {"pb": {"noise_v": 1e300}}}, ["noise_v = 1e+300", "[0, 1]"]),
@@ -177,6 +183,9 @@ SHORT_PLANT = ('[plant]\nstroke = 0.25\n[initial]\ny0 = 0.1\n[trajectory]\nkind 
     ("", SHORT_PLANT,
      ["testbed's rig defaults", "stroke_max_m = 0.59", "L = 0.25 m", "p.toml' [plant]"]),
     ("[encoder]\ninitial_position_m = 0.65\n", None, ["initial_position_m = 0.65"]),
+    # arming could never pass on the plant's supply (exit 3 at run time before)
+    ("[safety]\nmin_supply_pa = 7e5\n", None,
+     ["[safety] min_supply_pa = 700000.0", "p_supply = 600000.0"]),
     # a sensor that cannot read the supply pressure (the virtual rig tripped at reset)
     ("[sensors.pa]\nrange_psi = 50.0\n", None,
      ["[sensors.pa] range_psi = 50.0", "p_supply = 600000.0"]),
