@@ -24,6 +24,11 @@ from .sensors import SensorLayer
 
 TIMESERIES_COLUMNS = ("t", "y_ref", "y", "y_true", "ydot_true", "pa", "pb", "mode",
                       "v1", "v2", "v3", "v4")
+#: The run log's column after :data:`TIMESERIES_COLUMNS`: the cut-off (Hz) of the
+#: first-order filter in front of the logged pa, pb (0: unfiltered; empty: unknown),
+#: the same in every row, so that ``pneumatic-plant fit`` reads it
+#: (:data:`plant_fmu.fitlog.FILTER_COLUMN`) instead of assuming the testbed's 95 Hz.
+SENSOR_FILTER_COLUMN = "sensor_filter_hz"
 
 
 @dataclass
@@ -54,22 +59,27 @@ class RunResult:
     wall_s: float
     noise_seed: int | None = None
     mode_labels: tuple[str, ...] = field(default=())
+    #: Hz; the cut-off of the filter in front of the logged pressures (0: none; None:
+    #: unknown), written in every row of timeseries.csv and in metrics.json
+    sensor_filter_hz: float | None = None
 
     def write_csv(self, path: str | Path) -> None:
         """Write the time series (SI units: s, m, m/s, Pa) to ``path`` atomically.
 
         A value the run does not have (``ydot_true`` of a plant that does not report
-        its state) is an empty field (:data:`controller.outputs.NA`).
+        its state) is an empty field (:data:`controller.outputs.NA`). The last column,
+        :data:`SENSOR_FILTER_COLUMN`, records the pressure filter.
         """
         with atomic_open(path, "w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(TIMESERIES_COLUMNS)
+            w.writerow((*TIMESERIES_COLUMNS, SENSOR_FILTER_COLUMN))
+            filt = "" if self.sensor_filter_hz is None else repr(float(self.sensor_filter_hz))
             for k in range(self.t.size):
                 w.writerow([f"{self.t[k]:.6f}", csv_field(float(self.y_ref[k])),
                             csv_field(float(self.y[k])), csv_field(float(self.y_true[k])),
                             csv_field(float(self.ydot_true[k])), csv_field(float(self.pa[k])),
                             csv_field(float(self.pb[k])), int(self.mode[k]),
-                            *(int(v) for v in self.valves[k])])
+                            *(int(v) for v in self.valves[k]), filt])
 
     def summary(self) -> dict[str, object]:
         """metrics.json content: the five metrics (paper units) plus solve figures."""
@@ -91,6 +101,7 @@ class RunResult:
                            "sse_mm": list(self.metrics.sse_segments_mm)}
         out["wall_s"] = self.wall_s
         out["noise_seed"] = self.noise_seed
+        out["sensor_filter_hz"] = self.sensor_filter_hz
         return out
 
 
@@ -216,4 +227,6 @@ def make_result(controller: Controller, sensors: SensorLayer, reference: Referen
     labels = tuple(getattr(mode_set, "labels", ()) or ())
     return RunResult(controller.name, mass, t, y_ref, y, y_true, yd_true, pa, pb, mode, valves,
                      metrics, controller.stats(), times, wall,
-                     noise_seed=sensors.config.seed if noisy else None, mode_labels=labels)
+                     noise_seed=sensors.config.seed if noisy else None, mode_labels=labels,
+                     sensor_filter_hz=(float(sensors.config.cutoff_hz)
+                                       if sensors.config.filter_pressures else 0.0))

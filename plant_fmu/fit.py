@@ -135,6 +135,163 @@ def read_start(path: str | Path | None) -> PlantParams:
 
 
 # ============================================================================
+# The pressure filter: recorded, given or assumed, and checked against the noise
+# ============================================================================
+#: Hz; the testbed's pressure filter, assumed for a log that records none
+TESTBED_FILTER_HZ = 95.0
+#: s without a command change (all valves closed) before a sample counts as at rest:
+#: beyond the valves' closing delays and the filter's settling
+REST_QUIET_S = 0.04
+#: samples; the shortest stretch at rest whose noise is used
+REST_MIN_SAMPLES = 32
+#: samples at rest (pa and pb together) below which the noise tells nothing
+NOISE_MIN_SAMPLES = 400
+#: Pa; residual noise below this (a noise-free simulation) tells nothing
+NOISE_FLOOR_PA = 20.0
+#: largest distance of the measured lag-1 autocorrelation from the filter's
+#: exp(-2 pi f_c Ts): white noise gives about 0, 95 Hz at 1 kHz 0.55
+RHO_TOL = 0.2
+
+
+@dataclass(frozen=True)
+class NoiseCheck:
+    """The pressure noise of a log at rest (valves closed, piston still, pressure
+    constant in the plant's physics): ``rho`` the lag-1 autocorrelation of the
+    residual after a straight line per stretch (None: too few samples or too little
+    noise to tell), ``samples`` how many, ``noise_pa`` its standard deviation."""
+
+    rho: float | None
+    samples: int
+    noise_pa: float
+
+    def expected(self, filter_hz: float, ts: float) -> float:
+        """The lag-1 autocorrelation white noise through the filter would have."""
+        return math.exp(-2.0 * math.pi * filter_hz * ts) if filter_hz > 0 else 0.0
+
+    def consistent(self, filter_hz: float, ts: float) -> bool | None:
+        """True / False: the noise fits / does not fit ``filter_hz``; None: cannot tell."""
+        if self.rho is None:
+            return None
+        return abs(self.rho - self.expected(filter_hz, ts)) <= RHO_TOL
+
+    def looks_like(self, ts: float) -> str:
+        """What the noise looks like, for a message."""
+        if self.rho is None:
+            return "cannot tell"
+        if self.rho <= RHO_TOL:
+            return "unfiltered pressures (--sensor-filter-hz 0)"
+        if self.rho >= 1.0:
+            return "pressures filtered far below 1 Hz"
+        return (f"a first-order filter near {-math.log(self.rho) / (2 * math.pi * ts):.0f} "
+                "Hz")
+
+
+def rest_noise(log: GridLog) -> NoiseCheck:
+    """The :class:`NoiseCheck` of ``log``: pa and pb over every stretch of at least
+    :data:`REST_MIN_SAMPLES` samples with all valves closed for :data:`REST_QUIET_S`
+    before, the position unchanged and no sample missed."""
+    quiet = int(math.ceil(REST_QUIET_S / log.ts))
+    closed = ~log.cmd.any(axis=1)
+    # closed over the last `quiet` samples: a running count of closed samples
+    c = np.concatenate([[0], np.cumsum(closed)])
+    k = np.arange(log.n)
+    lo = np.maximum(k - quiet, 0)
+    calm = (c[k + 1] - c[lo]) == (k + 1 - lo)
+    still = np.zeros(log.n, dtype=bool)
+    still[1:] = log.y[1:] == log.y[:-1]
+    rest = calm & still & log.present
+    num = den = 0.0
+    sq = 0.0
+    count = 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], rest.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if b - a < REST_MIN_SAMPLES:
+            continue
+        x = np.arange(b - a, dtype=float)
+        for z in (log.pa[a:b], log.pb[a:b]):
+            r = z - np.polyval(np.polyfit(x, z, 1), x)
+            num += float(r[1:] @ r[:-1])
+            den += float(r @ r)
+            sq += float(r @ r)
+            count += r.size
+    noise = math.sqrt(sq / count) if count else 0.0
+    if count < NOISE_MIN_SAMPLES or noise < NOISE_FLOOR_PA or den <= 0.0:
+        return NoiseCheck(None, count, noise)
+    return NoiseCheck(num / den, count, noise)
+
+
+@dataclass(frozen=True)
+class SensorFilter:
+    """The pressure filter a fit uses: ``hz`` (0: none), where it comes from
+    (``source``: ``"option"``, ``"log"`` or ``"assumed"``), the noise check of each log
+    and the warnings to print."""
+
+    hz: float
+    source: str
+    checks: dict[str, NoiseCheck]
+    warnings: tuple[str, ...] = ()
+
+    def report(self) -> dict[str, Any]:
+        return {"hz": self.hz, "source": self.source,
+                "noise_at_rest": {k: {"lag1_autocorrelation": c.rho, "samples": c.samples,
+                                      "noise_pa": c.noise_pa} for k, c in self.checks.items()}}
+
+
+def sensor_filter(logs: Sequence[GridLog], option: float | None) -> SensorFilter:
+    """The pressure filter for ``logs``: ``option`` (``--sensor-filter-hz``) if given,
+    else the one the logs record (:data:`plant_fmu.fitlog.FILTER_COLUMN`), else the
+    testbed's 95 Hz, assumed. Every log that records no filter has its noise at rest
+    checked against it (:func:`rest_noise`): a log whose noise contradicts an assumed
+    filter is refused (:class:`FitError` naming ``--sensor-filter-hz``), one that
+    contradicts the option is warned about, and one whose noise cannot tell is warned
+    about when the filter is assumed. Logs recording different filters, or a filter
+    other than the option, are refused."""
+    recorded = {g.path: g.sensor_filter_hz for g in logs if g.sensor_filter_hz is not None}
+    values = sorted(set(recorded.values()))
+    if len(values) > 1:
+        shown = ", ".join(f"{p!r}: {v:g} Hz" for p, v in recorded.items())
+        raise FitError(f"the logs record different pressure filters ({shown}); expected "
+                       "logs with one filter (fit them separately)")
+    if option is not None:
+        for p, v in recorded.items():
+            if v != option:
+                raise FitError(f"--sensor-filter-hz {option:g}: log {p!r} records its "
+                               f"pressures filtered at {v:g} Hz (column sensor_filter_hz; "
+                               "0 = unfiltered); expected the option to agree or to be left "
+                               "out")
+        hz, source = float(option), "option"
+    elif values:
+        hz, source = values[0], "log"
+    else:
+        hz, source = TESTBED_FILTER_HZ, "assumed"
+    said = {"option": f"--sensor-filter-hz {hz:g}", "log": f"the {hz:g} Hz the logs record",
+            "assumed": f"the testbed's {hz:g} Hz filter, assumed (no --sensor-filter-hz and "
+                       "no sensor_filter_hz column in the log)"}[source]
+    checks: dict[str, NoiseCheck] = {}
+    warnings: list[str] = []
+    for g in logs:
+        if g.sensor_filter_hz is not None:
+            continue
+        chk = rest_noise(g)
+        checks[g.path] = chk
+        ok = chk.consistent(hz, g.ts)
+        if ok is False:
+            text = (f"log {g.path!r}: its pressure noise at rest (lag-1 autocorrelation "
+                    f"{chk.rho:.2f} over {chk.samples} samples, {chk.noise_pa:.0f} Pa) looks "
+                    f"like {chk.looks_like(g.ts)}, not like {said} (expected about "
+                    f"{chk.expected(hz, g.ts):.2f})")
+            if source == "assumed":
+                raise FitError(f"{text}; give the filter in front of the logged pressures "
+                               "with --sensor-filter-hz (0 for unfiltered pressures)")
+            warnings.append(f"{text}; the fit uses {hz:g} Hz as told")
+        elif ok is None and source == "assumed":
+            warnings.append(f"log {g.path!r}: {said}, and its pressure noise at rest cannot "
+                            f"confirm it ({chk.samples} samples at rest, {chk.noise_pa:.0f} Pa "
+                            "of noise); give --sensor-filter-hz if the log's filter differs")
+    return SensorFilter(hz, source, checks, tuple(warnings))
+
+
+# ============================================================================
 # Windows and residuals
 # ============================================================================
 def pressure_estimate(z: np.ndarray, present: np.ndarray, alpha: float) -> np.ndarray:

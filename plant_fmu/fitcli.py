@@ -43,7 +43,7 @@ def _check_options(args: argparse.Namespace, error: Any) -> None:
                     f"(0, {MAX_WINDOW_S:g}] s")
     lo, hi = FILTER_HZ_RANGE
     f = args.sensor_filter_hz
-    if not (f == 0 or (math.isfinite(f) and lo <= f <= hi)):
+    if f is not None and not (f == 0 or (math.isfinite(f) and lo <= f <= hi)):
         raise error(f"--sensor-filter-hz {shown_value(f)}: expected 0 (unfiltered pressures) or a "
                     f"cut-off in [{lo:g}, {hi:g}] Hz")
     if not (0 < args.tolerance < 1):
@@ -120,10 +120,13 @@ def add_fit_parser(sub: Any) -> None:
                    metavar="fitted.toml", help="result file (default %(default)s)")
     f.add_argument("--window", type=float, default=0.5, metavar="S",
                    help="multiple-shooting window (s, default %(default)s)")
-    f.add_argument("--sensor-filter-hz", type=float, default=95.0, metavar="HZ",
+    f.add_argument("--sensor-filter-hz", type=float, default=None, metavar="HZ",
                    help="cut-off of the first-order filter in front of the logged "
-                        "pressures (the testbed's 95 Hz, default); 0 for unfiltered "
-                        "pressures, e.g. pneumatic-servo run logs with default sensors")
+                        "pressures; 0 for unfiltered pressures. Default: the filter the "
+                        "logs record (their sensor_filter_hz column, which pneumatic-servo "
+                        "run writes), else the testbed's 95 Hz, checked against the "
+                        "pressure noise at rest (a log whose noise contradicts it is "
+                        "refused)")
     f.add_argument("--tolerance", type=float, default=0.05, metavar="FRACTION",
                    help="a parameter is identified if 3 standard errors are within this "
                         "fraction of it (delays: 0.2 ms; default %(default)s)")
@@ -163,9 +166,11 @@ def fitted_toml(res: Any, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _report(res: Any, validation: list[dict[str, Any]], command: str) -> dict[str, Any]:
+def _report(res: Any, validation: list[dict[str, Any]], command: str,
+            sensor: Any) -> dict[str, Any]:
     return {
         "command": command,
+        "sensor_filter": sensor.report(),
         "parameters": [vars(p) for p in res.table],
         "fitted_plant": res.params.flat(),
         "start_plant": res.start.flat(),
@@ -230,6 +235,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         start = fitmod.read_start(args.params)
         logs = [fitmod.read_log(p) for p in args.logs]
         vlogs = [fitmod.read_log(p) for p in args.validate]
+        sensor = fitmod.sensor_filter([*logs, *vlogs], args.sensor_filter_hz)
+        hz = sensor.hz
         from .fileio import LOCK_NAME, claim_output_dir
 
         # held until the process ends: two fits into one folder would mix their files
@@ -238,13 +245,13 @@ def cmd_fit(args: argparse.Namespace) -> int:
         had_lock = lock.exists()
         claim = claim_output_dir(folder, "--out")
         res = fitmod.fit(logs, start, free, window_s=args.window,
-                    sensor_filter_hz=args.sensor_filter_hz, rel_tol=args.tolerance,
+                    sensor_filter_hz=hz, rel_tol=args.tolerance,
                     max_nfev=args.max_nfev,
                     progress=lambda s: stderr_line(f"  {s}"))
         validation: list[dict[str, Any]] = []
         for g in vlogs:
-            ef = fitmod.window_errors(g, res.params, 0.5, args.sensor_filter_hz)
-            es = fitmod.window_errors(g, start, 0.5, args.sensor_filter_hz)
+            ef = fitmod.window_errors(g, res.params, 0.5, hz)
+            es = fitmod.window_errors(g, start, 0.5, hz)
             validation.append({"log": g.path, "fitted": {k: v for k, v in ef.items()
                                                          if not k.startswith("_")},
                                "start": {k: v for k, v in es.items() if not k.startswith("_")},
@@ -267,6 +274,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
               f"{st}")
     if res.not_applied:
         print(f"pneumatic-plant fit: warning: not applied: {res.not_applied}", file=sys.stderr)
+    for w in sensor.warnings:
+        print(f"pneumatic-plant fit: warning: {w}", file=sys.stderr)
+    origin = {"option": "--sensor-filter-hz", "log": "recorded in the log",
+              "assumed": "assumed: the testbed's"}[sensor.source]
+    print(f"pressure filter: {hz:g} Hz ({origin})")
     print(f"fit logs, unfiltered errors: start y {res.rms_start['y_mm']:.3f} mm, p "
           f"{res.rms_start['p_kpa']:.3f} kPa; fitted y {res.rms_fit['y_mm']:.3f} mm, p "
           f"{res.rms_fit['p_kpa']:.3f} kPa")
@@ -283,12 +295,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
     try:
         folder = out.parent
         if not args.no_plots:
-            errs = fitmod.window_errors(logs[0], res.params, args.window, args.sensor_filter_hz)
+            errs = fitmod.window_errors(logs[0], res.params, args.window, hz)
             plot(folder / "fit.png", logs[0], errs, f"fit: {logs[0].path}")
             for i, v in enumerate(validation):
                 plot(folder / f"validate{i + 1}.png", vlogs[i], v["_traces"],
                      f"validation: {vlogs[i].path}")
-        write_json(folder / "fit.json", _report(res, validation, command))
+        write_json(folder / "fit.json", _report(res, validation, command, sensor))
         atomic_write_text(out, fitted_toml(res, command))
     except OSError as exc:
         print(f"pneumatic-plant fit: error: cannot write the results: {error_text(exc)}",

@@ -2,8 +2,11 @@
 
 A log is a CSV with at least the columns ``t`` (s, a fixed period), ``y`` (m), ``pa``,
 ``pb`` (Pa absolute) and ``v1``..``v4`` (0/1, the command applied over
-``[t_k, t_k + Ts)``); other columns are ignored. ``pneumatic-servo run`` and
-``pneumatic-hil run``/``identify`` write such logs.
+``[t_k, t_k + Ts)``); other columns are ignored, except ``sensor_filter_hz``
+(:data:`FILTER_COLUMN`): the cut-off of the first-order filter in front of the logged
+pressures (0: unfiltered), the same in every row, which ``fit`` then uses instead of
+assuming one. ``pneumatic-servo run`` and ``pneumatic-hil run``/``identify`` write
+such logs.
 
 Missed samples (the rig's loop skipped a sample clock, so ``t`` jumps by several
 periods) are kept as gaps on the sample grid: the valves held their last command
@@ -14,6 +17,7 @@ measured. A command is never interpolated.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +27,8 @@ import numpy as np
 from . import fileio
 
 REQUIRED = ("t", "y", "pa", "pb", "v1", "v2", "v3", "v4")
+#: The optional column recording the pressure filter (Hz; 0 unfiltered, empty unknown).
+FILTER_COLUMN = "sensor_filter_hz"
 #: the longest sample period a log may have: the valves' delays are a few ms, so a
 #: coarser log cannot inform the plant (and a period of 1 is t in ms, not s)
 MAX_PERIOD_S = 0.02
@@ -50,6 +56,8 @@ class GridLog:
     cmd: np.ndarray
     present: np.ndarray
     rows: int
+    #: Hz; the pressure filter the log records (:data:`FILTER_COLUMN`), None if not
+    sensor_filter_hz: float | None = None
 
     @property
     def n(self) -> int:
@@ -144,7 +152,38 @@ def read_log(path: str | Path) -> GridLog:
             i = int(np.nonzero(cols[c] <= 0.0)[0][0])
             raise LogError(f"log {name!r}, row {i + 2}, column {c!r}: {float(cols[c][i])!r} Pa; "
                            "expected an absolute pressure > 0 Pa")
-    return to_grid(name, cols)
+    grid = to_grid(name, cols)
+    if FILTER_COLUMN in header:
+        grid = dataclasses.replace(grid, sensor_filter_hz=_recorded_filter(
+            name, body, header.index(FILTER_COLUMN)))
+    return grid
+
+
+def _recorded_filter(name: str, body: list[list[str]], j: int) -> float | None:
+    """The :data:`FILTER_COLUMN` of a log: one value in every row (a number >= 0 Hz, or
+    empty in every row: not recorded)."""
+    cells = {(r[j].strip() if j < len(r) else "") for r in body}
+    if cells == {""}:
+        return None
+    first = body[0][j] if j < len(body[0]) else ""
+    values = set()
+    for i, r in enumerate(body):
+        cell = r[j] if j < len(r) else ""
+        try:
+            v = fileio.csv_number(cell)
+        except ValueError:
+            raise LogError(f"log {name!r}, row {i + 2}, column {FILTER_COLUMN!r}: "
+                           f"{shown(cell)} is not a number; expected the cut-off in Hz of the "
+                           "pressure filter (0: unfiltered), the same in every row") from None
+        if not (math.isfinite(v) and v >= 0.0):
+            raise LogError(f"log {name!r}, row {i + 2}, column {FILTER_COLUMN!r}: {v!r}; "
+                           "expected a cut-off >= 0 Hz (0: unfiltered)")
+        values.add(v)
+    if len(values) > 1:
+        raise LogError(f"log {name!r}, column {FILTER_COLUMN!r}: {len(values)} different "
+                       f"values (first {shown(first)}); expected one pressure filter for the "
+                       "whole log")
+    return values.pop()
 
 
 def to_grid(name: str, cols: dict[str, np.ndarray]) -> GridLog:
