@@ -53,7 +53,7 @@ class _Recording(Dvmpc):
     problems: list[search.SearchStart] = []  # noqa: RUF012 (replaced per run)
 
     def solve(self, x0, yd, vd, prev_mode):
-        self.problems.append(search.SearchStart(x0=x0.copy(), past=self._past.copy(),
+        self.problems.append(search.SearchStart(x0=x0.copy(), past=self.state.past.copy(),
                                                  prev_mode=prev_mode - 1, yd=yd.copy(),
                                                  vd=vd.copy()))
         return super().solve(x0, yd, vd, prev_mode)

@@ -42,7 +42,7 @@ def _time(search: str, nm: int, nd: int, solves: int,
         vd = np.zeros(np_ + 1)
         seq[:] = -1
         t0 = time.perf_counter_ns()
-        start = search.SearchStart(x0=x0, past=ctl._past, prev_mode=0, yd=yd, vd=vd)
+        start = search.SearchStart(x0=x0, past=ctl.state.past, prev_mode=0, yd=yd, vd=vd)
         fn(problem, start, seq, stats)
         dt = time.perf_counter_ns() - t0
         bound = worst_case_work(nm, nd, 3, search)[1]

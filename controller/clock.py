@@ -1,4 +1,8 @@
-"""A monotonic clock readable from compiled code (the solve timer and the search's deadline).
+"""The sample period, and a monotonic clock readable from compiled code (the solve timer
+and the search's deadline).
+
+:data:`TS` is the one home of the experiments' sampling period (Table 1's T_s): every
+default sample period of the project is this constant.
 
 :func:`now_ns` reads ``CLOCK_MONOTONIC`` (the clock of ``time.perf_counter_ns`` on
 Linux) by calling the C library's ``clock_gettime`` from nopython code, so a solve is
@@ -17,6 +21,9 @@ from plant_fmu.jit import jit as _jit
 from plant_fmu.jit import stamp_with_physics
 
 stamp_with_physics(__file__)
+
+#: Sampling period of the experiments and of the rig's loop (s), Table 1's T_s.
+TS = 1.0e-3
 
 _CLOCK_MONOTONIC = 1  # <time.h> on Linux
 

@@ -112,11 +112,6 @@ def run_grid(cfg: ExperimentConfig, controllers: Sequence[str] = CONTROLLERS,
     return records, first
 
 
-def _mean_over_masses(records: list[dict[str, object]], name: str, key: str) -> float:
-    vals = [float(r[key]) for r in records if r["controller"] == name]  # type: ignore[arg-type]
-    return float(np.mean(vals))
-
-
 class RelativeChanges(TypedDict):
     """:func:`relative_changes`: each figure by metric (or controller), with its notes."""
 

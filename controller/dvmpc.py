@@ -31,6 +31,7 @@ from plant_fmu.params import PlantParams
 
 from . import kernels
 from .base import check_ts
+from .clock import TS
 from .modes import ModeSet, ValveCommand, mode_set_of, parse_modes
 from .plant import Measurement
 from .references import Reference
@@ -445,7 +446,7 @@ class Dvmpc:
 
     def __init__(self, config: DvmpcConfig | None = None,
                  mode_set: ModeSet | None = None, model: PlantParams | None = None,
-                 ts: float = 1.0e-3, name: str = "dvmpc2") -> None:
+                 ts: float = TS, name: str = "dvmpc2") -> None:
         self.config = config if config is not None else DvmpcConfig()
         if mode_set is None:
             mode_set = self.config.mode_set()
@@ -482,15 +483,23 @@ class Dvmpc:
         self.pi[kernels.DV_WARM] = int(c.warm_start)
         self.pi[kernels.DV_SDFS] = int(c.search == "sdfs")
         self._commands = [mode_set.command(m) for m in range(1, mode_set.n_modes + 1)]
+        self._load_kernels()
         self.reset()
-        # load (or compile) what step() calls now, so the first sample of a run is a real one
-        np_ = self.config.horizon
+
+    def _load_kernels(self) -> None:
+        """Load (or compile) the compiled code :meth:`step` calls, by one sample that
+        solves from rest at mid-stroke and atmospheric pressure, so that the first sample
+        of a run (on the rig: of its 1 kHz loop) costs what a sample costs. The state is
+        reset afterwards."""
+        self.reset()
         st = self.state
-        kernels.dvmpc_prepare(self._problem, self.pi, st, 0.3, 1.0e5, 1.0e5, 0.0,
-                              np.full(np_ + 1, 0.3), np.zeros(np_ + 1), 0)
+        mid = 0.5 * self.model.cylinder.stroke
+        p_atm = self.model.supply.p_atm
+        np_ = self.config.horizon
+        kernels.dvmpc_prepare(self._problem, self.pi, st, mid, p_atm, p_atm, 0.0,
+                              np.full(np_ + 1, mid), np.zeros(np_ + 1), 0)
         self.solve(st.x0, st.yd, st.vd, self.mode)
         kernels.dvmpc_finish(self._problem, st, self.mode)
-        self.reset()
 
     @property
     def problem(self) -> SearchProblem:
@@ -524,18 +533,6 @@ class Dvmpc:
     def feasible(self) -> bool:
         """Whether (38) was satisfiable in the last solve."""
         return bool(self.state.i[kernels.DV_FEASIBLE])
-
-    @property
-    def _past(self) -> np.ndarray:
-        return self.state.past
-
-    @property
-    def _stats(self) -> np.ndarray:
-        return self.state.stats
-
-    @property
-    def _x0(self) -> np.ndarray:
-        return self.state.x0
 
     def solve(self, x0: np.ndarray, yd: np.ndarray, vd: np.ndarray,
               prev_mode: int) -> tuple[int, float, bool]:
@@ -575,20 +572,20 @@ class Dvmpc:
 
 
 def make_dvmpc1(config: DvmpcConfig | None = None, mode_set: ModeSet | None = None,
-                model: PlantParams | None = None, ts: float = 1.0e-3) -> Dvmpc:
+                model: PlantParams | None = None, ts: float = TS) -> Dvmpc:
     """DVMPC1 with the Section 4 parameters (Np = 61); modes: ``config.modes``."""
     return Dvmpc(config or DVMPC1_DEFAULT, mode_set, model, ts, name="dvmpc1")
 
 
 def make_dvmpc2(config: DvmpcConfig | None = None, mode_set: ModeSet | None = None,
-                model: PlantParams | None = None, ts: float = 1.0e-3) -> Dvmpc:
+                model: PlantParams | None = None, ts: float = TS) -> Dvmpc:
     """DVMPC2 with the Section 4 parameters (N_m = 4, N_delta = 32); modes:
     ``config.modes`` (the paper's three by default) unless ``mode_set`` is given."""
     return Dvmpc(config or DVMPC2_DEFAULT, mode_set, model, ts, name="dvmpc2")
 
 
 def make_dvmpc7(config: DvmpcConfig | None = None, mode_set: ModeSet | None = None,
-                model: PlantParams | None = None, ts: float = 1.0e-3) -> Dvmpc:
+                model: PlantParams | None = None, ts: float = TS) -> Dvmpc:
     """DVMPC7: DVMPC2's formulation (move blocking, (30)-(31), (38)) over the seven
     modes (:data:`controller.modes.SEVEN_MODES`, the default ``config.modes`` of
     :data:`DVMPC7_DEFAULT`), the Section 4 parameters otherwise."""

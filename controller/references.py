@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.clock import TS
 from plant_fmu import fileio
 
 PAD = 4096  # samples of preview held past the end of a trajectory
@@ -135,7 +136,7 @@ def check_range(ref: Reference, lo: float, hi: float, limits: str) -> None:
 
 
 def multistep(y_start: float = 0.2, steps_mm: tuple[float, ...] = (200.0, -200.0, 100.0, 10.0),
-              step_period: float = 1.0, ts: float = 1.0e-3,
+              step_period: float = 1.0, ts: float = TS,
               stroke: float = 0.6) -> Reference:
     """The Section 4 multi-step trajectory (Figure 3).
 
@@ -169,7 +170,7 @@ def multistep(y_start: float = 0.2, steps_mm: tuple[float, ...] = (200.0, -200.0
 
 
 def sinusoid(offset: float = 0.3, amplitude: float = 0.1, frequency_hz: float = 0.5,
-             duration: float = 4.0, ts: float = 1.0e-3) -> Reference:
+             duration: float = 4.0, ts: float = TS) -> Reference:
     """``y_d = offset + amplitude sin(2 pi f t)`` (m); held after ``duration``."""
     if not (math.isfinite(frequency_hz) and frequency_hz > 0):
         raise ReferenceError(f"frequency_hz = {frequency_hz!r}: expected a number > 0 (Hz)")
@@ -191,7 +192,7 @@ def sinusoid(offset: float = 0.3, amplitude: float = 0.1, frequency_hz: float = 
     return Reference(f"sine-{frequency_hz:g}Hz", ts, n, pos, vel, (0.0,), float(pos[0]))
 
 
-def from_csv(path: str | Path, ts: float = 1.0e-3) -> Reference:
+def from_csv(path: str | Path, ts: float = TS) -> Reference:
     """A user trajectory from a CSV file with columns ``t`` (s) and ``y_ref`` (m).
 
     Times must start at 0 and increase strictly; the trajectory is interpolated

@@ -20,6 +20,7 @@ import numpy as np
 from plant_fmu.checks import bounds, check_fields
 
 from . import kernels
+from .clock import TS
 from .plant import Measurement
 
 ENCODER_RESOLUTION_M = 1.0e-5  # m, 0.01 mm (Section 5.1)
@@ -115,7 +116,7 @@ class SensorLayer:
         Sampling period (s), for the filter discretisation.
     """
 
-    def __init__(self, config: SensorConfig | None = None, ts: float = 1.0e-3) -> None:
+    def __init__(self, config: SensorConfig | None = None, ts: float = TS) -> None:
         self.config = config if config is not None else SensorConfig()
         self.ts = float(ts)
         self.alpha = first_order_gain(self.config.cutoff_hz, self.ts)

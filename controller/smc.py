@@ -24,6 +24,7 @@ from plant_fmu.checks import bounds, check_fields
 
 from . import kernels
 from .base import check_ts
+from .clock import TS
 from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
 from .plant import Measurement
 from .references import Reference
@@ -86,7 +87,7 @@ class Smc3:
     name = "smc3"
 
     def __init__(self, config: Smc3Config | None = None,
-                 mode_set: ModeSet = PAPER_THREE_MODES, ts: float = 1.0e-3) -> None:
+                 mode_set: ModeSet = PAPER_THREE_MODES, ts: float = TS) -> None:
         self.config = config if config is not None else Smc3Config()
         self.mode_set = mode_set
         self.ts = check_ts("Smc3", ts)

@@ -85,12 +85,12 @@ def test_skipped_samples_use_the_real_time_step():
     ctl.reset()
     m0 = Measurement(0.0, 0.2, 1e5, 1e5, 6e5)
     ctl.step(m0, REF)
-    cmd0 = np.array(ctl._past[-1])
+    cmd0 = np.array(ctl.state.past[-1])
     m1 = Measurement(0.004, 0.2004, 1e5, 1e5, 6e5)  # samples 1-3 were skipped
     ctl.step(m1, REF)
     assert ctl.solved  # 4 samples after the last solve, although only 2 calls
-    assert ctl._x0[1] == pytest.approx(0.1)  # 0.4 mm over 4 ms, not over 1 ms
-    assert np.array_equal(ctl._past[-4:-1], np.tile(cmd0, (3, 1)))  # held meanwhile
+    assert ctl.state.x0[1] == pytest.approx(0.1)  # 0.4 mm over 4 ms, not over 1 ms
+    assert np.array_equal(ctl.state.past[-4:-1], np.tile(cmd0, (3, 1)))  # held meanwhile
 
     smc = Smc3()
     smc.reset()

@@ -69,7 +69,7 @@ def test_the_work_bound_is_the_solvers_own_count(search: str, nm: int, nd: int) 
     stats = dvmpc_search.new_stats()
     fn = dvmpc_search.exhaustive_solve if search == "exhaustive" else dvmpc_search.sdfs_solve
     yd = np.full(cfg.horizon + 1, 0.4)
-    start = dvmpc_search.SearchStart(x0=np.array([0.2, 0.0, 2e5, 2e5]), past=ctl._past,
+    start = dvmpc_search.SearchStart(x0=np.array([0.2, 0.0, 2e5, 2e5]), past=ctl.state.past,
                                       prev_mode=0, yd=yd, vd=np.zeros_like(yd))
     fn(ctl._problem, start, seq, stats)
     nodes, steps = worst_case_work(nm, nd, 3, search)

@@ -29,8 +29,6 @@ follow what was sent before ``t_k``; this is the same rule the plant core applie
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from controller.search._stamp import search_files as _search_files
@@ -38,9 +36,6 @@ from plant_fmu import dynamics, flow, friction, layout
 from plant_fmu.jit import jit as _jit
 from plant_fmu.jit import jit_inline as _jit_inline
 from plant_fmu.jit import stamp_with_physics
-
-if TYPE_CHECKING:
-    from controller.search.problem import SearchProblem
 
 # before any function is compiled: the search's compiled code inlines and calls across
 # its modules, so each is stamped with all of them (and the physics)
@@ -145,28 +140,3 @@ def lag_flows(cmdbuf: np.ndarray, h: int, p0: int, lag: int, n_open: int, n_clos
                 a = po if po >= 0.0 else modes[c, i]
                 b = pc if pc >= 0.0 else modes[c, i]
                 lagbuf[c, s, i] = 1.0 if (a != 0.0 and b != 0.0) else 0.0
-
-
-@_jit
-def predict_block(problem: SearchProblem, yd: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int,
-                   node: np.ndarray, cost: float) -> float:
-    """One child's block alone: advance ``node`` (in place) over samples ``p0+1 ..
-    p0+nd`` with the commands in ``cmdbuf`` (the child's block filled in) and return
-    ``cost`` plus its tracking terms, as :func:`_expand_group` sums them."""
-    prm = problem.prm
-    ts = problem.ts
-    lam1 = problem.lambda1
-    y, v, a, b = node[0], node[1], node[2], node[3]
-    for s in range(problem.n_delta):
-        p = p0 + s
-        y, v, a, b = euler_step(y, v, a, b,
-                                flowing(cmdbuf, h, p, 0, problem.n_open, problem.n_close),
-                                flowing(cmdbuf, h, p, 1, problem.n_open, problem.n_close),
-                                flowing(cmdbuf, h, p, 2, problem.n_open, problem.n_close),
-                                flowing(cmdbuf, h, p, 3, problem.n_open, problem.n_close),
-                                prm, ts)
-        j = p + 1
-        e = (yd[j] - y) * 1000.0  # mm
-        cost += e * e + lam1 * (j * ts) * abs(e)  # (30)
-    node[0], node[1], node[2], node[3] = y, v, a, b
-    return cost

@@ -55,7 +55,6 @@ from controller.search.predictor import (
     flowing,
     lag_flows,
     lyapunov,
-    predict_block,
 )
 from controller.search.problem import (
     BOX_STEP_WORK,
@@ -258,6 +257,31 @@ def _lag_cost(lagstate: np.ndarray, c: int, lag: int, base: float) -> float:
         j += lagstate[c, s, 4]
     return j
 
+
+
+@_jit
+def predict_block(problem: SearchProblem, yd: np.ndarray, cmdbuf: np.ndarray, h: int, p0: int,
+                   node: np.ndarray, cost: float) -> float:
+    """One child's block alone: advance ``node`` (in place) over samples ``p0+1 ..
+    p0+nd`` with the commands in ``cmdbuf`` (the child's block filled in) and return
+    ``cost`` plus its tracking terms, as :func:`_expand_group` sums them."""
+    prm = problem.prm
+    ts = problem.ts
+    lam1 = problem.lambda1
+    y, v, a, b = node[0], node[1], node[2], node[3]
+    for s in range(problem.n_delta):
+        p = p0 + s
+        y, v, a, b = euler_step(y, v, a, b,
+                                flowing(cmdbuf, h, p, 0, problem.n_open, problem.n_close),
+                                flowing(cmdbuf, h, p, 1, problem.n_open, problem.n_close),
+                                flowing(cmdbuf, h, p, 2, problem.n_open, problem.n_close),
+                                flowing(cmdbuf, h, p, 3, problem.n_open, problem.n_close),
+                                prm, ts)
+        j = p + 1
+        e = (yd[j] - y) * 1000.0  # mm
+        cost += e * e + lam1 * (j * ts) * abs(e)  # (30)
+    node[0], node[1], node[2], node[3] = y, v, a, b
+    return cost
 
 
 @_jit_inline
