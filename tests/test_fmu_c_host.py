@@ -62,9 +62,10 @@ def test_c_host_runs_the_fmu_without_ld_preload(fmu_path, tmp_path):
 
 #: Cases of the strict host's contract run that must be refused with fmi2Error and at
 #: least one error message through the host's logger; ``ok_`` cases are the FMI 2.0
-#: no-ops (fmi2OK, nothing logged), and the two instantiate cases without a logger can
-#: only write to stderr.
-NO_LOGGER = {"instantiate_null_functions", "instantiate_null_logger"}
+#: no-ops (fmi2OK, nothing logged); the instantiate cases without a logger and the
+#: calls made before any instance exists can only write to stderr.
+NO_LOGGER = {"instantiate_null_functions", "instantiate_null_logger",
+             "nolive_dostep_null_instance", "nolive_getreal_foreign_instance"}
 
 
 def _contract_run(fmu_path: Path, tmp_path: Path) -> tuple[subprocess.CompletedProcess[str],
@@ -116,5 +117,7 @@ def test_the_c_contract_is_refused_never_crashed(fmu_path, tmp_path):
                  "the instance (fmi2Component) is NULL", "is not this FMU's: expected",
                  "co-simulation only", "the instance name is NULL",
                  "checksum does not match", "but the state serializes to",
-                 "the callback functions are NULL", "have no logger"):
+                 "the callback functions are NULL", "have no logger",
+                 "PneumaticCylinder FMU: fmi2DoStep refused: the instance (fmi2Component) "
+                 "is NULL"):
         assert text in r.stderr, text

@@ -104,6 +104,10 @@ static int contract(void) {
     fmi2CallbackFunctions no_logger = {NULL, calloc, free, NULL, NULL};
     char wrong_guid[256];
 
+    /* -- no instance yet: there is no logger, the message goes to stderr -- */
+    CASE("nolive_dostep_null_instance", F(fmi2DoStep)(NULL, 0.0, 1e-3, fmi2True));
+    CASE("nolive_getreal_foreign_instance", F(fmi2GetReal)(foreign, vr, 1, r));
+
     /* -- fmi2Instantiate -- */
     inst_case("instantiate_null_name", NULL, fmi2CoSimulation, guid, uri, &cb);
     inst_case("instantiate_null_guid", "x", fmi2CoSimulation, NULL, uri, &cb);
