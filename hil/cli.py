@@ -54,7 +54,7 @@ from controller.sensors import SensorConfig, SensorLayer
 from plant_fmu.fileio import path_arg
 from plant_fmu.params import InitialState, ParameterError
 
-from .config import MAX_LATENESS_S, RigConfig, RigConfigError
+from .config import MAX_LATENESS_S, RigConfig, RigConfigError, load_rig_config
 from .daq import RigError
 from .session import EXIT_RIG, EXIT_TRIP, end_status, make_daq, plant_where, rig_inputs
 from .signals import SIGPIPE, CommandSignals, Interrupted, guarded_stdout, signal_name
@@ -252,7 +252,7 @@ def check_fits_sample(name: str, conf: Any, rig_cfg: RigConfig) -> None:
 def _checked_inputs(args: argparse.Namespace) -> tuple[Any, ...]:
     """The rig config, the parameters, the plant, the reference and the controller of
     ``run``, each checked (ConfigError and friends) before the rig is touched."""
-    rig_cfg, exp, plant_params = rig_inputs(args)
+    rig_cfg, exp, plant_params = rig_inputs(args, load_rig_config)
     ts = rig_cfg.device.ts
     ref = _reference(args, exp, rig_cfg, plant_params.cylinder.stroke, ts)
     controller = rig_controller(args.controller, exp, rig_cfg)
@@ -407,8 +407,13 @@ def _main(args: argparse.Namespace, stops: CommandSignals) -> int:
 
             return cmd_identify(args, stops)
     except Interrupted as exc:
-        print(f"pneumatic-hil: {signal_name(exc.signum)} received before the rig ran: "
-              "stopped, nothing was run", file=sys.stderr)
+        if exc.after_run:  # the rig is in the safe state and closed; outputs were written
+            print(f"pneumatic-hil: {signal_name(exc.signum)} received again while the "
+                  "outputs were written: stopped (the rig was closed in the safe state)",
+                  file=sys.stderr)
+        else:
+            print(f"pneumatic-hil: {signal_name(exc.signum)} received before the rig ran: "
+                  "stopped, nothing was run", file=sys.stderr)
         return 128 + exc.signum
     except (ConfigError, RigConfigError, ReferenceError, ParameterError, ValueError) as exc:
         print(f"pneumatic-hil: error: {exc}", file=sys.stderr)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .config import RigConfig, RigConfigError, check_against_plant, load_rig_config
@@ -45,18 +47,21 @@ def plant_where(args: argparse.Namespace) -> str:
     return where
 
 
-def rig_inputs(args: argparse.Namespace) -> tuple[RigConfig, ExperimentConfig, PlantParams]:
+def rig_inputs(args: argparse.Namespace,
+               load_rig: Callable[[str | Path | None], RigConfig] = load_rig_config,
+               ) -> tuple[RigConfig, ExperimentConfig, PlantParams]:
     """The rig config (``--config``, with the options that override it), the
     parameters (``--params``) and the plant (``--mass``), each checked, and checked
     against each other (:func:`hil.config.check_against_plant`), before anything is
-    made or touched. The options a command lacks count as not given.
+    made or touched. The options a command lacks count as not given; ``load_rig``
+    reads ``--config``.
 
     Raises ``RigConfigError``, ``ConfigError`` (exit status 2)."""
     from controller.config import ConfigError, load_config
     from plant_fmu.params import ParameterError
 
     a = vars(args)
-    rig_cfg = load_rig_config(a.get("config"))
+    rig_cfg = load_rig(a.get("config"))
     exp = load_config(a.get("params"))
     v = rig_cfg.virtual
     if a.get("noise") is not None or a.get("plant") is not None:

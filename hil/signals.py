@@ -44,11 +44,13 @@ OUTPUT_CLOSED = "standard output closed (broken pipe)"
 
 
 class Interrupted(BaseException):
-    """A stop signal before the rig ran (or a second one after): ``signum``."""
+    """A stop signal before the rig ran, or a second one after (``after_run``):
+    ``signum``."""
 
-    def __init__(self, signum: int) -> None:
+    def __init__(self, signum: int, after_run: bool = False) -> None:
         super().__init__(f"{signal.Signals(signum).name} received")
         self.signum = signum
+        self.after_run = after_run
 
 
 def signal_name(signum: int) -> str:
@@ -184,7 +186,7 @@ class CommandSignals:
         if first:
             self.signum = signum
         if not (self.deferring and first):
-            raise Interrupted(signum)
+            raise Interrupted(signum, self.deferring)
 
 
 class GuardedOutput:

@@ -141,3 +141,44 @@ def test_the_exit_status_rule_is_shared() -> None:
     assert end_status(ArmingError("refused"), None) == 3
     assert end_status(None, int(signal.SIGHUP)) == 129
     assert end_status(None, None) == 0
+
+
+# the child stops in the warm-up (after the checks, before the rig is built) until signalled
+BEFORE = r"""
+import sys, time
+import controller.experiment as ex
+def warm_up(*args, **kwargs):
+    print("WARMING", file=sys.stderr, flush=True)
+    time.sleep(60)
+ex.warm_up = warm_up
+from hil.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM, signal.SIGINT])
+def test_a_signal_before_the_rig_runs_ends_the_command_in_one_line(
+        tmp_path: Path, sig: signal.Signals) -> None:
+    """Nothing to make safe yet: one line, 128 + N, and no output folder left (SIGHUP and
+    SIGTERM ended it silently by the signal, SIGINT with a KeyboardInterrupt traceback)."""
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-c", BEFORE, "run", "--rig", "virtual",
+                             "--controller", "smc3", "--duration", "1", "--no-realtime",
+                             "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        while line and "WARMING" not in line:
+            line = proc.stderr.readline()
+        assert "WARMING" in line
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + int(sig), err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines == [f"pneumatic-hil: {sig.name} received before the rig ran: stopped, "
+                     "nothing was run"], err
+    assert not out.exists()
