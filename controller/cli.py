@@ -132,6 +132,18 @@ def plant_base(args: argparse.Namespace) -> PlantParams | None:
     return fmu_defaults(path)
 
 
+def _load(args: argparse.Namespace) -> ExperimentConfig:
+    """The parameters file over :func:`plant_base`, refusals naming the FMU."""
+    import os
+
+    from plant_fmu.build import FMU_ENV
+
+    base = plant_base(args)
+    shown = (f"--fmu {str(args.fmu)!r}" if args.fmu is not None
+             else f"{FMU_ENV} = {os.environ.get(FMU_ENV)!r}")
+    return load_config(args.params, base, f"{shown} (its parameter defaults)")
+
+
 def _plant_line(args: argparse.Namespace, cfg: ExperimentConfig) -> str:
     """Where the simulated plant's parameters come from, for the run's report."""
     changed = differences(cfg.plant)
@@ -251,8 +263,7 @@ def _check_trajectory(args: argparse.Namespace, cfg: ExperimentConfig) -> Experi
 
 def _cmd_run(args: argparse.Namespace) -> int:
     check_fmu_file(args.fmu)
-    cfg = _check_trajectory(args, _apply_common(args, load_config(args.params,
-                                                                  plant_base(args))))
+    cfg = _check_trajectory(args, _apply_common(args, _load(args)))
     claim = claim_dir(args.out, files=RUN_FILES)  # refused before any simulation; held
     announce_compilation()
     result = run_one(args.controller, cfg, args.mass, args.backend, preview=_preview(args),
@@ -286,7 +297,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     check_fmu_file(args.fmu)
     if args.noise is None:  # the experiments' sensors: noise on, five seeds averaged
         args.noise = "on"
-    cfg = _apply_common(args, load_config(args.params, plant_base(args)))
+    cfg = _apply_common(args, _load(args))
     n = cfg.trajectory.build(TS, cfg.plant.cylinder.stroke).n
     runs = len(CONTROLLERS) * len(MASSES) * args.seeds
     if runs * n > MAX_TOTAL_SAMPLES:

@@ -264,15 +264,16 @@ def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, 
         raise error(f"{what} {str(p)!r}: not valid TOML ({exc})") from None
 
 
-def load_config(path: str | Path | None,
-                plant_base: PlantParams | None = None) -> ExperimentConfig:
+def load_config(path: str | Path | None, plant_base: PlantParams | None = None,
+                base_source: str = "the FMU's parameter defaults") -> ExperimentConfig:
     """Read a TOML parameters file or preset name (None: the paper's defaults).
 
     The file is read and its plant tables checked by the one reader of parameters
     files (:func:`plant_fmu.paramfile.read_params_file`, which ``pneumatic-plant
     build``/``fit`` use too); the controllers' tables are checked here. ``[plant]``
     applies over ``plant_base`` (Table 1 by default; an FMU's own parameter defaults
-    when the run uses that FMU, :func:`controller.plant.fmu_defaults`).
+    when the run uses that FMU, :func:`controller.plant.fmu_defaults`; ``base_source``
+    names it in a refusal).
 
     Raises
     ------
@@ -285,7 +286,7 @@ def load_config(path: str | Path | None,
     if path is None:
         cfg0 = ExperimentConfig(plant=base_plant)
         if plant_base is not None:
-            check_initial(None, base_plant, "the FMU's parameter defaults", ConfigError)
+            check_initial(None, base_plant, base_source, ConfigError)
         return cfg0
     p = resolve_params(path)
     hint = f" (nor a preset: {', '.join(list_presets())})"

@@ -104,3 +104,15 @@ def test_an_fmu_whose_defaults_leave_physics_is_named(tmp_path: Path, baked_fmu:
             zout.writestr(item, data)
     with pytest.raises(PlantError, match=r"bad\.fmu.*mass = -1\.0"):
         fmu_defaults(bad)
+
+
+def test_an_fmu_whose_stroke_misses_the_default_start_is_named(tmp_path: Path,
+                                                                capsys) -> None:
+    from plant_fmu.build import build_fmu
+
+    fmu = build_fmu(tmp_path / "S.fmu", params=PlantParams.from_flat({"stroke": 0.2}))
+    code = servo_main(["run", "--controller", "smc3", "--fmu", str(fmu), "--out",
+                       str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert "--fmu" in err and "S.fmu" in err and "y0 = 0.3" in err and "[initial]" in err, err
