@@ -15,19 +15,57 @@ as long as the run (the toolkit starts them from its main thread). Elsewhere, or
 prctl is refused, a daemon thread polls the parent pid twice a second.
 A parent that died before the request took effect is caught by comparing
 ``os.getppid()`` with the pid the parent passed down.
+
+Stop signals (SIGINT, SIGTERM, SIGHUP) are the parent's business: a Ctrl-C reaches the
+whole process group, and a child that took it would print its own KeyboardInterrupt
+traceback (a pool worker), or stop NOMAD behind the tuner's back (PyNomad installs its
+own SIGINT handler). The parent starts each child inside :func:`stop_signals_held`, so
+the child starts with them blocked (a blocked mask survives exec, and a signal during
+the child's start-up is never delivered), and the child keeps them blocked and ignored
+(:func:`ignore_stop_signals`). The parent then stops its children itself; SIGKILL is
+never blocked.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 POLL_S = 0.5
+#: The signals that stop a run; the parent handles them, its children never see them.
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                     if hasattr(signal, n))
+
+
+@contextlib.contextmanager
+def stop_signals_held() -> Iterator[None]:
+    """Block :data:`STOP_SIGNALS` in this thread while children (and the threads that
+    talk to them) are started in the block; a signal that arrives meanwhile is
+    delivered when the block ends."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def ignore_stop_signals() -> None:
+    """In a child: ignore :data:`STOP_SIGNALS` and keep them blocked, so that native
+    code that installs its own handler (NOMAD's for SIGINT) never receives them."""
+    for s in STOP_SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
 
 
 def _prctl_pdeathsig(sig: int) -> bool:

@@ -20,10 +20,14 @@ evaluation back end failed. Until then: ``python -m controller.tuning.cli tune|s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +36,7 @@ from controller.config import TRAJECTORY_GRAMMAR
 from controller.references import MAX_TOTAL_SAMPLES
 from plant_fmu.fileio import path_arg
 
+from ..lifeline import STOP_SIGNALS
 from ..outputs import message
 from .space import CONTROLLERS, SPACES, TuningInputError, parse_assignment, parse_bound
 
@@ -379,13 +384,116 @@ def _fmt(v: float) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
+class Stopped(BaseException):
+    """A stop signal, raised where the main thread is so that every cleanup runs (not
+    an Exception: nothing that catches errors catches it)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+#: What each way of being stopped is called in the one line that says so.
+_STOPPED: dict[int, str] = {
+    signal.SIGINT: "interrupted (SIGINT)", signal.SIGTERM: "terminated (SIGTERM)",
+    signal.SIGHUP: "hung up (SIGHUP)", signal.SIGPIPE: "its output was closed (broken pipe)"}
+
+
+def _stop(signum: int, frame: Any) -> None:
+    # a second signal ends the process at once: CPython can drop an exception raised in
+    # a weakref callback, so the first one may be lost (the children die with it)
+    for s in STOP_SIGNALS:
+        signal.signal(s, signal.SIG_DFL)
+    raise Stopped(signum)
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[None]:
+    """SIGINT, SIGTERM and SIGHUP raise :class:`Stopped` in the block (main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, _stop) for s in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
+
+
+def _say(line: str) -> None:
+    """One line on stderr; a closed stderr (a broken pipe, a hung-up terminal) is not
+    an error then."""
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        _to_devnull(sys.stderr)
+
+
+def _to_devnull(stream: Any) -> None:
+    """Point a closed standard stream at /dev/null, so that the interpreter's last
+    flush at exit does not report the broken pipe again."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, stream.fileno())
+        os.close(fd)
+    except (OSError, ValueError):
+        pass
+
+
+def _stopped_exit(command: str, signum: int, kept: str) -> int:
+    """The one line and the exit status (128 + the signal, as every command) of a run
+    stopped by ``signum``."""
+    if signum == signal.SIGPIPE:
+        _to_devnull(sys.stdout)
+    _say(f"pneumatic-servo {command}: {_STOPPED.get(signum, signal.Signals(signum).name)}; "
+         f"{kept}")
+    return 128 + int(signum)
+
+
+def _signalled(command: str, run: Callable[[], int], kept: Callable[[], str]) -> int:
+    """``run()`` with the stop signals handled: a signal, a Ctrl-C or a closed output
+    pipe ends it with one line saying what happened and what was kept (``kept()``)."""
+    try:
+        with _stop_on_signals():
+            return run()
+    except Stopped as exc:
+        return _stopped_exit(command, exc.signum, kept())
+    except KeyboardInterrupt:  # before the handler was installed
+        return _stopped_exit(command, signal.SIGINT, kept())
+    except BrokenPipeError:
+        return _stopped_exit(command, signal.SIGPIPE, kept())
+
+
 def run_tune(args: argparse.Namespace) -> int:
-    """The ``tune`` command (returns the exit code)."""
+    """The ``tune`` command (returns the exit code): 128 + N on signal N (SIGINT 130,
+    SIGTERM 143, SIGHUP 129, a closed output pipe 141), the finished evaluations kept
+    in the history."""
+    out = args.out or Path("out/tune") / f"{args.controller}.toml"
+    history = args.history or out.with_suffix(".history.jsonl")
+    started = [math.inf]
+
+    def kept() -> str:
+        from .history import read_history
+
+        if not Path(history).is_file() or Path(history).stat().st_mtime < started[0]:
+            return "nothing was evaluated"
+        try:
+            n = len(read_history(history)[1])
+        except (OSError, TuningInputError):
+            return f"the finished evaluations are in {str(history)!r}"
+        done = out.is_file() and out.stat().st_mtime >= started[0]
+        return (f"{n} evaluation(s) are kept in {str(history)!r}"
+                + (f" and the result in {str(out)!r}" if done else
+                   " (add --resume to continue)"))
+
+    return _signalled("tune", lambda: _run_tune(args, out, history, started), kept)
+
+
+def _run_tune(args: argparse.Namespace, out: Path, history: Path, started: list[float]) -> int:
     from .evaluators import EvaluatorError
     from .tuner import NoFeasiblePointError, OptimizerCrashError, tune
 
-    out = args.out or Path("out/tune") / f"{args.controller}.toml"
-    history = args.history or out.with_suffix(".history.jsonl")
     try:
         bounds = dict(parse_bound(b) for b in args.bound)
         x0 = {**_start_from_params(args), **dict(parse_assignment(a) for a in args.x0)}
@@ -395,6 +503,7 @@ def run_tune(args: argparse.Namespace) -> int:
     except (TuningInputError, EvaluatorError) as exc:
         print(f"pneumatic-servo tune: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    started[0] = time.time() - 1.0  # mtimes have a coarse clock on some file systems
     try:
         res = tune(args.controller, sps_max=args.sps_max, max_evals=args.max_evals,
                    seed=args.seed, trajectory=args.trajectory, plant=plant, bounds=bounds,
@@ -410,13 +519,14 @@ def run_tune(args: argparse.Namespace) -> int:
     except (OptimizerCrashError, EvaluatorError) as exc:
         print(f"pneumatic-servo tune: failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except BrokenPipeError:
+        raise
     except OSError as exc:  # --out / --history refused or not writable (names the path)
         print(f"pneumatic-servo tune: error: {message(exc)}", file=sys.stderr)
         return EXIT_INPUT
-    except KeyboardInterrupt:
-        print(f"pneumatic-servo tune: interrupted; the finished evaluations are in {history} "
-              "(add --resume to continue)", file=sys.stderr)
-        return 130
+    except BaseException:  # a signal: the running evaluations are not waited for
+        ev.abort()
+        raise
     finally:
         ev.close()
     sp = SPACES[args.controller]
@@ -461,7 +571,23 @@ def parse_controllers(text: str) -> list[str]:
 
 
 def run_sweep(args: argparse.Namespace) -> int:
-    """The ``sweep`` command (returns the exit code)."""
+    """The ``sweep`` command (returns the exit code): 128 + N on signal N, as tune, the
+    finished runs kept in ``results.partial.csv``."""
+    started = [math.inf]
+
+    def kept() -> str:
+        partial, whole = args.out / "results.partial.csv", args.out / "results.csv"
+        if partial.is_file() and partial.stat().st_mtime >= started[0]:
+            rows = max(0, partial.read_bytes().count(b"\n") - 1)
+            return f"{rows} finished run(s) are kept in {str(partial)!r}"
+        if whole.is_file() and whole.stat().st_mtime >= started[0]:
+            return f"every run finished: {str(whole)!r} is written"
+        return "nothing was run"
+
+    return _signalled("sweep", lambda: _run_sweep(args, started), kept)
+
+
+def _run_sweep(args: argparse.Namespace, started: list[float]) -> int:
     from .evaluators import EvaluatorError
     from .paramfile import check_file, load_controller_params, load_model, read
     from .sweep import (
@@ -521,6 +647,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     except (TuningInputError, EvaluatorError) as exc:
         print(f"pneumatic-servo sweep: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    started[0] = time.time() - 1.0
     try:
         rows = sweep(controllers, points, params=params, base_plant=base_plant, model=model,
                      trajectory=args.trajectory,
@@ -534,9 +661,14 @@ def run_sweep(args: argparse.Namespace) -> int:
         print(f"pneumatic-servo sweep: failed: {exc} (finished runs are in "
               f"{args.out / 'results.partial.csv'})", file=sys.stderr)
         return EXIT_FAILED
+    except BrokenPipeError:
+        raise
     except OSError as exc:  # --out refused or not writable (names the path)
         print(f"pneumatic-servo sweep: error: {message(exc)}", file=sys.stderr)
         return EXIT_INPUT
+    except BaseException:  # a signal: the running runs are not waited for
+        ev.abort()
+        raise
     finally:
         ev.close()
     failed = [r for r in rows if not r.get("ok")]

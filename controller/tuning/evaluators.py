@@ -24,7 +24,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from ..lifeline import die_with_parent
+from ..lifeline import die_with_parent, ignore_stop_signals, stop_signals_held
 from ..progress import announce_compilation
 from .objective import evaluate
 
@@ -58,6 +58,9 @@ class InlineEvaluator:
 
     def close(self) -> None:
         """Nothing to release."""
+
+    def abort(self) -> None:
+        """Nothing to stop."""
 
 
 class PoolEvaluator:
@@ -93,15 +96,20 @@ class PoolEvaluator:
             self._pool.shutdown(wait=False, cancel_futures=True)
         self._pool = None
 
+    def _submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        # workers are spawned (and the pool's threads started) in submit: with the stop
+        # signals held, so that they start with them blocked (controller.lifeline)
+        with stop_signals_held():
+            return self._executor().submit(fn, *args)
+
     def warm_up(self) -> None:
         """Start every worker and import the project there (numba caches loaded)."""
-        ex = self._executor()
-        list(ex.map(_warm, range(self.n_workers)))
+        for f in [self._submit(_warm, i) for i in range(self.n_workers)]:
+            f.result()
 
     def map_unordered(self, tasks: Sequence[Task]) -> Iterator[tuple[int, dict[str, Any]]]:
         """Yield ``(i, result)`` as tasks finish (any order)."""
-        ex = self._executor()
-        futures: dict[Future, int] = {ex.submit(self._evaluate, dict(t)): i
+        futures: dict[Future, int] = {self._submit(self._evaluate, dict(t)): i
                                       for i, t in enumerate(tasks)}
         lost: list[int] = []
         pending = set(futures)
@@ -118,7 +126,7 @@ class PoolEvaluator:
         self._reset()
         for i in sorted(lost):
             try:
-                res = self._executor().submit(self._evaluate, dict(tasks[i])).result()
+                res = self._submit(self._evaluate, dict(tasks[i])).result()
             except BrokenProcessPool as exc:
                 self._reset()
                 res = _died(f"worker process died while evaluating this point ({exc}); "
@@ -126,15 +134,33 @@ class PoolEvaluator:
             yield i, res
 
     def close(self) -> None:
-        """Shut the pool down."""
+        """Shut the pool down (the running tasks finish first)."""
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
+    def abort(self) -> None:
+        """Stop now (a signal): the running tasks are lost, the workers killed and
+        reaped, so no process and no traceback outlives the run."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        # the executor has no public way to end its workers before 3.14
+        # (terminate_workers); its worker table is stable from 3.8 on
+        procs = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            if proc.is_alive():
+                proc.kill()
+        for proc in procs:
+            proc.join(timeout=5)
+
 
 def _worker_init(parent_pid: int) -> None:
-    """Pool worker start: die with the parent; say so when numba compiles here."""
+    """Pool worker start: die with the parent, leave the stop signals to it; say so
+    when numba compiles here."""
     die_with_parent(parent_pid)
+    ignore_stop_signals()
     announce_compilation(who=f"worker {os.getpid()}")
 
 
@@ -214,6 +240,11 @@ class DaskEvaluator:
         """Close the client if this evaluator opened it."""
         if self._own:
             self.client.close()
+            self._own = False
+
+    def abort(self) -> None:
+        """Stop now: as :meth:`close` (the scheduler drops the released futures)."""
+        self.close()
 
 
 def make_evaluator(workers: int | None = None, dask: str | None = None,

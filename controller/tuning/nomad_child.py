@@ -26,7 +26,7 @@ import sys
 from multiprocessing.connection import Connection
 from typing import Any
 
-from ..lifeline import die_with_parent
+from ..lifeline import die_with_parent, ignore_stop_signals
 
 
 def _jsonable(obj: Any) -> Any:
@@ -49,15 +49,26 @@ def child_main(conn: Connection, spec_json: str) -> None:
     spec = json.loads(spec_json)
     if spec.get("parent_pid") is not None:
         die_with_parent(int(spec["parent_pid"]))
+    # a Ctrl-C is the tuner's to handle (NOMAD would catch it and stop on its own)
+    ignore_stop_signals()
     # NOMAD's native messages ("All variables are granular...") go to stderr, keeping
     # the tuner's stdout for its results
     sys.stdout.flush()
     os.dup2(2, 1)
+    def send(msg: dict[str, Any]) -> None:
+        try:
+            conn.send_bytes(json.dumps(msg).encode())
+        except OSError:  # the tuner closed the pipe (it was stopped): nobody to tell
+            os._exit(0)
+
     def blackbox(block: Any) -> list[int]:
         xs = [block.get_x(k) for k in range(block.size())]
         points = [[x.get_coord(i) for i in range(x.size())] for x in xs]
-        conn.send_bytes(json.dumps({"type": "block", "points": points}).encode())
-        reply = json.loads(conn.recv_bytes())
+        send({"type": "block", "points": points})
+        try:
+            reply = json.loads(conn.recv_bytes())
+        except (EOFError, OSError):  # the same, while it evaluated the block
+            os._exit(0)
         if reply["type"] == "stop":
             conn.close()
             os._exit(0)
@@ -73,9 +84,9 @@ def child_main(conn: Connection, spec_json: str) -> None:
     try:
         import PyNomad
     except ImportError as exc:
-        conn.send_bytes(json.dumps({"type": "error", "message": f"cannot import PyNomad "
-                                    f"(pip install PyNomadBBO==4.6.0): {exc}"}).encode())
+        send({"type": "error", "message": f"cannot import PyNomad (pip install "
+              f"PyNomadBBO==4.6.0): {exc}"})
         return
     result = PyNomad.optimize(blackbox, spec["x0"], spec["lb"], spec["ub"], spec["params"])
-    conn.send_bytes(json.dumps({"type": "done", "result": _jsonable(result)}).encode())
+    send({"type": "done", "result": _jsonable(result)})
     conn.close()

@@ -233,6 +233,10 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
                         last = now
                         progress(f"[sweep] {done}/{len(tasks)} runs, {now:.1f} s: "
                                  f"{_point_text(row, factors)}")
+        except BaseException:
+            if own:  # a signal or an error: the running runs are not waited for
+                ev.abort()
+            raise
         finally:
             if own:
                 ev.close()

@@ -49,6 +49,7 @@ import numpy as np
 from plant_fmu.checks import Range, check_value
 from plant_fmu.fileio import stderr_line
 
+from ..lifeline import stop_signals_held
 from ..outputs import OutputError, claim_file, write_json, write_text
 from ..progress import announce_compilation
 from . import paramfile
@@ -462,7 +463,8 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
             parent_conn, child_conn = ctx.Pipe()
             proc = ctx.Process(target=nomad_target, args=(child_conn, json.dumps(spec)),
                                name=f"nomad-{controller}-{a}", daemon=True)
-            proc.start()
+            with stop_signals_held():  # the child leaves the stop signals to this process
+                proc.start()
             child_conn.close()
             finished = False
             try:
@@ -528,6 +530,9 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
                                                            "outputs": outputs}).encode())
                     except OSError:  # the child died while we evaluated its block
                         break
+            except BaseException:  # a signal (or an error): NOMAD ends now, quietly
+                proc.kill()
+                raise
             finally:
                 parent_conn.close()
                 proc.join(timeout=10)
@@ -563,6 +568,10 @@ def _tune_claimed(controller: str, *, space: SearchSpace, sps_max: float, max_ev
             bound_overrides={k: list(v) for k, v in (bounds or {}).items()},
             nomad_extra=list(extra_nomad),
             evaluator=getattr(evaluator, "label", type(evaluator).__name__))
+    except BaseException:
+        if own_eval:  # a signal or an error: the running evaluations are not waited for
+            evaluator.abort()
+        raise
     finally:
         history.close()
         if own_eval:
@@ -598,6 +607,9 @@ def fmu_evaluate(tasks: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     ev = PoolEvaluator(1)
     try:
         res = dict(ev.map_unordered(tasks))
+    except BaseException:
+        ev.abort()
+        raise
     finally:
         ev.close()
     return [res[i] for i in range(len(tasks))]
