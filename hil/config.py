@@ -526,12 +526,41 @@ def _channel_keys(cfg: RigConfig) -> list[tuple[str, str, str]]:
     return keys
 
 
+#: X Series default input terminals of a counter in encoder mode: A (Source) and B
+#: (Aux) as PFI numbers (Z, Gate, is not used); PFI n is port1/line n for n < 8 and
+#: port2/line n-8 for 8 <= n < 16.
+COUNTER_AB_PFI = {0: (8, 10), 1: (3, 11), 2: (0, 2), 3: (5, 7)}
+
+
+def _pfi_line(n: int) -> str:
+    return f"port1/line{n}" if n < 8 else f"port2/line{n - 8}"
+
+
+def _pins(kind: str, rest: str, terminal: str, key: str, value: str) -> dict[str, str]:
+    """The card's terminals a checked channel name uses, each with why (empty: its
+    own name): an AI channel in DIFF mode also takes its negative input, ai(N+8); a
+    counter (ctr0..3) in encoder mode its A/B input lines."""
+    n = int(re.findall(r"\d+", rest)[-1])
+    if kind == "ai" and terminal == "DIFF":
+        if n % 16 >= 8:
+            raise RigConfigError(
+                f"{key} = {value!r}: with [device] ai_terminal = 'DIFF' ai{n} is the "
+                f"negative input of ai{n - 8}; expected ai0..ai7 (of each bank of 16)")
+        return {rest: "", f"ai{n + 8}": f"the negative input of ai{n} in DIFF mode"}
+    if kind == "ctr" and n in COUNTER_AB_PFI:
+        a, b = COUNTER_AB_PFI[n]
+        return {rest: "", _pfi_line(a): f"PFI{a}, the encoder's A input on ctr{n}",
+                _pfi_line(b): f"PFI{b}, the encoder's B input on ctr{n}"}
+    return {rest: ""}
+
+
 def check_across(cfg: RigConfig) -> None:
     """The rules between the tables of a rig config (each table checks its own fields):
 
     * every channel, counter and line names one physical channel of its kind on the
-      card ``[device] name``, and no physical channel is used twice (after
-      normalising case, spaces and ranges: :func:`channels`);
+      card ``[device] name``, and no terminal of the card is used twice (after
+      normalising case, spaces and ranges: :func:`channels`; a DIFF input also takes
+      ai(N+8), an encoder counter its A/B lines, :data:`COUNTER_AB_PFI`);
     * the card's input range ``[device] ai_min_v..ai_max_v`` contains each sensor's
       fault band with room on both sides: a disconnected input (or one at a rail),
       clipped at the range's edge, must read outside the band to be detected;
@@ -547,7 +576,7 @@ def check_across(cfg: RigConfig) -> None:
     """
     dev = cfg.device
     device = "".join(dev.name.split()).lower()
-    seen: dict[str, tuple[str, str]] = {}
+    seen: dict[str, tuple[str, str, str]] = {}
     for key, value, kind in _channel_keys(cfg):
         pattern, what = _KINDS[kind]
         try:
@@ -564,12 +593,15 @@ def check_across(cfg: RigConfig) -> None:
         if card != device:
             raise RigConfigError(f"{key} = {value!r}: on device {card!r}, expected the "
                                  f"card [device] name = {dev.name!r}")
-        if name in seen:
-            k0, v0 = seen[name]
-            raise RigConfigError(f"{key} = {value!r} and {k0} = {v0!r} are the same "
-                                 f"physical channel ({name}): expected every channel, "
-                                 "counter and line used once")
-        seen[name] = (key, value)
+        for pin, why in _pins(kind, rest, dev.ai_terminal, key, value).items():
+            if pin in seen:
+                k0, v0, why0 = seen[pin]
+                how = "; ".join(w for w in (why0, why) if w)
+                raise RigConfigError(
+                    f"{key} = {value!r} and {k0} = {v0!r} use the same physical channel "
+                    f"({card}/{pin}{': ' + how if how else ''}): expected every channel, "
+                    "counter and line used once")
+            seen[pin] = (key, value, why)
     for n, s in zip(("pa", "pb", "supply"), cfg.sensors.all(), strict=True):
         if not dev.ai_min_v < s.fault_low_v or not s.fault_high_v < dev.ai_max_v:
             raise RigConfigError(
