@@ -20,6 +20,12 @@ Tables and keys (all optional; unknown tables or keys are errors)::
     [virtual]   plant, noise, filter_hz, seed
     [log]       flush_interval_s
 
+Every number has a declared range. The rules between tables (each channel on the card
+and each terminal used once, the fault bands inside the card's input range, timeouts
+against the sample period, ...) are :func:`check_across`, run whenever a
+:class:`RigConfig` is built; the rules against the plant (the stroke, the supply
+pressure) :func:`check_against_plant`, run by both commands.
+
 The decisions behind the defaults (P51-100 scaling, X4 and the distance per
 pulse, the safe state, on-demand digital outputs) are in docs/hil.md.
 """

@@ -438,7 +438,8 @@ def cmd_identify(args: argparse.Namespace, stops: CommandSignals | None = None) 
     except (SafetyTrip, ArmingError) as exc:
         signum = getattr(exc, "signum", None)
         status = end_status(exc, signum if signum is not None else late)
-        print(f"  STOPPED in the safe state ({rig_cfg.valves.safe_state}): {exc}")
+        why = exc.reason if isinstance(exc, SafetyTrip) else str(exc)
+        print(f"  STOPPED in the safe state ({rig_cfg.valves.safe_state}): {why}")
         print(f"  wrote {a.out}/timeseries.csv, {a.out}/identify.json")
         return status
     except PlantError as exc:
