@@ -222,6 +222,8 @@ class RigPlant:
         if not self._running or self._meas is None or self._raw is None:
             raise ArmingError("RigPlant.arm: call reset() first (the rig is not running)")
         problems: list[str] = []
+        if self.signals.pending is not None:
+            problems.append(f"stop requested ({self.signals.pending})")
         if self.trip_reason is not None:
             problems.append(f"tripped ({self.trip_reason}); call reset() to clear")
         problems += self.monitor.arming_problems(self._raw, self._meas)

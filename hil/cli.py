@@ -315,7 +315,7 @@ def _run(args: argparse.Namespace, stops: CommandSignals, out: Path) -> tuple[bo
           flush=True)
     result = None
     ended: BaseException | None = None
-    stops.defer()  # from here on a first signal stops the run; the outputs are written
+    stops.defer(rig.signals)  # a first signal now stops the run; the outputs are written
     try:
         with rig:
             result = run_closed_loop(rig, controller, ref, sensors=sensors, initial=initial,

@@ -304,7 +304,8 @@ def segment_table(ctrl: ExcitationController) -> list[dict[str, object]]:
 
 def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, duration: float,
                  seed: int, out: str | Path, arm: bool = False, pacing: str = "realtime",
-                 progress: Callable[[str], object] = print) -> dict[str, object]:
+                 progress: Callable[[str], object] = print,
+                 stops: CommandSignals | None = None) -> dict[str, object]:
     """Run the experiment; write ``timeseries.csv`` and ``identify.json`` in ``out``.
 
     Returns the summary written to ``identify.json``. Raises what
@@ -340,6 +341,8 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
     out_p.mkdir(parents=True, exist_ok=True)
     plant = RigPlant(daq, cfg, reference=ref, mode_set=ctrl.mode_set,
                      log_path=out_p / "timeseries.csv", arm_after_reset=arm)
+    if stops is not None:  # a first signal now stops the run; the outputs are written
+        stops.defer(plant.signals)
     stopped = None
     try:
         with plant:
@@ -428,16 +431,14 @@ def cmd_identify(args: argparse.Namespace, stops: CommandSignals | None = None) 
     if a.rig == "nidaq" and not a.arm:
         print("nidaq rig NOT armed (no --arm): the valves stay in the safe state (dry run)")
     print(f"identify on the {a.rig} rig, {a.duration:g} s", flush=True)
-    if stops is not None:
-        stops.defer()  # from here on a first signal stops the run; the outputs are written
-    late = None if stops is None else stops.signum
     try:
         s = run_identify(a.rig, rig_cfg, plant, a.duration, a.seed,
                          a.out, arm=bool(a.arm),
-                         pacing="free" if a.free_run else "realtime")
+                         pacing="free" if a.free_run else "realtime", stops=stops)
     except (SafetyTrip, ArmingError) as exc:
         signum = getattr(exc, "signum", None)
-        status = end_status(exc, signum if signum is not None else late)
+        status = end_status(exc, signum if signum is not None else
+                            (None if stops is None else stops.signum))
         why = exc.reason if isinstance(exc, SafetyTrip) else str(exc)
         print(f"  STOPPED in the safe state ({rig_cfg.valves.safe_state}): {why}")
         print(f"  wrote {a.out}/timeseries.csv, {a.out}/identify.json")

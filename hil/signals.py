@@ -116,6 +116,15 @@ class SignalTrap:
         self.on_signal(reason, again)
         self.pending = reason
 
+    def note(self, signum: int) -> None:
+        """Record a stop request that came before the handlers were installed (from
+        :class:`CommandSignals`): the rig refuses to arm, a running loop stops at the
+        next sample."""
+        if self.signum is None:
+            self.signum = signum
+        if self.pending is None:
+            self.pending = f"{signal.Signals(signum).name} received"
+
     def _handler(self, signum: int, frame: FrameType | None) -> None:
         # not raising on the first signal lets the current sample finish, so the log
         # gets the next sample's row with the valves in the safe state
@@ -161,6 +170,7 @@ class CommandSignals:
     def __init__(self) -> None:
         self.signum: int | None = None
         self.deferring = False
+        self.forward: SignalTrap | None = None
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> CommandSignals:
@@ -177,15 +187,23 @@ class CommandSignals:
                 pass
         self._old.clear()
 
-    def defer(self) -> None:
-        """From now on the first signal is only recorded."""
+    def defer(self, forward: SignalTrap | None = None) -> None:
+        """From now on the first signal is only recorded, and passed on to the rig's
+        ``forward`` trap (:meth:`SignalTrap.note`) for the moments before it installs
+        its own handlers: a rig told to stop never arms."""
         self.deferring = True
+        self.forward = forward
 
     def _handler(self, signum: int, frame: FrameType | None) -> None:
         first = self.signum is None
         if first:
             self.signum = signum
+            if self.forward is not None:
+                self.forward.note(signum)
         if not (self.deferring and first):
+            # SHARP_EDGES: an exception raised here can be dropped (inside a weakref
+            # callback): the default action ends the process on the next signal
+            signal.signal(signum, signal.SIG_DFL)
             raise Interrupted(signum, self.deferring)
 
 

@@ -182,3 +182,46 @@ def test_a_signal_before_the_rig_runs_ends_the_command_in_one_line(
     assert lines == [f"pneumatic-hil: {sig.name} received before the rig ran: stopped, "
                      "nothing was run"], err
     assert not out.exists()
+
+
+def test_a_signal_before_the_rig_installs_its_handlers_keeps_it_disarmed(tmp_path) -> None:
+    """Between the command's handlers and the rig's (the rig being built and started)
+    a first signal is only recorded; it is passed on, so the rig refuses to arm and the
+    status is the signal's, instead of the run going on to its end."""
+    import os
+
+    from hil.bridge import ArmingError, RigPlant
+    from hil.clock import ManualTime
+    from hil.signals import CommandSignals
+    from hil.virtual import VirtualDaq
+
+    clock = ManualTime()
+    daq = VirtualDaq(time_source=clock)
+    rig = RigPlant(daq, install_signals=False, realtime=False, time_source=clock,
+                   arm_after_reset=True)
+    with CommandSignals() as stops:
+        stops.defer(rig.signals)
+        os.kill(os.getpid(), signal.SIGHUP)  # recorded, no exception
+        with rig, pytest.raises(ArmingError, match=r"stop requested \(SIGHUP received\)"):
+            rig.reset()
+        assert not rig.armed and daq.levels == (False,) * 4
+    assert stops.signum == rig.signals.signum == signal.SIGHUP
+
+
+def test_guarded_output_survives_a_closed_pipe() -> None:
+    import os
+
+    from hil.signals import GuardedOutput, output_closed
+
+    r, w = os.pipe()
+    stream = os.fdopen(w, "w")
+    assert not output_closed(w)
+    os.close(r)
+    assert output_closed(w)  # found without writing
+    g = GuardedOutput(stream)
+    g.write("report\n")
+    g.flush()  # EPIPE: recorded, not raised
+    assert g.failed is not None and g.broken_pipe
+    g.write("more\n")
+    g.flush()
+    stream.close()  # its buffer now goes to /dev/null: no error at exit either
