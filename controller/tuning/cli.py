@@ -499,6 +499,16 @@ def _run_tune(args: argparse.Namespace, out: Path, history: Path, started: list[
         x0 = {**_start_from_params(args), **dict(parse_assignment(a) for a in args.x0)}
         plant = _plant(args.plant)
         _check_tune_inputs(args, plant)
+        # an input is never an output (--out naming the --params file it starts from)
+        inputs = [("--params", args.params)] if args.params and Path(args.params).is_file() \
+            else []
+        inputs += [("--plant", it) for it in args.plant if "=" not in it]
+        from .owned import check_distinct
+
+        for what, path in inputs:
+            check_distinct({what: path, "--out": out,
+                            "the JSON sidecar of --out": out.with_suffix(".json"),
+                            "--history": history})
         ev = _evaluator(args)
     except (TuningInputError, EvaluatorError) as exc:
         print(f"pneumatic-servo tune: error: {exc}", file=sys.stderr)

@@ -40,6 +40,7 @@ import numpy as np
 
 from ..outputs import atomic_open, claim_dir, csv_field, writing
 from .objective import check_conditions, check_tasks
+from .owned import check_replaceable
 from .space import CONTROLLERS, TuningInputError, number_text, parse_bound
 
 #: Metric columns of the results table (paper units) and their axis labels.
@@ -205,6 +206,10 @@ def sweep(controllers: Sequence[str], points: Sequence[Mapping[str, float]], *,
                                       *(f"{m}.png" for m in METRICS)))
     try:
         out = claim.path
+        # only what a sweep wrote is replaced (a table of one's own there is refused)
+        for name, kind in (("results.csv", "sweep-table"), ("results.partial.csv", "sweep-table"),
+                           *((f"{m}.png", "sweep-figure") for m in METRICS if plots)):
+            check_replaceable(out / name, kind, f"--out {str(out)!r}:")
         if progress is not None:  # an inline evaluator compiles here (pool workers say so too)
             from ..progress import announce_compilation
 

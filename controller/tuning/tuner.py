@@ -63,6 +63,7 @@ from .objective import (
     make_reference,
     trajectory_spec,
 )
+from .owned import check_distinct, check_replaceable
 from .space import SearchSpace, TuningInputError, get_space
 
 #: SPS_max of (42): SPS is never negative, and 0 would be a controller that never switches.
@@ -362,6 +363,17 @@ def tune(controller: str, *, sps_max: float = 15.0, max_evals: int = 500, seed: 
               "fixed": [list(kv) for kv in space.fixed], "sps_max_per_s": float(sps_max),
               "trajectory": trajectory, "plant": plant, "seed": seed,
               "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    # only what the tuner wrote is replaced: a file of one's own at --out or its sidecar,
+    # or two outputs on one path, are refused before anything runs (the history: History)
+    if out is not None and Path(out).suffix == ".json":
+        raise TuningInputError(f"--out {str(out)!r}: a .json name is its JSON sidecar's; "
+                               "give the result (TOML) another name, e.g. .toml")
+    sidecar = Path(out).with_suffix(".json") if out is not None else None
+    check_distinct({"--out": out, "the JSON sidecar of --out": sidecar,
+                    "--history": history_path})
+    if out is not None and sidecar is not None:
+        check_replaceable(out, "tune-result", "--out")
+        check_replaceable(sidecar, "tune-sidecar", "the JSON sidecar of --out,")
     # claimed before anything runs: a bad or busy --out / --history costs no simulation
     claims = []
     try:
