@@ -133,15 +133,35 @@ def plant_base(args: argparse.Namespace) -> PlantParams | None:
 
 
 def _load(args: argparse.Namespace) -> ExperimentConfig:
-    """The parameters file over :func:`plant_base`, refusals naming the FMU."""
+    """The parameters file over :func:`plant_base`."""
+    return load_config(args.params, plant_base(args))
+
+
+def _plant_source(args: argparse.Namespace) -> str:
+    """Whose plant the run simulates, for a refusal: the parameters file, the FMU."""
     import os
 
     from plant_fmu.build import FMU_ENV
 
-    base = plant_base(args)
-    shown = (f"--fmu {str(args.fmu)!r}" if args.fmu is not None
-             else f"{FMU_ENV} = {os.environ.get(FMU_ENV)!r}")
-    return load_config(args.params, base, f"{shown} (its parameter defaults)")
+    parts = []
+    if args.params is not None:
+        parts.append(f"--params {str(args.params)!r} [plant]")
+    if args.backend == "fmu" and args.fmu is not None:
+        parts.append(f"--fmu {str(args.fmu)!r} (its defaults)")
+    elif args.backend == "fmu" and os.environ.get(FMU_ENV):
+        parts.append(f"{FMU_ENV} = {os.environ[FMU_ENV]!r} (its defaults)")
+    return " over ".join(parts) or "Table 1"
+
+
+def _check_reference(args: argparse.Namespace, cfg: ExperimentConfig) -> None:
+    """The reference built once against the plant's stroke: a refusal names whose
+    plant it is (a shorter stroke in the parameters file or the FMU) and what to give."""
+    try:
+        cfg.trajectory.build(TS, cfg.plant.cylinder.stroke)
+    except ReferenceError as exc:
+        raise ConfigError(f"the trajectory does not fit the plant of {_plant_source(args)} "
+                          f"(stroke {cfg.plant.cylinder.stroke:g} m): {exc}; give a "
+                          "[trajectory] table or --trajectory that fits") from None
 
 
 def _plant_line(args: argparse.Namespace, cfg: ExperimentConfig) -> str:
@@ -264,6 +284,7 @@ def _check_trajectory(args: argparse.Namespace, cfg: ExperimentConfig) -> Experi
 def _cmd_run(args: argparse.Namespace) -> int:
     check_fmu_file(args.fmu)
     cfg = _check_trajectory(args, _apply_common(args, _load(args)))
+    _check_reference(args, cfg)
     claim = claim_dir(args.out, files=RUN_FILES)  # refused before any simulation; held
     announce_compilation()
     result = run_one(args.controller, cfg, args.mass, args.backend, preview=_preview(args),
@@ -298,6 +319,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if args.noise is None:  # the experiments' sensors: noise on, five seeds averaged
         args.noise = "on"
     cfg = _apply_common(args, _load(args))
+    _check_reference(args, cfg)
     n = cfg.trajectory.build(TS, cfg.plant.cylinder.stroke).n
     runs = len(CONTROLLERS) * len(MASSES) * args.seeds
     if runs * n > MAX_TOTAL_SAMPLES:

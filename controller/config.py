@@ -47,7 +47,7 @@ else:  # Python 3.10: the same parser from PyPI
 
 from plant_fmu import fileio
 from plant_fmu.paramfile import TABLES as PARAMS_FILE_TABLES
-from plant_fmu.paramfile import check_initial, read_params_file
+from plant_fmu.paramfile import read_params_file
 from plant_fmu.params import InitialState, PlantParams
 
 from . import schema
@@ -264,16 +264,15 @@ def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, 
         raise error(f"{what} {str(p)!r}: not valid TOML ({exc})") from None
 
 
-def load_config(path: str | Path | None, plant_base: PlantParams | None = None,
-                base_source: str = "the FMU's parameter defaults") -> ExperimentConfig:
+def load_config(path: str | Path | None,
+                plant_base: PlantParams | None = None) -> ExperimentConfig:
     """Read a TOML parameters file or preset name (None: the paper's defaults).
 
     The file is read and its plant tables checked by the one reader of parameters
     files (:func:`plant_fmu.paramfile.read_params_file`, which ``pneumatic-plant
     build``/``fit`` use too); the controllers' tables are checked here. ``[plant]``
     applies over ``plant_base`` (Table 1 by default; an FMU's own parameter defaults
-    when the run uses that FMU, :func:`controller.plant.fmu_defaults`; ``base_source``
-    names it in a refusal).
+    when the run uses that FMU, :func:`controller.plant.fmu_defaults`).
 
     Raises
     ------
@@ -284,10 +283,7 @@ def load_config(path: str | Path | None, plant_base: PlantParams | None = None,
     """
     base_plant = plant_base if plant_base is not None else PlantParams()
     if path is None:
-        cfg0 = ExperimentConfig(plant=base_plant)
-        if plant_base is not None:
-            check_initial(None, base_plant, base_source, ConfigError)
-        return cfg0
+        return ExperimentConfig(plant=base_plant)
     p = resolve_params(path)
     hint = f" (nor a preset: {', '.join(list_presets())})"
     pf = read_params_file(p, ConfigError, base_plant, "parameters file", hint)
@@ -320,12 +316,6 @@ def load_config(path: str | Path | None, plant_base: PlantParams | None = None,
         except ReferenceError as exc:
             raise ConfigError(f"{where} [trajectory]: {exc}") from None
         changes["trajectory"] = spec
-    elif "plant" in data:  # the default reference must fit a changed stroke too
-        try:
-            cfg.trajectory.build(TS, pf.plant.cylinder.stroke)
-        except ReferenceError as exc:
-            raise ConfigError(f"{where} [plant]: the default trajectory does not fit the "
-                              f"plant ({exc}); give one in a [trajectory] table") from None
     return dataclasses.replace(cfg, **changes)
 
 

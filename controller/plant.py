@@ -135,6 +135,13 @@ class _Base:
             raise PlantClosedError(f"{type(self).__name__} is closed")
 
 
+def _mid_stroke(params: PlantParams) -> InitialState:
+    """A plant's default initial state: at rest mid-stroke (InitialState's defaults,
+    y0 = 0.3 m, for Table 1's 0.6 m stroke, so a shorter stroke does not refuse the
+    plant's own default; a run resets to its reference's first position anyway)."""
+    return InitialState(y0=0.5 * params.cylinder.stroke)
+
+
 class InProcessPlant(_Base):
     """The plant core in this process (:class:`plant_fmu.model.PlantModel`).
 
@@ -151,7 +158,7 @@ class InProcessPlant(_Base):
     def __init__(self, params: PlantParams | None = None, initial: InitialState | None = None,
                  ts: float = TS_DEFAULT) -> None:
         self.params = params if params is not None else PlantParams()
-        self.initial = initial if initial is not None else InitialState()
+        self.initial = initial if initial is not None else _mid_stroke(self.params)
         self.ts = _check_ts(ts)
         self._model = PlantModel(self.params, self.initial)
         self._n = 0
@@ -293,9 +300,8 @@ class FmuPlant(_Base):
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
 
-        self.initial = initial if initial is not None else InitialState()
-        if params is not None:
-            self.initial.check(params)
+        if params is not None and initial is not None:
+            initial.check(params)
         self.ts = _check_ts(ts)
         self._instantiated = False
         self._closed = True  # until instantiated: close() has nothing to free
@@ -322,6 +328,7 @@ class FmuPlant(_Base):
                              f"interface; {expected}")
         self.fmu_defaults = _md_defaults(md, f"FmuPlant: fmu_path = {str(path)!r}")
         self.params = params if params is not None else self.fmu_defaults
+        self.initial = initial if initial is not None else _mid_stroke(self.params)
         self.initial.check(self.params)
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
         missing = [n for n in ("v1", "v2", "v3", "v4", "y", "pa", "pb", "ydot")

@@ -49,7 +49,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     if args.params is not None:
         from .paramfile import read_params_file
 
-        baked = read_params_file(args.params, what="--params", default_initial=False).plant
+        baked = read_params_file(args.params, what="--params").plant
     path = build_fmu(args.out, params=baked)
     print(f"built {path}")
     return 0

@@ -131,7 +131,7 @@ def read_start(path: str | Path | None) -> PlantParams:
         return PlantParams()
     from .paramfile import read_params_file
 
-    return read_params_file(path, FitError, what="--params", default_initial=False).plant
+    return read_params_file(path, FitError, what="--params").plant
 
 
 # ============================================================================

@@ -13,10 +13,10 @@ builds on it), so one file is accepted or refused alike by all of them:
   (:data:`plant_fmu.params.PARAMETER_INFO`), each a finite number in its range;
   they apply over ``plant_base`` (Table 1 unless the caller gives another, e.g. an
   FMU's own defaults);
-* ``[initial]`` holds ``y0, ydot0, pa0, pb0``; the initial state, given or the
-  default, is checked against the plant, and a refusal names the file and the table
-  (for a run, a ``[plant] stroke`` shorter than the default ``y0`` names
-  ``[initial]`` as the table to give).
+* ``[initial]`` holds ``y0, ydot0, pa0, pb0``; a given initial state is checked
+  against the plant, and a refusal names the file and the table (without one a run
+  starts at its reference's first position, which the controller package checks
+  against the stroke).
 
 The contents of the controllers' tables (``sensors``, ``smc3``, ``dvmpc*``,
 ``trajectory``) are the controller package's to check (the plant package does not
@@ -105,30 +105,23 @@ def initial_table(table: Mapping[str, Any], where: str,
     return InitialState(**values)  # type: ignore[arg-type]
 
 
-def check_initial(initial: InitialState | None, plant: PlantParams, where: str,
+def check_initial(initial: InitialState, plant: PlantParams, where: str,
                   error: Callable[[str], Exception]) -> None:
-    """``initial`` (None: the default state) against ``plant``; the refusal names the
-    file and table (for the default state: that ``[initial]`` was not given)."""
-    state = initial if initial is not None else InitialState()
+    """``initial`` against ``plant``; the refusal names the file and the table."""
     try:
-        state.check(plant)
+        initial.check(plant)
     except ParameterError as exc:
-        if initial is not None:
-            raise error(f"{where} [initial]: {exc}") from None
-        raise error(f"{where}: the default initial state does not fit the plant ({exc}); "
-                    "give it in an [initial] table") from None
+        raise error(f"{where} [initial]: {exc}") from None
 
 
 def read_params_file(path: str | Path, error: Callable[[str], Exception] = ParameterError,
                      plant_base: PlantParams | None = None, what: str = "parameters file",
-                     missing_hint: str = "", default_initial: bool = True) -> ParamsFile:
+                     missing_hint: str = "") -> ParamsFile:
     """Read and check the parameters file ``path`` (see the module docstring).
 
     ``error`` is the exception type (called with one line naming ``what``, the file,
     the table, the key and the value); ``plant_base`` the parameters ``[plant]``
-    applies over (Table 1 by default). ``default_initial``: without an ``[initial]``
-    table, check the default initial state against the plant too (a run starts from
-    it; ``build`` and ``fit`` do not, and pass False).
+    applies over (Table 1 by default).
     """
     p = Path(path)
     data = read_toml(p, what, error, missing_hint)
@@ -148,7 +141,7 @@ def read_params_file(path: str | Path, error: Callable[[str], Exception] = Param
         if "model" in data else None
     initial = initial_table(data["initial"], f"{where} [initial]", error) \
         if "initial" in data else None
-    if initial is not None or default_initial:
+    if initial is not None:
         check_initial(initial, plant, where, error)
     return ParamsFile(p, where, data, plant, model, initial)
 

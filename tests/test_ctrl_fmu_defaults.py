@@ -115,4 +115,10 @@ def test_an_fmu_whose_stroke_misses_the_default_start_is_named(tmp_path: Path,
                        str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1, err
-    assert "--fmu" in err and "S.fmu" in err and "y0 = 0.3" in err and "[initial]" in err, err
+    assert "--fmu" in err and "S.fmu" in err and "stroke 0.2 m" in err, err
+    assert "--trajectory" in err, err
+    # inside the stroke it runs; the plant's own default start is mid-stroke
+    assert servo_main(["run", "--controller", "smc3", "--fmu", str(fmu), "--trajectory",
+                       "multistep:-100", "--y-start", "0.15", "--out", str(tmp_path / "o")]) == 0
+    with FmuPlant(fmu) as plant:
+        assert plant.initial.y0 == 0.1

@@ -198,3 +198,24 @@ def test_a_full_disk_names_the_file(tmp_path, monkeypatch) -> None:
     text = fileio.error_text(exc.value)
     assert str(dest) in text and "No space left" in text and "[Errno" not in text, text
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_shorter_stroke_runs_or_is_refused_naming_the_file(tmp_path, capsys) -> None:
+    """A [plant] stroke of 0.25 m was refused with "InitialState.y0 = 0.3: ..." (the
+    plant's own default start, naming no file or table) even with a trajectory inside
+    it; a default trajectory outside it was refused without naming the file."""
+    from controller.cli import main as servo_main
+
+    p = tmp_path / "short.toml"
+    p.write_text("[plant]\nstroke = 0.2\n")
+    assert servo_main(["run", "--controller", "smc3", "--backend", "inprocess", "--params",
+                       str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert "short.toml" in err and "[plant]" in err and "stroke 0.2 m" in err, err
+    assert "--trajectory" in err, err
+    assert not (tmp_path / "o").exists()
+    p.write_text("[plant]\nstroke = 0.25\n[trajectory]\nkind = 'multistep'\ny_start = 0.05\n"
+                 "steps_mm = [100.0]\n")
+    assert servo_main(["run", "--controller", "smc3", "--backend", "inprocess", "--params",
+                       str(p), "--out", str(tmp_path / "o")]) == 0
