@@ -15,6 +15,7 @@ Which segment informs which parameter group is in docs/identification.md.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import math
 import numbers
@@ -417,6 +418,7 @@ def cmd_identify(args: argparse.Namespace, stops: CommandSignals | None = None) 
 
     from .bridge import ArmingError, SafetyTrip
     from .session import end_status, plant_left_physics, plant_where, rig_inputs
+    from .signals import Interrupted
 
     a = args
     # the overrides, the rig config against the plant: what run checks, in one place
@@ -424,6 +426,7 @@ def cmd_identify(args: argparse.Namespace, stops: CommandSignals | None = None) 
     # every option checked before the output folder is made or the rig is touched
     check_inputs(a.duration, a.seed, rig_cfg.device.ts, plant.cylinder.stroke,
                  "--duration", "--seed")
+    made = not Path(a.out).exists()
     try:
         check_output_dir(a.out, "--out")
     except OutputError as exc:  # bad input: exit status 2, as run's
@@ -435,6 +438,11 @@ def cmd_identify(args: argparse.Namespace, stops: CommandSignals | None = None) 
         s = run_identify(a.rig, rig_cfg, plant, a.duration, a.seed,
                          a.out, arm=bool(a.arm),
                          pacing="free" if a.free_run else "realtime", stops=stops)
+    except Interrupted as exc:  # before the rig ran: leave no folder this run made
+        if made and not exc.after_run:
+            with contextlib.suppress(OSError):
+                Path(a.out).rmdir()
+        raise
     except (SafetyTrip, ArmingError) as exc:
         signum = getattr(exc, "signum", None)
         status = end_status(exc, signum if signum is not None else

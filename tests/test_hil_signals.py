@@ -143,35 +143,36 @@ def test_the_exit_status_rule_is_shared() -> None:
     assert end_status(None, None) == 0
 
 
-# the child stops in the warm-up (after the checks, before the rig is built) until signalled
+# the child stops while its virtual rig is built (after the checks, before the rig runs)
 BEFORE = r"""
 import sys, time
-import controller.experiment as ex
-def warm_up(*args, **kwargs):
-    print("WARMING", file=sys.stderr, flush=True)
+import hil.virtual as virtual
+def building(self, *args, **kwargs):
+    print("BUILDING", file=sys.stderr, flush=True)
     time.sleep(60)
-ex.warm_up = warm_up
+virtual.VirtualDaq.__init__ = building
 from hil.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.parametrize("command", [["run", "--controller", "smc3", "--duration", "1"],
+                                     ["identify", "--duration", "10"]])
 @pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM, signal.SIGINT])
 def test_a_signal_before_the_rig_runs_ends_the_command_in_one_line(
-        tmp_path: Path, sig: signal.Signals) -> None:
+        tmp_path: Path, sig: signal.Signals, command: list[str]) -> None:
     """Nothing to make safe yet: one line, 128 + N, and no output folder left (SIGHUP and
     SIGTERM ended it silently by the signal, SIGINT with a KeyboardInterrupt traceback)."""
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-c", BEFORE, "run", "--rig", "virtual",
-                             "--controller", "smc3", "--duration", "1", "--no-realtime",
-                             "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", BEFORE, command[0], "--rig", "virtual",
+                             *command[1:], "--no-realtime", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stderr is not None
         line = proc.stderr.readline()
-        while line and "WARMING" not in line:
+        while line and "BUILDING" not in line:
             line = proc.stderr.readline()
-        assert "WARMING" in line
+        assert "BUILDING" in line
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
