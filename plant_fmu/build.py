@@ -69,8 +69,9 @@ def compile_shim(out: Path, guid: str) -> bool:
         return False
     headers = Path(fmpy.__file__).parent / "c-code"
     libpython = sysconfig.get_config_var("INSTSONAME") or "libpython3.so"
-    # -Os -s: the forwarding code gains nothing from -O2 and the binary stays small
-    cmd = [cc, "-shared", "-fPIC", "-Os", "-s", "-Wall", f"-I{headers}",
+    # -Os -s: the forwarding code gains nothing from -O2 and the binary stays small.
+    # -z nodelete: the shim stays loaded once loaded (see the shim's header, point 7).
+    cmd = [cc, "-shared", "-fPIC", "-Os", "-s", "-Wall", "-Wl,-z,nodelete", f"-I{headers}",
            f'-DLIBPYTHON="{libpython}"', f'-DFMU_GUID="{guid}"', "-o", str(out),
            str(HERE / "native" / "fmi2_status_shim.c"), "-ldl", "-pthread"]
     r = subprocess.run(cmd, capture_output=True, text=True)

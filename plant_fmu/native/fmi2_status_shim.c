@@ -31,7 +31,20 @@
  *     static destructor and the library destructor then see an empty pointer.
  *  6. Instantiate: a failure is a NULL return with a message through the host's
  *     logger, also when the Python home the host points at has no standard library
- *     (Py_Initialize would abort the process).
+ *     (Py_Initialize would abort the process). It refuses what pythonfmu would crash
+ *     on or accept silently: a NULL instance name (a std::string built from NULL
+ *     aborts the host), a NULL or wrong GUID (FMU_GUID, compiled in by the build from
+ *     modelDescription.xml), an fmuType other than fmi2CoSimulation, NULL callbacks or
+ *     logger (stderr then: there is no logger).
+ *  7. The C contract: every fmi2Component and fmi2FMUstate handed out is a block of
+ *     this shim's, listed while live (see "registry" below); a NULL, foreign, freed or
+ *     other instance's pointer, and each NULL pointer argument, is an fmi2Error with
+ *     a message, never dereferenced. Serialized states carry a header (magic, length,
+ *     CRC-32) checked before any byte past it is read. The build links the shim with
+ *     -z nodelete: a host that unloads and reloads the FMU (fmpy does at every
+ *     fmi2FreeInstance) keeps the registry, so the freed blocks it keeps are released
+ *     at most DEAD_KEPT at a time instead of forgotten at each unload, and the atexit
+ *     handler of point 5 runs at exit only, not at each unload.
  *
  * Logging: the inner instance always logs; the shim passes error-level messages
  * to the host's logger always, and the others only while the host has logging on.
