@@ -190,3 +190,14 @@ def test_another_controllers_history_names_both(good_history, tmp_path) -> None:
     with pytest.raises(TuningInputError, match=r"line 1: a 'smc3' history, not 'dvmpc2'"):
         tune("dvmpc2", max_evals=1, evaluator=InlineEvaluator(), history_path=p,
              resume=True, **QUICK)
+
+
+def test_a_history_of_a_run_stopped_before_its_first_evaluation_is_started_afresh(
+        good_history, tmp_path) -> None:
+    # only the header: nothing to keep, so no --resume is needed to run again
+    p = tmp_path / "h.jsonl"
+    p.write_bytes(good_history.read_bytes().splitlines(keepends=True)[0])
+    tune("smc3", max_evals=2, evaluator=InlineEvaluator(), history_path=p, **QUICK)
+    assert len(read_history(p)[1]) == 2
+    with pytest.raises(TuningInputError, match="pass --resume"):  # now it holds some
+        tune("smc3", max_evals=2, evaluator=InlineEvaluator(), history_path=p, **QUICK)

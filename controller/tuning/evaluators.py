@@ -38,6 +38,14 @@ class EvaluatorError(RuntimeError):
     """The evaluation back end itself failed (not one point): cluster gone, etc."""
 
 
+def reason(exc: BaseException) -> str:
+    """An exception's text for a message: an OSError's without its ``[Errno N]``
+    prefix (its strerror, and the file it names)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror + (f": {str(exc.filename)!r}" if exc.filename else "")
+    return str(exc) or type(exc).__name__
+
+
 def _died(message: str) -> dict[str, Any]:
     return {"ok": False, "error": message, "worker_died": True, "eval_s": float("nan")}
 
@@ -208,7 +216,7 @@ class DaskEvaluator:
                 client = Client(address, timeout=f"{timeout_s}s")
             except (OSError, TimeoutError) as exc:
                 raise EvaluatorError(f"--dask {address!r}: cannot connect to the Dask "
-                                     f"scheduler ({exc})") from None
+                                     f"scheduler ({reason(exc)})") from None
         self.client = client
         self._evaluate = evaluate
         self.n_workers = max(1, sum(w.get("nthreads", 1)
@@ -231,7 +239,7 @@ class DaskEvaluator:
                     yield i, _died(f"Dask worker died while evaluating this point ({exc}); "
                                    "the point is recorded as failed")
         except (OSError, TimeoutError) as exc:
-            raise EvaluatorError(f"Dask cluster failed: {exc}") from exc
+            raise EvaluatorError(f"Dask cluster failed: {reason(exc)}") from exc
         finally:
             for f in futures:
                 f.release()

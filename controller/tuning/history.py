@@ -117,6 +117,8 @@ class History:
         self._cache: dict[str, dict[str, Any]] = {}
         self._fd = -1
         state = file_state(self.path, "--history")
+        if state == "history" and not resume and _header_only(self.path):
+            state = "new"  # a run stopped before its first evaluation: nothing to keep
         if state == "history" and not resume:
             raise TuningInputError(f"history file {str(self.path)!r} exists: pass --resume to "
                                    "continue it or choose another --history/--out")
@@ -251,6 +253,13 @@ def file_state(path: Path, option: str = "--history") -> str:
     if isinstance(head, dict) and head.get("kind") == "header" and "controller" in head:
         return "history"
     raise _foreign(path, option)
+
+
+def _header_only(path: Path) -> bool:
+    """Whether the history at ``path`` holds its header line and nothing else."""
+    with path.open("rb") as fh:
+        fh.readline()
+        return not fh.read(1)
 
 
 def _foreign(path: Path, option: str) -> TuningInputError:

@@ -271,7 +271,9 @@ def evaluate(task: Mapping[str, Any]) -> dict[str, Any]:
     try:
         out.update(run_task(task))
     except Exception as exc:  # noqa: BLE001 - blackbox boundary: any failure fails the point
-        out.update(ok=False, error=f"{type(exc).__name__}: {exc}")
+        text = (exc.strerror + (f": {str(exc.filename)!r}" if exc.filename else "")
+                if isinstance(exc, OSError) and exc.strerror else str(exc))
+        out.update(ok=False, error=f"{type(exc).__name__}: {text}")
     else:
         bad = [k for k in ("itae_s_mm", "sps_per_s") if not math.isfinite(out[k])]
         if bad:
