@@ -268,11 +268,15 @@ static int contract(void) {
     back = NULL;
     if (F(fmi2DeSerializeFMUstate)(c, bytes, size, &back) != fmi2OK || !back) return 8;
     if (F(fmi2SetFMUstate)(c, back) != fmi2OK) return 8;
-    if (F(fmi2GetFMUstate)(c, &back) != fmi2OK) return 8;  /* overwrite in place */
-    st2 = back;
-    if (F(fmi2FreeFMUstate)(c, &st2) != fmi2OK || st2) return 8;
+    st2 = back;  /* a live state given to fmi2GetFMUstate is overwritten in place */
+    if (F(fmi2GetFMUstate)(c, &st2) != fmi2OK || st2 != back) return 8;
+    st2 = back;  /* deserializing into a live state overwrites it in place */
+    if (F(fmi2DeSerializeFMUstate)(c, bytes, size, &st2) != fmi2OK || st2 != back) return 8;
+    if (F(fmi2SetFMUstate)(c, back) != fmi2OK) return 8;
     if (F(fmi2DoStep)(c, 0.0, 1e-3, fmi2True) != fmi2OK) return 8;
     if (F(fmi2GetBoolean)(c, vr, 1, b) != fmi2OK) return 8;
+    st2 = back;
+    if (F(fmi2FreeFMUstate)(c, &st2) != fmi2OK || st2) return 8;
     free(bytes);
     printf("ROUNDTRIP ok\n");
 
