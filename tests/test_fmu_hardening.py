@@ -108,8 +108,8 @@ BAD_BYTES = {
     "random": lambda blob: np.random.default_rng(3).bytes(len(blob)),
     "empty": lambda blob: b"",
     "truncated": lambda blob: blob[: len(blob) // 2],
-    "nan_pressure": lambda blob: blob.replace(b'"x": [', b'"x": [NaN, ', 1).replace(
-        b"NaN, 0.", b"NaN, ", 0),
+    "nan_pressure": lambda blob: frame_state(unframe_state(blob).replace(
+        b'"x": [', b'"x": [NaN, ', 1)),
     "negative_pressure": lambda blob: _edit(blob, _set_x(2, -1.0e5)),
     "huge_pressure": lambda blob: _edit(blob, _set_x(3, 1.0e12)),
     "string_number": lambda blob: _edit(blob, _set_x(0, "0.3")),
