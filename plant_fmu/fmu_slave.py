@@ -76,7 +76,7 @@ def _cache_differs(src: Path, dst: Path) -> str:
 def _unpack(src: Path, root: Path, dst: Path) -> None:
     """Copy ``src`` to ``dst`` (in ``root``) through a temporary folder and a rename; a
     differing ``dst`` is moved aside first and removed."""
-    root.mkdir(parents=True, exist_ok=True)
+    root.mkdir(mode=0o700, parents=True, exist_ok=True)  # this user's only
     tmp = Path(tempfile.mkdtemp(dir=root, prefix=".tmp-"))
     try:
         shutil.copytree(src, tmp / RUNTIME_PACKAGE,
