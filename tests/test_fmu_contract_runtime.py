@@ -103,3 +103,25 @@ def test_a_changed_runtime_cache_is_replaced_by_the_fmus_copy(fmu_path, tmp_path
         assert not any("cached runtime copy" in m for _, m in third["messages"]), third
     finally:
         shutil.rmtree(unzip, ignore_errors=True)
+
+
+def test_a_python_host_reads_why_instantiate_is_refused(fmu_path):
+    """fmpy prints the logger's format string as is: the refusal's reason is in it, not
+    behind a '%s' (a wrong GUID, in a child process: a refused instantiate ends in an
+    exception there)."""
+    script = CHILD.replace('guid=md.guid', 'guid=md.guid + "0"').replace(
+        's.instantiate(loggingOn=True, callbacks=cb)',
+        'try:\n    s.instantiate(loggingOn=True, callbacks=cb)\n'
+        'except Exception:\n    print(json.dumps({"messages": messages}))\n'
+        '    sys.stdout.flush()\n    os._exit(0)')
+    assert script != CHILD
+    unzip = Path(extract(str(fmu_path)))
+    try:
+        r = subprocess.run([sys.executable, "-c", script, str(fmu_path), str(unzip)],
+                           capture_output=True, text=True, timeout=600)
+    finally:
+        shutil.rmtree(unzip, ignore_errors=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    messages = json.loads(r.stdout.strip().splitlines()[-1])["messages"]
+    assert any(st == 3 and "fmi2Instantiate failed: GUID '" in m and "is not this FMU's" in m
+               and "%s" not in m for st, m in messages), messages

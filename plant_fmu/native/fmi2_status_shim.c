@@ -500,8 +500,20 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     refused = instantiate_refusal(instanceName, fmuType, guid, resources, why, sizeof(why));
     if (!refused && !load_inner()) refused = load_error;
     if (refused) {
+        /* the whole message as the format string, '%' doubled: hosts such as fmpy
+           print the format string without formatting it */
+        char msg[2600];
+        size_t j = 0;
+        const char *m;
+        memcpy(msg, "fmi2Instantiate failed: ", 24);
+        j = 24;
+        for (m = refused; *m && j + 3 < sizeof(msg); ++m) {
+            if (*m == '%') msg[j++] = '%';
+            msg[j++] = *m;
+        }
+        msg[j] = 0;
         functions->logger(functions->componentEnvironment, who, fmi2Error, "logStatusError",
-                          "fmi2Instantiate failed: %s", refused);
+                          msg);
         return NULL;
     }
     pthread_mutex_lock(&registry);
