@@ -1,6 +1,6 @@
 """Stop requests from outside a rig run: SIGINT, SIGTERM, SIGHUP (a closed terminal or
-a dropped ssh session) and a closed standard output (a broken pipe, e.g.
-``pneumatic-hil run ... | head -1``).
+a dropped ssh session), while the rig runs SIGTSTP and SIGQUIT too (:data:`RUN_SIGNALS`),
+and a closed standard output (a broken pipe, e.g. ``pneumatic-hil run ... | head -1``).
 
 Both rig commands share these (``run`` and ``identify``; docs/hil.md):
 
@@ -38,6 +38,10 @@ from types import FrameType
 from typing import Any, TextIO
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+#: while the rig runs, also SIGTSTP (Ctrl-Z: suspending would freeze the loop and the
+#: software watchdog with the valves as last commanded) and SIGQUIT (Ctrl-\: a core
+#: dump without the safe state); both stop the run as SIGTERM does
+RUN_SIGNALS = (*SIGNALS, signal.SIGTSTP, signal.SIGQUIT)
 #: the number a closed standard output is reported as (exit status 141)
 SIGPIPE = int(signal.SIGPIPE)
 OUTPUT_CLOSED = "standard output closed (broken pipe)"
@@ -100,7 +104,7 @@ class SignalTrap:
         watching standard output."""
         if threading.current_thread() is not threading.main_thread():
             return False
-        for sig in SIGNALS:
+        for sig in RUN_SIGNALS:
             self._old[sig] = signal.signal(sig, self._handler)
         if self.watch_output and self._thread is None:
             self._stop.clear()

@@ -91,11 +91,14 @@ def _check_stopped(proc: subprocess.Popen, log: Path, summary: Path, status: int
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command", ["run", "identify"])
-@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM, signal.SIGINT,
+                                 signal.SIGTSTP, signal.SIGQUIT])
 def test_a_signal_stops_the_run_in_the_safe_state(tmp_path: Path, command: str,
                                                   sig: signal.Signals) -> None:
     """SIGHUP killed ``run`` (129 by the signal: no safe-state write, log not closed);
-    ``identify`` exited 3 on SIGTERM where ``run`` exited 143."""
+    ``identify`` exited 3 on SIGTERM where ``run`` exited 143. Ctrl-Z (SIGTSTP)
+    suspended the loop and its watchdog with the valves as last commanded, Ctrl-\\
+    (SIGQUIT) dumped core without the safe state: both stop the run now."""
     proc, log, summary = _start(tmp_path, command)
     try:
         _wait_rows(proc, log)
