@@ -13,7 +13,8 @@ too), an ``--out`` that cannot be used (a file, not writable, or held by another
 run), or a virtual plant whose parameters leave physics during the run; 3 the safety
 logic ended the run in the safe state; 4 rig error (driver, card) or an output that
 could not be written (one line naming the file); 128 + N when signal N ended the run
-(SIGINT 130, SIGTERM 143, SIGHUP 129) and 141 when standard output was closed (a broken
+(SIGINT 130, SIGTERM 143, SIGHUP 129; SIGTSTP 148 and SIGQUIT 131 during the run) and
+141 when standard output was closed (a broken
 pipe): the valves in the safe state, the log closed and the summary written first.
 """
 

@@ -5,7 +5,8 @@ overrides applied once, the DAQ built, and the run's end turned into one exit st
 Exit status of both commands (docs/hil.md): 0 done; 2 bad input (a refused option,
 file or value, and a virtual plant whose parameters leave physics during the run);
 3 the safety logic ended the run in the safe state; 4 a rig error or an output that
-could not be written; 128 + N when signal N (SIGHUP, SIGINT, SIGTERM) ended the run,
+could not be written; 128 + N when signal N (SIGHUP, SIGINT, SIGTERM; during the run
+SIGTSTP and SIGQUIT too) ended the run,
 and 141 (128 + SIGPIPE) when standard output was closed (a broken pipe). A signal or a
 closed output wins over the trip it causes.
 """
