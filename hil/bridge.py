@@ -195,7 +195,11 @@ class RigPlant:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         if exc is not None and self.trip_reason is None:
-            self.trip(f"exception: {type(exc).__name__}: {exc}")
+            # an OSError as one line (no raw "[Errno 28]" prefix)
+            text = (f"{exc.strerror} ({exc.filename})" if isinstance(exc, OSError)
+                    and exc.strerror and exc.filename else
+                    exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc))
+            self.trip(f"exception: {type(exc).__name__}: {text}")
         self.close()
 
     # -- conversion and checks (the parts, with the rig's state) ------------------
