@@ -6,6 +6,8 @@ interface), :mod:`hil.nidaq` (NI card through nidaqmx 1.7), :mod:`hil.nidaq_doub
 :mod:`hil.bridge` (the Plant protocol on a rig: wiring only), :mod:`hil.scaling`
 (raw <-> SI), :mod:`hil.safety` (pure safety logic), :mod:`hil.clock` (time sources,
 pacer, sample clocks), :mod:`hil.timing` (timing statistics), :mod:`hil.watchdog`,
-:mod:`hil.signals`, :mod:`hil.rt` (Linux real-time tuning), :mod:`hil.log` (streamed
-``timeseries.csv``), :mod:`hil.cli` (``pneumatic-hil``). See docs/hil.md.
+:mod:`hil.signals` (stop requests: signals, a closed standard output), :mod:`hil.rt`
+(Linux real-time tuning), :mod:`hil.log` (streamed ``timeseries.csv``),
+:mod:`hil.session` (what ``run`` and ``identify`` share: inputs, DAQ, exit status),
+:mod:`hil.cli` (``pneumatic-hil``). See docs/hil.md.
 """
