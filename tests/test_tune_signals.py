@@ -131,3 +131,24 @@ def test_a_closed_output_pipe_ends_the_run_in_one_line(tmp_path, kind) -> None:
     last = res.stderr.splitlines()[-1]
     assert last.startswith(f"pneumatic-servo {kind}: its output was closed (broken pipe)")
     assert kept in last
+
+
+def test_an_ignored_sighup_stays_ignored(tmp_path) -> None:
+    # `nohup pneumatic-servo tune ...`: closing the terminal must not stop the run
+    args, progress = _command("sweep", tmp_path)
+    args[args.index("mass=0.9:3.4:2000")] = "mass=0.9:3.4:40"
+    proc = subprocess.Popen(["nohup", sys.executable, "-m", "controller.tuning.cli", *args],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while _lines(progress) < 4 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGHUP)
+        out, err = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert "40 runs, 0 failed" in out and "hung up" not in err

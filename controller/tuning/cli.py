@@ -403,17 +403,23 @@ def _stop(signum: int, frame: Any) -> None:
     # a second signal ends the process at once: CPython can drop an exception raised in
     # a weakref callback, so the first one may be lost (the children die with it)
     for s in STOP_SIGNALS:
-        signal.signal(s, signal.SIG_DFL)
+        if signal.getsignal(s) is _stop:
+            signal.signal(s, signal.SIG_DFL)
     raise Stopped(signum)
 
 
 @contextlib.contextmanager
 def _stop_on_signals() -> Iterator[None]:
-    """SIGINT, SIGTERM and SIGHUP raise :class:`Stopped` in the block (main thread)."""
+    """SIGINT, SIGTERM and SIGHUP raise :class:`Stopped` in the block (main thread).
+
+    A signal this process was started with ignored stays ignored: ``nohup`` ignores
+    SIGHUP so that the run outlives its terminal, a shell script's ``cmd &`` ignores
+    SIGINT."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = {s: signal.signal(s, _stop) for s in STOP_SIGNALS}
+    old = {s: signal.signal(s, _stop) for s in STOP_SIGNALS
+           if signal.getsignal(s) is not signal.SIG_IGN}
     try:
         yield
     finally:
