@@ -396,6 +396,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         err_guard.restore()
     if status == 0 and out_guard.broken_pipe:
         return 128 + SIGPIPE  # the run completed, but its report could not be read
+    failed = out_guard.failed
+    if status == 0 and failed is not None:  # e.g. > /dev/full: the report is lost
+        print(f"pneumatic-hil: I/O error: standard output: {failed.strerror or failed} "
+              "(the report was not written; the run's files were)", file=sys.stderr)
+        return EXIT_RIG
     return status
 
 

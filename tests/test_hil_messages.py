@@ -20,3 +20,23 @@ def test_an_os_error_in_the_loop_trips_with_a_plain_reason() -> None:
     reason = rig.trip_reason
     assert reason == "exception: OSError: No space left on device (/x/timeseries.csv)"
     assert "[Errno" not in reason
+
+
+def test_a_report_that_cannot_be_written_is_exit_4_in_one_line(tmp_path) -> None:
+    """Standard output on a full disk: the run's files are written, the report is not:
+    one line saying so (no BrokenPipe/OSError traceback, no silent exit 0)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "out"
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--rig", "virtual",
+                               "--controller", "smc3", "--duration", "0.2", "--no-realtime",
+                               "--max-lateness", "1.0", "--out", str(out)],
+                              cwd=Path(__file__).resolve().parents[1], stdout=full,
+                              stderr=subprocess.PIPE, text=True, timeout=300)
+    assert proc.returncode == 4, proc.stderr
+    assert "standard output: No space left on device" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert (out / "metrics.json").is_file() and (out / "timeseries.csv").is_file()
