@@ -57,7 +57,15 @@ from plant_fmu.params import InitialState, ParameterError
 
 from .config import MAX_LATENESS_S, RigConfig, RigConfigError, load_rig_config
 from .daq import RigError
-from .session import EXIT_RIG, EXIT_TRIP, end_status, make_daq, plant_where, rig_inputs
+from .session import (
+    EXIT_RIG,
+    EXIT_TRIP,
+    end_status,
+    make_daq,
+    plant_where,
+    rig_inputs,
+    rig_where,
+)
 from .signals import SIGPIPE, CommandSignals, Interrupted, guarded_stdout, signal_name
 
 __all__ = ["EXIT_RIG", "EXIT_TRIP", "check_fits_sample", "main", "max_lateness",
@@ -210,9 +218,11 @@ def _print_timing(tm: dict[str, object]) -> None:
         print("  tuning: off (--no-realtime or loop.realtime = false)")
 
 
-def rig_controller(name: str, exp: ExperimentConfig, rig_cfg: RigConfig) -> Controller:
+def rig_controller(name: str, exp: ExperimentConfig, rig_cfg: RigConfig, *,
+                   params_where: str = "", rig_where: str = "the rig's") -> Controller:
     """Controller ``name`` of ``exp`` at the rig's sample time; a DVMPC whose table sets
-    no ``deadline_us`` gets the rig's ``[loop] solve_deadline_us``."""
+    no ``deadline_us`` gets the rig's ``[loop] solve_deadline_us``. ``params_where`` and
+    ``rig_where`` name the parameters file and the rig config in a refusal."""
     from controller import factory
     from controller.dvmpc import DvmpcConfig
     from controller.factory import make_controller
@@ -220,13 +230,15 @@ def rig_controller(name: str, exp: ExperimentConfig, rig_cfg: RigConfig) -> Cont
     conf = factory.controller_config(name, exp)
     params = None
     if isinstance(conf, DvmpcConfig):
-        check_fits_sample(name, conf, rig_cfg)
+        check_fits_sample(name, conf, rig_cfg, params_where=params_where,
+                          rig_where=rig_where)
         if conf.deadline_us is None and conf.search == "sdfs":
             params = {"deadline_us": rig_cfg.loop.solve_deadline_us}
     return make_controller(name, exp, rig_cfg.device.ts, params=params)
 
 
-def check_fits_sample(name: str, conf: Any, rig_cfg: RigConfig) -> None:
+def check_fits_sample(name: str, conf: Any, rig_cfg: RigConfig, *, params_where: str = "",
+                      rig_where: str = "the rig's") -> None:
     """ConfigError unless a solve of DVMPC config ``conf`` is bounded below the rig's
     sample period: its deadline (``[name] deadline_us``, else the rig's ``[loop]
     solve_deadline_us``) must be shorter than the period, and an exhaustive search,
@@ -236,16 +248,18 @@ def check_fits_sample(name: str, conf: Any, rig_cfg: RigConfig) -> None:
     period_us = rig_cfg.device.ts * 1e6
     own = conf.deadline_us is not None
     deadline = conf.deadline_us if own else rig_cfg.loop.solve_deadline_us
-    key = f"[{name}] deadline_us" if own else "the rig's [loop] solve_deadline_us"
+    table = f"{params_where} [{name}]".lstrip()
+    rig_key = f"{rig_where} [loop] solve_deadline_us"
+    key = f"{table} deadline_us" if own else rig_key
     if conf.search == "sdfs" and deadline >= period_us:
         raise ConfigError(f"{key} = {deadline:g} us: expected less than the sample period, "
                           f"{period_us:g} us at [device] rate_hz = "
                           f"{rig_cfg.device.rate_hz:g} (the sample also reads the sensors, "
                           f"runs the safety checks and writes the valves)")
     try:
-        exhaustive_fits(conf, min(rig_cfg.loop.solve_deadline_us, period_us), f"[{name}]")
+        exhaustive_fits(conf, min(rig_cfg.loop.solve_deadline_us, period_us), table)
     except ValueError as exc:
-        raise ConfigError(f"{exc} (the rig's [loop] solve_deadline_us = "
+        raise ConfigError(f"{exc} ({rig_key} = "
                           f"{rig_cfg.loop.solve_deadline_us:g} us, sample period "
                           f"{period_us:g} us)") from None
 
@@ -256,7 +270,10 @@ def _checked_inputs(args: argparse.Namespace) -> tuple[Any, ...]:
     rig_cfg, exp, plant_params = rig_inputs(args, load_rig_config)
     ts = rig_cfg.device.ts
     ref = _reference(args, exp, rig_cfg, plant_params.cylinder.stroke, ts)
-    controller = rig_controller(args.controller, exp, rig_cfg)
+    params_where = (f"parameters file {str(args.params)!r}" if args.params is not None
+                    else "")
+    controller = rig_controller(args.controller, exp, rig_cfg, params_where=params_where,
+                                rig_where=rig_where(args))
     return rig_cfg, exp, plant_params, ref, controller
 
 

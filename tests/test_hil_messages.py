@@ -40,3 +40,25 @@ def test_a_report_that_cannot_be_written_is_exit_4_in_one_line(tmp_path) -> None
     assert "standard output: No space left on device" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert (out / "metrics.json").is_file() and (out / "timeseries.csv").is_file()
+
+
+@pytest.mark.parametrize(("option", "text", "words"), [
+    ("--params", "[dvmpc7]\ndeadline_us = 2000.0\n", ["p.toml' [dvmpc7] deadline_us = 2000"]),
+    ("--params", '[dvmpc7]\nsearch = "exhaustive"\n', ["p.toml' [dvmpc7]: search"]),
+    ("--config", "[loop]\nsolve_deadline_us = 5000.0\n",
+     ["rig config", "p.toml' [loop] solve_deadline_us = 5000"]),
+])
+def test_a_solve_that_cannot_fit_the_sample_names_its_file(
+        tmp_path, capsys: pytest.CaptureFixture[str], option: str, text: str,
+        words: list[str]) -> None:
+    """'[dvmpc7] deadline_us = 2000 us: ...' named no file."""
+    from hil.cli import main
+
+    f = tmp_path / "p.toml"
+    f.write_text(text)
+    rc = main(["run", "--rig", "virtual", "--controller", "dvmpc7", option, str(f),
+               "--duration", "0.1", "--no-realtime", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    for w in words:
+        assert w in err, err
