@@ -106,7 +106,9 @@ class SignalTrap:
             return False
         for sig in RUN_SIGNALS:
             self._old[sig] = signal.signal(sig, self._handler)
-        if self.watch_output and self._thread is None:
+        # fd 1 only if it is standard output (closed at start, it may be reused by a file
+        # or a pipe this process opened since)
+        if self.watch_output and self._thread is None and sys.__stdout__ is not None:
             self._stop.clear()
             self._thread = threading.Thread(target=self._watch, name="hil-stdout-watch",
                                             daemon=True)
@@ -216,7 +218,7 @@ class GuardedOutput:
     OSError such as EPIPE) sends the rest, and the interpreter's last flush, to
     /dev/null."""
 
-    def __init__(self, stream: TextIO, name: str = "stdout") -> None:
+    def __init__(self, stream: TextIO | None, name: str = "stdout") -> None:
         self.stream = stream
         self.name = name
         self.failed: OSError | None = None
@@ -229,16 +231,21 @@ class GuardedOutput:
     def _fail(self, exc: OSError) -> None:
         if self.failed is None:
             self.failed = exc
+        fd = self._fd()
+        if fd < 0:
+            return
         try:
             null = os.open(os.devnull, os.O_WRONLY)
             try:
-                os.dup2(null, self.stream.fileno())
+                os.dup2(null, fd)
             finally:
                 os.close(null)
-        except (OSError, ValueError, AttributeError):
+        except OSError:
             pass
 
     def write(self, text: str) -> int:
+        if self.stream is None:  # the fd was closed when Python started: print() drops it
+            return len(text)
         if self.failed is None:
             try:
                 return self.stream.write(text)
@@ -247,7 +254,7 @@ class GuardedOutput:
         return len(text)
 
     def flush(self) -> None:
-        if self.failed is None:
+        if self.failed is None and self.stream is not None:
             try:
                 self.stream.flush()
             except OSError as exc:
@@ -260,6 +267,8 @@ class GuardedOutput:
             output_closed(self._fd())
 
     def _fd(self) -> int:
+        if self.stream is None:
+            return -1
         try:
             return self.stream.fileno()
         except (OSError, ValueError, AttributeError):

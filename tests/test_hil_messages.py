@@ -62,3 +62,22 @@ def test_a_solve_that_cannot_fit_the_sample_names_its_file(
     assert rc == 2, err
     for w in words:
         assert w in err, err
+
+
+def test_a_run_with_stdout_closed_at_start_runs(tmp_path) -> None:
+    """``pneumatic-hil run ... >&-``: Python starts without sys.stdout; the run is done
+    and its files written, as print() drops its lines."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--rig", "virtual",
+                           "--controller", "smc3", "--duration", "0.2", "--no-realtime",
+                           "--max-lateness", "1.0", "--out", str(out)],
+                          cwd=Path(__file__).resolve().parents[1], stdout=None,
+                          stderr=subprocess.PIPE, text=True, timeout=300,
+                          pass_fds=(), close_fds=True,
+                          preexec_fn=lambda: __import__("os").close(1))
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "metrics.json").is_file()
