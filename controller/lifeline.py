@@ -44,19 +44,43 @@ STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
                      if hasattr(signal, n))
 
 
+_HOLD = [0]  # depth of stop_signals_held blocks in this (main) thread
+_PENDING: list[int] = []
+
+
 @contextlib.contextmanager
 def stop_signals_held() -> Iterator[None]:
-    """Block :data:`STOP_SIGNALS` in this thread while children (and the threads that
-    talk to them) are started in the block; a signal that arrives meanwhile is
-    delivered when the block ends."""
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    """Hold :data:`STOP_SIGNALS` for the block: children (and the threads that talk to
+    them) started in it start with them blocked, and a signal that arrives meanwhile
+    is delivered again when the block ends.
+
+    The mask alone does not hold a signal off the main thread: the kernel hands a
+    process's signal to any thread that does not block it, and CPython then runs the
+    handler in the main thread wherever it is. A handler that honours
+    :func:`defer_stop` therefore only records it in the block."""
+    old = (signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+           if hasattr(signal, "pthread_sigmask") else None)
+    _HOLD[0] += 1
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        _HOLD[0] -= 1
+        if old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    if not _HOLD[0] and _PENDING:
+        signum = _PENDING.pop()
+        _PENDING.clear()
+        signal.raise_signal(signum)  # its handler runs now, outside the block
+
+
+def defer_stop(signum: int) -> bool:
+    """For a stop-signal handler: True (and ``signum`` recorded, to be delivered again
+    when the block ends) inside :func:`stop_signals_held`, where raising could leave a
+    library's lock held; False elsewhere."""
+    if _HOLD[0] and threading.current_thread() is threading.main_thread():
+        _PENDING.append(signum)
+        return True
+    return False
 
 
 def ignore_stop_signals() -> None:

@@ -152,3 +152,33 @@ def test_an_ignored_sighup_stays_ignored(tmp_path) -> None:
             proc.wait()
     assert proc.returncode == 0, err
     assert "40 runs, 0 failed" in out and "hung up" not in err
+
+
+def test_a_stop_signal_never_interrupts_waiting_on_the_pool(monkeypatch) -> None:
+    """concurrent.futures.wait takes the futures' locks outside a ``try``: a Ctrl-C
+    raised inside it left one held, and the pool's thread and the interpreter's exit
+    hung on it (about one interrupted sweep in 15). The signal is handled after it,
+    whichever thread the kernel gave it to."""
+    import threading
+
+    from controller.tuning import cli, evaluators
+
+    inside: list[str] = []
+    other = threading.Event()
+    # a thread that does not block the signal (as a Dask client's would not)
+    t = threading.Thread(target=other.wait, daemon=True)
+    t.start()
+
+    def wait_hit_by_a_signal(pending, timeout, return_when):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)  # time for the handler to run here, were it not held off
+        inside.append("wait finished")
+        return set(pending), set()
+
+    monkeypatch.setattr(evaluators, "wait", wait_hit_by_a_signal)
+    try:
+        with pytest.raises(cli.Stopped), cli._stop_on_signals():
+            evaluators._wait({object()})  # type: ignore[arg-type]
+    finally:
+        other.set()
+    assert inside == ["wait finished"]

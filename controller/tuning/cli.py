@@ -36,7 +36,7 @@ from controller.config import TRAJECTORY_GRAMMAR
 from controller.references import MAX_TOTAL_SAMPLES
 from plant_fmu.fileio import path_arg
 
-from ..lifeline import STOP_SIGNALS
+from ..lifeline import STOP_SIGNALS, defer_stop
 from ..outputs import message
 from .space import CONTROLLERS, SPACES, TuningInputError, parse_assignment, parse_bound
 
@@ -400,6 +400,8 @@ _STOPPED: dict[int, str] = {
 
 
 def _stop(signum: int, frame: Any) -> None:
+    if defer_stop(signum):  # inside a library's locks: raised when they are released
+        return
     # a second signal ends the process at once: CPython can drop an exception raised in
     # a weakref callback, so the first one may be lost (the children die with it)
     for s in STOP_SIGNALS:
@@ -594,7 +596,13 @@ def run_sweep(args: argparse.Namespace) -> int:
     def kept() -> str:
         partial, whole = args.out / "results.partial.csv", args.out / "results.csv"
         if partial.is_file() and partial.stat().st_mtime >= started[0]:
-            rows = max(0, partial.read_bytes().count(b"\n") - 1)
+            import csv
+
+            try:
+                with partial.open(newline="") as fh:
+                    rows = max(0, sum(1 for _ in csv.reader(fh)) - 1)  # an error may span lines
+            except (OSError, UnicodeDecodeError, csv.Error):
+                return f"the finished runs are in {str(partial)!r}"
             return f"{rows} finished run(s) are kept in {str(partial)!r}"
         if whole.is_file() and whole.stat().st_mtime >= started[0]:
             return f"every run finished: {str(whole)!r} is written"

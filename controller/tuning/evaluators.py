@@ -112,7 +112,12 @@ class PoolEvaluator:
 
     def warm_up(self) -> None:
         """Start every worker and import the project there (numba caches loaded)."""
-        for f in [self._submit(_warm, i) for i in range(self.n_workers)]:
+        pending = {self._submit(_warm, i) for i in range(self.n_workers)}
+        done: set[Future] = set()
+        while pending:
+            finished, pending = _wait(pending)
+            done |= finished
+        for f in done:
             f.result()
 
     def map_unordered(self, tasks: Sequence[Task]) -> Iterator[tuple[int, dict[str, Any]]]:
@@ -122,19 +127,26 @@ class PoolEvaluator:
         lost: list[int] = []
         pending = set(futures)
         while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                try:
-                    yield futures[f], f.result()
-                except BrokenProcessPool:
-                    lost.append(futures[f])
+            done, pending = _wait(pending)
+            finished = []
+            with stop_signals_held():
+                for f in done:
+                    try:
+                        finished.append((futures[f], f.result()))
+                    except BrokenProcessPool:
+                        lost.append(futures[f])
+            yield from finished  # outside the held signals: the caller's work is not
         if not lost:
             return
         # The pool broke: every unfinished task failed with it. Retry them one by one.
         self._reset()
         for i in sorted(lost):
+            fut = self._submit(self._evaluate, dict(tasks[i]))
+            while not _wait({fut})[0]:
+                pass
             try:
-                res = self._submit(self._evaluate, dict(tasks[i])).result()
+                with stop_signals_held():
+                    res = fut.result()
             except BrokenProcessPool as exc:
                 self._reset()
                 res = _died(f"worker process died while evaluating this point ({exc}); "
@@ -162,6 +174,25 @@ class PoolEvaluator:
                 proc.kill()
         for proc in procs:
             proc.join(timeout=5)
+
+
+#: How long the parent waits for a pool's futures with the stop signals held (s): the
+#: latency of a Ctrl-C while it waits.
+WAIT_POLL_S = 0.1
+
+
+def _wait(pending: set[Future]) -> tuple[set[Future], set[Future]]:
+    """``concurrent.futures.wait(pending, FIRST_COMPLETED)`` in slices of
+    :data:`WAIT_POLL_S` with the stop signals held (:func:`stop_signals_held`).
+
+    ``wait`` takes every future's lock before it waits, not in a ``try``: a signal
+    handler's exception raised there (a Ctrl-C) left some held, the pool's own thread
+    then blocked on one for good, and so did the interpreter's exit, which joins that
+    thread (a hang once in about 15 interrupted sweeps). A signal that arrives
+    meanwhile is handled between two slices."""
+    with stop_signals_held():
+        done, rest = wait(pending, timeout=WAIT_POLL_S, return_when=FIRST_COMPLETED)
+    return done, rest
 
 
 def _worker_init(parent_pid: int) -> None:
