@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
+from plant_fmu.argtypes import finite_float, int_in, positive_float, seed_int
 from plant_fmu.fileio import path_arg
 from plant_fmu.params import ParameterError, PlantParams
 
@@ -47,47 +46,6 @@ from .plant import BACKENDS, PlantError, differences, fmu_defaults
 from .progress import announce_compilation
 from .references import MAX_TOTAL_SAMPLES, ReferenceError
 from .sensors import SensorConfig
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
-    return v
-
-
-def finite_float(text: str) -> float:
-    """argparse type: a finite number."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number")
-    return v
-
-
-def int_in(lo: int, hi: int, why: str = "") -> Any:
-    """argparse type: an integer in ``[lo, hi]`` (``why`` explains the upper bound)."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if not lo <= v <= hi:
-            w = f" ({why})" if why else ""
-            raise argparse.ArgumentTypeError(f"{text!r}: expected an integer in {lo}..{hi}{w}")
-        return v
-    parse.__name__ = "integer"
-    return parse
-
-
-#: Seeds feed numpy's generator (and NOMAD's SEED, an int32).
-seed_int = int_in(0, 2**31 - 1)
 
 
 def check_fmu_file(path: Path | None, option: str = "--fmu") -> None:

@@ -16,10 +16,11 @@ from typing import TypedDict
 import numpy as np
 
 from .config import ExperimentConfig
-from .experiment import RunResult, run_closed_loop
+from .experiment import run_closed_loop
 from .factory import CONTROLLERS, make_controller
 from .modes import modes_value
 from .plant import Plant, make_plant
+from .result import RunResult
 from .sensors import SensorLayer
 
 MASSES = (2.14, 3.36, 0.95)

@@ -6,110 +6,17 @@ Depends only on the :class:`~controller.plant.Plant` and
 
 from __future__ import annotations
 
-import csv
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from plant_fmu.params import InitialState
 
 from .base import Controller
-from .metrics import Metrics, compute_metrics
-from .outputs import atomic_open, csv_field
 from .plant import Measurement, Plant
 from .references import Reference
+from .result import RunResult, check_same_ts, make_result
 from .sensors import SensorLayer
-
-TIMESERIES_COLUMNS = ("t", "y_ref", "y", "y_true", "ydot_true", "pa", "pb", "mode",
-                      "v1", "v2", "v3", "v4")
-#: The run log's column after :data:`TIMESERIES_COLUMNS`: the cut-off (Hz) of the
-#: first-order filter in front of the logged pa, pb (0: unfiltered; empty: unknown),
-#: the same in every row, so that ``pneumatic-plant fit`` reads it
-#: (:data:`plant_fmu.fitlog.FILTER_COLUMN`) instead of assuming the testbed's 95 Hz.
-SENSOR_FILTER_COLUMN = "sensor_filter_hz"
-
-
-@dataclass
-class RunResult:
-    """One closed-loop run; arrays have one row per sample ``t_k = k Ts``.
-
-    ``y``, ``pa``, ``pb`` are what the controller saw (sensed); ``y_true`` and
-    ``ydot_true`` the plant's state. ``valves`` are the commands applied over
-    ``[t_k, t_k + Ts)``, ``mode`` their 1-based mode. ``noise_seed`` is the sensor
-    noise seed (None without pressure noise) and ``mode_labels`` names each mode of the
-    controller's mode set (for the figures' mode axis).
-    """
-
-    controller: str
-    mass: float
-    t: np.ndarray
-    y_ref: np.ndarray
-    y: np.ndarray
-    y_true: np.ndarray
-    ydot_true: np.ndarray
-    pa: np.ndarray
-    pb: np.ndarray
-    mode: np.ndarray
-    valves: np.ndarray
-    metrics: Metrics
-    stats: dict[str, float]
-    solve_times_us: np.ndarray
-    wall_s: float
-    noise_seed: int | None = None
-    mode_labels: tuple[str, ...] = field(default=())
-    #: Hz; the cut-off of the filter in front of the logged pressures (0: none; None:
-    #: unknown), written in every row of timeseries.csv and in metrics.json
-    sensor_filter_hz: float | None = None
-
-    def write_csv(self, path: str | Path) -> None:
-        """Write the time series (SI units: s, m, m/s, Pa) to ``path`` atomically.
-
-        A value the run does not have (``ydot_true`` of a plant that does not report
-        its state) is an empty field (:data:`controller.outputs.NA`). The last column,
-        :data:`SENSOR_FILTER_COLUMN`, records the pressure filter.
-        """
-        with atomic_open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow((*TIMESERIES_COLUMNS, SENSOR_FILTER_COLUMN))
-            filt = "" if self.sensor_filter_hz is None else repr(float(self.sensor_filter_hz))
-            for k in range(self.t.size):
-                w.writerow([f"{self.t[k]:.6f}", csv_field(float(self.y_ref[k])),
-                            csv_field(float(self.y[k])), csv_field(float(self.y_true[k])),
-                            csv_field(float(self.ydot_true[k])), csv_field(float(self.pa[k])),
-                            csv_field(float(self.pb[k])), int(self.mode[k]),
-                            *(int(v) for v in self.valves[k]), filt])
-
-    def summary(self) -> dict[str, object]:
-        """metrics.json content: the five metrics (paper units) plus solve figures."""
-        out: dict[str, object] = dict(self.metrics.table())
-        out["itae_t0"] = self.metrics.itae_t0_s_mm
-        out["units"] = {"itae": "s mm", "itae_t0": "s mm", "rmse": "mm", "os": "mm",
-                        "sse": "mm", "sps": "1/s", "solve_time": "us"}
-        st = self.solve_times_us
-        out["solve_time_p50_us"] = float(np.median(st)) if st.size else None
-        out["solve_time_p99_us"] = float(np.percentile(st, 99)) if st.size else None
-        out["solve_time_max_us"] = float(st.max()) if st.size else None
-        out["solves"] = int(self.stats.get("solves", 0))
-        out["infeasible_solves"] = int(self.stats.get("infeasible", 0))
-        out["budget_cut_solves"] = int(self.stats.get("budget_cut_solves", 0))
-        out["budget_gap_max"] = float(self.stats.get("budget_gap_max", 0.0))
-        out["controller"] = self.controller
-        out["mass_kg"] = self.mass
-        out["segments"] = {"os_mm": list(self.metrics.os_segments_mm),
-                           "sse_mm": list(self.metrics.sse_segments_mm)}
-        out["wall_s"] = self.wall_s
-        out["noise_seed"] = self.noise_seed
-        out["sensor_filter_hz"] = self.sensor_filter_hz
-        return out
-
-
-def check_same_ts(reference: Reference, plant: Plant) -> None:
-    """ValueError unless the reference is sampled at the plant's period."""
-    if abs(reference.ts - plant.ts) > 1e-15:
-        raise ValueError(f"reference.ts = {reference.ts!r} s differs from plant.ts = "
-                         f"{plant.ts!r} s")
 
 
 def warm_up(controller: Controller, sensors: SensorLayer, reference: Reference,
@@ -205,28 +112,6 @@ def run_python_loop(plant: Plant, controller: Controller, reference: Reference,
         valves[k] = cmd
         meas = plant.step(cmd)
     wall = time.perf_counter() - t_wall
-    return make_result(controller, sensors, reference, plant.ts, mass, y, pa, pb, y_true,
-                       yd_true, mode, valves, wall)
-
-
-def make_result(controller: Controller, sensors: SensorLayer, reference: Reference,
-                ts: float, mass: float, y: np.ndarray, pa: np.ndarray, pb: np.ndarray,
-                y_true: np.ndarray, yd_true: np.ndarray, mode: np.ndarray,
-                valves: np.ndarray, wall: float) -> RunResult:
-    """The :class:`RunResult` of a run's arrays: metrics, the controller's stats and
-    solve times, the noise seed and the mode labels (``ts``: the plant's period)."""
-    n = reference.n
-    t = np.arange(n) * ts
-    y_ref = reference.pos[:n].copy()
-    metrics = compute_metrics(t, y_ref, y, valves, ts, reference.step_times)
-    rec = getattr(controller, "record", None)
-    times = (np.asarray(rec.times_ns, dtype=float) / 1e3 if rec is not None
-             else np.zeros(0))
-    noisy = sensors.config.pressure_noise_pa > 0.0
-    mode_set = getattr(controller, "mode_set", None)
-    labels = tuple(getattr(mode_set, "labels", ()) or ())
-    return RunResult(controller.name, mass, t, y_ref, y, y_true, yd_true, pa, pb, mode, valves,
-                     metrics, controller.stats(), times, wall,
-                     noise_seed=sensors.config.seed if noisy else None, mode_labels=labels,
-                     sensor_filter_hz=(float(sensors.config.cutoff_hz)
-                                       if sensors.config.filter_pressures else 0.0))
+    return make_result(controller=controller, sensors=sensors, reference=reference,
+                       ts=plant.ts, mass=mass, y=y, pa=pa, pb=pb, y_true=y_true,
+                       ydot_true=yd_true, mode=mode, valves=valves, wall=wall)

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .experiment import RunResult
 from .outputs import atomic_open
+from .result import RunResult
 
 
 def seed_note(result: RunResult, seeds: int | None = None) -> str:

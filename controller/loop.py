@@ -34,9 +34,9 @@ from plant_fmu.params import InitialState
 
 from . import kernels, search
 from .dvmpc import Dvmpc
-from .experiment import RunResult, check_same_ts, make_result
 from .plant import InProcessPlant, PlantError
 from .references import Reference
+from .result import RunResult, check_same_ts, make_result
 from .sensors import SensorLayer
 from .smc import Smc3
 
@@ -236,5 +236,6 @@ def run_compiled(plant: InProcessPlant, controller: Smc3 | Dvmpc, reference: Ref
         raise PlantError(f"InProcessPlant: step at t = {t:.6f} s failed: step at t = {t!r} "
                          f"s with dt = {ts!r} s failed: {text}")
     wall = time.perf_counter() - t_wall
-    return make_result(controller, sensors, reference, ts, mass, tr.y, tr.pa, tr.pb, tr.y_true,
-                       tr.yd_true, tr.mode, tr.valves, wall)
+    return make_result(controller=controller, sensors=sensors, reference=reference, ts=ts,
+                       mass=mass, y=tr.y, pa=tr.pa, pb=tr.pb, y_true=tr.y_true,
+                       ydot_true=tr.yd_true, mode=tr.mode, valves=tr.valves, wall=wall)

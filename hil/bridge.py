@@ -146,6 +146,8 @@ class RigPlant:
         self.time = self.clock.time
         self._now_ns = self.time.now_ns  # bound once: called twice per sample
         self.scaling = Scaling(self.config)
+        fc = daq.pressure_filter_hz
+        self._filter_hz = math.nan if fc is None else float(fc)  # the log's (NaN: unknown)
         self.monitor = SafetyMonitor(self.config, self.ts)
         self.overrun_policy = OverrunPolicy(self.config, int(round(self.ts * 1e9)))
         self.stats = TimingStats(capacity)
@@ -416,7 +418,8 @@ class RigPlant:
         self.log.append(LogRow(
             t=m.t, y_ref=y_ref, y=m.y, y_true=y_true, ydot_true=ydot_true, pa=m.pa, pb=m.pb,
             mode=self.mode_set.mode_of(a), v1=a[0], v2=a[1], v3=a[2], v4=a[3],
-            k=k_log, t_mono_ns=self._t_sample_ns, p_supply=m.p_supply, counts=raw.counts,
+            sensor_filter_hz=self._filter_hz, k=k_log, t_mono_ns=self._t_sample_ns,
+            p_supply=m.p_supply, counts=raw.counts,
             volts_pa=v[0], volts_pb=v[1], volts_supply=v[2],
             cmd1=c[0], cmd2=c[1], cmd3=c[2], cmd4=c[3], armed=self.armed,
             fault=self.trip_reason or "",

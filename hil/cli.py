@@ -32,7 +32,6 @@ from typing import Any
 import numpy as np
 
 from controller.base import Controller
-from controller.cli import positive_float
 from controller.config import (
     CONTROLLERS,
     TRAJECTORY_GRAMMAR,
@@ -52,6 +51,7 @@ from controller.references import (
     check_samples,
 )
 from controller.sensors import SensorConfig, SensorLayer
+from plant_fmu.argtypes import positive_float
 from plant_fmu.fileio import path_arg
 from plant_fmu.params import InitialState, ParameterError
 
@@ -62,29 +62,15 @@ from .session import (
     EXIT_TRIP,
     end_status,
     make_daq,
+    max_lateness,
     plant_where,
     rig_inputs,
     rig_where,
 )
 from .signals import SIGPIPE, CommandSignals, Interrupted, guarded_stdout, signal_name
 
-__all__ = ["EXIT_RIG", "EXIT_TRIP", "check_fits_sample", "main", "max_lateness",
+__all__ = ["EXIT_RIG", "EXIT_TRIP", "check_fits_sample", "main",
            "rig_controller", "with_duration"]
-
-
-def max_lateness(text: str) -> float:
-    """argparse type of ``--max-lateness`` (``run`` and ``identify``): what
-    ``safety.max_lateness_s`` accepts, a finite number of seconds in
-    ``(0, MAX_LATENESS_S]``."""
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and 0.0 < v <= MAX_LATENESS_S):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected a finite number of seconds in (0, {MAX_LATENESS_S:g}] "
-            f"(as safety.max_lateness_s; {MAX_LATENESS_S:g} s is the longest run at 1 kHz)")
-    return v
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -374,6 +360,8 @@ def _run(args: argparse.Namespace, stops: CommandSignals, out: Path) -> tuple[bo
                                "sse_mm": list(m.sse_segments_mm)}
         summary["metric_samples"] = int(grid["t"].size)
     summary["timing"] = timing
+    # the rig's filter in front of pa, pb (None: unknown), as in every row of the log
+    summary["sensor_filter_hz"] = rig.daq.pressure_filter_hz
     summary["safe_state"] = rig_cfg.valves.safe_state
     summary["stopped_by"] = stopped
     summary["stop_signal"] = None if signum is None else signal_name(signum)

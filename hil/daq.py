@@ -68,12 +68,16 @@ class Daq(Protocol):
         The samples come from a card's hardware clock.
     notes : list of str
         Messages for the run's warnings (a missing watchdog, errors while stopping).
+    pressure_filter_hz : float or None
+        Cut-off (Hz) of the first-order filter in front of the pressure inputs (0: none;
+        None: unknown), recorded in the log for ``pneumatic-plant fit``.
     """
 
     ts: float
     self_paced: bool
     hardware_clock: bool
     notes: list[str]
+    pressure_filter_hz: float | None
 
     def start(self) -> None:
         """Configure and start acquisition; the outputs are at the safe levels."""
@@ -113,8 +117,9 @@ class Daq(Protocol):
         ...
 
 
-DAQ_MEMBERS = ("ts", "self_paced", "hardware_clock", "notes", "start", "read", "advance",
-               "write", "kick", "reset_plant", "true_state", "stop", "close")
+DAQ_MEMBERS = ("ts", "self_paced", "hardware_clock", "notes", "pressure_filter_hz", "start",
+               "read", "advance", "write", "kick", "reset_plant", "true_state", "stop",
+               "close")
 
 
 def check_daq(daq: object) -> None:
@@ -131,6 +136,8 @@ class DaqBase:
 
     self_paced = False
     hardware_clock = False
+    #: a real card's analogue filters are not known to the software: None (unknown)
+    pressure_filter_hz: float | None = None
 
     def __init__(self) -> None:
         self.notes: list[str] = []

@@ -358,6 +358,7 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
     summary: dict[str, object] = {
         "rig": rig, "duration_s": duration, "seed": seed, "samples": n,
         "segments": segment_table(ctrl), "timing": plant.timing(),
+        "sensor_filter_hz": plant.daq.pressure_filter_hz,
         "stopped_by": None if stopped is None else str(stopped),
         "stop_signal": None if signum is None else signal_name(signum),
         "warnings": list(plant.warnings)}
@@ -369,11 +370,11 @@ def run_identify(rig: str, rig_cfg: RigConfig, plant_params: PlantParams, durati
 
 def add_identify_parser(sub: argparse._SubParsersAction) -> None:
     """The ``pneumatic-hil identify`` subcommand."""
-    from controller.cli import positive_float, seed_int
+    from plant_fmu.argtypes import positive_float, seed_int
     from plant_fmu.fileio import path_arg
 
-    from .cli import max_lateness
     from .config import MAX_LATENESS_S
+    from .session import max_lateness
 
     r = sub.add_parser(
         "identify", help="the identification experiment on a rig",

@@ -1,8 +1,8 @@
 r"""The sample log: every sample appended to ``timeseries.csv`` during the run.
 
 The first columns are exactly ``pneumatic-servo run``'s
-(:data:`controller.experiment.TIMESERIES_COLUMNS`: ``t, y_ref, y, y_true,
-ydot_true, pa, pb, mode, v1..v4``), so every analysis of simulated runs reads rig
+(:data:`plant_fmu.logschema.COLUMNS`: ``t, y_ref, y, y_true, ydot_true, pa, pb,
+mode, v1..v4, sensor_filter_hz``), so every analysis of simulated runs reads rig
 runs too. ``v1..v4`` are the valve states actually applied (after arming and the
 safety logic); the controller's own command is in ``cmd1..cmd4``. The raw signals
 (``counts``, ``volts_*``), the supply pressure, the monotonic time of the sample
@@ -38,9 +38,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controller.experiment import TIMESERIES_COLUMNS
 from controller.outputs import NA, writing
-from plant_fmu import fileio
+from plant_fmu import fileio, logschema
 from plant_fmu.fitlog import LogError, read_rows
 
 from .rt import leave_loop_cpu, now_ns, set_thread_priority
@@ -66,6 +65,7 @@ class LogRow(NamedTuple):
     v2: bool
     v3: bool
     v4: bool
+    sensor_filter_hz: float  # Hz, the filter in front of pa, pb (0: none; NaN: unknown)
     k: int  # sample index since the log opened
     t_mono_ns: int  # when the sample was taken (ns, the loop's clock)
     p_supply: float  # Pa absolute, measured
@@ -86,10 +86,9 @@ class LogRow(NamedTuple):
 
 
 COLUMNS: tuple[str, ...] = LogRow._fields
-EXTRA_COLUMNS = COLUMNS[len(TIMESERIES_COLUMNS):]
-if COLUMNS[:len(TIMESERIES_COLUMNS)] != tuple(TIMESERIES_COLUMNS):  # import-time guard
-    raise ImportError(f"hil.log.LogRow starts with {COLUMNS[:len(TIMESERIES_COLUMNS)]}, "
-                      f"expected pneumatic-servo's columns {tuple(TIMESERIES_COLUMNS)}")
+#: The rig's own columns, after the schema's (:data:`plant_fmu.logschema.COLUMNS`, which
+#: :class:`LogRow` starts with: tests/test_hil_bridge.py checks it)
+EXTRA_COLUMNS = COLUMNS[len(logschema.COLUMNS):]
 NO_COMMAND = (-1, -1, -1, -1)
 
 
@@ -138,6 +137,8 @@ class SampleLog:
         self.rows = 0
         self.error: OSError | None = None
         self._fault_text = self._fault_field = ""  # the last fault and its CSV field
+        self._filt_value: object = None  # the last sensor_filter_hz and its CSV field
+        self._filt_field = ""
         os.write(self._fd, (",".join(COLUMNS) + "\n").encode())
         self._thread = threading.Thread(target=self._writer, name="hil-log", daemon=True)
         self._thread.start()
@@ -146,16 +147,19 @@ class SampleLog:
         """One sample (formatted now, written within ``flush_interval_s``)."""
         # unpacked once (faster than 29 attribute reads); the names are the fields,
         # in order (tests/test_hil_bridge.py writes a row of distinct values back)
-        (t, y_ref, y, y_true, ydot_true, pa, pb, mode, v1, v2, v3, v4, k, t_mono_ns,
+        (t, y_ref, y, y_true, ydot_true, pa, pb, mode, v1, v2, v3, v4, filt, k, t_mono_ns,
          p_supply, counts, volts_pa, volts_pb, volts_supply, cmd1, cmd2, cmd3, cmd4, armed,
          fault, lateness_us, compute_us, overrun, skipped) = row
+        if filt is not self._filt_value:  # the same in every row: formatted once
+            self._filt_value, self._filt_field = filt, _f(filt)
         if fault:  # escaped once per message, not once per row
             if fault != self._fault_text:
                 self._fault_text, self._fault_field = fault, csv_field(fault)
             fault = self._fault_field
         self._buf.append(
             f"{t:.6f},{_f(y_ref)},{_f(y)},{_f(y_true)},{_f(ydot_true)},{_f(pa)},{_f(pb)},"
-            f"{mode},{int(v1)},{int(v2)},{int(v3)},{int(v4)},{k},{t_mono_ns},{_f(p_supply)},"
+            f"{mode},{int(v1)},{int(v2)},{int(v3)},{int(v4)},{self._filt_field},{k},"
+            f"{t_mono_ns},{_f(p_supply)},"
             f"{counts},{_f(volts_pa)},{_f(volts_pb)},{_f(volts_supply)},"
             f"{int(cmd1)},{int(cmd2)},{int(cmd3)},{int(cmd4)},{int(armed)},{fault},"
             f"{(lateness_us if lateness_us == lateness_us else -1e-3):.3f},"

@@ -15,11 +15,18 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .config import RigConfig, RigConfigError, check_against_plant, load_rig_config
+from .config import (
+    MAX_LATENESS_S,
+    RigConfig,
+    RigConfigError,
+    check_against_plant,
+    load_rig_config,
+)
 
 if TYPE_CHECKING:
     from controller.config import ExperimentConfig
@@ -48,6 +55,27 @@ def plant_where(args: argparse.Namespace) -> str:
     return where
 
 
+def virtual_plant_base(rig: str | None, rig_cfg: RigConfig) -> PlantParams | None:
+    """The parameters ``[plant]`` applies over on the virtual rig: the FMU's own defaults
+    when its plant is the FMU named by ``$PNEUMATIC_SERVO_FMU`` (as ``pneumatic-servo
+    run`` does with it), else None (Table 1; the cached build of the current sources has
+    Table 1's defaults)."""
+    import os
+
+    from plant_fmu.build import FMU_ENV
+
+    path = os.environ.get(FMU_ENV) or None
+    if rig != "virtual" or rig_cfg.virtual.plant != "fmu" or path is None:
+        return None
+    from controller.config import ConfigError
+    from controller.plant import PlantError, fmu_defaults
+
+    try:
+        return fmu_defaults(path)
+    except PlantError as exc:
+        raise ConfigError(f"${FMU_ENV}: {exc}") from None
+
+
 def rig_inputs(args: argparse.Namespace,
                load_rig: Callable[[str | Path | None], RigConfig] = load_rig_config,
                ) -> tuple[RigConfig, ExperimentConfig, PlantParams]:
@@ -63,7 +91,6 @@ def rig_inputs(args: argparse.Namespace,
 
     a = vars(args)
     rig_cfg = load_rig(a.get("config"))
-    exp = load_config(a.get("params"))
     v = rig_cfg.virtual
     if a.get("noise") is not None or a.get("plant") is not None:
         rig_cfg = rig_cfg.replace(virtual=dataclasses.replace(
@@ -80,6 +107,7 @@ def rig_inputs(args: argparse.Namespace,
         # no pacing: wall-clock watchdogs would only measure the host's scheduling
         rig_cfg = rig_cfg.replace(safety=dataclasses.replace(
             rig_cfg.safety, watchdog_timeout_s=max(rig_cfg.safety.watchdog_timeout_s, 1.0)))
+    exp = load_config(a.get("params"), virtual_plant_base(a.get("rig"), rig_cfg))
     plant = exp.plant
     if a.get("mass") is not None:
         try:
@@ -129,5 +157,21 @@ def end_status(stopped: BaseException | None, stop_signal: int | None) -> int:
     return EXIT_RIG
 
 
+def max_lateness(text: str) -> float:
+    """argparse type of ``--max-lateness`` (``run`` and ``identify``): what
+    ``safety.max_lateness_s`` accepts, a finite number of seconds in
+    ``(0, MAX_LATENESS_S]``."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and 0.0 < v <= MAX_LATENESS_S):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a finite number of seconds in (0, {MAX_LATENESS_S:g}] "
+            f"(as safety.max_lateness_s; {MAX_LATENESS_S:g} s is the longest run at 1 kHz)")
+    return v
+
+
 __all__ = ["EXIT_BAD_INPUT", "EXIT_RIG", "EXIT_TRIP", "RigConfigError", "end_status",
-           "make_daq", "plant_left_physics", "plant_where", "rig_inputs", "rig_where"]
+           "make_daq", "max_lateness", "plant_left_physics", "plant_where", "rig_inputs",
+           "rig_where"]

@@ -107,6 +107,7 @@ class VirtualDaq(DaqBase):
         v = self.config.virtual
         fc = v.filter_hz
         self.alpha = first_order_gain(fc, self.ts) if fc > 0 else 1.0
+        self.pressure_filter_hz = float(fc)
         self.scaling = Scaling(self.config)
         self.sensors = self.scaling.sensors
         self.noise = np.array([s.noise_v if v.noise else 0.0 for s in self.sensors])

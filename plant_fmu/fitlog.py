@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import fileio
+from . import fileio, logschema
 
-REQUIRED = ("t", "y", "pa", "pb", "v1", "v2", "v3", "v4")
+#: The columns a log must have (:data:`plant_fmu.logschema.FIT_COLUMNS`).
+REQUIRED = logschema.FIT_COLUMNS
 #: The optional column recording the pressure filter (Hz; 0 unfiltered, empty unknown).
-FILTER_COLUMN = "sensor_filter_hz"
+FILTER_COLUMN = logschema.SENSOR_FILTER_COLUMN
 #: the longest sample period a log may have: the valves' delays are a few ms, so a
 #: coarser log cannot inform the plant (and a period of 1 is t in ms, not s)
 MAX_PERIOD_S = 0.02

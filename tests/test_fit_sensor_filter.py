@@ -169,3 +169,22 @@ def test_run_logs_record_their_sensor_filter(tmp_path: Path, noise: str, want: f
                        "short", "--noise", noise, "--out", str(out)]) == 0
     assert read_log(out / "timeseries.csv").sensor_filter_hz == want
     assert json.loads((out / "metrics.json").read_text())["sensor_filter_hz"] == want
+
+
+@pytest.mark.parametrize(("command", "summary"), [("run", "metrics.json"),
+                                                 ("identify", "identify.json")])
+def test_rig_logs_record_the_virtual_rigs_filter(tmp_path: Path, command: str,
+                                                 summary: str) -> None:
+    """The rig's log and summary carry the virtual rig's pressure filter, and ``fit``
+    reads it from the log (95 Hz, the testbed's; a real card's is unknown: empty)."""
+    from hil.cli import main as hil_main
+
+    out = tmp_path / command
+    args = [command, "--rig", "virtual", "--no-realtime", "--out", str(out)]
+    if command == "run":  # paced on the real clock, half a second
+        args += ["--controller", "smc3", "--duration", "0.5", "--max-lateness", "1.0"]
+    else:
+        args += ["--free-run", "--duration", "2.5"]
+    assert hil_main(args) == 0
+    assert read_log(out / "timeseries.csv").sensor_filter_hz == 95.0
+    assert json.loads((out / summary).read_text())["sensor_filter_hz"] == 95.0

@@ -12,7 +12,6 @@ import math
 import numpy as np
 import pytest
 
-from controller.experiment import TIMESERIES_COLUMNS
 from controller.plant import Measurement
 from hil.bridge import RigPlant
 from hil.clock import ManualTime, SelfPacedClock, SoftwarePacedClock
@@ -20,6 +19,7 @@ from hil.config import RigConfig
 from hil.daq import DaqBase, RawSample
 from hil.log import COLUMNS, LogRow, SampleLog, read_log
 from hil.virtual import VirtualDaq
+from plant_fmu.logschema import COLUMNS as LOG_COLUMNS
 from plant_fmu.params import InitialState
 
 MODE_1 = (True, False, False, True)
@@ -40,7 +40,7 @@ def _fake(pacing: str = "realtime", **kw: object) -> tuple[RigPlant, VirtualDaq,
 
 def test_the_log_row_type_is_the_column_order(tmp_path) -> None:
     assert LogRow._fields == COLUMNS
-    assert COLUMNS[:len(TIMESERIES_COLUMNS)] == tuple(TIMESERIES_COLUMNS)
+    assert COLUMNS[:len(LOG_COLUMNS)] == tuple(LOG_COLUMNS)
     # every field a different value: each must come back in its own column
     values: dict[str, object] = {}
     for i, name in enumerate(COLUMNS):
@@ -180,7 +180,7 @@ def test_a_daq_without_the_protocol_is_refused_by_name() -> None:
         def stop(self) -> None: ...
         def close(self) -> None: ...
 
-    with pytest.raises(TypeError, match=r"Bare is not a hil.daq.Daq: missing notes, "
+    with pytest.raises(TypeError, match=r"Bare is not a hil.daq.Daq: missing notes, pressure_filter_hz, "
                        r"reset_plant, true_state \(derive from hil.daq.DaqBase"):
         RigPlant(Bare(), _cfg(), install_signals=False)  # type: ignore[arg-type]
 

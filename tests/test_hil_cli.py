@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from controller.experiment import TIMESERIES_COLUMNS
 from hil.cli import main, with_duration
 from hil.log import read_log
+from plant_fmu.logschema import COLUMNS as LOG_COLUMNS
 
 
 def test_help_lists_the_options(capsys: pytest.CaptureFixture[str]) -> None:
@@ -56,7 +56,7 @@ def test_short_virtual_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert summary["timing"]["cycles"] >= 999
     assert summary["stopped_by"] is None
     log = read_log(tmp_path / "timeseries.csv")
-    assert list(log)[: len(TIMESERIES_COLUMNS)] == list(TIMESERIES_COLUMNS)
+    assert list(log)[: len(LOG_COLUMNS)] == list(LOG_COLUMNS)
     assert log["armed"][1] == 1 and log["k"][0] == 0
 
 

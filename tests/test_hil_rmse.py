@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from controller.config import ExperimentConfig
-from controller.experiment import TIMESERIES_COLUMNS, run_closed_loop
+from controller.experiment import run_closed_loop
 from controller.factory import make_controller
 from controller.metrics import compute_metrics
 from controller.plant import FmuPlant
@@ -27,6 +27,7 @@ from hil.bridge import RigPlant
 from hil.config import RigConfig
 from hil.log import on_sample_grid, read_log
 from hil.virtual import VirtualDaq
+from plant_fmu.logschema import COLUMNS as LOG_COLUMNS
 from plant_fmu.params import InitialState, PlantParams
 
 P_ATM = PlantParams().supply.p_atm  # Pa, Table 1's P_0 (the gauge sensors' offset too)
@@ -85,7 +86,7 @@ def test_fmu_backend_and_virtual_rig_agree(fmu_path: Path, tmp_path: Path) -> No
     assert abs(hil.y[-1] - sim.y[-1]) < 1e-3
     assert abs(m_hil.sps_per_s - sim.metrics.sps_per_s) / sim.metrics.sps_per_s < 0.1
     # the rig log has pneumatic-servo's columns first and one row per sample
-    assert list(log)[: len(TIMESERIES_COLUMNS)] == list(TIMESERIES_COLUMNS)
+    assert list(log)[: len(LOG_COLUMNS)] == list(LOG_COLUMNS)
     assert log["t"].size >= ref.n
     assert np.all(np.diff(log["k"]) == 1 + log["skipped"][1:])
     # the pressures, not only the position: a few-percent scaling error in the

@@ -33,8 +33,8 @@ import pytest
 
 import controller.cli as ccli
 from controller.cli import main as servo_main
-from controller.experiment import RunResult
 from controller.metrics import compute_metrics
+from controller.result import RunResult
 from controller.tuning.evaluators import InlineEvaluator
 from controller.tuning.history import History, read_history
 from plant_fmu.fileio import claim_output_dir
@@ -64,9 +64,10 @@ def _fake_result(ydot_nan: bool = True, seed: int | None = 3) -> RunResult:
     if "noise_seed" in RunResult.__dataclass_fields__:
         kw = {"noise_seed": seed,
               "mode_labels": ("fill A, exhaust B", "exhaust A, fill B", "all closed")}
-    return RunResult("smc3", 2.14, t, y_ref, y, y.copy(),
-                     np.full(n, np.nan) if ydot_nan else np.zeros(n), np.full(n, 3e5),
-                     np.full(n, 2e5), mode, valves, m, {}, np.zeros(0), 0.1, **kw)
+    return RunResult(controller="smc3", mass=2.14, t=t, y_ref=y_ref, y=y, y_true=y.copy(),
+                     ydot_true=np.full(n, np.nan) if ydot_nan else np.zeros(n),
+                     pa=np.full(n, 3e5), pb=np.full(n, 2e5), mode=mode, valves=valves,
+                     metrics=m, stats={}, solve_times_us=np.zeros(0), wall_s=0.1, **kw)
 
 
 # -- 1. orphans after SIGKILL ------------------------------------------------------------
@@ -654,8 +655,8 @@ def test_hil_log_streams_to_a_partial_file_and_writes_no_nan(tmp_path: Path) -> 
     for k in range(3):
         log.append(LogRow(
             t=k * 1e-3, y_ref=0.3, y=0.2, y_true=nan, ydot_true=nan, pa=2e5, pb=3e5, mode=3,
-            v1=False, v2=False, v3=False, v4=False, k=k, t_mono_ns=k, p_supply=6e5,
-            counts=100, volts_pa=1.0, volts_pb=nan, volts_supply=2.0,
+            v1=False, v2=False, v3=False, v4=False, sensor_filter_hz=nan, k=k, t_mono_ns=k,
+            p_supply=6e5, counts=100, volts_pa=1.0, volts_pb=nan, volts_supply=2.0,
             cmd1=-1, cmd2=-1, cmd3=-1, cmd4=-1, armed=True,
             fault="trip: y outside [0.01, 0.302] m,\nsecond line" if k == 2 else "",
             lateness_us=0.005, compute_us=0.007, overrun=False, skipped=0))
