@@ -89,3 +89,18 @@ def test_the_library_sweep_refuses_before_running(tmp_path) -> None:
               base_plant={"valve_delay_scale": 1.5}, evaluator=Recorder(),
               trajectory="short", out_dir=tmp_path / "o", plots=False)
     assert seen == [] and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args", [
+    ["--grid", "mass=1", "--grid", "mass=2"],
+    ["--random", "3", "--range", "mass=1:2", "--range", "mass=2:3"],
+])
+def test_a_factor_given_twice_is_refused_not_replaced(tmp_path, capsys, args) -> None:
+    assert _sweep(tmp_path, *args) == 2
+    assert "mass: given more than once" in capsys.readouterr().err
+
+
+def test_a_bound_given_twice_is_refused_not_replaced(tmp_path, capsys) -> None:
+    assert cli.main(["tune", "--controller", "smc3", "--bound", "omega=20:200", "--bound",
+                     "omega=30:40", "--out", str(tmp_path / "x.toml")]) == 2
+    assert "--bound omega: given more than once" in capsys.readouterr().err

@@ -51,6 +51,17 @@ MAX_RESTARTS = 100
 MAX_RANDOM = 100_000
 
 
+def once(option: str, pairs: Sequence[tuple[str, Any]]) -> dict[str, Any]:
+    """``dict(pairs)``, but a name given twice is a TuningInputError naming ``option``
+    (the later one silently replaced the earlier)."""
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise TuningInputError(f"{option} {k}: given more than once; give each name once")
+        out[k] = v
+    return out
+
+
 def _cores() -> int:
     return os.cpu_count() or 1
 
@@ -310,7 +321,7 @@ def _start_from_params(args: argparse.Namespace) -> dict[str, float]:
                                    f"{_setting(v)} is not tuned (the tuner {keep}); tuned: "
                                    f"{list(sp.names)}")
     start = {k: float(v) for k, v in table.items() if k in sp.names}
-    bounds = dict(parse_bound(b) for b in getattr(args, "bound", None) or ())
+    bounds = once("--bound", [parse_bound(b) for b in getattr(args, "bound", None) or ()])
     for p in sp.with_bounds(bounds).params:
         if p.name in start and not p.contains(start[p.name]):
             raise TuningInputError(
@@ -341,7 +352,7 @@ def _check_search_bounds(args: argparse.Namespace) -> None:
 
     if args.controller == "smc3":
         return
-    sp = SPACES[args.controller].with_bounds(dict(parse_bound(b) for b in args.bound))
+    sp = SPACES[args.controller].with_bounds(once("--bound", [parse_bound(b) for b in args.bound]))
     base = getattr(ExperimentConfig(), args.controller)
     n_modes = base.mode_set().n_modes
     if "modes" in dict(sp.fixed):
@@ -503,7 +514,7 @@ def _run_tune(args: argparse.Namespace, out: Path, history: Path, started: list[
     from .tuner import NoFeasiblePointError, OptimizerCrashError, tune
 
     try:
-        bounds = dict(parse_bound(b) for b in args.bound)
+        bounds = once("--bound", [parse_bound(b) for b in args.bound])
         x0 = {**_start_from_params(args), **dict(parse_assignment(a) for a in args.x0)}
         plant = _plant(args.plant)
         _check_tune_inputs(args, plant)
@@ -645,13 +656,14 @@ def _run_sweep(args: argparse.Namespace, started: list[float]) -> int:
                 raise TuningInputError("--random and --grid exclude each other")
             if not args.range:
                 raise TuningInputError("--random needs at least one --range NAME=LO:HI")
-            ranges = dict(parse_range(r) for r in args.range)
+            ranges = once("--range", [parse_range(r) for r in args.range])
             check_conditions(ranges)
             n_points = args.random
         else:
             if args.range:
                 raise TuningInputError("--range needs --random N")
-            levels = dict(parse_levels(g) for g in args.grid) or {"mass": list(PAPER_MASSES)}
+            levels = (once("--grid", [parse_levels(g) for g in args.grid])
+                      or {"mass": list(PAPER_MASSES)})
             check_conditions(levels)
             n_points = math.prod(len(v) for v in levels.values())
         # every point's values are checked as its runs will use them (a factor over
