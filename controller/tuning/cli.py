@@ -495,12 +495,12 @@ def run_tune(args: argparse.Namespace) -> int:
     def kept() -> str:
         from .history import read_history
 
-        if not Path(history).is_file() or Path(history).stat().st_mtime < started[0]:
+        if started[0] == math.inf or not Path(history).is_file():
             return "nothing was evaluated"
-        try:
+        try:  # the history is the tuner's (or it was refused before anything ran)
             n = len(read_history(history)[1])
         except (OSError, TuningInputError):
-            return f"the finished evaluations are in {str(history)!r}"
+            return "nothing was evaluated"
         done = out.is_file() and out.stat().st_mtime >= started[0]
         return (f"{n} evaluation(s) are kept in {str(history)!r}"
                 + (f" and the result in {str(out)!r}" if done else
