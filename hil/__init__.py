@@ -1,8 +1,8 @@
 """Hardware-in-the-loop bridge: the controllers on the NI DAQ rig or a virtual rig at 1 kHz.
 
 Modules: :mod:`hil.config` (rig TOML, testbed defaults), :mod:`hil.daq` (raw-signal
-interface), :mod:`hil.nidaq` (NI card through nidaqmx 1.7), :mod:`hil.nidaq_double`
-(strict test double of nidaqmx), :mod:`hil.virtual` (the plant behind raw signals),
+interface), :mod:`hil.nidaq` (NI card through nidaqmx 1.7; its strict test double of nidaqmx is
+``tests/nidaq_double.py``), :mod:`hil.virtual` (the plant behind raw signals),
 :mod:`hil.bridge` (the Plant protocol on a rig: wiring only), :mod:`hil.scaling`
 (raw <-> SI), :mod:`hil.safety` (pure safety logic), :mod:`hil.clock` (time sources,
 pacer, sample clocks), :mod:`hil.timing` (timing statistics), :mod:`hil.watchdog`,

@@ -176,11 +176,6 @@ class RigPlant:
 
     # -- figures kept for callers -----------------------------------------------
     @property
-    def n_timed(self) -> int:
-        """Samples with timing figures in this run (sample 0 included)."""
-        return self.stats.n
-
-    @property
     def missed(self) -> int:
         """Deadlines missed in this run."""
         return self.stats.missed
@@ -209,12 +204,6 @@ class RigPlant:
         """SI measurement of a raw sample: position (m) and pressures (Pa absolute)."""
         return self.scaling.to_measurement(raw, k * self.ts)
 
-    def check_sample(self, raw: RawSample, meas: Measurement, prev: RawSample | None,
-                     gap: int = 1) -> str | None:
-        """The first safety fault of a sample at the current arming state, or None
-        (:meth:`hil.safety.SafetyMonitor.check`)."""
-        return self.monitor.check(raw, meas, prev, self.armed, gap)
-
     # -- arming and the safe state ----------------------------------------------
     def arm(self) -> None:
         """Allow the valves to open; refuses unless the last sample passes every check.
@@ -236,11 +225,6 @@ class RigPlant:
         if problems:
             raise ArmingError("RigPlant.arm refused: " + "; ".join(problems))
         self.armed = True
-
-    def disarm(self) -> None:
-        """Back to the safe state; valves stay there until :meth:`arm`."""
-        self.armed = False
-        self._write(self.safe_command)
 
     def trip(self, reason: str) -> None:
         """Enter the safe state now and latch ``reason`` (thread- and signal-safe)."""

@@ -1,4 +1,4 @@
-"""The NI backend against the nidaqmx test double (hil.nidaq_double).
+"""The NI backend against the nidaqmx test double (tests/nidaq_double.py).
 
 The double binds every call to the installed nidaqmx 1.7.0 signatures and enums, so
 these tests check the calls (channels, units, timing, watchdog) that the real driver
@@ -12,6 +12,7 @@ import dataclasses
 import nidaqmx.constants as C  # noqa: N812
 import numpy as np
 import pytest
+from nidaq_double import FakeCard
 
 from controller.experiment import run_closed_loop
 from controller.references import multistep
@@ -23,7 +24,6 @@ from hil.config import RigConfig
 from hil.daq import RigError
 from hil.log import read_log
 from hil.nidaq import NidaqDaq
-from hil.nidaq_double import FakeCard
 from hil.virtual import VirtualDaq
 from plant_fmu.params import InitialState
 

@@ -38,7 +38,7 @@ import nidaqmx.task.collections as TC  # noqa: N812
 import nidaqmx.types as TY  # noqa: N812
 import numpy as np
 
-from .nidaq import NidaqApi
+from hil.nidaq import NidaqApi
 
 World = Callable[[int, tuple[bool, bool, bool, bool]], tuple[float, tuple[float, float, float]]]
 
