@@ -31,9 +31,9 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from controller.cli import int_in, positive_float, seed_int
 from controller.config import TRAJECTORY_GRAMMAR
 from controller.references import MAX_TOTAL_SAMPLES
+from plant_fmu.argtypes import int_in, positive_float, seed_int
 from plant_fmu.fileio import path_arg
 
 from ..lifeline import STOP_SIGNALS, defer_stop
@@ -139,7 +139,7 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="continue an existing history of the same problem")
     p.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
                    help="override a parameter's bounds (repeatable)")
-    p.add_argument("--params", metavar="FILE",
+    p.add_argument("--params", type=path_arg, metavar="FILE",
                    help="start from the [controller] table of this parameters file or "
                         "preset (e.g. sim-sps15); --x0 overrides single values")
     p.add_argument("--x0", action="append", default=[], metavar="NAME=VALUE",
@@ -174,7 +174,7 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
                + factors + "\nwithout --grid/--random: mass=0.95,2.14,3.36 (the paper's)")
     p.add_argument("--controller", default=",".join(CONTROLLERS), metavar="C1,C2",
                    help=f"comma-separated controllers (default all: {','.join(CONTROLLERS)})")
-    p.add_argument("--params", metavar="FILE",
+    p.add_argument("--params", type=path_arg, metavar="FILE",
                    help="controller parameters (TOML with [smc3]/[dvmpc1]/[dvmpc2]/[dvmpc7], or a "
                         "preset name such as sim-sps15); default Section 4. Its [plant] "
                         "table (e.g. fit's fitted.toml) is the plant every point starts "

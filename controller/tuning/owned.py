@@ -1,4 +1,4 @@
-"""What tune and sweep may replace: only files they wrote themselves (issue 22).
+"""What tune and sweep may replace: only files they wrote themselves.
 
 Every file ``tune`` and ``sweep`` write in place of an existing one is recognised
 first by how the command writes it; anything else at that path (a hand-written

@@ -1,4 +1,4 @@
-"""Issue 11, input validation: sizes, references, one type rule, clear errors, presets.
+"""Input validation: sizes, references, one type rule, clear errors, presets.
 
 Every case here was accepted (and then hung, ran nonsense or crashed with a
 traceback) or gave an error naming neither the file nor the key before the fix.

@@ -1,6 +1,6 @@
 """Outputs and processes: claimed folders, whole files, strict JSON, no orphans.
 
-One test (or a parametrised family) per defect family of issue 11's output part:
+One test (or a parametrised family) per family of output defects:
 
 1. every child of ``tune``/``sweep`` dies with it after SIGKILL (no orphaned pool
    worker, NOMAD child or resource tracker);

@@ -1,4 +1,4 @@
-"""Hardening of the plant (issue 11): concurrent builds, state bytes, exit aborts, the
+"""The plant FMU under misuse: concurrent builds, state bytes, exit aborts, the
 shim's instantiate, physical ranges, runaway states and work bounds, FmuPlant errors."""
 
 from __future__ import annotations
