@@ -9,6 +9,7 @@ import numpy as np
 from plant_fmu.checks import Range, check_value
 
 from . import kernels
+from .clock import check_ts
 from .kernels import samples_since
 from .modes import ModeSet, ValveCommand
 from .plant import Measurement
@@ -62,11 +63,6 @@ def check_int(owner: str, name: str, value: int, lo: int = 1) -> int:
                        rng=Range(float(lo)))
 
 
-def check_ts(owner: str, ts: float) -> float:
-    """A controller's sampling period (s): a finite number > 0."""
-    return check_positive(owner, "ts", ts, "s")
-
-
 class BackwardDifference:
     """The sample clock and velocity of every law: per measurement ``(k, gap, v)`` with
     ``k = round(t / Ts)``, ``gap`` from :func:`samples_since` and the backward
@@ -88,5 +84,5 @@ class BackwardDifference:
         return int(k), int(gap), float(v)
 
 
-__all__ = ["BackwardDifference", "Controller", "check_int", "check_positive", "check_ts",
+__all__ = ["BackwardDifference", "Controller", "check_int", "check_positive",
            "samples_since"]

@@ -30,10 +30,10 @@ from plant_fmu.argtypes import finite_float, int_in, positive_float, seed_int
 from plant_fmu.fileio import path_arg
 from plant_fmu.params import ParameterError, PlantParams
 
+from .clock import TS
 from .compare import CONTROLLERS, FIGURES, MASSES, format_table, run_grid, run_one
 from .config import (
     TRAJECTORY_GRAMMAR,
-    TS,
     ConfigError,
     ExperimentConfig,
     TrajectorySpec,

@@ -17,6 +17,7 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from plant_fmu.checks import Range, check_value
 from plant_fmu.jit import jit as _jit
 from plant_fmu.jit import stamp_with_physics
 
@@ -24,6 +25,13 @@ stamp_with_physics(__file__)
 
 #: Sampling period of the experiments and of the rig's loop (s), Table 1's T_s.
 TS = 1.0e-3
+
+
+def check_ts(owner: str, ts: float, error: type[Exception] = ValueError) -> float:
+    """A sampling period (s): a finite number > 0, by the one input rule
+    (:func:`plant_fmu.checks.check_value`); ``error`` names ``owner.ts``."""
+    return check_value("", f"{owner}.ts" if owner else "ts", ts, float, "s",  # type: ignore[return-value]
+                       Range(0.0, lo_open=True), error=error)
 
 _CLOCK_MONOTONIC = 1  # <time.h> on Linux
 

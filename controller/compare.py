@@ -15,6 +15,7 @@ from typing import TypedDict
 
 import numpy as np
 
+from .clock import TS
 from .config import ExperimentConfig
 from .experiment import run_closed_loop
 from .factory import CONTROLLERS, make_controller
@@ -54,7 +55,7 @@ def run_one(name: str, cfg: ExperimentConfig, mass: float | None = None, backend
             fmu_path: str | Path | None = None,
             plant_factory: Callable[..., Plant] | None = None) -> RunResult:
     """One closed-loop run of controller ``name`` on a plant of total mass ``mass`` (kg)."""
-    ts = 1.0e-3
+    ts = TS
     plant_params = cfg.plant if mass is None else cfg.plant.with_values(mass=mass)
     reference = cfg.trajectory.build(ts, plant_params.cylinder.stroke)
     sensors_cfg = cfg.sensors if seed is None else cfg.sensors.with_seed(seed)

@@ -51,6 +51,7 @@ from plant_fmu.paramfile import read_params_file
 from plant_fmu.params import InitialState, PlantParams
 
 from . import schema
+from .clock import TS
 from .dvmpc import DVMPC1_DEFAULT, DVMPC2_DEFAULT, DVMPC7_DEFAULT, DvmpcConfig
 from .references import (
     Reference,
@@ -81,8 +82,6 @@ DVMPC_CONTROLLERS = tuple(c for c in CONTROLLERS if c.startswith("dvmpc"))
 #: The shipped parameter presets (``--params sim-sps15`` etc.).
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 
-#: Sampling period of the simulated experiments (s), Table 1.
-TS = 1.0e-3
 
 
 #: The fields each trajectory kind uses.

@@ -30,8 +30,7 @@ import numpy as np
 from plant_fmu.params import PlantParams
 
 from . import kernels
-from .base import check_ts
-from .clock import TS
+from .clock import TS, check_ts
 from .modes import ModeSet, ValveCommand, mode_set_of, parse_modes
 from .plant import Measurement
 from .references import Reference

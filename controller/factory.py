@@ -16,7 +16,8 @@ from collections.abc import Mapping
 from typing import Any
 
 from .base import Controller
-from .config import CONTROLLERS, DVMPC_CONTROLLERS, TS, ConfigError, ExperimentConfig
+from .clock import TS
+from .config import CONTROLLERS, DVMPC_CONTROLLERS, ConfigError, ExperimentConfig
 from .dvmpc import DvmpcConfig, make_dvmpc1, make_dvmpc2, make_dvmpc7
 from .smc import Smc3, Smc3Config
 

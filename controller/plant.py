@@ -29,11 +29,10 @@ from pathlib import Path
 from types import TracebackType
 from typing import Protocol, TypeVar, runtime_checkable
 
-from plant_fmu.checks import Range, check_value
 from plant_fmu.model import PlantModel, PlantStepError
 from plant_fmu.params import PARAMETER_INFO, InitialState, ParameterError, PlantParams
 
-TS_DEFAULT = 1.0e-3  # s, sampling period T_s (Table 1)
+from .clock import TS, check_ts
 
 
 class PlantError(RuntimeError):
@@ -107,12 +106,6 @@ def check_command(command: Sequence[bool], backend: str) -> tuple[bool, bool, bo
     return out[0], out[1], out[2], out[3]
 
 
-def _check_ts(ts: float) -> float:
-    """The sampling period (s): a finite number > 0, by the one input rule."""
-    return check_value("", "ts", ts, float, "s", Range(0.0, lo_open=True),  # type: ignore[return-value]
-                       error=ParameterError)
-
-
 _B = TypeVar("_B", bound="_Base")
 
 
@@ -156,10 +149,10 @@ class InProcessPlant(_Base):
     """
 
     def __init__(self, params: PlantParams | None = None, initial: InitialState | None = None,
-                 ts: float = TS_DEFAULT) -> None:
+                 ts: float = TS) -> None:
         self.params = params if params is not None else PlantParams()
         self.initial = initial if initial is not None else _mid_stroke(self.params)
-        self.ts = _check_ts(ts)
+        self.ts = check_ts("", ts, ParameterError)
         self._model = PlantModel(self.params, self.initial)
         self._n = 0
         self._closed = False
@@ -296,13 +289,13 @@ class FmuPlant(_Base):
     """
 
     def __init__(self, fmu_path: str | Path | None = None, params: PlantParams | None = None,
-                 initial: InitialState | None = None, ts: float = TS_DEFAULT) -> None:
+                 initial: InitialState | None = None, ts: float = TS) -> None:
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
 
         if params is not None and initial is not None:
             initial.check(params)
-        self.ts = _check_ts(ts)
+        self.ts = check_ts("", ts, ParameterError)
         self._instantiated = False
         self._closed = True  # until instantiated: close() has nothing to free
         self._root_cause = ""
@@ -466,7 +459,7 @@ BACKENDS = ("fmu", "inprocess")
 
 
 def make_plant(backend: str, params: PlantParams | None = None,
-               initial: InitialState | None = None, ts: float = TS_DEFAULT,
+               initial: InitialState | None = None, ts: float = TS,
                fmu_path: str | Path | None = None) -> Plant:
     """Construct a plant by backend name (``"fmu"`` or ``"inprocess"``)."""
     if backend == "fmu":

@@ -23,8 +23,7 @@ import numpy as np
 from plant_fmu.checks import bounds, check_fields
 
 from . import kernels
-from .base import check_ts
-from .clock import TS
+from .clock import TS, check_ts
 from .modes import PAPER_THREE_MODES, ModeSet, ValveCommand
 from .plant import Measurement
 from .references import Reference

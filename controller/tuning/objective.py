@@ -95,7 +95,7 @@ def make_reference(spec: str, stroke: float) -> Any:
     """The reference of a ``--trajectory`` text on a plant of stroke ``stroke`` (m),
     sampled at 1 ms (cached per process). TuningInputError (naming ``--trajectory``)
     for a bad text or a reference that leaves ``[0, stroke]``."""
-    from controller.config import TS
+    from controller.clock import TS
     from controller.references import ReferenceError
 
     key = (spec, float(stroke))
