@@ -27,8 +27,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from plant_fmu.argtypes import finite_float, int_in, positive_float, seed_int
+from plant_fmu.checks import InputError
 from plant_fmu.fileio import path_arg
-from plant_fmu.params import ParameterError, PlantParams
+from plant_fmu.params import PlantParams
 
 from .clock import TS
 from .compare import CONTROLLERS, FIGURES, MASSES, format_table, run_grid, run_one
@@ -327,12 +328,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "run":
             return _cmd_run(args)
         return _cmd_compare(args)
-    except (ConfigError, ReferenceError, ParameterError, PlantError) as exc:
+    except (InputError, PlantError, ValueError) as exc:  # InputError: every refused input
         print(f"pneumatic-servo {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except ValueError as exc:
-        print(f"pneumatic-servo {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return InputError.EXIT_STATUS
     except OSError as exc:  # an output that cannot be claimed or written (names the path)
         print(f"pneumatic-servo {args.command}: error: {message(exc)}", file=sys.stderr)
         return 2

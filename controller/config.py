@@ -46,6 +46,7 @@ else:  # Python 3.10: the same parser from PyPI
     import tomli as tomllib
 
 from plant_fmu import fileio
+from plant_fmu.checks import InputError
 from plant_fmu.paramfile import TABLES as PARAMS_FILE_TABLES
 from plant_fmu.paramfile import read_params_file
 from plant_fmu.params import InitialState, PlantParams
@@ -65,7 +66,7 @@ from .sensors import SensorConfig
 from .smc import Smc3Config
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A parameters file or value is invalid (names the file, table and key)."""
 
 

@@ -35,6 +35,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from plant_fmu.checks import InputError
+
 
 class ValveCommand(NamedTuple):
     """The four valve commands (True = energized), the input of every Plant."""
@@ -45,7 +47,7 @@ class ValveCommand(NamedTuple):
     v4: bool
 
 
-class ModeError(ValueError):
+class ModeError(InputError):
     """A mode set or mode index is invalid."""
 
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from controller.clock import TS
 from plant_fmu import fileio
+from plant_fmu.checks import InputError
 
 PAD = 4096  # samples of preview held past the end of a trajectory
 
@@ -32,7 +33,7 @@ MAX_TOTAL_SAMPLES = 100_000_000
 MAX_CSV_ROWS = 10 * MAX_SAMPLES
 
 
-class ReferenceError(ValueError):
+class ReferenceError(InputError):
     """A trajectory definition or file is invalid."""
 
 

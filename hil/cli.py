@@ -52,10 +52,11 @@ from controller.references import (
 )
 from controller.sensors import SensorConfig, SensorLayer
 from plant_fmu.argtypes import positive_float
+from plant_fmu.checks import InputError
 from plant_fmu.fileio import path_arg
-from plant_fmu.params import InitialState, ParameterError
+from plant_fmu.params import InitialState
 
-from .config import MAX_LATENESS_S, RigConfig, RigConfigError, load_rig_config
+from .config import MAX_LATENESS_S, RigConfig, load_rig_config
 from .daq import RigError
 from .session import (
     EXIT_RIG,
@@ -426,9 +427,9 @@ def _main(args: argparse.Namespace, stops: CommandSignals) -> int:
             print(f"pneumatic-hil: {signal_name(exc.signum)} received before the rig ran: "
                   "stopped, nothing was run", file=sys.stderr)
         return 128 + exc.signum
-    except (ConfigError, RigConfigError, ReferenceError, ParameterError, ValueError) as exc:
+    except ValueError as exc:  # InputError (every refused input) and the plant's refusals
         print(f"pneumatic-hil: error: {exc}", file=sys.stderr)
-        return 2
+        return InputError.EXIT_STATUS
     except RigError as exc:
         print(f"pneumatic-hil: rig error: {exc}", file=sys.stderr)
         return EXIT_RIG

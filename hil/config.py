@@ -43,6 +43,7 @@ from controller import schema
 from controller.config import read_toml
 from controller.dvmpc import MIN_DEADLINE_US
 from controller.references import MAX_SAMPLES
+from plant_fmu.checks import InputError
 from plant_fmu.params import SupplyParams
 
 if TYPE_CHECKING:
@@ -53,7 +54,7 @@ PSI_PA = 6894.757293168361  # Pa per psi (1 lbf/in^2)
 P_ATM_PA = SupplyParams().p_atm
 
 
-class RigConfigError(ValueError):
+class RigConfigError(InputError):
     """A rig configuration file or value is invalid (names the table, key and value)."""
 
 

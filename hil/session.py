@@ -20,6 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from plant_fmu.checks import InputError
+
 from .config import (
     MAX_LATENESS_S,
     RigConfig,
@@ -34,7 +36,7 @@ if TYPE_CHECKING:
 
     from .daq import Daq
 
-EXIT_BAD_INPUT = 2
+EXIT_BAD_INPUT = InputError.EXIT_STATUS
 EXIT_TRIP = 3
 EXIT_RIG = 4
 

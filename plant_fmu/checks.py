@@ -170,6 +170,16 @@ def _plural(tp: Any) -> str:
         tp, describe(tp))
 
 
+class InputError(ValueError):
+    """Bad input, whatever refused it: the base of every error whose message names a
+    refused file, table, key, option or value (a parameters file, a rig config, a log,
+    a trajectory, a tuning history...). Every command's ``main`` catches it once and
+    exits with :data:`EXIT_STATUS` after printing the message on one line."""
+
+    #: the exit status of a command refused for bad input
+    EXIT_STATUS = 2
+
+
 class BadTypeError(Exception):
     """Internal to the checkers: the value does not fit the declared type."""
 

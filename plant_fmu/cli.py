@@ -22,10 +22,11 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from .checks import InputError
 from .fileio import error_text, path_arg
 
 #: Exit status of bad input or usage (argparse's, and pneumatic-servo's / -hil's).
-EXIT_INPUT = 2
+EXIT_INPUT = InputError.EXIT_STATUS
 #: Exit status of a failure that is not the input's (the build tool failed).
 EXIT_FAILED = 1
 

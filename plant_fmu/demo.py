@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from .build import build_fmu
+from .checks import InputError
 from .fileio import (
     OutputDir,
     OutputError,
@@ -54,7 +55,7 @@ DEMO_VARIABLES = ("y0", "v1", "v2", "v3", "v4", "y", "ydot", "pa", "pb")
 EXPECTED = "expected an FMI 2.0 co-simulation FMU as `pneumatic-plant build` writes"
 
 
-class FmuError(ValueError):
+class FmuError(InputError):
     """The FMU cannot be used: one line naming the option, the file and what is wrong."""
 
 

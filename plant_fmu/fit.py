@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from . import core, replay
+from .checks import InputError
 from .fitlog import GridLog, LogError, check_period, read_log
 from .params import PARAMETER_INFO, PlantParams
 
@@ -83,7 +84,7 @@ _EST_HALF = 8  # samples either side used to estimate a window's initial state
 _FAIL_RESIDUAL = 1.0e3  # weighted residual of a sample whose window failed
 
 
-class FitError(ValueError):
+class FitError(InputError):
     """The fit cannot run on this input (names the option, file or key)."""
 
 

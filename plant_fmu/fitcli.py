@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .checks import shown_value
+from .checks import InputError, shown_value
 from .fileio import (
     OutputError,
     atomic_path,
@@ -27,7 +27,7 @@ from .fileio import (
     write_json,
 )
 
-EXIT_INPUT = 2
+EXIT_INPUT = InputError.EXIT_STATUS
 #: the longest --window (s): a run log's longest (600,000 samples at 1 kHz)
 MAX_WINDOW_S = 600.0
 #: --sensor-filter-hz other than 0 (off): the fit inverts the filter, which multiplies

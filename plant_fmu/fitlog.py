@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from . import fileio, logschema
+from .checks import InputError
 
 #: The columns a log must have (:data:`plant_fmu.logschema.FIT_COLUMNS`).
 REQUIRED = logschema.FIT_COLUMNS
@@ -35,7 +36,7 @@ FILTER_COLUMN = logschema.SENSOR_FILTER_COLUMN
 MAX_PERIOD_S = 0.02
 
 
-class LogError(ValueError):
+class LogError(InputError):
     """A log cannot be used (names the file, the column and the row)."""
 
 

@@ -26,14 +26,14 @@ from typing import Any
 import numpy as np
 
 from . import core
-from .checks import Range, check_fields, is_number
+from .checks import InputError, Range, check_fields, is_number
 
 __all__ = ["PARAMETER_INFO", "RANGES", "CylinderParams", "FrictionParams", "GasParams",
            "InitialState", "ParameterError", "PlantParams", "Range", "SupplyParams",
            "ValveParams", "is_number", "range_table"]
 
 
-class ParameterError(ValueError):
+class ParameterError(InputError):
     """A parameter has a value outside its valid range (names the field and value)."""
 
 

@@ -180,8 +180,9 @@ def test_a_daq_without_the_protocol_is_refused_by_name() -> None:
         def stop(self) -> None: ...
         def close(self) -> None: ...
 
-    with pytest.raises(TypeError, match=r"Bare is not a hil.daq.Daq: missing notes, pressure_filter_hz, "
-                       r"reset_plant, true_state \(derive from hil.daq.DaqBase"):
+    with pytest.raises(TypeError, match=r"Bare is not a hil.daq.Daq: missing notes, "
+                       r"pressure_filter_hz, reset_plant, true_state \(derive from "
+                       r"hil.daq.DaqBase"):
         RigPlant(Bare(), _cfg(), install_signals=False)  # type: ignore[arg-type]
 
 

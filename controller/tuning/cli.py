@@ -34,13 +34,14 @@ from typing import Any
 from controller.config import TRAJECTORY_GRAMMAR
 from controller.references import MAX_TOTAL_SAMPLES
 from plant_fmu.argtypes import int_in, positive_float, seed_int
+from plant_fmu.checks import InputError
 from plant_fmu.fileio import path_arg
 
 from ..lifeline import STOP_SIGNALS, defer_stop
 from ..outputs import message
 from .space import CONTROLLERS, SPACES, TuningInputError, parse_assignment, parse_bound
 
-EXIT_INPUT, EXIT_INFEASIBLE, EXIT_FAILED = 2, 3, 4
+EXIT_INPUT, EXIT_INFEASIBLE, EXIT_FAILED = InputError.EXIT_STATUS, 3, 4
 
 #: Worker processes at most per core: each is a Python process with numba and the
 #: plant loaded (about 200 MB), and more than a few per core only adds memory.
@@ -529,7 +530,7 @@ def _run_tune(args: argparse.Namespace, out: Path, history: Path, started: list[
                             "the JSON sidecar of --out": out.with_suffix(".json"),
                             "--history": history})
         ev = _evaluator(args)
-    except (TuningInputError, EvaluatorError) as exc:
+    except (InputError, EvaluatorError) as exc:
         print(f"pneumatic-servo tune: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     started[0] = time.time() - 1.0  # mtimes have a coarse clock on some file systems
@@ -539,7 +540,7 @@ def _run_tune(args: argparse.Namespace, out: Path, history: Path, started: list[
                    x0=x0, evaluator=ev, history_path=history, resume=args.resume,
                    max_restarts=args.max_restarts, fmu_check=not args.no_fmu_check,
                    out=out, extra_nomad=args.nomad)
-    except TuningInputError as exc:
+    except InputError as exc:
         print(f"pneumatic-servo tune: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except NoFeasiblePointError as exc:
@@ -680,7 +681,7 @@ def _run_sweep(args: argparse.Namespace, started: list[float]) -> int:
             points = grid_points(levels)
         points = with_noise_seeds(points, args.noise_seeds)
         ev = _evaluator(args)
-    except (TuningInputError, EvaluatorError) as exc:
+    except (InputError, EvaluatorError) as exc:
         print(f"pneumatic-servo sweep: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     started[0] = time.time() - 1.0

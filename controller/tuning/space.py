@@ -20,10 +20,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 from controller.config import CONTROLLERS as _CONTROLLERS
-from plant_fmu.checks import check_value
+from plant_fmu.checks import InputError, check_value
 
 
-class TuningInputError(ValueError):
+class TuningInputError(InputError):
     """A tuning or sweep input is invalid (the message names the offending value)."""
 
 
