@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -30,6 +31,7 @@ from plant_fmu.argtypes import finite_float, int_in, positive_float, seed_int
 from plant_fmu.checks import InputError
 from plant_fmu.fileio import path_arg
 from plant_fmu.params import PlantParams
+from plant_fmu.stops import Terminated, check_stop, stop_signals_deferred
 
 from .clock import TS
 from .compare import CONTROLLERS, FIGURES, MASSES, format_table, run_grid, run_one
@@ -325,18 +327,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     if hasattr(args, "tuning_func"):  # tune / sweep handle their own errors
         return int(args.tuning_func(args))
     try:
-        if args.command == "run":
-            return _cmd_run(args)
-        return _cmd_compare(args)
+        with stop_signals_deferred():
+            status = _cmd_run(args) if args.command == "run" else _cmd_compare(args)
+            check_stop()  # a signal during the last steps (figures, files) ends it too
+            return status
     except (InputError, PlantError, ValueError) as exc:  # InputError: every refused input
         print(f"pneumatic-servo {args.command}: error: {exc}", file=sys.stderr)
         return InputError.EXIT_STATUS
+    except BrokenPipeError:  # the reader of the progress lines went away (| head)
+        import os
+
+        # nothing more reaches it, and Python's own flush at exit would complain
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        print(f"pneumatic-servo {args.command}: standard output closed", file=sys.stderr)
+        return 128 + signal.SIGPIPE
     except OSError as exc:  # an output that cannot be claimed or written (names the path)
         print(f"pneumatic-servo {args.command}: error: {message(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"pneumatic-servo {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Terminated as stop:  # SIGINT, SIGTERM, SIGHUP: outputs are whole or not there
+        words = {int(signal.SIGINT): "interrupted", int(signal.SIGTERM): "terminated"}
+        what = words.get(stop.signum, "hung up")
+        print(f"pneumatic-servo {args.command}: {what}", file=sys.stderr)
+        return stop.exit_status
 
 
 if __name__ == "__main__":

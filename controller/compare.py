@@ -15,6 +15,8 @@ from typing import TypedDict
 
 import numpy as np
 
+from plant_fmu.stops import check_stop
+
 from .clock import TS
 from .config import ExperimentConfig
 from .experiment import run_closed_loop
@@ -85,6 +87,7 @@ def run_grid(cfg: ExperimentConfig, controllers: Sequence[str] = CONTROLLERS,
     first: dict[tuple[str, float], RunResult] = {}
     for name in controllers:
         for mass in masses:
+            check_stop()  # a stop signal during a compiled run ends the grid after it
             runs = [run_one(name, cfg, mass, backend, seed=cfg.sensors.seed + s,
                             preview=preview, fmu_path=fmu_path) for s in range(n_seeds)]
             first[(name, mass)] = runs[0]

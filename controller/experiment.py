@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from plant_fmu.params import InitialState
+from plant_fmu.stops import check_stop
 
 from .base import Controller
 from .plant import Measurement, Plant
@@ -96,6 +97,7 @@ def run_python_loop(plant: Plant, controller: Controller, reference: Reference,
     t_wall = time.perf_counter()
     meas = plant.reset(initial)
     for k in range(n):
+        check_stop()  # a stop signal ends the run between samples, never inside the FMU
         true_state = getattr(plant, "true_state", None)
         sensed = sensors.measure(meas)
         cmd = controller.step(sensed, reference)

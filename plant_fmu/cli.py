@@ -5,10 +5,11 @@ Exit status, as in every command of the toolkit: 0 done; 2 bad input or usage
 or unreadable file, an unknown key, a value out of range, an output that cannot be
 written; one line naming the option or the file, :func:`plant_fmu.fileio.error_text`);
 1 a failure that is not the input's (the FMU build tool failed); 130 on SIGINT
-(Ctrl-C) and 143 on SIGTERM, with one line ``pneumatic-plant <command>: interrupted``
-/ ``terminated``. SIGTERM is raised as :class:`Terminated` in the main thread, so the
-temporary files of the atomic writes (:mod:`plant_fmu.fileio`) are removed on the way
-out, as on Ctrl-C; a second SIGTERM ends the process at once. Every path option
+(Ctrl-C), 143 on SIGTERM and 129 on SIGHUP, with one line ``pneumatic-plant <command>:
+interrupted`` / ``terminated`` / ``hung up``. SIGTERM and SIGHUP are raised as
+:class:`plant_fmu.stops.Terminated` in the main thread, so the temporary files of the
+atomic writes (:mod:`plant_fmu.fileio`) are removed on the way out, as on Ctrl-C; a
+second signal ends the process at once. Every path option
 goes through :func:`plant_fmu.fileio.path_arg` (an empty path is refused) and every
 parameters file through :func:`plant_fmu.paramfile.read_params_file`.
 """
@@ -18,29 +19,16 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import threading
 from pathlib import Path
-from typing import Any
 
 from .checks import InputError
 from .fileio import error_text, path_arg
+from .stops import Terminated, stop_signals_raise
 
 #: Exit status of bad input or usage (argparse's, and pneumatic-servo's / -hil's).
 EXIT_INPUT = InputError.EXIT_STATUS
 #: Exit status of a failure that is not the input's (the build tool failed).
 EXIT_FAILED = 1
-
-
-class Terminated(BaseException):
-    """SIGTERM, raised where the main thread is, so that cleanups run (not an Exception:
-    nothing that catches errors catches it)."""
-
-
-def _terminate(signum: int, frame: Any) -> None:
-    # a second SIGTERM ends the process at once: CPython drops an exception raised
-    # inside a weakref callback or __del__, so the first one can be lost
-    signal.signal(signum, signal.SIG_DFL)
-    raise Terminated(signal.Signals(signum).name)
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -89,10 +77,9 @@ def main(argv: list[str] | None = None) -> int:
 
     add_fit_parser(sub)
     args = parser.parse_args(argv)
-    main_thread = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
-        return int(args.func(args))
+        with stop_signals_raise():
+            return int(args.func(args))
     except (OSError, ValueError) as exc:
         print(f"pneumatic-plant: error: {error_text(exc)}", file=sys.stderr)
         return EXIT_INPUT
@@ -102,12 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"pneumatic-plant {args.command}: interrupted", file=sys.stderr)
         return 128 + signal.SIGINT
-    except Terminated:
-        print(f"pneumatic-plant {args.command}: terminated", file=sys.stderr)
-        return 128 + signal.SIGTERM
-    finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, old if old is not None else signal.SIG_DFL)
+    except Terminated as stop:
+        what = "terminated" if stop.signum == signal.SIGTERM else "hung up"
+        print(f"pneumatic-plant {args.command}: {what}", file=sys.stderr)
+        return stop.exit_status
 
 
 if __name__ == "__main__":

@@ -9,8 +9,8 @@ co-simulation FMU with this plant's variables and a binary for this platform
 (:func:`fmu_to_build`); anything else is one :class:`FmuError` line naming the
 option, the file and what is wrong. ``--out`` is claimed for the run and the earlier
 run's ``open_loop.*`` (and temporaries a killed run left) are removed before the
-simulation, so the folder never holds a mix of two runs. SIGINT and SIGTERM while the
-FMU is loaded are held until it is freed (:func:`_signals_held`).
+simulation, so the folder never holds a mix of two runs. SIGINT, SIGTERM and SIGHUP while
+the FMU is loaded are held until it is freed (:func:`_signals_held`).
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ from .fileio import (
     write_json,
 )
 from .interface import BY_NAME
+from .stops import STOP_SIGNALS
 
 #: (start time s, mode) of the demo sequence; modes as in eq. (1).
 DEMO_SEQUENCE = ((0.0, 1), (0.15, 3), (0.6, 2), (0.75, 3), (1.2, 1), (1.25, 3), (1.7, 2),
@@ -172,7 +173,7 @@ def check_fmu(fmu: Path, option: str = "--fmu",
 
 @contextlib.contextmanager
 def _signals_held() -> Iterator[list[int]]:
-    """Hold SIGINT and SIGTERM inside the block; deliver them when it ends.
+    """Hold SIGINT, SIGTERM and SIGHUP inside the block; deliver them when it ends.
 
     The FMU's slave is Python running in this interpreter: a KeyboardInterrupt raised
     inside one of its calls becomes fmi2Fatal ("Failed to instantiate model", "fmi2DoStep
@@ -191,7 +192,7 @@ def _signals_held() -> Iterator[list[int]]:
         pending.append(signum)
 
     old: dict[int, Any] = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, *STOP_SIGNALS):
         if signal.getsignal(sig) is not signal.SIG_IGN:
             old[sig] = signal.signal(sig, hold)
     try:

@@ -199,3 +199,66 @@ def test_bad_modes_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFi
     for w in [str(p), *words]:
         assert w in err, err
     assert not (out / "timeseries.csv").exists()
+
+
+@pytest.mark.parametrize(("signame", "status", "word"), [("SIGTERM", 143, "terminated"),
+                                                        ("SIGHUP", 129, "hung up"),
+                                                        ("SIGINT", 130, "interrupted")])
+@pytest.mark.parametrize("backend", ["fmu", "inprocess"])
+def test_a_stop_signal_ends_compare_in_one_line(tmp_path: Path, signame: str, status: int,
+                                                word: str, backend: str) -> None:
+    """SIGTERM, SIGHUP (a closed terminal) and SIGINT end a running ``compare`` with one
+    line and 128 + the signal, and leave no partial results.json. Through the FMU the
+    signal must not land inside the slave's Python (pythonfmu would free it and fmpy
+    use it again): the run stops between samples, and the FMU is freed whole."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "cmp"
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from controller.cli import main; "
+            f"sys.exit(main(['compare', '--backend', {backend!r}, '--out', {str(out)!r}]))")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        deadline = time.monotonic() + 120.0
+        while not (out / ".pneumatic-run.lock").exists() and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.05)
+        time.sleep(0.5)  # inside the grid
+        proc.send_signal(getattr(signal, signame))
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == status, err
+    assert err.strip().splitlines()[-1] == f"pneumatic-servo compare: {word}", err
+    assert "Traceback" not in err and "fmi2" not in err, err
+    assert not (out / "results.json").exists()
+
+
+def test_a_closed_stdout_ends_compare_in_one_line(tmp_path: Path) -> None:
+    """``compare | head -1``: once the reader is gone the grid ends with one line on
+    stderr and 141 (128 + SIGPIPE), not 'error: Broken pipe' with the status of bad
+    input, and no results are written."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "cmp"
+    code = ("import sys; from controller.cli import main; "
+            f"sys.exit(main(['compare', '--backend', 'inprocess', '--out', {str(out)!r}]))")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    first = proc.stdout.readline()  # the first grid cell's line, then the reader leaves
+    proc.stdout.close()
+    _, err = proc.communicate(timeout=120)
+    assert "M = 2.14 kg" in first
+    assert proc.returncode == 141, err
+    assert err.strip().splitlines() == ["pneumatic-servo compare: standard output closed"], err
+    assert not (out / "results.json").exists()

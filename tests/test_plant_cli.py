@@ -196,19 +196,22 @@ def _signal_self(signame: str) -> Callable[..., None]:
 def _main(argv: list[str]) -> int:
     """plant_main, with a signal's exception that escapes it as a test failure (not the
     end of the test session)."""
-    before = signal.signal(signal.SIGTERM, _unhandled)
+    before = {s: signal.signal(s, _unhandled) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
         status = plant_main(argv)
-        assert signal.getsignal(signal.SIGTERM) is _unhandled  # given back
+        for s in before:
+            assert signal.getsignal(s) is _unhandled  # given back
         return status
     except (KeyboardInterrupt, _Unhandled) as exc:
         pytest.fail(f"{type(exc).__name__} escaped pneumatic-plant's main")
     finally:
-        signal.signal(signal.SIGTERM, before)
+        for s, old in before.items():
+            signal.signal(s, old)
 
 
 @pytest.mark.parametrize("signame, status, word", [("SIGINT", 130, "interrupted"),
-                                                   ("SIGTERM", 143, "terminated")])
+                                                   ("SIGTERM", 143, "terminated"),
+                                                   ("SIGHUP", 129, "hung up")])
 @pytest.mark.parametrize("command", ["build", "demo", "fit"])
 def test_every_command_ends_in_one_line_on_a_signal(fmu_path, tmp_path, monkeypatch, capsys,
                                                     command, signame, status, word):
@@ -296,7 +299,8 @@ def _demo_with_signal(fmu: Path, out: Path, tmp: Path, phase: str,
 
 
 @pytest.mark.parametrize("signame, status, word", [("SIGINT", 130, "interrupted"),
-                                                   ("SIGTERM", 143, "terminated")])
+                                                   ("SIGTERM", 143, "terminated"),
+                                                   ("SIGHUP", 129, "hung up")])
 @pytest.mark.parametrize("phase", ["extracted", "running", "plot"])
 def test_a_signal_during_the_demo_leaves_only_its_own_files(fmu_path, tmp_path, phase,
                                                             signame, status, word):
