@@ -393,7 +393,7 @@ def check_excitation(logs: Sequence[GridLog], free: Sequence[str], stroke: float
                                f"least {1e-3 * MIN_P_RANGE_PA:g} kPa: a stuck pressure sensor?")
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Windows:
     """The replay windows of one log and the measurements they are compared with."""
 
@@ -496,11 +496,13 @@ def make_windows(log: GridLog, window_s: float, alpha: float, stroke: float,
         pa_m.append(pa_hat[ks][okq])
         pb_m.append(pb_hat[ks][okq])
         p_win.append(np.full(int(okq.sum()), i))
-    return Windows(log, starts_a, lengths_a, np.asarray(x0s, dtype=float), offsets,
-                   np.concatenate(y_rows), np.concatenate(y_meas), np.concatenate(y_win),
-                   np.concatenate(p_rows), np.concatenate(pa_m), np.concatenate(pb_m),
-                   np.concatenate(p_win), np.asarray(z0, dtype=float),
-                   int((lengths_a + 1).sum()))
+    return Windows(log=log, starts=starts_a, lengths=lengths_a,
+                   x0s=np.asarray(x0s, dtype=float), offsets=offsets,
+                   y_rows=np.concatenate(y_rows), y_meas=np.concatenate(y_meas),
+                   y_win=np.concatenate(y_win), p_rows=np.concatenate(p_rows),
+                   pa_meas=np.concatenate(pa_m), pb_meas=np.concatenate(pb_m),
+                   p_win=np.concatenate(p_win), z0=np.asarray(z0, dtype=float),
+                   rows=int((lengths_a + 1).sum()))
 
 
 class Replayer:
