@@ -27,7 +27,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from types import FrameType
 
 #: The stop signals raised by :func:`stop_signals_raise` (SIGINT is Python's
@@ -53,23 +53,28 @@ def _raise(signum: int, frame: FrameType | None) -> None:
 
 
 @contextlib.contextmanager
-def stop_signals_raise() -> Iterator[None]:
-    """Within the block, SIGTERM and SIGHUP raise :class:`Terminated` (main thread only;
-    elsewhere nothing is installed); the previous handlers come back afterwards."""
+def _handled(signals: tuple[int, ...], handler: Callable[[int, FrameType | None], None]
+             ) -> Iterator[None]:
+    """``handler`` for ``signals`` within the block (main thread only; elsewhere nothing
+    is installed), the previous handlers back afterwards. An ignored signal (``nohup``,
+    a background job's SIGINT) stays ignored."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     old = {}
-    for sig in STOP_SIGNALS:
-        prev = signal.getsignal(sig)
-        if prev is signal.SIG_IGN:  # nohup: stays ignored
-            continue
-        old[sig] = signal.signal(sig, _raise)
+    for sig in signals:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            old[sig] = signal.signal(sig, handler)
     try:
         yield
     finally:
         for sig, prev in old.items():
             signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
+
+
+def stop_signals_raise() -> contextlib.AbstractContextManager[None]:
+    """Within the block, SIGTERM and SIGHUP raise :class:`Terminated`."""
+    return _handled(STOP_SIGNALS, _raise)
 
 
 def _record(signum: int, frame: FrameType | None) -> None:
@@ -82,23 +87,12 @@ def _record(signum: int, frame: FrameType | None) -> None:
 
 @contextlib.contextmanager
 def stop_signals_deferred() -> Iterator[None]:
-    """Within the block, SIGINT, SIGTERM and SIGHUP are recorded for :func:`check_stop`
-    (main thread only); a second one ends the process at once. The previous handlers
-    come back afterwards and the record is cleared."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = {}
-    for sig in (signal.SIGINT, *STOP_SIGNALS):
-        prev = signal.getsignal(sig)
-        if prev is signal.SIG_IGN:  # nohup, or a background job's SIGINT: stays ignored
-            continue
-        old[sig] = signal.signal(sig, _record)
+    """Within the block, SIGINT, SIGTERM and SIGHUP are recorded for :func:`check_stop`; a
+    second one ends the process at once. The record is cleared afterwards."""
     try:
-        yield
+        with _handled((signal.SIGINT, *STOP_SIGNALS), _record):
+            yield
     finally:
-        for sig, prev in old.items():
-            signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
         _PENDING.clear()
 
 
