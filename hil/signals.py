@@ -75,6 +75,17 @@ def output_closed(fd: int = 1) -> bool:
     return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in events)
 
 
+def _give_back(old: dict[int, Any]) -> None:
+    """Reinstall the handlers in ``old`` (signal -> handler) and empty it; a handler that
+    cannot be set back (not the main thread, an interpreter shutting down) is skipped."""
+    for sig, handler in old.items():
+        try:
+            signal.signal(sig, handler)
+        except (ValueError, TypeError):
+            pass
+    old.clear()
+
+
 class SignalTrap:
     """The run's stop-request handlers (signals and a closed standard output).
 
@@ -157,12 +168,7 @@ class SignalTrap:
         if t is not None and t is not threading.current_thread():
             t.join(timeout=1.0)
         self._thread = None
-        for sig, old in self._old.items():
-            try:
-                signal.signal(sig, old)
-            except (ValueError, TypeError):
-                pass
-        self._old.clear()
+        _give_back(self._old)
 
 
 class CommandSignals:
@@ -186,12 +192,7 @@ class CommandSignals:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            try:
-                signal.signal(sig, old)
-            except (ValueError, TypeError):
-                pass
-        self._old.clear()
+        _give_back(self._old)
 
     def defer(self, forward: SignalTrap | None = None) -> None:
         """From now on the first signal is only recorded, and passed on to the rig's

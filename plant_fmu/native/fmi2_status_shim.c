@@ -405,6 +405,31 @@ static State *new_state(Shim *s, fmi2FMUstate inner) {
     return x;
 }
 
+/* pythonfmu's new state ``inner`` (returned with ``status``) handed to the host as
+   ``*st``: into ``reuse`` (a live state of this instance the host asked to overwrite,
+   its old contents freed) or a new block; on a failure ``inner`` is freed */
+static fmi2Status adopt_state(Shim *s, const char *fn, fmi2Status status,
+                              fmi2FMUstate inner, State *reuse, fmi2FMUstate *st) {
+    State *x;
+    if (status > fmi2Warning || !inner) {
+        if (inner) p_fmi2FreeFMUstate(s->inner, &inner);
+        return status > fmi2Warning ? status : refuse(s, fn, "pythonfmu returned no state");
+    }
+    if (reuse) {
+        fmi2FMUstate old = reuse->inner;
+        reuse->inner = inner;
+        if (old) p_fmi2FreeFMUstate(s->inner, &old);
+        return status;
+    }
+    x = new_state(s, inner);
+    if (!x) {
+        p_fmi2FreeFMUstate(s->inner, &inner);
+        return refuse(s, fn, "out of memory");
+    }
+    *st = x;
+    return status;
+}
+
 static void drop_state(Shim *s, State *x) {
     fmi2FMUstate inner = x->inner;
     pthread_mutex_lock(&registry);
@@ -638,24 +663,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *st) {
     /* FMI 2.0: a non-NULL *st is a state this instance handed out, to be overwritten */
     if (*st && !(x = state_of(s, *st, fn_))) return fmi2Error;
     status = finish(s, p_fmi2GetFMUstate(s->inner, &inner));
-    if (status > fmi2Warning || !inner) {
-        if (inner) p_fmi2FreeFMUstate(s->inner, &inner);
-        return status > fmi2Warning ? status
-                                    : refuse(s, fn_, "pythonfmu returned no state");
-    }
-    if (x) {
-        fmi2FMUstate old = x->inner;
-        x->inner = inner;
-        if (old) p_fmi2FreeFMUstate(s->inner, &old);
-        return status;
-    }
-    x = new_state(s, inner);
-    if (!x) {
-        p_fmi2FreeFMUstate(s->inner, &inner);
-        return refuse(s, fn_, "out of memory");
-    }
-    *st = x;
-    return status;
+    return adopt_state(s, fn_, status, inner, x, st);
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) {
@@ -794,25 +802,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
         shim_logger(s, s->name, fmi2Error, "logStatusError", why);
         return fmi2Error;
     }
-    status = finish(s, status);
-    if (status > fmi2Warning || !inner) {
-        if (inner) p_fmi2FreeFMUstate(s->inner, &inner);
-        return status > fmi2Warning ? status
-                                    : refuse(s, fn_, "pythonfmu returned no state");
-    }
-    if (reuse) {
-        fmi2FMUstate old = reuse->inner;
-        reuse->inner = inner;
-        if (old) p_fmi2FreeFMUstate(s->inner, &old);
-        return status;
-    }
-    x = new_state(s, inner);
-    if (!x) {
-        p_fmi2FreeFMUstate(s->inner, &inner);
-        return refuse(s, fn_, "out of memory");
-    }
-    *st = x;
-    return status;
+    return adopt_state(s, fn_, finish(s, status), inner, reuse, st);
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[],
